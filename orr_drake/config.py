@@ -1,0 +1,418 @@
+"""Typed scenario configuration, loaded from YAML with strict validation.
+
+A scenario is a tree of dataclasses. The YAML schema is exactly the field names below
+(documented in ``docs/scenarios.md``). Unknown keys, wrong types and out-of-range values
+are errors that name the file and the dotted field.
+
+We validate ourselves instead of using ``pydrake.common.yaml.yaml_load_typed`` because its
+messages describe YAML nodes, not our fields, and cannot say what range was expected.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from orr_drake.errors import ScenarioError
+
+# A [lo, hi] range drawn uniformly per episode; a scalar in YAML means lo == hi.
+Range = tuple[float, float]
+IntRange = tuple[int, int]
+Vec2 = tuple[float, float]
+
+
+@dataclass
+class Box:
+    """Axis-aligned box given by its centre and full size (m)."""
+
+    center: Vec2 = (0.0, 0.0)
+    size: Vec2 = (1.0, 1.0)
+
+
+@dataclass
+class Circle:
+    """Circle given by its centre and radius (m)."""
+
+    center: Vec2 = (0.0, 0.0)
+    radius: float = 0.3
+
+
+@dataclass
+class FurnitureKind:
+    """One kind of randomly placed static obstacle.
+
+    ``shape`` is ``box`` (each side drawn from ``size``) or ``circle`` (radius drawn from
+    ``size``); ``weight`` is its relative frequency among the kinds.
+    """
+
+    name: str = "chair"
+    shape: str = "circle"
+    size: Range = (0.2, 0.3)
+    weight: float = 1.0
+
+
+@dataclass
+class StaticConfig:
+    """Static obstacles: fixed structure plus furniture scattered at a density.
+
+    ``density`` is obstacles per m² of the ``regions`` (the whole room if empty).
+    """
+
+    density: Range = (0.0, 0.0)
+    regions: list[Box] = field(default_factory=list)
+    kinds: list[FurnitureKind] = field(default_factory=list)
+    fixed_boxes: list[Box] = field(default_factory=list)
+    fixed_circles: list[Circle] = field(default_factory=list)
+    min_gap: float = 0.1
+
+
+@dataclass
+class AgentGroup:
+    """Agents moved by ORCA toward random goals (pedestrians, other robots).
+
+    ``see_robot``: whether ORCA lets these agents see (and avoid) our robot.
+    """
+
+    count: IntRange = (0, 0)
+    speed: Range = (0.5, 1.2)
+    radius: float = 0.3
+    regions: list[Box] = field(default_factory=list)
+    see_robot: bool = True
+
+
+@dataclass
+class VehicleConfig:
+    """Vehicles driving along preset closed routes (polylines).
+
+    Each keeps its drawn speed but brakes behind the vehicle ahead on its route and,
+    when ``yield_to_robot``, for the robot standing in its lane ahead.
+    """
+
+    count: IntRange = (0, 0)
+    speed: Range = (1.5, 3.0)
+    radius: float = 0.9
+    routes: list[list[Vec2]] = field(default_factory=list)
+    yield_to_robot: bool = True
+
+
+@dataclass
+class LidarConfig:
+    """2D LiDAR: beams over ``fov_deg`` centred on the heading, Gaussian range noise."""
+
+    beams: int = 360
+    fov_deg: float = 360.0
+    range_max: float = 10.0
+    range_min: float = 0.05
+    sigma: float = 0.02
+
+
+@dataclass
+class DetectorConfig:
+    """RGB-D-like object detector standing in for YOLO + PointPillars."""
+
+    fov_deg: float = 87.0
+    range_max: float = 8.0
+    position_sigma: float = 0.05
+    velocity_sigma: float = 0.1
+    miss_rate: float = 0.05
+    glare_lux: float = 2000.0
+    glare_miss_per_klux: float = 0.3
+
+
+@dataclass
+class ImuConfig:
+    """IMU yaw-rate gyro: constant drift (°/s, sign drawn per episode) plus white noise."""
+
+    drift_deg_s: float = 0.0
+    noise_deg_s: float = 0.1
+
+
+@dataclass
+class SensorConfig:
+    """All sensor settings of a scenario."""
+
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+
+
+@dataclass
+class RobotConfig:
+    """Differential-drive robot limits (SI units)."""
+
+    radius: float = 0.25
+    track_width: float = 0.4
+    v_max: float = 1.0
+    v_min: float = -0.3
+    w_max: float = 1.5
+    a_motor: float = 2.0
+    alpha_motor: float = 4.0
+    odometry_sigma: float = 0.01
+
+
+@dataclass
+class WorldConfig:
+    """Room size, ground and light.
+
+    ``illumination_lux`` is drawn per episode as the mean; when ``illumination_period_s``
+    is positive the light varies sinusoidally over the whole range with that period.
+    """
+
+    size: Vec2 = (10.0, 15.0)
+    friction: Range = (0.6, 0.6)
+    illumination_lux: Range = (800.0, 800.0)
+    illumination_period_s: float = 0.0
+
+
+@dataclass
+class TaskConfig:
+    """Where the robot starts and where its goal lies, and when the episode ends."""
+
+    start_regions: list[Box] = field(default_factory=list)
+    goal_regions: list[Box] = field(default_factory=list)
+    min_distance: float = 5.0
+    goal_tolerance: float = 0.3
+    time_limit_s: float = 60.0
+    clearance: float = 0.8
+
+
+@dataclass
+class ScenarioConfig:
+    """A complete scenario: world, obstacles, agents, robot, sensors and task."""
+
+    name: str = "custom"
+    description: str = ""
+    control_period_s: float = 0.05
+    world: WorldConfig = field(default_factory=WorldConfig)
+    static: StaticConfig = field(default_factory=StaticConfig)
+    pedestrians: AgentGroup = field(default_factory=AgentGroup)
+    robots: AgentGroup = field(default_factory=lambda: AgentGroup(radius=0.25, speed=(0.4, 0.8)))
+    vehicles: VehicleConfig = field(default_factory=VehicleConfig)
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    task: TaskConfig = field(default_factory=TaskConfig)
+
+
+# Fields that must be > 0 or >= 0, checked after parsing (dotted suffix match).
+_POSITIVE = {
+    "control_period_s", "size", "radius", "track_width", "v_max", "w_max", "a_motor",
+    "alpha_motor", "beams", "range_max", "fov_deg", "time_limit_s", "goal_tolerance",
+    "glare_lux",
+}
+_NON_NEGATIVE = {
+    "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
+    "sigma", "position_sigma", "velocity_sigma", "miss_rate", "drift_deg_s", "noise_deg_s",
+    "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min",
+    "glare_miss_per_klux",
+}
+_UNIT_INTERVAL = {"miss_rate"}
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is str:
+        return "a string"
+    if origin is tuple:
+        args = typing.get_args(tp)
+        return f"a list of {len(args)} {_type_name(args[0]).removeprefix('a ').removeprefix('an ')}s"
+    if origin is list:
+        return "a list"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return str(tp)
+
+
+def _parse(value: Any, tp: Any, path: str, source: str) -> Any:
+    """Convert a YAML value to ``tp``, raising ScenarioError naming ``path``."""
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            raise ScenarioError(source, path, f"expected a mapping, got {value!r}")
+        hints = typing.get_type_hints(tp)
+        names = {f.name for f in dataclasses.fields(tp)}
+        kwargs = {}
+        for key, sub in value.items():
+            sub_path = f"{path}.{key}" if path else str(key)
+            if key not in names:
+                raise ScenarioError(
+                    source, sub_path, f"unknown key; expected one of: {', '.join(sorted(names))}"
+                )
+            kwargs[key] = _parse(sub, hints[key], sub_path, source)
+        return tp(**kwargs)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(source, path, f"expected true or false, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(source, path, f"expected a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(source, path, f"expected an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(source, path, f"expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list) and _is_range_field(path):
+            value = [value, value]
+        if not isinstance(value, list) or len(value) != len(args):
+            raise ScenarioError(source, path, f"expected {_type_name(tp)}, got {value!r}")
+        out = tuple(
+            _parse(v, a, f"{path}[{i}]", source)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
+        if _is_range_field(path) and out[0] > out[1]:
+            raise ScenarioError(source, path, f"expected [lo, hi] with lo <= hi, got {value!r}")
+        return out
+    if origin is list:
+        (arg,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise ScenarioError(source, path, f"expected a list, got {value!r}")
+        return [_parse(v, arg, f"{path}[{i}]", source) for i, v in enumerate(value)]
+    if isinstance(tp, types.UnionType):  # pragma: no cover - not used in the schema
+        raise TypeError(tp)
+    raise TypeError(f"unsupported field type {tp} at {path}")
+
+
+_RANGE_FIELDS = {"density", "count", "speed", "friction", "illumination_lux", "size"}
+
+
+def _is_range_field(path: str) -> bool:
+    last = path.rsplit(".", 1)[-1]
+    # `size` is a range only for furniture kinds; elsewhere it is a 2-vector.
+    if last == "size":
+        return ".kinds[" in path
+    return last in _RANGE_FIELDS
+
+
+def _check_values(obj: Any, path: str, source: str) -> None:
+    """Check signs and intervals of numeric fields, recursively."""
+    if dataclasses.is_dataclass(obj):
+        for f in dataclasses.fields(obj):
+            _check_values(getattr(obj, f.name), f"{path}.{f.name}" if path else f.name, source)
+        return
+    if isinstance(obj, list):
+        for i, v in enumerate(obj):
+            _check_values(v, f"{path}[{i}]", source)
+        return
+    last = path.rsplit(".", 1)[-1]
+    values = obj if isinstance(obj, tuple) else (obj,)
+    if not all(isinstance(v, int | float) for v in values):
+        return
+    if last in _POSITIVE and ".center" not in path and not all(v > 0 for v in values):
+        raise ScenarioError(source, path, f"expected a value > 0, got {_show(obj)}")
+    if last in _NON_NEGATIVE and not all(v >= 0 for v in values):
+        raise ScenarioError(source, path, f"expected a value >= 0, got {_show(obj)}")
+    if last in _UNIT_INTERVAL and not all(v <= 1 for v in values):
+        raise ScenarioError(source, path, f"expected a value in [0, 1], got {_show(obj)}")
+
+
+def _show(obj: Any) -> str:
+    return str(list(obj)) if isinstance(obj, tuple) else repr(obj)
+
+
+def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
+    for i, kind in enumerate(cfg.static.kinds):
+        if kind.shape not in ("box", "circle"):
+            raise ScenarioError(
+                source, f"static.kinds[{i}].shape", f"expected 'box' or 'circle', got {kind.shape!r}"
+            )
+    if cfg.static.density[1] > 0 and not cfg.static.kinds:
+        raise ScenarioError(source, "static.kinds", "expected at least one kind when density > 0")
+    if cfg.vehicles.count[1] > 0 and not cfg.vehicles.routes:
+        raise ScenarioError(source, "vehicles.routes", "expected at least one route when count > 0")
+    for i, route in enumerate(cfg.vehicles.routes):
+        if len(route) < 2:
+            raise ScenarioError(source, f"vehicles.routes[{i}]", "expected at least 2 points")
+    if cfg.robot.v_min > 0:
+        raise ScenarioError(source, "robot.v_min", f"expected a value <= 0, got {cfg.robot.v_min}")
+    if not 0 < cfg.sensors.lidar.fov_deg <= 360:
+        raise ScenarioError(source, "sensors.lidar.fov_deg", "expected a value in (0, 360]")
+    if cfg.sensors.lidar.range_min >= cfg.sensors.lidar.range_max:
+        raise ScenarioError(source, "sensors.lidar.range_min", "expected a value < range_max")
+
+
+def scenario_from_dict(data: Any, source: str = "<dict>") -> ScenarioConfig:
+    """Build and validate a ScenarioConfig from a plain mapping (parsed YAML)."""
+    if data is None:
+        data = {}
+    cfg = _parse(data, ScenarioConfig, "", source)
+    _check_values(cfg, "", source)
+    _check_semantics(cfg, source)
+    return cfg
+
+
+def builtin_scenario_names() -> list[str]:
+    """Names of the scenarios shipped with the package, sorted."""
+    files = resources.files("orr_drake").joinpath("scenarios").iterdir()
+    return sorted(p.name[: -len(".yaml")] for p in files if p.name.endswith(".yaml"))
+
+
+def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
+    parts = key.split(".")
+    node = data
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ScenarioError(source, key, "cannot set a field inside a non-mapping value")
+    node[parts[-1]] = value
+
+
+def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ScenarioConfig:
+    """Load a built-in scenario by name, or a user's YAML file by path.
+
+    Args:
+        name_or_path: a built-in name (see ``orr-nav scenarios``) or a path to a YAML file.
+        overrides: dotted field paths to values applied before validation, e.g.
+            ``{"sensors.lidar.sigma": 0.1, "pedestrians.count": [8, 8]}``.
+
+    Raises:
+        ScenarioError: unknown name, unreadable file, unknown key, wrong type or value.
+    """
+    text_source = str(name_or_path)
+    path = Path(name_or_path)
+    if text_source in builtin_scenario_names():
+        text = resources.files("orr_drake").joinpath("scenarios", f"{text_source}.yaml").read_text()
+        source = text_source
+    elif path.suffix in (".yaml", ".yml") or path.exists():
+        source = str(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ScenarioError(source, "", f"cannot read file ({exc.strerror})") from None
+    else:
+        raise ScenarioError(
+            text_source,
+            "",
+            "unknown scenario; expected a built-in name ("
+            + ", ".join(builtin_scenario_names())
+            + ") or a path to a .yaml file",
+        )
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark else ""
+        raise ScenarioError(source, "", f"invalid YAML{at}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(source, "", "expected a mapping at the top level")
+    for key, value in (overrides or {}).items():
+        _apply_override(data, key, value, source)
+    return scenario_from_dict(data, source)

@@ -1,0 +1,186 @@
+"""Factories that wire the navigation diagram: world, robot, sensors, method, monitor.
+
+A *method* is any Drake System whose input ports take names from ``METHOD_INPUTS`` and
+that has an output port ``command`` (``[v, w]``). ``build_navigation_diagram`` connects
+each input it declares; new methods are added with ``register_method``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from pydrake.geometry import Meshcat
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
+from pydrake.systems.primitives import LogVectorOutput, PassThrough, VectorLogSink
+
+from orr_drake.config import ScenarioConfig, load_scenario
+from orr_drake.errors import OrrError
+from orr_drake.plants.layout import Layout, generate_layout
+from orr_drake.plants.robot import DifferentialDriveRobot
+from orr_drake.plants.world import ObstacleWorld
+from orr_drake.systems.detector import ObjectDetector
+from orr_drake.systems.imu import Imu
+from orr_drake.systems.lidar import Lidar
+from orr_drake.systems.monitor import EpisodeMonitor
+
+#: Input port names a method may declare, and what feeds each of them.
+METHOD_INPUTS = {
+    "pose_estimate": "the robot's pose estimate [x, y, theta]",
+    "scan": "LiDAR ranges",
+    "detections": "detector output (Detections, robot frame)",
+    "yaw_rate": "IMU yaw rate [w]",
+    "odometry": "wheel odometry [v, w]",
+}
+
+MethodFactory = Callable[[Layout], System]
+_METHODS: dict[str, MethodFactory] = {}
+_DESCRIPTIONS: dict[str, str] = {}
+
+
+def register_method(name: str, factory: MethodFactory, description: str = "") -> None:
+    """Make ``factory(layout) -> System`` selectable as ``--method name``."""
+    _METHODS[name] = factory
+    _DESCRIPTIONS[name] = description
+
+
+def method_names() -> list[str]:
+    """Names of the registered methods."""
+    _register_builtin_methods()
+    return sorted(_METHODS)
+
+
+def method_description(name: str) -> str:
+    """One-line description of a registered method."""
+    _register_builtin_methods()
+    return _DESCRIPTIONS.get(name, "")
+
+
+def _register_builtin_methods() -> None:
+    if "goal_seeker" not in _METHODS:
+        from orr_drake.controllers.goal_seeker import GoalSeeker
+
+        register_method(
+            "goal_seeker",
+            lambda layout: GoalSeeker(layout.goal, dt=layout.scenario.control_period_s),
+            "drive at the goal with a heading PID, ignoring obstacles",
+        )
+
+
+@dataclass
+class NavigationDiagram:
+    """A built navigation diagram and the episode layout it simulates."""
+
+    diagram: Diagram
+    layout: Layout
+    method: str
+    pose_logger: VectorLogSink
+
+    def system(self, name: str) -> System:
+        """The subsystem called ``name`` (world, robot, lidar, detector, imu, monitor,
+        pose_estimate, method, visualizer)."""
+        return self.diagram.GetSubsystemByName(name)
+
+
+def add_world_and_sensors(builder: DiagramBuilder, layout: Layout) -> dict[str, System]:
+    """Add the world, robot, sensors and monitor for ``layout`` to ``builder``.
+
+    Returns the added systems by name. The robot's ``command`` input is left open.
+    """
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    seed = layout.seed
+    room = layout.size
+    world = builder.AddNamedSystem("world", ObstacleWorld(layout, dt))
+    robot = builder.AddNamedSystem(
+        "robot", DifferentialDriveRobot(cfg.robot, layout.friction, layout.start, dt, seed)
+    )
+    lidar = builder.AddNamedSystem(
+        "lidar", Lidar(cfg.sensors.lidar, room, layout.boxes, layout.circles, dt, seed)
+    )
+    detector = builder.AddNamedSystem(
+        "detector",
+        ObjectDetector(cfg.sensors.detector, room, layout.boxes, layout.circles,
+                       layout.illumination, dt, seed),
+    )
+    imu = builder.AddNamedSystem("imu", Imu(cfg.sensors.imu, dt, seed))
+    monitor = builder.AddNamedSystem(
+        "monitor",
+        EpisodeMonitor(room, layout.boxes, layout.circles, layout.goal, cfg.robot.radius,
+                       cfg.task.goal_tolerance, cfg.task.time_limit_s,
+                       world.num_agents + world.num_vehicles, layout.start, dt),
+    )
+    c = builder.Connect
+    c(robot.GetOutputPort("pose"), world.GetInputPort("robot_pose"))
+    c(robot.GetOutputPort("velocity"), world.GetInputPort("robot_velocity"))
+    for sensor in (lidar, detector):
+        c(robot.GetOutputPort("pose"), sensor.GetInputPort("pose"))
+        c(world.GetOutputPort("objects"), sensor.GetInputPort("objects"))
+    c(robot.GetOutputPort("velocity"), imu.GetInputPort("velocity"))
+    c(robot.GetOutputPort("pose"), monitor.GetInputPort("pose"))
+    c(world.GetOutputPort("objects"), monitor.GetInputPort("objects"))
+    return {"world": world, "robot": robot, "lidar": lidar, "detector": detector,
+            "imu": imu, "monitor": monitor}
+
+
+def build_navigation_diagram(
+    scenario: ScenarioConfig | str,
+    method: str = "goal_seeker",
+    seed: int = 0,
+    meshcat: Meshcat | None = None,
+    layout: Layout | None = None,
+) -> NavigationDiagram:
+    """Build the closed-loop navigation diagram for one episode.
+
+    Args:
+        scenario: a ScenarioConfig, or a built-in name / YAML path for ``load_scenario``.
+        method: a registered method name (see ``method_names()``).
+        seed: episode seed; fixes the layout and every noise draw.
+        meshcat: when given, a visualizer draws the scene in it.
+        layout: use this layout instead of generating one from ``seed``.
+
+    Raises:
+        OrrError: unknown method, or a method declaring an unknown input port.
+    """
+    cfg = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    _register_builtin_methods()
+    if method not in _METHODS:
+        raise OrrError(f"--method: unknown method '{method}'; expected one of: {', '.join(method_names())}")
+    layout = layout if layout is not None else generate_layout(cfg, seed)
+    builder = DiagramBuilder()
+    systems = add_world_and_sensors(builder, layout)
+    robot = systems["robot"]
+    # Until the state estimator exists, the pose estimate is the true pose.
+    pose_estimate = builder.AddNamedSystem("pose_estimate", PassThrough(3))
+    builder.Connect(robot.GetOutputPort("pose"), pose_estimate.get_input_port())
+    sources = {
+        "pose_estimate": pose_estimate.get_output_port(),
+        "scan": systems["lidar"].GetOutputPort("scan"),
+        "detections": systems["detector"].GetOutputPort("detections"),
+        "yaw_rate": systems["imu"].GetOutputPort("yaw_rate"),
+        "odometry": robot.GetOutputPort("odometry"),
+    }
+    controller = builder.AddNamedSystem("method", _METHODS[method](layout))
+    for i in range(controller.num_input_ports()):
+        port = controller.get_input_port(i)
+        if port.get_name() not in sources:
+            raise OrrError(
+                f"method '{method}': input port '{port.get_name()}' is not one of: "
+                + ", ".join(sources)
+            )
+        builder.Connect(sources[port.get_name()], port)
+    builder.Connect(controller.GetOutputPort("command"), robot.GetInputPort("command"))
+    if meshcat is not None:
+        from orr_drake.systems.visualizer import NavigationVisualizer
+
+        vis = builder.AddNamedSystem("visualizer", NavigationVisualizer(meshcat, layout))
+        builder.Connect(robot.GetOutputPort("pose"), vis.GetInputPort("pose"))
+        builder.Connect(systems["world"].GetOutputPort("objects"), vis.GetInputPort("objects"))
+        builder.Connect(systems["lidar"].GetOutputPort("scan"), vis.GetInputPort("scan"))
+    logger = LogVectorOutput(robot.GetOutputPort("pose"), builder, layout.scenario.control_period_s)
+    logger.set_name("pose_logger")
+    builder.ExportOutput(systems["monitor"].GetOutputPort("status"), "status")
+    builder.ExportOutput(robot.GetOutputPort("pose"), "pose")
+    diagram = builder.Build()
+    diagram.set_name(f"navigation[{cfg.name}, {method}, seed {seed}]")
+    return NavigationDiagram(diagram, layout, method, logger)

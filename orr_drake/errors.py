@@ -1,0 +1,32 @@
+"""Exceptions raised on bad user input.
+
+Every message is one line that names the file (or source), the field and what was
+expected, so the CLI can print it without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class OrrError(Exception):
+    """Base class for errors the command line reports as one clean line."""
+
+
+class ScenarioError(OrrError):
+    """A scenario name, file or field is invalid.
+
+    Args:
+        source: the scenario file path or built-in name.
+        field: dotted path of the offending field (empty for file-level problems).
+        message: what was expected and what was found.
+    """
+
+    def __init__(self, source: str, field: str, message: str) -> None:
+        self.source = source
+        self.field = field
+        self.message = message
+        where = f"{source}: field '{field}'" if field else f"{source}"
+        super().__init__(f"{where}: {message}")
+
+
+class LayoutError(OrrError):
+    """The generator could not make a layout with a collision-free start-to-goal route."""

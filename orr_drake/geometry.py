@@ -1,0 +1,207 @@
+"""Plain vectorised 2D geometry: ray casting, swept collision tests, occupancy grids.
+
+Shapes are numpy arrays: boxes ``(M, 4)`` as ``[xmin, ymin, xmax, ymax]``, circles
+``(K, 3)`` as ``[x, y, r]``. The room is the box ``[0, W] x [0, H]`` seen from inside.
+Everything is float64 and loop-free over shapes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+_EMPTY4 = np.zeros((0, 4))
+_EMPTY3 = np.zeros((0, 3))
+
+
+def ray_cast(
+    origin: np.ndarray,
+    angles: np.ndarray,
+    range_max: float,
+    room: tuple[float, float] | None,
+    boxes: np.ndarray = _EMPTY4,
+    circles: np.ndarray = _EMPTY3,
+) -> np.ndarray:
+    """Distance along each ray from ``origin`` to the first surface, capped at ``range_max``.
+
+    Args:
+        origin: ``(2,)`` ray origin.
+        angles: ``(B,)`` world-frame ray angles (rad).
+        range_max: returned where nothing is hit within range.
+        room: ``(W, H)`` of the enclosing walls, or None for open space.
+        boxes: ``(M, 4)`` axis-aligned boxes.
+        circles: ``(K, 3)`` circles.
+
+    Returns:
+        ``(B,)`` ranges. A ray starting inside a shape returns 0.
+    """
+    ox, oy = float(origin[0]), float(origin[1])
+    dx = np.cos(angles)
+    dy = np.sin(angles)
+    best = np.full(angles.shape, float(range_max))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv_dx = 1.0 / dx
+        inv_dy = 1.0 / dy
+        if room is not None:
+            w, h = room
+            tx = np.where(dx > 0, (w - ox) * inv_dx, np.where(dx < 0, -ox * inv_dx, np.inf))
+            ty = np.where(dy > 0, (h - oy) * inv_dy, np.where(dy < 0, -oy * inv_dy, np.inf))
+            np.minimum(best, np.maximum(np.minimum(tx, ty), 0.0), out=best)
+        if len(circles):
+            rel = circles[:, :2] - (ox, oy)
+            cc = np.einsum("ij,ij->i", rel, rel) - circles[:, 2] ** 2
+            # Cull circles whose nearest point is beyond range.
+            reach = np.sqrt(np.maximum(cc + circles[:, 2] ** 2, 0.0)) - circles[:, 2]
+            keep = reach < range_max
+            if np.any(keep):
+                rel, cc = rel[keep], cc[keep]
+                b = np.outer(dx, rel[:, 0]) + np.outer(dy, rel[:, 1])  # (B, K)
+                disc = b * b - cc
+                t = b - np.sqrt(np.maximum(disc, 0.0))
+                inside = cc <= 0.0
+                t = np.where(inside, 0.0, t)
+                valid = inside | ((disc >= 0.0) & (t >= 0.0))
+                t = np.where(valid, t, np.inf)
+                np.minimum(best, t.min(axis=1), out=best)
+        if len(boxes):
+            near_x = np.clip(ox, boxes[:, 0], boxes[:, 2]) - ox
+            near_y = np.clip(oy, boxes[:, 1], boxes[:, 3]) - oy
+            keep = near_x * near_x + near_y * near_y < range_max * range_max
+            if np.any(keep):
+                bx = boxes[keep]
+                t1 = np.outer(inv_dx, bx[:, 0] - ox)
+                t2 = np.outer(inv_dx, bx[:, 2] - ox)
+                t3 = np.outer(inv_dy, bx[:, 1] - oy)
+                t4 = np.outer(inv_dy, bx[:, 3] - oy)
+                # Rays parallel to a slab: inside the slab spans all t, outside none.
+                par_x = (dx == 0.0)[:, None]
+                in_x = (bx[:, 0] <= ox) & (ox <= bx[:, 2])
+                par_y = (dy == 0.0)[:, None]
+                in_y = (bx[:, 1] <= oy) & (oy <= bx[:, 3])
+                lo_x = np.where(par_x, np.where(in_x, -np.inf, np.inf), np.minimum(t1, t2))
+                hi_x = np.where(par_x, np.where(in_x, np.inf, -np.inf), np.maximum(t1, t2))
+                lo_y = np.where(par_y, np.where(in_y, -np.inf, np.inf), np.minimum(t3, t4))
+                hi_y = np.where(par_y, np.where(in_y, np.inf, -np.inf), np.maximum(t3, t4))
+                t_near = np.maximum(lo_x, lo_y)
+                t_far = np.minimum(hi_x, hi_y)
+                hit = (t_near <= t_far) & (t_far >= 0.0)
+                t = np.where(hit, np.maximum(t_near, 0.0), np.inf)
+                np.minimum(best, t.min(axis=1), out=best)
+    return best
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from points ``p`` ``(N, 2)`` to the segment ``a``–``b`` (each ``(2,)``)."""
+    ab = b - a
+    denom = float(ab @ ab)
+    if denom == 0.0:
+        return np.linalg.norm(p - a, axis=-1)
+    s = np.clip(((p - a) @ ab) / denom, 0.0, 1.0)
+    return np.linalg.norm(p - (a + s[:, None] * ab), axis=-1)
+
+
+def point_box_distance(p: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Distance from points ``(P, 2)`` to boxes ``(M, 4)``: ``(P, M)``, 0 inside."""
+    dx = np.maximum(np.maximum(boxes[None, :, 0] - p[:, None, 0], p[:, None, 0] - boxes[None, :, 2]), 0.0)
+    dy = np.maximum(np.maximum(boxes[None, :, 1] - p[:, None, 1], p[:, None, 1] - boxes[None, :, 3]), 0.0)
+    return np.hypot(dx, dy)
+
+
+def segment_box_distance(a: np.ndarray, b: np.ndarray, boxes: np.ndarray) -> np.ndarray:
+    """Distance from the segment ``a``–``b`` to each box ``(M, 4)``; 0 where they touch.
+
+    For disjoint convex shapes the minimum is attained at a vertex of one of them, so it
+    is the smaller of the endpoint-to-box and corner-to-segment distances; a segment that
+    crosses a box (slab test) is at distance 0.
+    """
+    if len(boxes) == 0:
+        return np.zeros(0)
+    ends = np.stack([a, b])
+    d_ends = point_box_distance(ends, boxes).min(axis=0)
+    corners = np.stack(
+        [boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1
+    ).reshape(-1, 2)
+    d_corners = point_segment_distance(corners, a, b).reshape(-1, 4).min(axis=1)
+    d = np.minimum(d_ends, d_corners)
+    # Slab test of the segment against each box.
+    delta = b - a
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lo = np.zeros(len(boxes))
+        hi = np.ones(len(boxes))
+        for axis in (0, 1):
+            if delta[axis] == 0.0:
+                outside = (a[axis] < boxes[:, axis]) | (a[axis] > boxes[:, axis + 2])
+                hi = np.where(outside, -1.0, hi)
+            else:
+                t1 = (boxes[:, axis] - a[axis]) / delta[axis]
+                t2 = (boxes[:, axis + 2] - a[axis]) / delta[axis]
+                lo = np.maximum(lo, np.minimum(t1, t2))
+                hi = np.minimum(hi, np.maximum(t1, t2))
+    return np.where(lo <= hi, 0.0, d)
+
+
+def moving_circle_clearance(
+    a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
+) -> np.ndarray:
+    """Closest approach of a point moving ``a0``→``a1`` to points moving ``b0``→``b1``.
+
+    Both move linearly over the same interval. ``a0, a1``: ``(2,)``; ``b0, b1``: ``(N, 2)``.
+    Returns ``(N,)`` minimum centre distances over the interval.
+    """
+    p = b0 - a0  # relative position at s = 0
+    q = (b1 - b0) - (a1 - a0)  # relative displacement over the interval
+    qq = np.einsum("ij,ij->i", q, q)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(qq > 0, -np.einsum("ij,ij->i", p, q) / qq, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(p + s[:, None] * q, axis=1)
+
+
+def occupancy_grid(
+    size: tuple[float, float],
+    boxes: np.ndarray,
+    circles: np.ndarray,
+    inflate: float,
+    resolution: float = 0.1,
+) -> np.ndarray:
+    """Boolean grid ``(nx, ny)``: True where a cell centre lies within ``inflate`` of a
+    shape or of the walls. Cell ``(i, j)`` has centre ``((i + .5) res, (j + .5) res)``.
+    """
+    w, h = size
+    nx, ny = max(int(np.ceil(w / resolution)), 1), max(int(np.ceil(h / resolution)), 1)
+    xs = (np.arange(nx) + 0.5) * resolution
+    ys = (np.arange(ny) + 0.5) * resolution
+    occ = (xs[:, None] < inflate) | (xs[:, None] > w - inflate)
+    occ = occ | (ys[None, :] < inflate) | (ys[None, :] > h - inflate)
+    for bx in boxes:
+        i0, i1 = np.searchsorted(xs, [bx[0] - inflate, bx[2] + inflate])
+        j0, j1 = np.searchsorted(ys, [bx[1] - inflate, bx[3] + inflate])
+        if i0 >= i1 or j0 >= j1:
+            continue
+        cx = np.maximum(np.maximum(bx[0] - xs[i0:i1], xs[i0:i1] - bx[2]), 0.0)
+        cy = np.maximum(np.maximum(bx[1] - ys[j0:j1], ys[j0:j1] - bx[3]), 0.0)
+        occ[i0:i1, j0:j1] |= cx[:, None] ** 2 + cy[None, :] ** 2 < inflate**2
+    for c in circles:
+        rr = c[2] + inflate
+        i0, i1 = np.searchsorted(xs, [c[0] - rr, c[0] + rr])
+        j0, j1 = np.searchsorted(ys, [c[1] - rr, c[1] + rr])
+        if i0 >= i1 or j0 >= j1:
+            continue
+        d2 = (xs[i0:i1, None] - c[0]) ** 2 + (ys[None, j0:j1] - c[1]) ** 2
+        occ[i0:i1, j0:j1] |= d2 < rr**2
+    return occ
+
+
+def grid_cell(point: np.ndarray, resolution: float, shape: tuple[int, int]) -> tuple[int, int]:
+    """Index of the grid cell holding ``point`` (clipped to the grid)."""
+    i = int(np.clip(np.floor(point[0] / resolution), 0, shape[0] - 1))
+    j = int(np.clip(np.floor(point[1] / resolution), 0, shape[1] - 1))
+    return i, j
+
+
+def connected(occ: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
+    """True when free cells ``a`` and ``b`` are joined by 8-connected free cells."""
+    if occ[a] or occ[b]:
+        return False
+    labels, _ = ndimage.label(~occ, structure=np.ones((3, 3), dtype=bool))
+    return bool(labels[a] == labels[b])

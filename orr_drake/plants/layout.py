@@ -1,0 +1,376 @@
+"""Episode layouts: everything random about an episode, drawn from its seed.
+
+``generate_layout(scenario, seed)`` places furniture, the robot's start and goal, the
+pedestrians, other robots and vehicles, and guarantees that the start and goal are joined
+by a route wide enough for the robot (checked on an inflated occupancy grid). The same
+scenario and seed always give the same layout, whatever ran before in the process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from orr_drake.config import Box, ScenarioConfig
+from orr_drake.errors import LayoutError
+from orr_drake.geometry import (
+    connected,
+    grid_cell,
+    occupancy_grid,
+    point_box_distance,
+    point_segment_distance,
+    segment_box_distance,
+)
+from orr_drake.seeding import STREAM_LAYOUT
+
+#: Occupancy-grid resolution for the route check (m). The grid is inflated by an extra
+#: half cell diagonal so that a chain of free cell centres is free in continuous space.
+GRID_RESOLUTION = 0.1
+MAX_ATTEMPTS = 40
+
+@dataclass(eq=False)
+class Layout:
+    """The random draw of one episode (static map, start, goal, agents, vehicles).
+
+    Arrays: ``boxes (M, 4)`` as [xmin, ymin, xmax, ymax]; ``circles (K, 3)`` as [x, y, r];
+    ``start (3,)`` as [x, y, heading]; ``goal (2,)``.
+    """
+
+    scenario: ScenarioConfig
+    seed: int
+    size: tuple[float, float]
+    boxes: np.ndarray
+    box_kinds: tuple[str, ...]
+    circles: np.ndarray
+    circle_kinds: tuple[str, ...]
+    start: np.ndarray
+    goal: np.ndarray
+    friction: float
+    illumination_mean: float
+    illumination_amplitude: float
+    agent_positions: np.ndarray
+    agent_goals: np.ndarray
+    agent_radii: np.ndarray
+    agent_speeds: np.ndarray
+    agent_kinds: tuple[str, ...]
+    routes: tuple[np.ndarray, ...] = ()
+    vehicle_routes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    vehicle_s0: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    vehicle_speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    vehicle_radius: float = 0.9
+    attempts: int = 1
+
+    @property
+    def num_static(self) -> int:
+        """Number of static obstacles (boxes plus circles)."""
+        return len(self.boxes) + len(self.circles)
+
+    def illumination(self, t: float) -> float:
+        """Scene illumination (lux) at time ``t``."""
+        period = self.scenario.world.illumination_period_s
+        if period <= 0 or self.illumination_amplitude == 0:
+            return self.illumination_mean
+        return self.illumination_mean + self.illumination_amplitude * np.sin(2 * np.pi * t / period)
+
+    def static_clearance(self, points: np.ndarray) -> np.ndarray:
+        """Distance from points ``(P, 2)`` to the nearest static obstacle or wall."""
+        w, h = self.size
+        d = np.minimum.reduce(
+            [points[:, 0], w - points[:, 0], points[:, 1], h - points[:, 1]]
+        )
+        if len(self.boxes):
+            d = np.minimum(d, point_box_distance(points, self.boxes).min(axis=1))
+        if len(self.circles):
+            dc = np.linalg.norm(points[:, None, :] - self.circles[None, :, :2], axis=2)
+            d = np.minimum(d, (dc - self.circles[None, :, 2]).min(axis=1))
+        return d
+
+    def line_clear(self, a: np.ndarray, b: np.ndarray, radius: float) -> bool:
+        """True when a disc of ``radius`` can slide from ``a`` to ``b`` past static shapes."""
+        if len(self.boxes) and segment_box_distance(a, b, self.boxes).min() < radius:
+            return False
+        if len(self.circles):
+            d = point_segment_distance(self.circles[:, :2], a, b) - self.circles[:, 2]
+            if d.min() < radius:
+                return False
+        w, h = self.size
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        return bool(lo[0] >= radius and lo[1] >= radius and hi[0] <= w - radius and hi[1] <= h - radius)
+
+
+def _regions_or_room(regions: list[Box], size: tuple[float, float]) -> np.ndarray:
+    if not regions:
+        return np.array([[0.0, 0.0, size[0], size[1]]])
+    return np.array(
+        [
+            [r.center[0] - r.size[0] / 2, r.center[1] - r.size[1] / 2,
+             r.center[0] + r.size[0] / 2, r.center[1] + r.size[1] / 2]
+            for r in regions
+        ]
+    )
+
+
+def _sample_in(rng: np.random.Generator, regions: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    areas = np.prod(np.maximum(regions[:, 2:] - regions[:, :2] - 2 * margin, 1e-9), axis=1)
+    k = rng.choice(len(regions), p=areas / areas.sum())
+    lo = regions[k, :2] + margin
+    hi = np.maximum(regions[k, 2:] - margin, lo)
+    return rng.uniform(lo, hi)
+
+
+def _box_array(boxes: list[Box]) -> np.ndarray:
+    return _regions_or_room(boxes, (0, 0)) if boxes else np.zeros((0, 4))
+
+
+def sample_free_point(
+    rng: np.random.Generator,
+    layout: Layout,
+    radius: float,
+    regions: np.ndarray | None = None,
+    avoid: np.ndarray | None = None,
+    avoid_dist: float = 0.0,
+    visible_from: np.ndarray | None = None,
+    tries: int = 60,
+) -> np.ndarray | None:
+    """A random point clear of static shapes by ``radius`` (None when none was found).
+
+    Optionally inside ``regions``, at least ``avoid_dist`` from each of ``avoid (N, 2)``,
+    and reachable in a straight line from ``visible_from``.
+    """
+    if regions is None:
+        regions = _regions_or_room([], layout.size)
+    for _ in range(tries):
+        p = _sample_in(rng, regions, margin=radius)
+        if layout.static_clearance(p[None])[0] < radius:
+            continue
+        if avoid is not None and len(avoid) and np.min(np.linalg.norm(avoid - p, axis=1)) < avoid_dist:
+            continue
+        if visible_from is not None and not layout.line_clear(visible_from, p, radius):
+            continue
+        return p
+    return None
+
+
+def _place_furniture(
+    rng: np.random.Generator,
+    cfg: ScenarioConfig,
+    fixed_boxes: np.ndarray,
+    fixed_circles: np.ndarray,
+    keep_out: np.ndarray,
+    keep_out_radius: float,
+) -> tuple[list[np.ndarray], list[str], list[np.ndarray], list[str]]:
+    st = cfg.static
+    regions = _regions_or_room(st.regions, cfg.world.size)
+    area = float(np.prod(regions[:, 2:] - regions[:, :2], axis=1).sum())
+    density = rng.uniform(*st.density)
+    n = int(round(density * area))
+    weights = np.array([k.weight for k in st.kinds], dtype=float)
+    boxes: list[np.ndarray] = []
+    bkinds: list[str] = []
+    circles: list[np.ndarray] = []
+    ckinds: list[str] = []
+    if n == 0 or weights.sum() <= 0:
+        return boxes, bkinds, circles, ckinds
+    weights /= weights.sum()
+    gap = st.min_gap
+    for _ in range(n):
+        kind = st.kinds[rng.choice(len(st.kinds), p=weights)]
+        for _try in range(25):
+            if kind.shape == "circle":
+                r = rng.uniform(*kind.size)
+                c = _sample_in(rng, regions, margin=r)
+                half = np.array([r, r])
+            else:
+                half = rng.uniform(*kind.size, size=2) / 2
+                c = _sample_in(rng, regions, margin=0.0)
+                c = np.clip(c, half, np.array(cfg.world.size) - half)
+                r = float(np.hypot(*half))
+            if np.min(np.linalg.norm(keep_out - c, axis=1)) < keep_out_radius + r:
+                continue
+            # Overlap tests use bounding circles for circles and exact boxes for boxes.
+            all_boxes = np.vstack([fixed_boxes, *boxes]) if boxes else fixed_boxes
+            all_circles = np.vstack([fixed_circles, *circles]) if circles else fixed_circles
+            if kind.shape == "circle":
+                if len(all_boxes) and point_box_distance(c[None], all_boxes).min() < r + gap:
+                    continue
+                if len(all_circles) and np.min(
+                    np.linalg.norm(all_circles[:, :2] - c, axis=1) - all_circles[:, 2]
+                ) < r + gap:
+                    continue
+                circles.append(np.array([c[0], c[1], r]))
+                ckinds.append(kind.name)
+            else:
+                box = np.array([c[0] - half[0], c[1] - half[1], c[0] + half[0], c[1] + half[1]])
+                grown = box + np.array([-gap, -gap, gap, gap])
+                if len(all_boxes) and np.any(
+                    (grown[0] < all_boxes[:, 2]) & (grown[2] > all_boxes[:, 0])
+                    & (grown[1] < all_boxes[:, 3]) & (grown[3] > all_boxes[:, 1])
+                ):
+                    continue
+                if len(all_circles) and np.min(
+                    point_box_distance(all_circles[:, :2], box[None]).ravel() - all_circles[:, 2]
+                ) < gap:
+                    continue
+                boxes.append(box)
+                bkinds.append(kind.name)
+            break
+    return boxes, bkinds, circles, ckinds
+
+
+def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
+    """Draw the episode layout of ``cfg`` for ``seed``.
+
+    Raises:
+        LayoutError: no layout with a collision-free start→goal route for the robot's
+            radius was found in ``MAX_ATTEMPTS`` draws.
+    """
+    seed = int(seed)
+    if seed < 0:
+        raise LayoutError(f"scenario '{cfg.name}': seed must be >= 0, got {seed}")
+    size = (float(cfg.world.size[0]), float(cfg.world.size[1]))
+    radius = cfg.robot.radius
+    fixed_boxes = _box_array(cfg.static.fixed_boxes)
+    fixed_circles = (
+        np.array([[c.center[0], c.center[1], c.radius] for c in cfg.static.fixed_circles])
+        if cfg.static.fixed_circles
+        else np.zeros((0, 3))
+    )
+    start_regions = _regions_or_room(cfg.task.start_regions, size)
+    goal_regions = _regions_or_room(cfg.task.goal_regions, size)
+    reason = "no start/goal pair clear of the fixed structure was found"
+    for attempt in range(MAX_ATTEMPTS):
+        rng = np.random.default_rng([seed, STREAM_LAYOUT, attempt])
+        base = Layout(
+            scenario=cfg, seed=seed, size=size, boxes=fixed_boxes, box_kinds=(),
+            circles=fixed_circles, circle_kinds=(), start=np.zeros(3), goal=np.zeros(2),
+            friction=0.0, illumination_mean=0.0, illumination_amplitude=0.0,
+            agent_positions=np.zeros((0, 2)), agent_goals=np.zeros((0, 2)),
+            agent_radii=np.zeros(0), agent_speeds=np.zeros(0), agent_kinds=(),
+        )
+        clear = radius + cfg.task.clearance
+        start = sample_free_point(rng, base, clear, start_regions)
+        if start is None:
+            continue
+        goal = None
+        for _ in range(60):
+            g = sample_free_point(rng, base, clear, goal_regions, tries=5)
+            if g is not None and np.linalg.norm(g - start) >= cfg.task.min_distance:
+                goal = g
+                break
+        if goal is None:
+            reason = f"no goal at least task.min_distance={cfg.task.min_distance} m from the start"
+            continue
+        boxes, bkinds, circles, ckinds = _place_furniture(
+            rng, cfg, fixed_boxes, fixed_circles, np.stack([start, goal]), clear
+        )
+        all_boxes = np.vstack([fixed_boxes, *boxes]) if boxes else fixed_boxes
+        all_circles = np.vstack([fixed_circles, *circles]) if circles else fixed_circles
+        inflate = radius + GRID_RESOLUTION * np.sqrt(0.5)
+        occ = occupancy_grid(size, all_boxes, all_circles, inflate, GRID_RESOLUTION)
+        if not connected(occ, grid_cell(start, GRID_RESOLUTION, occ.shape),
+                         grid_cell(goal, GRID_RESOLUTION, occ.shape)):
+            reason = "the furniture blocks every route from start to goal"
+            continue
+        heading = rng.uniform(-np.pi, np.pi)
+        layout = Layout(
+            scenario=cfg, seed=seed, size=size,
+            boxes=all_boxes,
+            box_kinds=tuple(["fixed"] * len(fixed_boxes) + bkinds),
+            circles=all_circles,
+            circle_kinds=tuple(["fixed"] * len(fixed_circles) + ckinds),
+            start=np.array([start[0], start[1], heading]),
+            goal=goal,
+            friction=float(rng.uniform(*cfg.world.friction)),
+            illumination_mean=float(rng.uniform(*cfg.world.illumination_lux)),
+            illumination_amplitude=0.0,
+            agent_positions=np.zeros((0, 2)), agent_goals=np.zeros((0, 2)),
+            agent_radii=np.zeros(0), agent_speeds=np.zeros(0), agent_kinds=(),
+            attempts=attempt + 1,
+        )
+        lo, hi = cfg.world.illumination_lux
+        if cfg.world.illumination_period_s > 0:
+            layout.illumination_mean = (lo + hi) / 2
+            layout.illumination_amplitude = (hi - lo) / 2
+        _place_agents(rng, layout)
+        _place_vehicles(rng, layout)
+        return layout
+    raise LayoutError(
+        f"scenario '{cfg.name}': field 'static.density': cannot make a layout with a "
+        f"collision-free start-to-goal route for robot radius {radius} m after "
+        f"{MAX_ATTEMPTS} attempts ({reason}); expected a lower density or larger task regions"
+    )
+
+
+def _place_agents(rng: np.random.Generator, layout: Layout) -> None:
+    cfg = layout.scenario
+    positions: list[np.ndarray] = []
+    goals, radii, speeds, kinds = [], [], [], []
+    keep_away = np.stack([layout.start[:2], layout.goal])
+    for kind, group in (("pedestrian", cfg.pedestrians), ("robot", cfg.robots)):
+        n = int(rng.integers(group.count[0], group.count[1] + 1))
+        regions = _regions_or_room(group.regions, layout.size)
+        for _ in range(n):
+            avoid = np.vstack([keep_away, *positions]) if positions else keep_away
+            # Keep 1 m of free space around the robot's start and goal, and no overlaps.
+            need = np.full(len(avoid), 2 * group.radius + 0.2)
+            need[:2] = 1.0 + cfg.robot.radius + group.radius
+            p = None
+            for _try in range(60):
+                q = sample_free_point(rng, layout, group.radius + 0.05, regions, tries=1)
+                if q is not None and np.all(np.linalg.norm(avoid - q, axis=1) >= need):
+                    p = q
+                    break
+            if p is None:
+                continue  # a crowded layout holds fewer agents; counts are reported
+            g = sample_free_point(rng, layout, group.radius + 0.05, regions, visible_from=p)
+            positions.append(p)
+            goals.append(p if g is None else g)
+            radii.append(group.radius)
+            speeds.append(rng.uniform(*group.speed))
+            kinds.append(kind)
+    layout.agent_positions = np.array(positions).reshape(-1, 2)
+    layout.agent_goals = np.array(goals).reshape(-1, 2)
+    layout.agent_radii = np.array(radii, dtype=float)
+    layout.agent_speeds = np.array(speeds, dtype=float)
+    layout.agent_kinds = tuple(kinds)
+
+
+def route_length(route: np.ndarray) -> float:
+    """Length of a closed polyline route ``(P, 2)``."""
+    return float(np.linalg.norm(np.roll(route, -1, axis=0) - route, axis=1).sum())
+
+
+def route_point(route: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Position and unit direction at arc length ``s`` along a closed route."""
+    seg = np.roll(route, -1, axis=0) - route
+    lengths = np.linalg.norm(seg, axis=1)
+    total = lengths.sum()
+    s = s % total
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(route) - 1))
+    u = seg[k] / lengths[k]
+    return route[k] + (s - cum[k]) * u, u
+
+
+def _place_vehicles(rng: np.random.Generator, layout: Layout) -> None:
+    cfg = layout.scenario.vehicles
+    routes = tuple(np.array(r, dtype=float) for r in cfg.routes)
+    n = int(rng.integers(cfg.count[0], cfg.count[1] + 1)) if routes else 0
+    idx = np.arange(n) % max(len(routes), 1)
+    s0 = np.zeros(n)
+    for r in range(len(routes)):
+        on_route = np.flatnonzero(idx == r)
+        if len(on_route) == 0:
+            continue
+        total = route_length(routes[r])
+        # Evenly spaced with a random offset and jitter, so vehicles never start overlapped.
+        spacing = total / len(on_route)
+        offset = rng.uniform(0, total)
+        jitter = rng.uniform(-0.25, 0.25, size=len(on_route)) * spacing
+        s0[on_route] = (offset + spacing * np.arange(len(on_route)) + jitter) % total
+    layout.routes = routes
+    layout.vehicle_routes = idx.astype(int)
+    layout.vehicle_s0 = s0
+    layout.vehicle_speeds = rng.uniform(*cfg.speed, size=n) if n else np.zeros(0)
+    layout.vehicle_radius = cfg.radius

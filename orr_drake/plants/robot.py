@@ -1,0 +1,147 @@
+"""The wheeled robot: unicycle kinematics with motor and friction limits, and wheel slip."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from orr_drake.config import RobotConfig
+from orr_drake.seeding import STREAM_ODOMETRY, episode_rng, tick_of
+
+GRAVITY = 9.81
+
+#: Fraction of the robot's weight on its driven wheels (the rest rests on casters);
+#: traction per wheel is bounded by friction × this share of the weight.
+DRIVE_LOAD_FRACTION = 0.5
+
+# State layout of DifferentialDriveRobot.
+X, Y, THETA, V, W, V_WHEEL, W_WHEEL = range(7)
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
+    """Exact unicycle motion over ``dt`` at constant ``(v, w)`` (a circular arc).
+
+    Args:
+        pose: ``[x, y, theta]``.
+    Returns:
+        The new ``[x, y, theta]`` with theta wrapped to [-pi, pi).
+    """
+    x, y, th = pose
+    dth = w * dt
+    if abs(dth) < 1e-9:
+        # Second-order expansion avoids dividing by a vanishing w.
+        mid = th + 0.5 * dth
+        nx, ny = x + v * dt * np.cos(mid), y + v * dt * np.sin(mid)
+    else:
+        r = v / w
+        nx = x + r * (np.sin(th + dth) - np.sin(th))
+        ny = y - r * (np.cos(th + dth) - np.cos(th))
+    return np.array([nx, ny, float(wrap_angle(th + dth))])
+
+
+def traction_limit(friction: float, track_width: float) -> tuple[float, float]:
+    """Largest linear (m/s²) and angular (rad/s²) accelerations the ground can carry."""
+    a = friction * DRIVE_LOAD_FRACTION * GRAVITY
+    return a, 2.0 * a / track_width
+
+
+def step_robot(
+    state: np.ndarray, command: np.ndarray, cfg: RobotConfig, friction: float, dt: float
+) -> np.ndarray:
+    """One control period of the robot.
+
+    The wheels follow the command within the motor limits; the body follows the wheels
+    within the traction limit ``|a| + |alpha| b / 2 <= friction · f · g`` (b the track
+    width, f the share of weight on the drive wheels). When traction binds, the wheels
+    spin ahead of the body: that is the slip the odometry sees. The pose advances along
+    the exact arc of the mean body velocity over the period.
+    """
+    v_cmd, w_cmd = float(command[0]), float(command[1])
+    if not (np.isfinite(v_cmd) and np.isfinite(w_cmd)):
+        v_cmd, w_cmd = 0.0, 0.0  # a broken command stops the robot instead of crashing
+    v_cmd = float(np.clip(v_cmd, cfg.v_min, cfg.v_max))
+    w_cmd = float(np.clip(w_cmd, -cfg.w_max, cfg.w_max))
+    vw = state[V_WHEEL] + np.clip(v_cmd - state[V_WHEEL], -cfg.a_motor * dt, cfg.a_motor * dt)
+    ww = state[W_WHEEL] + np.clip(
+        w_cmd - state[W_WHEEL], -cfg.alpha_motor * dt, cfg.alpha_motor * dt
+    )
+    a = (vw - state[V]) / dt
+    alpha = (ww - state[W]) / dt
+    cap = friction * DRIVE_LOAD_FRACTION * GRAVITY
+    demand = abs(a) + abs(alpha) * cfg.track_width / 2
+    if demand > cap:
+        scale = cap / demand
+        a *= scale
+        alpha *= scale
+    v = state[V] + a * dt
+    w = state[W] + alpha * dt
+    pose = integrate_arc(state[:3], 0.5 * (state[V] + v), 0.5 * (state[W] + w), dt)
+    return np.array([pose[0], pose[1], pose[2], v, w, vw, ww])
+
+
+class DifferentialDriveRobot(LeafSystem):
+    """Differential-drive robot plant on a fixed periodic update.
+
+    Input ports:
+        command: ``[v, w]`` commanded linear (m/s) and angular (rad/s) velocity.
+    Output ports:
+        pose: ``[x, y, theta]`` (ground truth).
+        velocity: ``[v, w]`` of the body (ground truth).
+        odometry: ``[v, w]`` from the wheel encoders (slip included, plus Gaussian noise
+            of relative size ``odometry_sigma``, drawn from the episode seed).
+        state: the full state ``[x, y, theta, v, w, v_wheel, w_wheel]``.
+    """
+
+    def __init__(
+        self,
+        cfg: RobotConfig,
+        friction: float,
+        initial_pose: np.ndarray,
+        dt: float = 0.05,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self._cfg = cfg
+        self._friction = float(friction)
+        self._dt = float(dt)
+        self._seed = int(seed)
+        x0 = np.zeros(7)
+        x0[:3] = initial_pose
+        self._state_index = self.DeclareDiscreteState(BasicVector(x0))
+        self._command = self.DeclareVectorInputPort("command", 2)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareVectorOutputPort("pose", 3, self._calc_pose, {self.xd_ticket()})
+        self.DeclareVectorOutputPort("velocity", 2, self._calc_velocity, {self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "odometry", 2, self._calc_odometry, {self.xd_ticket(), self.time_ticket()}
+        )
+        self.DeclareStateOutputPort("state", self._state_index)
+
+    @property
+    def friction(self) -> float:
+        """Ground friction coefficient of this episode."""
+        return self._friction
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        x = context.get_discrete_state(self._state_index).get_value()
+        u = self._command.Eval(context)
+        discrete_state.set_value(
+            self._state_index, step_robot(x, u, self._cfg, self._friction, self._dt)
+        )
+
+    def _calc_pose(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[:3])
+
+    def _calc_velocity(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[3:5])
+
+    def _calc_odometry(self, context: Context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state_index).get_value()
+        rng = episode_rng(self._seed, STREAM_ODOMETRY, tick_of(context.get_time(), self._dt))
+        noise = 1.0 + self._cfg.odometry_sigma * rng.standard_normal(2)
+        output.SetFromVector(x[5:7] * noise)

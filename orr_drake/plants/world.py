@@ -1,0 +1,279 @@
+"""The world around the robot: static obstacles, ORCA agents and vehicles on routes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyrvo
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
+from orr_drake.plants.layout import Layout, _regions_or_room, route_point, sample_free_point
+from orr_drake.seeding import STREAM_AGENT_GOALS, STREAM_ORCA, episode_rng, tick_of
+
+#: Per-agent state: position, velocity, acceleration, goal, time since the goal was set.
+AGENT_FIELDS = 9
+#: Per-vehicle state: arc length along its route, speed, tangential acceleration.
+VEHICLE_FIELDS = 3
+
+GOAL_REACHED = 0.3  # m: an agent picks a new goal within this distance of its goal
+GOAL_PATIENCE = 40.0  # s: an agent that has not reached its goal by then picks another
+PREF_JITTER = 0.01  # m/s: breaks the symmetric deadlocks of ORCA (DESIGN.md 4)
+VEHICLE_ACCEL = 2.0  # m/s^2
+VEHICLE_BRAKE = 6.0  # m/s^2
+VEHICLE_HEADWAY = 1.5  # s
+
+
+def _box_polygon(b: np.ndarray) -> list[tuple[float, float]]:
+    # Counter-clockwise, as RVO2 expects for solid obstacles.
+    return [(b[0], b[1]), (b[2], b[1]), (b[2], b[3]), (b[0], b[3])]
+
+
+def _circle_polygon(c: np.ndarray, sides: int = 8) -> list[tuple[float, float]]:
+    # Circumscribed polygon, so the agent never cuts into the true circle.
+    r = c[2] / np.cos(np.pi / sides)
+    ang = np.arange(sides) * 2 * np.pi / sides
+    return [(c[0] + r * np.cos(a), c[1] + r * np.sin(a)) for a in ang]
+
+
+class ObstacleWorld(LeafSystem):
+    """Ground truth of everything that is not our robot.
+
+    Pedestrians and other robots are ORCA agents (pyrvo) walking to random goals that
+    they can see in a straight line, avoiding each other, the static obstacles, the
+    vehicles and (when the scenario says so) our robot. Vehicles follow their closed
+    routes, keeping a headway to the vehicle ahead and yielding to the robot.
+
+    The pyrvo simulator held by this system is only a scratch pad: every update loads
+    it from the Context's state, so results depend on the Context alone.
+
+    Input ports:
+        robot_pose: ``[x, y, theta]`` of our robot.
+        robot_velocity: ``[v, w]`` of our robot.
+    Output ports:
+        objects: ``ObjectSet`` of static obstacles, dynamic obstacles and the target.
+    """
+
+    def __init__(self, layout: Layout, dt: float = 0.05) -> None:
+        super().__init__()
+        self._layout = layout
+        self._dt = float(dt)
+        self._seed = layout.seed
+        cfg = layout.scenario
+        self._na = len(layout.agent_positions)
+        self._nv = len(layout.vehicle_s0)
+        self._robot_radius = cfg.robot.radius
+        self._regions = {
+            "pedestrian": _regions_or_room(cfg.pedestrians.regions, layout.size),
+            "robot": _regions_or_room(cfg.robots.regions, layout.size),
+        }
+        self._static = self._static_objects()
+        x0 = np.zeros(self._na * AGENT_FIELDS + self._nv * VEHICLE_FIELDS)
+        agents = x0[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
+        agents[:, 0:2] = layout.agent_positions
+        agents[:, 6:8] = layout.agent_goals
+        veh = x0[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
+        veh[:, 0] = layout.vehicle_s0
+        veh[:, 1] = layout.vehicle_speeds
+        self._state_index = self.DeclareDiscreteState(BasicVector(x0))
+        self._robot_pose = self.DeclareVectorInputPort("robot_pose", 3)
+        self._robot_velocity = self.DeclareVectorInputPort("robot_velocity", 2)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "objects",
+            lambda: AbstractValue.Make(self._static),
+            self._calc_objects,
+            {self.xd_ticket()},
+        )
+        self._robot_visible = bool(
+            (cfg.pedestrians.see_robot and cfg.pedestrians.count[1] > 0)
+            or (cfg.robots.see_robot and cfg.robots.count[1] > 0)
+        )
+        self._sim = self._make_orca()
+
+    @property
+    def layout(self) -> Layout:
+        """The episode layout this world was built from."""
+        return self._layout
+
+    @property
+    def num_agents(self) -> int:
+        """Number of ORCA agents (pedestrians and other robots)."""
+        return self._na
+
+    @property
+    def num_vehicles(self) -> int:
+        """Number of vehicles on routes."""
+        return self._nv
+
+    def _static_objects(self) -> ObjectSet:
+        lay = self._layout
+        nb, nc = len(lay.boxes), len(lay.circles)
+        pos = np.vstack([(lay.boxes[:, :2] + lay.boxes[:, 2:]) / 2, lay.circles[:, :2]]) if nb + nc else (
+            np.zeros((0, 2))
+        )
+        half = np.vstack([(lay.boxes[:, 2:] - lay.boxes[:, :2]) / 2,
+                          np.repeat(lay.circles[:, 2:3], 2, axis=1)]) if nb + nc else np.zeros((0, 2))
+        kinds = np.array([kind_code(k) for k in lay.box_kinds + lay.circle_kinds], dtype=int)
+        n = nb + nc
+        return ObjectSet(
+            ids=np.arange(n), types=np.full(n, STATIC), kinds=kinds,
+            shapes=np.array([BOX] * nb + [CIRCLE] * nc, dtype=int), positions=pos,
+            velocities=np.zeros((n, 2)), accelerations=np.zeros((n, 2)), half_extents=half,
+        )
+
+    def _make_orca(self) -> pyrvo.RVOSimulator:
+        lay = self._layout
+        sim = pyrvo.RVOSimulator()
+        sim.set_time_step(self._dt)
+        # neighborDist, maxNeighbors, timeHorizon, timeHorizonObst, radius, maxSpeed
+        sim.set_agent_defaults(5.0, 10, 3.0, 1.5, 0.3, 1.0)
+        for b in lay.boxes:
+            sim.add_obstacle(_box_polygon(b))
+        for c in lay.circles:
+            sim.add_obstacle(_circle_polygon(c))
+        w, h = lay.size
+        for wall in ([-1, -1, w + 1, 0], [-1, h, w + 1, h + 1], [-1, 0, 0, h], [w, 0, w + 1, h]):
+            sim.add_obstacle(_box_polygon(np.array(wall, dtype=float)))
+        sim.process_obstacles()
+        for i in range(self._na):
+            k = sim.add_agent(tuple(lay.agent_positions[i]))
+            sim.set_agent_radius(k, float(lay.agent_radii[i]))
+            sim.set_agent_max_speed(k, float(lay.agent_speeds[i]) * 1.2)
+        if self._robot_visible:
+            k = sim.add_agent((float(lay.start[0]), float(lay.start[1])))
+            sim.set_agent_radius(k, float(self._robot_radius))
+        for _ in range(self._nv):
+            k = sim.add_agent((-100.0, -100.0))
+            sim.set_agent_radius(k, float(lay.vehicle_radius))
+            sim.set_agent_max_speed(k, 10.0)
+        return sim
+
+    def vehicle_kinematics(self, veh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and unit directions ``(Nv, 2)`` of vehicles with state rows ``veh``."""
+        pos = np.zeros((self._nv, 2))
+        dirs = np.zeros((self._nv, 2))
+        for i in range(self._nv):
+            route = self._layout.routes[self._layout.vehicle_routes[i]]
+            pos[i], dirs[i] = route_point(route, veh[i, 0])
+        return pos, dirs
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        x = context.get_discrete_state(self._state_index).get_value()
+        new = x.copy()
+        dt = self._dt
+        step = tick_of(context.get_time(), dt)
+        agents = x[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
+        veh = x[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
+        new_agents = new[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
+        new_veh = new[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
+        robot = self._robot_pose.Eval(context)
+        rv = self._robot_velocity.Eval(context)
+        veh_pos, veh_dir = self.vehicle_kinematics(veh)
+
+        if self._na:
+            lay = self._layout
+            rng = episode_rng(self._seed, STREAM_ORCA, step)
+            to_goal = agents[:, 6:8] - agents[:, 0:2]
+            dist = np.linalg.norm(to_goal, axis=1)
+            speed = np.minimum(lay.agent_speeds, lay.agent_speeds * dist)  # slow near goal
+            with np.errstate(invalid="ignore", divide="ignore"):
+                pref = np.where(dist[:, None] > 1e-6, to_goal / dist[:, None], 0.0) * speed[:, None]
+            pref += PREF_JITTER * rng.standard_normal((self._na, 2))
+            sim = self._sim
+            for i in range(self._na):
+                sim.set_agent_position(i, (agents[i, 0], agents[i, 1]))
+                sim.set_agent_velocity(i, (agents[i, 2], agents[i, 3]))
+                sim.set_agent_pref_velocity(i, (pref[i, 0], pref[i, 1]))
+            k = self._na
+            if self._robot_visible:
+                vel = (rv[0] * np.cos(robot[2]), rv[0] * np.sin(robot[2]))
+                sim.set_agent_position(k, (robot[0], robot[1]))
+                sim.set_agent_velocity(k, vel)
+                sim.set_agent_pref_velocity(k, vel)
+                k += 1
+            for j in range(self._nv):
+                vel = tuple(veh_dir[j] * veh[j, 1])
+                sim.set_agent_position(k + j, tuple(veh_pos[j]))
+                sim.set_agent_velocity(k + j, vel)
+                sim.set_agent_pref_velocity(k + j, vel)
+            sim.do_step()
+            for i in range(self._na):
+                p = sim.get_agent_position(i)
+                v = sim.get_agent_velocity(i)
+                new_agents[i, 0:4] = (p.x, p.y, v.x, v.y)
+            new_agents[:, 4:6] = (new_agents[:, 2:4] - agents[:, 2:4]) / dt
+            new_agents[:, 8] = agents[:, 8] + dt
+            reached = np.linalg.norm(new_agents[:, 6:8] - new_agents[:, 0:2], axis=1) < GOAL_REACHED
+            for i in np.flatnonzero(reached | (new_agents[:, 8] > GOAL_PATIENCE)):
+                goal_rng = episode_rng(self._seed, STREAM_AGENT_GOALS, step, i)
+                g = sample_free_point(
+                    goal_rng, lay, float(lay.agent_radii[i]) + 0.05,
+                    self._regions[lay.agent_kinds[i]], visible_from=new_agents[i, 0:2], tries=30,
+                )
+                if g is not None:
+                    new_agents[i, 6:8] = g
+                new_agents[i, 8] = 0.0
+
+        if self._nv:
+            self._update_vehicles(veh, new_veh, veh_pos, veh_dir, robot)
+        discrete_state.set_value(self._state_index, new)
+
+    def _update_vehicles(
+        self, veh: np.ndarray, new_veh: np.ndarray, pos: np.ndarray, dirs: np.ndarray,
+        robot: np.ndarray,
+    ) -> None:
+        lay = self._layout
+        dt = self._dt
+        r = lay.vehicle_radius
+        target = lay.vehicle_speeds.copy()
+        for route_idx in np.unique(lay.vehicle_routes):
+            on = np.flatnonzero(lay.vehicle_routes == route_idx)
+            if len(on) < 2:
+                continue
+            total = float(np.linalg.norm(
+                np.roll(lay.routes[route_idx], -1, axis=0) - lay.routes[route_idx], axis=1).sum())
+            s = veh[on, 0] % total
+            order = np.argsort(s)
+            gaps = (np.roll(s[order], -1) - s[order]) % total - 2 * r - 1.0
+            target[on[order]] = np.minimum(target[on[order]], np.maximum(gaps, 0.0) / VEHICLE_HEADWAY)
+        if lay.scenario.vehicles.yield_to_robot:
+            rel = robot[:2] - pos
+            ahead = np.einsum("ij,ij->i", rel, dirs)
+            lateral = np.abs(rel[:, 0] * dirs[:, 1] - rel[:, 1] * dirs[:, 0])
+            blocking = (ahead > 0) & (ahead < 5.0 + r) & (lateral < r + self._robot_radius + 0.4)
+            room = np.maximum(ahead - r - self._robot_radius - 0.5, 0.0) / VEHICLE_HEADWAY
+            target = np.where(blocking, np.minimum(target, room), target)
+        dv = np.clip(target - veh[:, 1], -VEHICLE_BRAKE * dt, VEHICLE_ACCEL * dt)
+        new_veh[:, 1] = veh[:, 1] + dv
+        new_veh[:, 2] = dv / dt
+        new_veh[:, 0] = veh[:, 0] + 0.5 * (veh[:, 1] + new_veh[:, 1]) * dt
+
+    def _calc_objects(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self.objects_from_state(context.get_discrete_state(self._state_index).get_value()))
+
+    def objects_from_state(self, x: np.ndarray) -> ObjectSet:
+        """The ``ObjectSet`` for a world state vector ``x``."""
+        lay = self._layout
+        agents = x[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
+        veh = x[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
+        vpos, vdir = self.vehicle_kinematics(veh)
+        st = self._static
+        ns, nd = len(st), self._na + self._nv
+        dyn_half = np.concatenate([lay.agent_radii, np.full(self._nv, lay.vehicle_radius)])
+        dyn_kinds = [kind_code(k) for k in lay.agent_kinds] + [kind_code("vehicle")] * self._nv
+        return ObjectSet(
+            ids=np.arange(ns + nd + 1),
+            types=np.concatenate([st.types, np.full(nd, DYNAMIC), [TARGET]]),
+            kinds=np.concatenate([st.kinds, np.array(dyn_kinds, dtype=int), [kind_code("goal")]]),
+            shapes=np.concatenate([st.shapes, np.full(nd + 1, CIRCLE)]),
+            positions=np.vstack([st.positions, agents[:, 0:2], vpos, lay.goal[None]]),
+            velocities=np.vstack([st.velocities, agents[:, 2:4], vdir * veh[:, 1:2], np.zeros((1, 2))]),
+            accelerations=np.vstack(
+                [st.accelerations, agents[:, 4:6], vdir * veh[:, 2:3], np.zeros((1, 2))]
+            ),
+            half_extents=np.vstack(
+                [st.half_extents, np.repeat(dyn_half[:, None], 2, axis=1),
+                 np.full((1, 2), lay.scenario.task.goal_tolerance)]
+            ),
+        )

@@ -1,0 +1,111 @@
+"""Run one episode of a navigation diagram and collect its outcome and metrics."""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import EventStatus
+
+from orr_drake.config import ScenarioConfig, load_scenario
+from orr_drake.diagram import NavigationDiagram, build_navigation_diagram
+from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT, EpisodeMonitor
+
+
+@dataclass
+class EpisodeResult:
+    """Outcome and metrics of one episode. ``wall_s`` is the only wall-clock figure."""
+
+    scenario: str
+    method: str
+    seed: int
+    outcome: str
+    success: bool
+    collision: bool
+    timeout: bool
+    path_length: float
+    nav_time: float
+    steps: int
+    min_clearance: float
+    collided_with: str
+    trajectory_hash: str
+    wall_s: float
+    trajectory: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+
+    def to_json_dict(self) -> dict:
+        """The JSON-ready metrics (trajectory itself left out; its hash is kept)."""
+        d = asdict(self)
+        d.pop("trajectory")
+        d["path_length"] = round(d["path_length"], 9)
+        d["nav_time"] = round(d["nav_time"], 9)
+        d["min_clearance"] = round(d["min_clearance"], 9)
+        return d
+
+
+def trajectory_hash(traj: np.ndarray) -> str:
+    """SHA-256 of the exact float64 bytes of a trajectory (bit-identical ⇔ same hash)."""
+    return hashlib.sha256(np.ascontiguousarray(traj, dtype=np.float64).tobytes()).hexdigest()
+
+
+def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResult:
+    """Simulate ``nav`` until the monitor ends the episode; return its result."""
+    t0 = time.perf_counter()
+    diagram = nav.diagram
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    status_port = diagram.GetOutputPort("status")
+
+    def monitor(ctx):
+        if status_port.Eval(ctx)[0] != RUNNING:
+            return EventStatus.ReachedTermination(diagram, "episode over")
+        return EventStatus.DidNothing()
+
+    simulator.set_monitor(monitor)
+    simulator.set_target_realtime_rate(realtime_rate)
+    simulator.Initialize()
+    cfg = nav.layout.scenario
+    dt = cfg.control_period_s
+    # One tick beyond the limit lets the monitor register the timeout.
+    simulator.AdvanceTo(cfg.task.time_limit_s + 2 * dt)
+    status = status_port.Eval(context)
+    code = int(status[0])
+    if code == RUNNING:
+        code = TIMEOUT
+    log = nav.pose_logger.FindLog(context)
+    steps = int(status[1])
+    traj = log.data().T[:steps].copy()
+    return EpisodeResult(
+        scenario=cfg.name,
+        method=nav.method,
+        seed=nav.layout.seed,
+        outcome=STATUS_NAMES[code],
+        success=code == SUCCESS,
+        collision=code == COLLISION,
+        timeout=code == TIMEOUT,
+        path_length=float(status[2]),
+        nav_time=float(status[5]),
+        steps=steps,
+        min_clearance=float(status[3]),
+        collided_with=EpisodeMonitor.HIT_KINDS[int(status[4])],
+        trajectory_hash=trajectory_hash(traj),
+        wall_s=round(time.perf_counter() - t0, 3),
+        trajectory=traj,
+    )
+
+
+def run_episode(
+    scenario: ScenarioConfig | str | Path,
+    method: str = "goal_seeker",
+    seed: int = 0,
+    meshcat: Meshcat | None = None,
+    realtime_rate: float = 0.0,
+) -> EpisodeResult:
+    """Build the diagram for ``(scenario, method, seed)`` and simulate one episode."""
+    cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat)
+    return simulate(nav, realtime_rate)

@@ -1,0 +1,41 @@
+"""IMU yaw-rate gyro with drift."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from orr_drake.config import ImuConfig
+from orr_drake.seeding import STREAM_IMU, episode_rng, tick_of
+
+
+class Imu(LeafSystem):
+    """Yaw-rate gyro: ``w + b + n`` with a constant drift ``b`` of ``drift_deg_s`` (its sign
+    drawn from the episode seed) and white noise of ``noise_deg_s``. Direct feedthrough.
+
+    Input ports:
+        velocity: ``[v, w]`` of the robot body (ground truth: this is a sensor).
+    Output ports:
+        yaw_rate: ``[w_measured]`` in rad/s.
+    """
+
+    def __init__(self, cfg: ImuConfig, dt: float = 0.05, seed: int = 0) -> None:
+        super().__init__()
+        self._cfg = cfg
+        self._dt = float(dt)
+        self._seed = int(seed)
+        sign = 1.0 if episode_rng(seed, STREAM_IMU).random() < 0.5 else -1.0
+        self._bias = sign * np.deg2rad(cfg.drift_deg_s)
+        self._velocity = self.DeclareVectorInputPort("velocity", 2)
+        self.DeclareVectorOutputPort("yaw_rate", 1, self._calc)
+
+    @property
+    def bias(self) -> float:
+        """The constant yaw-rate drift of this episode (rad/s)."""
+        return self._bias
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        w = self._velocity.Eval(context)[1]
+        rng = episode_rng(self._seed, STREAM_IMU, tick_of(context.get_time(), self._dt))
+        noise = np.deg2rad(self._cfg.noise_deg_s) * rng.standard_normal()
+        output.SetFromVector([w + self._bias + noise])

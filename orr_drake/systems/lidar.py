@@ -1,0 +1,79 @@
+"""2D LiDAR against the static map and the moving obstacles."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from orr_drake.config import LidarConfig
+from orr_drake.geometry import ray_cast
+from orr_drake.objects import ObjectSet
+from orr_drake.seeding import STREAM_LIDAR, episode_rng, tick_of
+
+
+def beam_angles(cfg: LidarConfig) -> np.ndarray:
+    """Beam angles relative to the heading (rad), counter-clockwise from ``-fov/2``."""
+    fov = np.deg2rad(cfg.fov_deg)
+    full = cfg.fov_deg >= 360.0
+    return -fov / 2 + np.arange(cfg.beams) * (fov / cfg.beams if full else fov / max(cfg.beams - 1, 1))
+
+
+def simulate_scan(
+    pose: np.ndarray,
+    cfg: LidarConfig,
+    room: tuple[float, float] | None,
+    boxes: np.ndarray,
+    circles: np.ndarray,
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Ranges seen from ``pose`` with Gaussian noise ``cfg.sigma`` (when ``rng`` is given),
+    clipped to ``[range_min, range_max]``; a beam that hits nothing reads ``range_max``."""
+    ranges = ray_cast(pose[:2], pose[2] + beam_angles(cfg), cfg.range_max, room, boxes, circles)
+    if rng is not None and cfg.sigma > 0:
+        hit = ranges < cfg.range_max
+        ranges = np.where(hit, ranges + cfg.sigma * rng.standard_normal(len(ranges)), ranges)
+    return np.clip(ranges, cfg.range_min, cfg.range_max)
+
+
+class Lidar(LeafSystem):
+    """Planar LiDAR at the robot's centre; direct feedthrough (no added latency).
+
+    Input ports:
+        pose: ``[x, y, theta]`` of the robot (ground truth: this is a sensor).
+        objects: ``ObjectSet`` from the world (its dynamic obstacles are scanned).
+    Output ports:
+        scan: ``(beams,)`` ranges in metres, beam k at angle ``beam_angles(cfg)[k]``.
+    """
+
+    def __init__(
+        self,
+        cfg: LidarConfig,
+        room: tuple[float, float] | None,
+        boxes: np.ndarray,
+        circles: np.ndarray,
+        dt: float = 0.05,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self._cfg = cfg
+        self._room = room
+        self._boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        self._circles = np.asarray(circles, dtype=float).reshape(-1, 3)
+        self._dt = float(dt)
+        self._seed = int(seed)
+        self._pose = self.DeclareVectorInputPort("pose", 3)
+        self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
+        self.DeclareVectorOutputPort("scan", cfg.beams, self._calc_scan)
+
+    @property
+    def config(self) -> LidarConfig:
+        """The LiDAR's settings."""
+        return self._cfg
+
+    def _calc_scan(self, context: Context, output: BasicVector) -> None:
+        pose = self._pose.Eval(context)
+        objects: ObjectSet = self._objects.Eval(context)
+        circles = np.vstack([self._circles, objects.dynamic_circles()])
+        rng = episode_rng(self._seed, STREAM_LIDAR, tick_of(context.get_time(), self._dt))
+        output.SetFromVector(simulate_scan(pose, self._cfg, self._room, self._boxes, circles, rng))

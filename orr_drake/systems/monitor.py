@@ -1,0 +1,162 @@
+"""Episode outcome: goal reached, collision (swept along each step) or timeout."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from orr_drake.geometry import moving_circle_clearance, point_segment_distance, segment_box_distance
+from orr_drake.objects import DYNAMIC, ObjectSet
+
+RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
+STATUS_NAMES = ("running", "success", "collision", "timeout")
+
+# Monitor state layout (the previous dynamic positions follow).
+_STATUS, _STEPS, _PATH, _MIN_CLEAR, _PX, _PY, _HIT_KIND, _END_TIME = range(8)
+_HEADER = 8
+
+
+@dataclass(frozen=True)
+class StepCheck:
+    """Result of checking one step's motion: clearance and what was touched."""
+
+    clearance: float  # smallest footprint clearance over the step (<= 0: contact)
+    hit: str  # "", "wall", "static" or "dynamic"
+
+
+def check_step(
+    p0: np.ndarray,
+    p1: np.ndarray,
+    radius: float,
+    room: tuple[float, float] | None,
+    boxes: np.ndarray,
+    circles: np.ndarray,
+    dyn0: np.ndarray,
+    dyn1: np.ndarray,
+    dyn_radii: np.ndarray,
+) -> StepCheck:
+    """Smallest clearance of a disc of ``radius`` moving straight ``p0``→``p1`` against
+    the walls, static boxes ``(M, 4)`` and circles ``(K, 3)``, and dynamic discs moving
+    straight ``dyn0``→``dyn1`` over the same interval.
+
+    The robot's arc over one period is replaced by its chord; the two differ by at most
+    ``v·w·dt²/8`` (0.6 mm at 1 m/s, 2 rad/s, 0.05 s). Contact (clearance <= 0) counts.
+    """
+    best, hit = np.inf, ""
+    if room is not None:
+        w, h = room
+        pts = np.stack([p0, p1])  # a box is convex: the endpoints bound the segment
+        d = float(np.min([pts[:, 0].min(), w - pts[:, 0].max(), pts[:, 1].min(), h - pts[:, 1].max()]))
+        best, hit = d - radius, "wall"
+    if len(boxes):
+        d = float(segment_box_distance(p0, p1, boxes).min()) - radius
+        if d < best:
+            best, hit = d, "static"
+    if len(circles):
+        d = float((point_segment_distance(circles[:, :2], p0, p1) - circles[:, 2]).min()) - radius
+        if d < best:
+            best, hit = d, "static"
+    if len(dyn0):
+        d = float((moving_circle_clearance(p0, p1, dyn0, dyn1) - dyn_radii).min()) - radius
+        if d < best:
+            best, hit = d, "dynamic"
+    return StepCheck(best, hit if best <= 0.0 else "")
+
+
+class EpisodeMonitor(LeafSystem):
+    """Watches the robot's ground truth and decides when the episode ends.
+
+    At each tick it checks the motion since the previous tick: collision (footprint
+    clearance <= 0 anywhere along the step, against walls, static and moving obstacles),
+    goal reached (the step passes within ``goal_tolerance`` of the goal) or timeout
+    (``time_limit_s`` elapsed). Collision wins over success when both happen in a step.
+
+    Input ports:
+        pose: ``[x, y, theta]`` of the robot (ground truth).
+        objects: ``ObjectSet`` of the world (ground truth).
+    Output ports:
+        status: ``[status, steps, path_length, min_clearance, hit_kind, end_time]`` with
+            status in RUNNING / SUCCESS / COLLISION / TIMEOUT and hit_kind 0 none,
+            1 wall, 2 static, 3 dynamic.
+    """
+
+    HIT_KINDS = ("", "wall", "static", "dynamic")
+
+    def __init__(
+        self,
+        room: tuple[float, float] | None,
+        boxes: np.ndarray,
+        circles: np.ndarray,
+        goal: np.ndarray,
+        robot_radius: float,
+        goal_tolerance: float,
+        time_limit_s: float,
+        num_dynamic: int,
+        initial_pose: np.ndarray,
+        dt: float = 0.05,
+    ) -> None:
+        super().__init__()
+        self._room = room
+        self._boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+        self._circles = np.asarray(circles, dtype=float).reshape(-1, 3)
+        self._goal = np.asarray(goal, dtype=float)
+        self._radius = float(robot_radius)
+        self._tol = float(goal_tolerance)
+        self._time_limit = float(time_limit_s)
+        self._nd = int(num_dynamic)
+        self._dt = float(dt)
+        x0 = np.zeros(_HEADER + 2 * self._nd)
+        x0[_MIN_CLEAR] = np.inf
+        x0[_PX:_PY + 1] = np.asarray(initial_pose, dtype=float)[:2]
+        self._state_index = self.DeclareDiscreteState(BasicVector(x0))
+        self._pose = self.DeclareVectorInputPort("pose", 3)
+        self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareVectorOutputPort("status", 6, self._calc_status, {self.xd_ticket()})
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        x = context.get_discrete_state(self._state_index).get_value()
+        if x[_STATUS] != RUNNING:
+            return  # the outcome is final
+        new = x.copy()
+        pose = self._pose.Eval(context)
+        objects: ObjectSet = self._objects.Eval(context)
+        dyn = objects.types == DYNAMIC
+        dyn_pos = objects.positions[dyn]
+        dyn_r = objects.half_extents[dyn, 0]
+        p1 = np.asarray(pose[:2], dtype=float)
+        steps = int(x[_STEPS])
+        if steps == 0:
+            p0, dyn0 = p1, dyn_pos  # first tick: check the start pose itself
+        else:
+            p0 = x[_PX:_PY + 1]
+            dyn0 = x[_HEADER:].reshape(-1, 2)
+            if len(dyn0) != len(dyn_pos):
+                raise RuntimeError("EpisodeMonitor: the number of dynamic obstacles changed")
+        check = check_step(p0, p1, self._radius, self._room, self._boxes, self._circles,
+                           dyn0, dyn_pos, dyn_r)
+        new[_MIN_CLEAR] = min(x[_MIN_CLEAR], check.clearance)
+        new[_PATH] = x[_PATH] + float(np.linalg.norm(p1 - p0))
+        new[_PX:_PY + 1] = p1
+        new[_HEADER:] = dyn_pos.ravel()
+        new[_STEPS] = steps + 1
+        t = context.get_time()
+        if check.hit:
+            new[_STATUS] = COLLISION
+            new[_HIT_KIND] = self.HIT_KINDS.index(check.hit)
+        elif point_segment_distance(self._goal[None], p0, p1)[0] <= self._tol:
+            new[_STATUS] = SUCCESS
+        elif t >= self._time_limit - 1e-9:
+            new[_STATUS] = TIMEOUT
+        if new[_STATUS] != RUNNING:
+            new[_END_TIME] = t
+        discrete_state.set_value(self._state_index, new)
+
+    def _calc_status(self, context: Context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state_index).get_value()
+        output.SetFromVector(
+            [x[_STATUS], x[_STEPS], x[_PATH], x[_MIN_CLEAR], x[_HIT_KIND], x[_END_TIME]]
+        )
