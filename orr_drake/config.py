@@ -198,6 +198,8 @@ class ScenarioConfig:
     robot: RobotConfig = field(default_factory=RobotConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
+    #: Where this scenario came from (file path or built-in name); not a YAML key.
+    source: str = ""
 
 
 # Fields that must be > 0 or >= 0, checked after parsing (dotted suffix match).
@@ -240,7 +242,7 @@ def _parse(value: Any, tp: Any, path: str, source: str) -> Any:
         if not isinstance(value, dict):
             raise ScenarioError(source, path, f"expected a mapping, got {value!r}")
         hints = typing.get_type_hints(tp)
-        names = {f.name for f in dataclasses.fields(tp)}
+        names = {f.name for f in dataclasses.fields(tp)} - {"source"}
         kwargs = {}
         for key, sub in value.items():
             sub_path = f"{path}.{key}" if path else str(key)
@@ -269,6 +271,8 @@ def _parse(value: Any, tp: Any, path: str, source: str) -> Any:
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list) and _is_range_field(path):
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ScenarioError(source, path, f"expected a number or [lo, hi], got {value!r}")
             value = [value, value]
         if not isinstance(value, list) or len(value) != len(args):
             raise ScenarioError(source, path, f"expected {_type_name(tp)}, got {value!r}")
@@ -352,6 +356,7 @@ def scenario_from_dict(data: Any, source: str = "<dict>") -> ScenarioConfig:
     if data is None:
         data = {}
     cfg = _parse(data, ScenarioConfig, "", source)
+    cfg.source = source
     _check_values(cfg, "", source)
     _check_semantics(cfg, source)
     return cfg

@@ -24,6 +24,29 @@ def ray_cast(
 ) -> np.ndarray:
     """Distance along each ray from ``origin`` to the first surface, capped at ``range_max``.
 
+    Compiled version of ``ray_cast_reference`` (same arguments and results).
+    """
+    from orr_drake._kernels import ray_cast_nb
+
+    w, h = room if room is not None else (-1.0, -1.0)
+    return ray_cast_nb(
+        float(origin[0]), float(origin[1]), np.ascontiguousarray(angles, dtype=np.float64),
+        float(range_max), float(w), float(h),
+        np.ascontiguousarray(boxes, dtype=np.float64).reshape(-1, 4),
+        np.ascontiguousarray(circles, dtype=np.float64).reshape(-1, 3),
+    )
+
+
+def ray_cast_reference(
+    origin: np.ndarray,
+    angles: np.ndarray,
+    range_max: float,
+    room: tuple[float, float] | None,
+    boxes: np.ndarray = _EMPTY4,
+    circles: np.ndarray = _EMPTY3,
+) -> np.ndarray:
+    """Distance along each ray from ``origin`` to the first surface, capped at ``range_max``.
+
     Args:
         origin: ``(2,)`` ray origin.
         angles: ``(B,)`` world-frame ray angles (rad).

@@ -14,6 +14,7 @@ from pydrake.systems.framework import EventStatus
 
 from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.diagram import NavigationDiagram, build_navigation_diagram
+from orr_drake.plants.layout import Layout
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT, EpisodeMonitor
 
 
@@ -109,3 +110,47 @@ def run_episode(
     cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat)
     return simulate(nav, realtime_rate)
+
+
+def write_html_replay(
+    scenario: ScenarioConfig | str | Path,
+    method: str = "goal_seeker",
+    seed: int = 0,
+    path: str | Path = "replay.html",
+    layout: Layout | None = None,
+) -> EpisodeResult:
+    """Simulate one episode while recording it in Meshcat; write a self-contained HTML replay.
+
+    The file (``meshcat.StaticHtml()``, scripts inlined) is written to a temporary file
+    next to ``path`` and moved into place, so a reader never sees a partial replay.
+    ``layout`` replaces the layout generated from ``seed`` (e.g. a smaller test scene).
+    """
+    import os
+    import tempfile
+
+    from pydrake.geometry import MeshcatParams
+
+    cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    # Meshcat's default host is every interface; a replay needs no outside connection.
+    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat, layout=layout)
+    vis = nav.system("visualizer")
+    # Frames only at the visualizer's publish times keep the replay small.
+    meshcat.StartRecording(frames_per_second=1.0 / vis.publish_period,
+                           set_visualizations_while_recording=False)
+    result = simulate(nav)
+    meshcat.StopRecording()
+    meshcat.PublishRecording()
+    vis.finish(result.trajectory)
+    html = meshcat.StaticHtml()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(html)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return result

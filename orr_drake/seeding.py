@@ -1,8 +1,8 @@
 """Deterministic random streams drawn from the episode seed.
 
-Every random draw in an episode comes from ``episode_rng(seed, stream, step, ...)``: a
-fresh generator keyed by the seed, a stream tag and the tick, so that results never
-depend on what ran before in the process or on the order in which systems are evaluated.
+Every random draw of an episode comes from a counter-based generator (Philox) keyed by
+``(seed, stream)`` and positioned at a counter built from the tick and other indices,
+so results never depend on what ran before in the process or on evaluation order.
 """
 
 from __future__ import annotations
@@ -16,11 +16,48 @@ STREAM_DETECTOR = 4
 STREAM_IMU = 5
 STREAM_ODOMETRY = 6
 STREAM_ORCA = 7
+STREAM_IMU_BIAS = 8
+STREAM_GOAL_CANDIDATES = 9
+
+_MASK = (1 << 64) - 1
+
+
+def _counter(keys: tuple[int, ...]) -> list[int]:
+    if len(keys) > 4:
+        raise ValueError("at most 4 counter keys")
+    return [int(k) & _MASK for k in keys] + [0] * (4 - len(keys))
 
 
 def episode_rng(seed: int, stream: int, *keys: int) -> np.random.Generator:
-    """A generator for ``(seed, stream, *keys)``; the same keys give the same draws."""
-    return np.random.default_rng([int(seed), int(stream), *(int(k) for k in keys)])
+    """A fresh generator for ``(seed, stream, *keys)``; the same keys give the same draws."""
+    return np.random.Generator(
+        np.random.Philox(key=[int(seed) & _MASK, int(stream)], counter=_counter(keys))
+    )
+
+
+class CounterRng:
+    """Reusable form of ``episode_rng`` for hot paths.
+
+    ``at(*keys)`` repositions one Philox generator at the counter of ``keys`` and returns
+    it; its draws equal ``episode_rng(seed, stream, *keys)``'s. Nothing carries over
+    between calls, so holding this object on a system keeps results a function of the
+    Context alone (DESIGN.md 2), while saving the ~20 µs of building a generator.
+    """
+
+    def __init__(self, seed: int, stream: int) -> None:
+        self._bits = np.random.Philox(key=[int(seed) & _MASK, int(stream)])
+        self._gen = np.random.Generator(self._bits)
+        self._state = self._bits.state
+
+    def at(self, *keys: int) -> np.random.Generator:
+        """The generator positioned at ``keys`` (e.g. the tick index)."""
+        st = self._state
+        st["state"]["counter"][:] = _counter(keys)
+        st["buffer_pos"] = 4
+        st["has_uint32"] = 0
+        st["uinteger"] = 0
+        self._bits.state = st
+        return self._gen
 
 
 def tick_of(time: float, dt: float) -> int:

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from orr_drake._kernels import seg_box_min_nb, seg_circle_min_nb
 from orr_drake.config import Box, ScenarioConfig
 from orr_drake.errors import LayoutError
 from orr_drake.geometry import (
@@ -19,10 +20,8 @@ from orr_drake.geometry import (
     grid_cell,
     occupancy_grid,
     point_box_distance,
-    point_segment_distance,
-    segment_box_distance,
 )
-from orr_drake.seeding import STREAM_LAYOUT
+from orr_drake.seeding import STREAM_LAYOUT, episode_rng
 
 #: Occupancy-grid resolution for the route check (m). The grid is inflated by an extra
 #: half cell diagonal so that a chain of free cell centres is free in continuous space.
@@ -88,12 +87,10 @@ class Layout:
 
     def line_clear(self, a: np.ndarray, b: np.ndarray, radius: float) -> bool:
         """True when a disc of ``radius`` can slide from ``a`` to ``b`` past static shapes."""
-        if len(self.boxes) and segment_box_distance(a, b, self.boxes).min() < radius:
+        if len(self.boxes) and seg_box_min_nb(a[0], a[1], b[0], b[1], self.boxes) < radius:
             return False
-        if len(self.circles):
-            d = point_segment_distance(self.circles[:, :2], a, b) - self.circles[:, 2]
-            if d.min() < radius:
-                return False
+        if len(self.circles) and seg_circle_min_nb(a[0], a[1], b[0], b[1], self.circles) < radius:
+            return False
         w, h = self.size
         lo, hi = np.minimum(a, b), np.maximum(a, b)
         return bool(lo[0] >= radius and lo[1] >= radius and hi[0] <= w - radius and hi[1] <= h - radius)
@@ -227,7 +224,7 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
     """
     seed = int(seed)
     if seed < 0:
-        raise LayoutError(f"scenario '{cfg.name}': seed must be >= 0, got {seed}")
+        raise LayoutError(f"{cfg.source or cfg.name}: seed must be >= 0, got {seed}")
     size = (float(cfg.world.size[0]), float(cfg.world.size[1]))
     radius = cfg.robot.radius
     fixed_boxes = _box_array(cfg.static.fixed_boxes)
@@ -240,7 +237,7 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
     goal_regions = _regions_or_room(cfg.task.goal_regions, size)
     reason = "no start/goal pair clear of the fixed structure was found"
     for attempt in range(MAX_ATTEMPTS):
-        rng = np.random.default_rng([seed, STREAM_LAYOUT, attempt])
+        rng = episode_rng(seed, STREAM_LAYOUT, attempt)
         base = Layout(
             scenario=cfg, seed=seed, size=size, boxes=fixed_boxes, box_kinds=(),
             circles=fixed_circles, circle_kinds=(), start=np.zeros(3), goal=np.zeros(2),
@@ -296,7 +293,7 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
         _place_vehicles(rng, layout)
         return layout
     raise LayoutError(
-        f"scenario '{cfg.name}': field 'static.density': cannot make a layout with a "
+        f"{cfg.source or cfg.name}: field 'static.density': cannot make a layout with a "
         f"collision-free start-to-goal route for robot radius {radius} m after "
         f"{MAX_ATTEMPTS} attempts ({reason}); expected a lower density or larger task regions"
     )

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake.config import RobotConfig
-from orr_drake.seeding import STREAM_ODOMETRY, episode_rng, tick_of
+from orr_drake.seeding import STREAM_ODOMETRY, CounterRng, tick_of
 
 GRAVITY = 9.81
 
@@ -20,7 +20,9 @@ X, Y, THETA, V, W, V_WHEEL, W_WHEEL = range(7)
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
     """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    w = (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+    # Just below -pi the modulo rounds up to 2 pi, which would give +pi.
+    return w - 2 * np.pi * (w >= np.pi)
 
 
 def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray:
@@ -109,7 +111,7 @@ class DifferentialDriveRobot(LeafSystem):
         self._cfg = cfg
         self._friction = float(friction)
         self._dt = float(dt)
-        self._seed = int(seed)
+        self._rng = CounterRng(seed, STREAM_ODOMETRY)
         x0 = np.zeros(7)
         x0[:3] = initial_pose
         self._state_index = self.DeclareDiscreteState(BasicVector(x0))
@@ -142,6 +144,6 @@ class DifferentialDriveRobot(LeafSystem):
 
     def _calc_odometry(self, context: Context, output: BasicVector) -> None:
         x = context.get_discrete_state(self._state_index).get_value()
-        rng = episode_rng(self._seed, STREAM_ODOMETRY, tick_of(context.get_time(), self._dt))
+        rng = self._rng.at(tick_of(context.get_time(), self._dt))
         noise = 1.0 + self._cfg.odometry_sigma * rng.standard_normal(2)
         output.SetFromVector(x[5:7] * noise)

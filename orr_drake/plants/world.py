@@ -9,7 +9,14 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
 from orr_drake.plants.layout import Layout, _regions_or_room, route_point, sample_free_point
-from orr_drake.seeding import STREAM_AGENT_GOALS, STREAM_ORCA, episode_rng, tick_of
+from orr_drake.seeding import (
+    STREAM_AGENT_GOALS,
+    STREAM_GOAL_CANDIDATES,
+    STREAM_ORCA,
+    CounterRng,
+    episode_rng,
+    tick_of,
+)
 
 #: Per-agent state: position, velocity, acceleration, goal, time since the goal was set.
 AGENT_FIELDS = 9
@@ -59,6 +66,7 @@ class ObstacleWorld(LeafSystem):
         self._layout = layout
         self._dt = float(dt)
         self._seed = layout.seed
+        self._orca_rng = CounterRng(layout.seed, STREAM_ORCA)
         cfg = layout.scenario
         self._na = len(layout.agent_positions)
         self._nv = len(layout.vehicle_s0)
@@ -68,6 +76,10 @@ class ObstacleWorld(LeafSystem):
             "robot": _regions_or_room(cfg.robots.regions, layout.size),
         }
         self._static = self._static_objects()
+        self._template = self._make_template()
+        self._goal_candidates = {
+            kind: self._candidate_goals(kind, regions) for kind, regions in self._regions.items()
+        }
         x0 = np.zeros(self._na * AGENT_FIELDS + self._nv * VEHICLE_FIELDS)
         agents = x0[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
         agents[:, 0:2] = layout.agent_positions
@@ -122,12 +134,36 @@ class ObstacleWorld(LeafSystem):
             velocities=np.zeros((n, 2)), accelerations=np.zeros((n, 2)), half_extents=half,
         )
 
+    def _candidate_goals(self, kind: str, regions: np.ndarray, n: int = 128) -> np.ndarray:
+        """Free points an agent of ``kind`` may walk to, drawn once per episode."""
+        radii = self._layout.agent_radii[[k == kind for k in self._layout.agent_kinds]]
+        if len(radii) == 0:
+            return np.zeros((0, 2))
+        rng = episode_rng(self._seed, STREAM_GOAL_CANDIDATES, 0 if kind == "pedestrian" else 1)
+        pts = [sample_free_point(rng, self._layout, float(radii.max()) + 0.05, regions, tries=10)
+               for _ in range(n)]
+        return np.array([p for p in pts if p is not None]).reshape(-1, 2)
+
+    def _new_goal(self, i: int, position: np.ndarray, step: int) -> np.ndarray | None:
+        """A candidate goal visible from ``position`` (any candidate if none is)."""
+        lay = self._layout
+        cands = self._goal_candidates[lay.agent_kinds[i]]
+        if len(cands) == 0:
+            return None
+        rng = episode_rng(self._seed, STREAM_AGENT_GOALS, step, i)
+        order = rng.permutation(len(cands))
+        radius = float(lay.agent_radii[i]) + 0.05
+        for k in order[:12]:
+            if np.linalg.norm(cands[k] - position) > 1.0 and lay.line_clear(position, cands[k], radius):
+                return cands[k]
+        return cands[order[0]]
+
     def _make_orca(self) -> pyrvo.RVOSimulator:
         lay = self._layout
         sim = pyrvo.RVOSimulator()
         sim.set_time_step(self._dt)
         # neighborDist, maxNeighbors, timeHorizon, timeHorizonObst, radius, maxSpeed
-        sim.set_agent_defaults(5.0, 10, 3.0, 1.5, 0.3, 1.0)
+        sim.set_agent_defaults(4.0, 8, 2.5, 1.0, 0.3, 1.0)
         for b in lay.boxes:
             sim.add_obstacle(_box_polygon(b))
         for c in lay.circles:
@@ -173,7 +209,7 @@ class ObstacleWorld(LeafSystem):
 
         if self._na:
             lay = self._layout
-            rng = episode_rng(self._seed, STREAM_ORCA, step)
+            rng = self._orca_rng.at(step)
             to_goal = agents[:, 6:8] - agents[:, 0:2]
             dist = np.linalg.norm(to_goal, axis=1)
             speed = np.minimum(lay.agent_speeds, lay.agent_speeds * dist)  # slow near goal
@@ -206,11 +242,7 @@ class ObstacleWorld(LeafSystem):
             new_agents[:, 8] = agents[:, 8] + dt
             reached = np.linalg.norm(new_agents[:, 6:8] - new_agents[:, 0:2], axis=1) < GOAL_REACHED
             for i in np.flatnonzero(reached | (new_agents[:, 8] > GOAL_PATIENCE)):
-                goal_rng = episode_rng(self._seed, STREAM_AGENT_GOALS, step, i)
-                g = sample_free_point(
-                    goal_rng, lay, float(lay.agent_radii[i]) + 0.05,
-                    self._regions[lay.agent_kinds[i]], visible_from=new_agents[i, 0:2], tries=30,
-                )
+                g = self._new_goal(int(i), new_agents[i, 0:2], step)
                 if g is not None:
                     new_agents[i, 6:8] = g
                 new_agents[i, 8] = 0.0
@@ -254,24 +286,34 @@ class ObstacleWorld(LeafSystem):
 
     def objects_from_state(self, x: np.ndarray) -> ObjectSet:
         """The ``ObjectSet`` for a world state vector ``x``."""
-        lay = self._layout
         agents = x[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
         veh = x[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
         vpos, vdir = self.vehicle_kinematics(veh)
+        t = self._template
+        ns, na = len(self._static), self._na
+        dyn = slice(ns, ns + na + self._nv)
+        pos, vel, acc = t.positions.copy(), t.velocities.copy(), t.accelerations.copy()
+        pos[dyn] = np.vstack([agents[:, 0:2], vpos])
+        vel[dyn] = np.vstack([agents[:, 2:4], vdir * veh[:, 1:2]])
+        acc[dyn] = np.vstack([agents[:, 4:6], vdir * veh[:, 2:3]])
+        # Rows that never change are shared between ticks; ObjectSet users never mutate.
+        return ObjectSet(t.ids, t.types, t.kinds, t.shapes, pos, vel, acc, t.half_extents)
+
+    def _make_template(self) -> ObjectSet:
+        lay = self._layout
         st = self._static
-        ns, nd = len(st), self._na + self._nv
+        nd = self._na + self._nv
         dyn_half = np.concatenate([lay.agent_radii, np.full(self._nv, lay.vehicle_radius)])
         dyn_kinds = [kind_code(k) for k in lay.agent_kinds] + [kind_code("vehicle")] * self._nv
+        z = np.zeros((nd, 2))
         return ObjectSet(
-            ids=np.arange(ns + nd + 1),
+            ids=np.arange(len(st) + nd + 1),
             types=np.concatenate([st.types, np.full(nd, DYNAMIC), [TARGET]]),
             kinds=np.concatenate([st.kinds, np.array(dyn_kinds, dtype=int), [kind_code("goal")]]),
             shapes=np.concatenate([st.shapes, np.full(nd + 1, CIRCLE)]),
-            positions=np.vstack([st.positions, agents[:, 0:2], vpos, lay.goal[None]]),
-            velocities=np.vstack([st.velocities, agents[:, 2:4], vdir * veh[:, 1:2], np.zeros((1, 2))]),
-            accelerations=np.vstack(
-                [st.accelerations, agents[:, 4:6], vdir * veh[:, 2:3], np.zeros((1, 2))]
-            ),
+            positions=np.vstack([st.positions, z, lay.goal[None]]),
+            velocities=np.vstack([st.velocities, z, np.zeros((1, 2))]),
+            accelerations=np.vstack([st.accelerations, z, np.zeros((1, 2))]),
             half_extents=np.vstack(
                 [st.half_extents, np.repeat(dyn_half[:, None], 2, axis=1),
                  np.full((1, 2), lay.scenario.task.goal_tolerance)]

@@ -9,7 +9,7 @@ from pydrake.systems.framework import Context, LeafSystem
 from orr_drake.config import DetectorConfig
 from orr_drake.geometry import ray_cast
 from orr_drake.objects import TARGET, Detections, ObjectSet
-from orr_drake.seeding import STREAM_DETECTOR, episode_rng, tick_of
+from orr_drake.seeding import STREAM_DETECTOR, CounterRng, tick_of
 
 
 def miss_probability(cfg: DetectorConfig, lux: float) -> float:
@@ -102,7 +102,7 @@ class ObjectDetector(LeafSystem):
         )
         self._illumination = illumination
         self._dt = float(dt)
-        self._seed = int(seed)
+        self._rng = CounterRng(seed, STREAM_DETECTOR)
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self.DeclareAbstractOutputPort(
@@ -111,7 +111,7 @@ class ObjectDetector(LeafSystem):
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
         t = context.get_time()
-        rng = episode_rng(self._seed, STREAM_DETECTOR, tick_of(t, self._dt))
+        rng = self._rng.at(tick_of(t, self._dt))
         output.set_value(
             detect(
                 self._pose.Eval(context), self._objects.Eval(context), self._cfg,

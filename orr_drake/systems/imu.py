@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.config import ImuConfig
-from orr_drake.seeding import STREAM_IMU, episode_rng, tick_of
+from orr_drake.seeding import STREAM_IMU, STREAM_IMU_BIAS, CounterRng, episode_rng, tick_of
 
 
 class Imu(LeafSystem):
@@ -23,8 +23,8 @@ class Imu(LeafSystem):
         super().__init__()
         self._cfg = cfg
         self._dt = float(dt)
-        self._seed = int(seed)
-        sign = 1.0 if episode_rng(seed, STREAM_IMU).random() < 0.5 else -1.0
+        self._rng = CounterRng(seed, STREAM_IMU)
+        sign = 1.0 if episode_rng(seed, STREAM_IMU_BIAS).random() < 0.5 else -1.0
         self._bias = sign * np.deg2rad(cfg.drift_deg_s)
         self._velocity = self.DeclareVectorInputPort("velocity", 2)
         self.DeclareVectorOutputPort("yaw_rate", 1, self._calc)
@@ -36,6 +36,6 @@ class Imu(LeafSystem):
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         w = self._velocity.Eval(context)[1]
-        rng = episode_rng(self._seed, STREAM_IMU, tick_of(context.get_time(), self._dt))
+        rng = self._rng.at(tick_of(context.get_time(), self._dt))
         noise = np.deg2rad(self._cfg.noise_deg_s) * rng.standard_normal()
         output.SetFromVector([w + self._bias + noise])

@@ -9,7 +9,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 from orr_drake.config import LidarConfig
 from orr_drake.geometry import ray_cast
 from orr_drake.objects import ObjectSet
-from orr_drake.seeding import STREAM_LIDAR, episode_rng, tick_of
+from orr_drake.seeding import STREAM_LIDAR, CounterRng, tick_of
 
 
 def beam_angles(cfg: LidarConfig) -> np.ndarray:
@@ -61,7 +61,7 @@ class Lidar(LeafSystem):
         self._boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         self._circles = np.asarray(circles, dtype=float).reshape(-1, 3)
         self._dt = float(dt)
-        self._seed = int(seed)
+        self._rng = CounterRng(seed, STREAM_LIDAR)
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self.DeclareVectorOutputPort("scan", cfg.beams, self._calc_scan)
@@ -75,5 +75,5 @@ class Lidar(LeafSystem):
         pose = self._pose.Eval(context)
         objects: ObjectSet = self._objects.Eval(context)
         circles = np.vstack([self._circles, objects.dynamic_circles()])
-        rng = episode_rng(self._seed, STREAM_LIDAR, tick_of(context.get_time(), self._dt))
+        rng = self._rng.at(tick_of(context.get_time(), self._dt))
         output.SetFromVector(simulate_scan(pose, self._cfg, self._room, self._boxes, circles, rng))

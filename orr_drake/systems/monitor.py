@@ -8,7 +8,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from orr_drake.geometry import moving_circle_clearance, point_segment_distance, segment_box_distance
+from orr_drake._kernels import moving_min_nb, seg_box_min_nb, seg_circle_min_nb
+from orr_drake.geometry import point_segment_distance
 from orr_drake.objects import DYNAMIC, ObjectSet
 
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
@@ -45,22 +46,28 @@ def check_step(
     The robot's arc over one period is replaced by its chord; the two differ by at most
     ``v·w·dt²/8`` (0.6 mm at 1 m/s, 2 rad/s, 0.05 s). Contact (clearance <= 0) counts.
     """
+    p0 = np.asarray(p0, dtype=float)
+    p1 = np.asarray(p1, dtype=float)
+    boxes = np.ascontiguousarray(boxes, dtype=float).reshape(-1, 4)
+    circles = np.ascontiguousarray(circles, dtype=float).reshape(-1, 3)
     best, hit = np.inf, ""
     if room is not None:
         w, h = room
-        pts = np.stack([p0, p1])  # a box is convex: the endpoints bound the segment
-        d = float(np.min([pts[:, 0].min(), w - pts[:, 0].max(), pts[:, 1].min(), h - pts[:, 1].max()]))
+        # The room is convex: the segment's endpoints bound its clearance.
+        d = min(p0[0], p1[0], p0[1], p1[1], w - max(p0[0], p1[0]), h - max(p0[1], p1[1]))
         best, hit = d - radius, "wall"
     if len(boxes):
-        d = float(segment_box_distance(p0, p1, boxes).min()) - radius
+        d = seg_box_min_nb(p0[0], p0[1], p1[0], p1[1], boxes) - radius
         if d < best:
             best, hit = d, "static"
     if len(circles):
-        d = float((point_segment_distance(circles[:, :2], p0, p1) - circles[:, 2]).min()) - radius
+        d = seg_circle_min_nb(p0[0], p0[1], p1[0], p1[1], circles) - radius
         if d < best:
             best, hit = d, "static"
     if len(dyn0):
-        d = float((moving_circle_clearance(p0, p1, dyn0, dyn1) - dyn_radii).min()) - radius
+        d = moving_min_nb(p0[0], p0[1], p1[0], p1[1], np.ascontiguousarray(dyn0, dtype=float),
+                          np.ascontiguousarray(dyn1, dtype=float),
+                          np.ascontiguousarray(dyn_radii, dtype=float)) - radius
         if d < best:
             best, hit = d, "dynamic"
     return StepCheck(best, hit if best <= 0.0 else "")

@@ -1,0 +1,191 @@
+"""Compiled (numba) loops for the per-tick geometry on the hot path.
+
+The numpy versions in ``geometry`` are the reference; tests check these against them.
+Loops beat numpy here because the arrays are small (hundreds of rays, tens of shapes)
+and numpy's per-call overhead dominates (DESIGN.md 4: 0.7 ms numpy vs 0.08 ms numba).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, fastmath=False)
+def ray_cast_nb(ox, oy, angles, range_max, room_w, room_h, boxes, circles):  # pragma: no cover
+    """Compiled ``geometry.ray_cast``; ``room_w < 0`` means no room."""
+    nb = angles.shape[0]
+    out = np.empty(nb)
+    # Cull shapes out of range once for all rays.
+    keep_c = np.empty(circles.shape[0], dtype=np.int64)
+    nc = 0
+    for k in range(circles.shape[0]):
+        dx = circles[k, 0] - ox
+        dy = circles[k, 1] - oy
+        if math.sqrt(dx * dx + dy * dy) - circles[k, 2] < range_max:
+            keep_c[nc] = k
+            nc += 1
+    keep_b = np.empty(boxes.shape[0], dtype=np.int64)
+    nbx = 0
+    for k in range(boxes.shape[0]):
+        nx = min(max(ox, boxes[k, 0]), boxes[k, 2]) - ox
+        ny = min(max(oy, boxes[k, 1]), boxes[k, 3]) - oy
+        if nx * nx + ny * ny < range_max * range_max:
+            keep_b[nbx] = k
+            nbx += 1
+    for i in range(nb):
+        dx = math.cos(angles[i])
+        dy = math.sin(angles[i])
+        best = range_max
+        if room_w >= 0.0:
+            tx = math.inf
+            if dx > 0.0:
+                tx = (room_w - ox) / dx
+            elif dx < 0.0:
+                tx = -ox / dx
+            ty = math.inf
+            if dy > 0.0:
+                ty = (room_h - oy) / dy
+            elif dy < 0.0:
+                ty = -oy / dy
+            t = max(min(tx, ty), 0.0)
+            if t < best:
+                best = t
+        for j in range(nc):
+            k = keep_c[j]
+            rx = circles[k, 0] - ox
+            ry = circles[k, 1] - oy
+            cc = rx * rx + ry * ry - circles[k, 2] * circles[k, 2]
+            if cc <= 0.0:
+                best = 0.0
+                break
+            b = dx * rx + dy * ry
+            disc = b * b - cc
+            if disc >= 0.0:
+                t = b - math.sqrt(disc)
+                if t >= 0.0 and t < best:
+                    best = t
+        if best == 0.0:
+            out[i] = 0.0
+            continue
+        for j in range(nbx):
+            k = keep_b[j]
+            lo = -math.inf
+            hi = math.inf
+            if dx == 0.0:
+                if ox < boxes[k, 0] or ox > boxes[k, 2]:
+                    continue
+            else:
+                t1 = (boxes[k, 0] - ox) / dx
+                t2 = (boxes[k, 2] - ox) / dx
+                lo = max(lo, min(t1, t2))
+                hi = min(hi, max(t1, t2))
+            if dy == 0.0:
+                if oy < boxes[k, 1] or oy > boxes[k, 3]:
+                    continue
+            else:
+                t1 = (boxes[k, 1] - oy) / dy
+                t2 = (boxes[k, 3] - oy) / dy
+                lo = max(lo, min(t1, t2))
+                hi = min(hi, max(t1, t2))
+            if lo <= hi and hi >= 0.0:
+                t = max(lo, 0.0)
+                if t < best:
+                    best = t
+        out[i] = best
+    return out
+
+
+@njit(cache=True)
+def _pt_seg(px, py, ax, ay, bx, by):  # pragma: no cover
+    abx = bx - ax
+    aby = by - ay
+    den = abx * abx + aby * aby
+    s = 0.0
+    if den > 0.0:
+        s = ((px - ax) * abx + (py - ay) * aby) / den
+        s = min(max(s, 0.0), 1.0)
+    qx = ax + s * abx - px
+    qy = ay + s * aby - py
+    return math.sqrt(qx * qx + qy * qy)
+
+
+@njit(cache=True)
+def _pt_box(px, py, x0, y0, x1, y1):  # pragma: no cover
+    dx = max(max(x0 - px, px - x1), 0.0)
+    dy = max(max(y0 - py, py - y1), 0.0)
+    return math.sqrt(dx * dx + dy * dy)
+
+
+@njit(cache=True)
+def seg_box_min_nb(ax, ay, bx, by, boxes):  # pragma: no cover
+    """Smallest distance from segment a-b to any box; 0 when it touches one."""
+    best = math.inf
+    ddx = bx - ax
+    ddy = by - ay
+    for k in range(boxes.shape[0]):
+        x0, y0, x1, y1 = boxes[k, 0], boxes[k, 1], boxes[k, 2], boxes[k, 3]
+        lo = 0.0
+        hi = 1.0
+        crosses = True
+        if ddx == 0.0:
+            if ax < x0 or ax > x1:
+                crosses = False
+        else:
+            t1 = (x0 - ax) / ddx
+            t2 = (x1 - ax) / ddx
+            lo = max(lo, min(t1, t2))
+            hi = min(hi, max(t1, t2))
+        if ddy == 0.0:
+            if ay < y0 or ay > y1:
+                crosses = False
+        else:
+            t1 = (y0 - ay) / ddy
+            t2 = (y1 - ay) / ddy
+            lo = max(lo, min(t1, t2))
+            hi = min(hi, max(t1, t2))
+        if crosses and lo <= hi:
+            return 0.0
+        d = min(_pt_box(ax, ay, x0, y0, x1, y1), _pt_box(bx, by, x0, y0, x1, y1))
+        d = min(d, _pt_seg(x0, y0, ax, ay, bx, by))
+        d = min(d, _pt_seg(x1, y0, ax, ay, bx, by))
+        d = min(d, _pt_seg(x1, y1, ax, ay, bx, by))
+        d = min(d, _pt_seg(x0, y1, ax, ay, bx, by))
+        if d < best:
+            best = d
+    return best
+
+
+@njit(cache=True)
+def seg_circle_min_nb(ax, ay, bx, by, circles):  # pragma: no cover
+    """Smallest surface distance from segment a-b to any circle (negative inside)."""
+    best = math.inf
+    for k in range(circles.shape[0]):
+        d = _pt_seg(circles[k, 0], circles[k, 1], ax, ay, bx, by) - circles[k, 2]
+        if d < best:
+            best = d
+    return best
+
+
+@njit(cache=True)
+def moving_min_nb(a0x, a0y, a1x, a1y, b0, b1, radii):  # pragma: no cover
+    """Smallest surface distance between a point moving a0→a1 and discs moving b0→b1
+    (rows of ``b0``, ``b1``; radii ``radii``) over the same interval."""
+    best = math.inf
+    for k in range(b0.shape[0]):
+        px = b0[k, 0] - a0x
+        py = b0[k, 1] - a0y
+        qx = (b1[k, 0] - b0[k, 0]) - (a1x - a0x)
+        qy = (b1[k, 1] - b0[k, 1]) - (a1y - a0y)
+        qq = qx * qx + qy * qy
+        s = 0.0
+        if qq > 0.0:
+            s = min(max(-(px * qx + py * qy) / qq, 0.0), 1.0)
+        dx = px + s * qx
+        dy = py + s * qy
+        d = math.sqrt(dx * dx + dy * dy) - radii[k]
+        if d < best:
+            best = d
+    return best

@@ -1,0 +1,169 @@
+"""The ``orr-nav`` command line.
+
+Errors in user input (scenario names, files, fields, options) print one line
+``orr-nav: error: ...`` and exit with status 2; nothing is written in that case.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from orr_drake.errors import OrrError
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write ``data`` as JSON to ``path`` through a temp file and a rename, so a crash
+    or a bad value never leaves a half-written file behind."""
+    path = Path(path)
+    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
+    directory = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=directory)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _parse_overrides(items: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise OrrError(f"--set: expected KEY=VALUE (e.g. sensors.lidar.sigma=0.1), got '{item}'")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise OrrError(f"--set {key}: value '{value}' is not valid YAML") from None
+    return out
+
+
+def _check_writable(option: str, path: str | None) -> None:
+    if path is None:
+        return
+    parent = Path(path).parent
+    if not parent.is_dir():
+        raise OrrError(f"{option}: directory '{parent}' does not exist")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    """``orr-nav run``: one episode, optional replay, metrics as JSON."""
+    from orr_drake.config import load_scenario
+    from orr_drake.diagram import build_navigation_diagram, method_names
+    from orr_drake.runner import simulate
+
+    if args.seed < 0:
+        raise OrrError(f"--seed: expected an integer >= 0, got {args.seed}")
+    _check_writable("--json", args.json)
+    _check_writable("--html", args.html)
+    cfg = load_scenario(args.scenario, _parse_overrides(args.set))
+    if args.method not in method_names():
+        known = ", ".join(method_names())
+        raise OrrError(f"--method: unknown method '{args.method}'; expected one of: {known}")
+    if args.html:
+        from orr_drake.runner import write_html_replay
+
+        result = write_html_replay(cfg, args.method, args.seed, args.html)
+    elif args.meshcat:
+        from pydrake.geometry import Meshcat, MeshcatParams
+
+        meshcat = Meshcat(MeshcatParams(host="localhost"))
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+        nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed, meshcat=meshcat)
+        result = simulate(nav, realtime_rate=1.0)
+        if sys.stdin.isatty():
+            input("Episode over; press Enter to close Meshcat.")
+    else:
+        nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed)
+        result = simulate(nav)
+    summary = result.to_json_dict()
+    print(
+        f"{cfg.name} seed {args.seed} method {args.method}: {result.outcome}"
+        f" | path {result.path_length:.2f} m | time {result.nav_time:.2f} s"
+        f" | steps {result.steps} | wall {result.wall_s:.2f} s"
+    )
+    if args.json:
+        write_json_atomic(args.json, summary)
+    if args.html:
+        print(f"replay written to {args.html}")
+    return 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """``orr-nav scenarios``: one line per built-in scenario."""
+    from orr_drake.config import builtin_scenario_names, load_scenario
+
+    for name in builtin_scenario_names():
+        print(f"{name:24s} {load_scenario(name).description}")
+    return 0
+
+
+def cmd_methods(args: argparse.Namespace) -> int:
+    """``orr-nav methods``: one line per registered method."""
+    from orr_drake.diagram import method_description, method_names
+
+    for name in method_names():
+        print(f"{name:16s} {method_description(name)}")
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    """``orr-nav bench``: the performance figures of the issues."""
+    from orr_drake.bench import run_benchmarks
+
+    results = run_benchmarks(ticks=args.ticks)
+    if args.json:
+        write_json_atomic(args.json, results)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``orr-nav``."""
+    parser = argparse.ArgumentParser(prog="orr-nav", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run one episode")
+    run.add_argument("scenario", help="built-in scenario name or path to a scenario YAML file")
+    run.add_argument("--method", default="goal_seeker", help="navigation method (see `orr-nav methods`)")
+    run.add_argument("--seed", type=int, default=0, help="episode seed (layout and all noise)")
+    run.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
+    run.add_argument("--meshcat", action="store_true", help="watch live in Meshcat (localhost)")
+    run.add_argument("--json", metavar="FILE", help="write outcome and metrics as JSON")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                     help="override a scenario field, e.g. --set pedestrians.count=8")
+    run.set_defaults(func=cmd_run)
+    sc = sub.add_parser("scenarios", help="list the built-in scenarios")
+    sc.set_defaults(func=cmd_scenarios)
+    me = sub.add_parser("methods", help="list the navigation methods")
+    me.set_defaults(func=cmd_methods)
+    be = sub.add_parser("bench", help="run the benchmarks and print their figures")
+    be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
+    be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    be.set_defaults(func=cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``orr-nav`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except OrrError as exc:
+        print(f"orr-nav: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
