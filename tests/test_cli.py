@@ -1,0 +1,83 @@
+"""The ``orr-nav`` command line: outputs, determinism and clean errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from orr_drake.cli import main, write_json_atomic
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "orr_drake", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_run_writes_identical_json_twice_and_seed_changes_trajectory(tmp_path):
+    a, b, c = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "c.json"
+    assert main(["run", "corridor", "--seed", "0", "--json", str(a)]) == 0
+    assert main(["run", "corridor", "--seed", "0", "--json", str(b)]) == 0
+    assert main(["run", "corridor", "--seed", "1", "--json", str(c)]) == 0
+    ja, jb, jc = (json.loads(p.read_text()) for p in (a, b, c))
+    ja.pop("wall_s")
+    jb.pop("wall_s")
+    assert ja == jb
+    assert ja["trajectory_hash"] != jc["trajectory_hash"]
+    for key in ("success", "collision", "timeout", "path_length", "nav_time", "steps", "trajectory_hash"):
+        assert key in ja
+    assert sum([ja["success"], ja["collision"], ja["timeout"]]) == 1
+
+
+def test_scenarios_lists_one_line_each(capsys):
+    assert main(["scenarios"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert len(lines) == 5
+    assert any(line.startswith("indoor_dynamic") for line in lines)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["run", "nosuch"], "unknown scenario"),
+        (["run", "indoor_dynamic", "--method", "teleport"], "unknown method"),
+        (["run", "indoor_dynamic", "--seed", "-1"], "--seed"),
+        (["run", "indoor_dynamic", "--set", "static.density=9"], "start-to-goal"),
+        (["run", "indoor_dynamic", "--set", "nonsense"], "KEY=VALUE"),
+        (["run", "indoor_dynamic", "--json", "/nonexistent/dir/a.json"], "does not exist"),
+    ],
+)
+def test_bad_input_exits_nonzero_with_one_line(args, needle, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert err.startswith("orr-nav: error:") and needle in err
+
+
+def test_bad_files_in_a_real_process(tmp_path):
+    cases = {
+        "unknown_key.yaml": ("world:\n  sizee: [1, 2]\n", "world.sizee"),
+        "wrong_type.yaml": ("pedestrians:\n  count: many\n", "pedestrians.count"),
+        "negative.yaml": ("world:\n  size: [10, -3]\n", "world.size"),
+    }
+    for name, (text, field) in cases.items():
+        path = tmp_path / name
+        path.write_text(text)
+        proc = _cli("run", str(path), "--json", str(tmp_path / "out.json"))
+        assert proc.returncode == 2
+        assert "Traceback" not in proc.stderr
+        line = proc.stderr.strip()
+        assert len(line.splitlines()) == 1 and str(path) in line and field in line
+        assert not (tmp_path / "out.json").exists()
+
+
+def test_write_json_atomic_keeps_old_file_on_failure(tmp_path):
+    target = tmp_path / "r.json"
+    write_json_atomic(target, {"a": 1})
+    with pytest.raises(TypeError):
+        write_json_atomic(target, {"a": object()})
+    assert json.loads(target.read_text()) == {"a": 1}
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
