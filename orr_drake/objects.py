@@ -91,3 +91,88 @@ class Detections:
         zi = np.zeros(0, dtype=int)
         z2 = np.zeros((0, 2))
         return Detections(zi, zi, z2, z2, z2, z, zi)
+
+
+@dataclass(frozen=True, eq=False)
+class Observations:
+    """Fused observations (detector + LiDAR) at one tick, in the robot frame.
+
+    ``position_sigmas`` is the 1-σ position uncertainty (m) after fusion, per row;
+    ``lidar_refined`` tells whether a LiDAR return refined the row's range.
+    """
+
+    types: np.ndarray  # (N,) int
+    kinds: np.ndarray  # (N,) int
+    positions: np.ndarray  # (N, 2) robot frame
+    velocities: np.ndarray  # (N, 2) robot frame, ground-relative
+    sizes: np.ndarray  # (N, 2) half extents
+    confidences: np.ndarray  # (N,) in (0, 1]
+    position_sigmas: np.ndarray  # (N,)
+    lidar_refined: np.ndarray  # (N,) bool
+    truth_ids: np.ndarray  # (N,) int, evaluation only
+
+    def __len__(self) -> int:
+        return len(self.types)
+
+    @staticmethod
+    def empty() -> Observations:
+        """No observations."""
+        z = np.zeros(0)
+        zi = np.zeros(0, dtype=int)
+        z2 = np.zeros((0, 2))
+        return Observations(zi, zi, z2, z2, z2, z, z, np.zeros(0, dtype=bool), zi)
+
+
+@dataclass(frozen=True, eq=False)
+class Tracks:
+    """Confirmed object tracks at one tick, in the world frame.
+
+    ``covariances`` are the 6×6 covariances of ``[px, py, vx, vy, ax, ay]``.
+    """
+
+    ids: np.ndarray  # (N,) int, stable track ids
+    types: np.ndarray  # (N,) int
+    kinds: np.ndarray  # (N,) int
+    positions: np.ndarray  # (N, 2)
+    velocities: np.ndarray  # (N, 2)
+    accelerations: np.ndarray  # (N, 2)
+    sizes: np.ndarray  # (N, 2) half extents
+    covariances: np.ndarray  # (N, 6, 6)
+    confidences: np.ndarray  # (N,) in [0, 1]
+    truth_ids: np.ndarray  # (N,) int: majority truth id of the associated detections (evaluation only)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    @staticmethod
+    def empty() -> Tracks:
+        """No tracks."""
+        z = np.zeros(0)
+        zi = np.zeros(0, dtype=int)
+        z2 = np.zeros((0, 2))
+        return Tracks(zi, zi, zi, z2, z2, z2, z2, np.zeros((0, 6, 6)), z, zi)
+
+
+@dataclass(frozen=True, eq=False)
+class RelationGraphState:
+    """The dynamic relation graph at one tick (paper section 3.2).
+
+    Node 0 is the robot, node 1 the goal, nodes 2.. the tracked objects (``node_ids``
+    holds -1 for the robot, -2 for the goal, else the track id). Matrices are (N, N).
+    """
+
+    node_ids: np.ndarray  # (N,) int
+    node_types: np.ndarray  # (N,) int: robot nodes carry type -1
+    positions: np.ndarray  # (N, 2)
+    velocities: np.ndarray  # (N, 2)
+    strength: np.ndarray  # R_ij (eq 1 / eq 5), after pruning: 0 where pruned
+    adjacency: np.ndarray  # A_ij (eq 2)
+    weights: np.ndarray  # W_ij (eq 4)
+    edges: np.ndarray  # bool: R_ij >= tau_r (kept after pruning)
+    confidence: float  # Conf(t): mean R over edges
+    complexity: float  # C(t) = alpha_d D(t) + alpha_v V(t)
+    learning_rate: float  # eta(t), eq 10
+    exploration: float  # epsilon(t), eq 10
+
+    def __len__(self) -> int:
+        return len(self.node_ids)
