@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Box, Cylinder, Meshcat, Rgba, Sphere
-from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import Context, EventStatus, LeafSystem
 
 from orr_drake.objects import DYNAMIC, KIND_NAMES, ObjectSet
@@ -50,7 +50,8 @@ COLORS = {
 #: Heights (m) of the drawn shapes; in the top-down view a taller shape hides a lower one.
 _WALL_H, _STATIC_H, _EGO_H, _RAY_Z, _TRAIL_Z, _PATH_Z = 1.0, 0.6, 0.4, 0.05, 0.08, 0.09
 _DYNAMIC_H = {"pedestrian": 1.0, "robot": 0.5, "vehicle": 1.2}
-#: Window aspect ratio the camera frames the room for (the viewer widens, never narrows).
+#: Window aspect ratio the camera frames the room for (the viewer keeps the height and
+#: widens or narrows to the right for other windows).
 _ASPECT = 1280 / 900
 
 
@@ -61,6 +62,9 @@ class NavigationVisualizer(LeafSystem):
         pose: ``[x, y, theta]`` of the robot.
         objects: ``ObjectSet`` from the world (its ``DYNAMIC`` rows are drawn and moved).
         scan: LiDAR ranges, ``scenario.sensors.lidar.beams`` long.
+
+    Drawing happens on a periodic publish event (every ``publish_period``) and on
+    ``ForcedPublish``.
 
     Paths (under ``ROOT``): ``floor``, ``walls/*``, ``static/box_i``, ``static/circle_i``,
     ``goal``, ``routes/route_i``, ``dynamic/obj_<id>``, ``robot`` (with ``robot/body``,
@@ -80,7 +84,8 @@ class NavigationVisualizer(LeafSystem):
         trail_spacing: float = 0.2,
         max_crumbs: int = 300,
     ) -> None:
-        """
+        """Draw the static scene in ``meshcat``, set the top-down view, declare the ports.
+
         Args:
             meshcat: Drake's Meshcat to draw in.
             layout: the episode layout (static scene, goal, routes, scenario).
@@ -97,6 +102,8 @@ class NavigationVisualizer(LeafSystem):
         self._radius = float(cfg.robot.radius)
         self._trail_spacing = float(trail_spacing)
         self._max_crumbs = int(max_crumbs)
+        # Thin marks in metres would vanish below a pixel in a large scene.
+        self._mark = max(0.02, 0.002 * max(layout.size))
         lidar = cfg.sensors.lidar
         n = max(1, min(int(num_rays), lidar.beams))
         self._ray_idx = np.unique(np.linspace(0, lidar.beams, n, endpoint=False).astype(int))
@@ -105,12 +112,14 @@ class NavigationVisualizer(LeafSystem):
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self._scan = self.DeclareVectorInputPort("scan", lidar.beams)
         self.DeclarePeriodicPublishEvent(self._period, 0.0, self._publish)
+        self.DeclareForcedPublishEvent(self._publish)
         self._dynamic: dict[int, bool] = {}  # drawn obstacle id -> visible now
-        self._crumbs = 0
+        self._crumbs = 0  # dropped in this episode
+        self._crumb_objects = 0  # spheres created so far (reused by a later episode)
         self._last_crumb: np.ndarray | None = None
         self._last_time = -np.inf
         self._draw_scene()
-        self._set_camera()
+        self._set_view()
 
     @property
     def meshcat(self) -> Meshcat:
@@ -187,20 +196,34 @@ class NavigationVisualizer(LeafSystem):
         for k, a in enumerate(self._ray_angles):
             ray = f"{robot}/rays/ray_{k}"
             mc.SetTransform(ray, RigidTransform(RotationMatrix.MakeZRotation(a), [0, 0, _RAY_Z]))
-            mc.SetObject(f"{ray}/length/bar", Box(1.0, 0.02, 0.005), COLORS["ray"])
+            mc.SetObject(f"{ray}/length/bar", Box(1.0, self._mark, 0.005), COLORS["ray"])
             mc.SetTransform(f"{ray}/length/bar", RigidTransform([0.5, 0, 0]))
         start = self._layout.start
         mc.SetTransform(robot, self._pose_transform(start))
 
-    def _set_camera(self) -> None:
+    def _set_view(self) -> None:
+        mc = self._meshcat
         w, h = self._layout.size
         m = 0.8
         height = max(h + 2 * m, (w + 2 * m) / _ASPECT)
         width = height * _ASPECT
-        # Camera frame C: looks along +Cy, +Cz is screen-up, +Cx is screen-right; rotating
-        # by -90 deg about x makes it look straight down with world +y up and +x right.
-        X_WC = RigidTransform(RollPitchYaw(-np.pi / 2, 0, 0), [w / 2, h / 2, 50.0])
-        self._meshcat.Set2dRenderMode(X_WC, -width / 2, width / 2, -height / 2, height / 2)
+        # Not Set2dRenderMode: its orbit controls keep looking at the world origin, which
+        # tilts the view of a room that is not centred there. SetCameraPose also stores
+        # the target, so the replay opens looking straight down at the room's centre.
+        mc.SetCamera(Meshcat.OrthographicCamera(left=-width / 2, right=width / 2, top=height / 2,
+                                                bottom=-height / 2, near=-1000.0, far=1000.0))
+        # A hair of offset in y keeps the view direction off the (degenerate) up vector,
+        # so world +y is screen-up.
+        mc.SetCameraPose([w / 2, h / 2 - 1e-3, 50.0], [w / 2, h / 2, 0.0])
+        for path in ("/Grid", "/Axes", "/Background"):
+            mc.SetProperty(path, "visible", False)
+        # The default point lights sit near the origin and leave most of a large room dark;
+        # even ambient light plus one light from above keeps the colours readable.
+        for path in ("/Lights/PointLightNegativeX", "/Lights/PointLightPositiveX"):
+            mc.SetProperty(path, "visible", False)
+        mc.SetProperty("/Lights/AmbientLight/<object>", "intensity", 2.0)
+        mc.SetProperty("/Lights/FillLight/<object>", "intensity", 1.2)
+        mc.SetProperty("/Lights/FillLight/<object>", "position", [0.3 * w, -0.2 * h, 10.0])
 
     # --- periodic update ---------------------------------------------------------------
 
@@ -268,8 +291,9 @@ class NavigationVisualizer(LeafSystem):
             return
         mc = self._meshcat
         path = f"{ROOT}/trail/crumb_{self._crumbs}"
-        if not mc.HasPath(f"{path}/<object>"):
-            mc.SetObject(path, Sphere(0.05), COLORS["trail"])
+        if self._crumbs >= self._crumb_objects:
+            mc.SetObject(path, Sphere(2.5 * self._mark), COLORS["trail"])
+            self._crumb_objects += 1
         # A crumb is placed once and never moves: hidden until the robot passes it.
         if t > 0:
             mc.SetProperty(path, "visible", False, 0.0)
