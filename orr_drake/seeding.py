@@ -23,9 +23,11 @@ _MASK = (1 << 64) - 1
 
 
 def _counter(keys: tuple[int, ...]) -> list[int]:
-    if len(keys) > 4:
-        raise ValueError("at most 4 counter keys")
-    return [int(k) & _MASK for k in keys] + [0] * (4 - len(keys))
+    # Word 0 is the generator's own block counter, which advances as draws are made; keys
+    # there would make the draws at key k + 1 a shifted copy of those at k. Keys take words 1-3.
+    if len(keys) > 3:
+        raise ValueError("at most 3 counter keys")
+    return [0] + [int(k) & _MASK for k in keys] + [0] * (3 - len(keys))
 
 
 def episode_rng(seed: int, stream: int, *keys: int) -> np.random.Generator:

@@ -27,6 +27,8 @@ from orr_drake.seeding import STREAM_LAYOUT, episode_rng
 #: half cell diagonal so that a chain of free cell centres is free in continuous space.
 GRID_RESOLUTION = 0.1
 MAX_ATTEMPTS = 40
+#: Furniture placement stops after this many obstacles in a row found no free spot.
+SATURATED = 20
 
 @dataclass(eq=False)
 class Layout:
@@ -171,8 +173,15 @@ def _place_furniture(
         return boxes, bkinds, circles, ckinds
     weights /= weights.sum()
     gap = st.min_gap
+    misses = 0  # consecutive obstacles that found no free spot
     for _ in range(n):
+        if misses >= SATURATED:
+            break  # the regions are full: the rest would only burn tries (minutes at high density)
+        misses += 1
         kind = st.kinds[rng.choice(len(st.kinds), p=weights)]
+        # Overlap tests use bounding circles for circles and exact boxes for boxes.
+        all_boxes = np.vstack([fixed_boxes, *boxes]) if boxes else fixed_boxes
+        all_circles = np.vstack([fixed_circles, *circles]) if circles else fixed_circles
         for _try in range(25):
             if kind.shape == "circle":
                 r = rng.uniform(*kind.size)
@@ -185,9 +194,6 @@ def _place_furniture(
                 r = float(np.hypot(*half))
             if np.min(np.linalg.norm(keep_out - c, axis=1)) < keep_out_radius + r:
                 continue
-            # Overlap tests use bounding circles for circles and exact boxes for boxes.
-            all_boxes = np.vstack([fixed_boxes, *boxes]) if boxes else fixed_boxes
-            all_circles = np.vstack([fixed_circles, *circles]) if circles else fixed_circles
             if kind.shape == "circle":
                 if len(all_boxes) and point_box_distance(c[None], all_boxes).min() < r + gap:
                     continue
@@ -211,6 +217,7 @@ def _place_furniture(
                     continue
                 boxes.append(box)
                 bkinds.append(kind.name)
+            misses = 0
             break
     return boxes, bkinds, circles, ckinds
 
@@ -235,7 +242,9 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
     )
     start_regions = _regions_or_room(cfg.task.start_regions, size)
     goal_regions = _regions_or_room(cfg.task.goal_regions, size)
-    reason = "no start/goal pair clear of the fixed structure was found"
+    # (field to blame, what went wrong, what would fix it) of the last failed attempt.
+    failure = ("task.start_regions", "no start clear of the fixed structure was found",
+               "start regions with free space")
     for attempt in range(MAX_ATTEMPTS):
         rng = episode_rng(seed, STREAM_LAYOUT, attempt)
         base = Layout(
@@ -256,7 +265,9 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
                 goal = g
                 break
         if goal is None:
-            reason = f"no goal at least task.min_distance={cfg.task.min_distance} m from the start"
+            failure = ("task.min_distance",
+                       f"no free goal at least {cfg.task.min_distance} m from the start",
+                       "a smaller task.min_distance or larger goal regions")
             continue
         boxes, bkinds, circles, ckinds = _place_furniture(
             rng, cfg, fixed_boxes, fixed_circles, np.stack([start, goal]), clear
@@ -267,7 +278,14 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
         occ = occupancy_grid(size, all_boxes, all_circles, inflate, GRID_RESOLUTION)
         if not connected(occ, grid_cell(start, GRID_RESOLUTION, occ.shape),
                          grid_cell(goal, GRID_RESOLUTION, occ.shape)):
-            reason = "the furniture blocks every route from start to goal"
+            occ_fixed = occupancy_grid(size, fixed_boxes, fixed_circles, inflate, GRID_RESOLUTION)
+            if connected(occ_fixed, grid_cell(start, GRID_RESOLUTION, occ.shape),
+                         grid_cell(goal, GRID_RESOLUTION, occ.shape)):
+                failure = ("static.density", "the furniture blocks every route from start to goal",
+                           "a lower density")
+            else:
+                failure = ("static.fixed_boxes", "the fixed structure blocks every route from start to goal",
+                           f"a gap wider than {2 * inflate:.2f} m")
             continue
         heading = rng.uniform(-np.pi, np.pi)
         layout = Layout(
@@ -292,10 +310,11 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
         _place_agents(rng, layout)
         _place_vehicles(rng, layout)
         return layout
+    field_name, what, expected = failure
     raise LayoutError(
-        f"{cfg.source or cfg.name}: field 'static.density': cannot make a layout with a "
-        f"collision-free start-to-goal route for robot radius {radius} m after "
-        f"{MAX_ATTEMPTS} attempts ({reason}); expected a lower density or larger task regions"
+        f"{cfg.source or cfg.name}: field '{field_name}': cannot make a layout with a "
+        f"collision-free start-to-goal route for robot radius {radius} m in "
+        f"{MAX_ATTEMPTS} attempts ({what}); expected {expected}"
     )
 
 

@@ -40,9 +40,11 @@ def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
         mid = th + 0.5 * dth
         nx, ny = x + v * dt * np.cos(mid), y + v * dt * np.sin(mid)
     else:
-        r = v / w
-        nx = x + r * (np.sin(th + dth) - np.sin(th))
-        ny = y - r * (np.cos(th + dth) - np.cos(th))
+        # Chord form 2 r sin(dth/2) along the mean heading: exact, and free of the
+        # cancellation in sin(th + dth) - sin(th) when dth is small.
+        chord = 2.0 * (v / w) * np.sin(0.5 * dth)
+        mid = th + 0.5 * dth
+        nx, ny = x + chord * np.cos(mid), y + chord * np.sin(mid)
     return np.array([nx, ny, float(wrap_angle(th + dth))])
 
 
