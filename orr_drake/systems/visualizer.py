@@ -21,7 +21,7 @@ from pydrake.geometry import Box, Cylinder, Meshcat, Rgba, Sphere
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import Context, EventStatus, LeafSystem
 
-from orr_drake.objects import DYNAMIC, KIND_NAMES, ObjectSet
+from orr_drake.objects import DYNAMIC, KIND_NAMES, ObjectSet, RelationGraphState
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.lidar import beam_angles
 
@@ -45,10 +45,12 @@ COLORS = {
     "ray": Rgba(0.95, 0.15, 0.15, 0.45),
     "trail": Rgba(0.10, 0.35, 0.90, 0.8),
     "path": Rgba(0.05, 0.20, 0.70, 1.0),
+    "edge": Rgba(0.10, 0.60, 0.85, 0.75),
 }
 
 #: Heights (m) of the drawn shapes; in the top-down view a taller shape hides a lower one.
 _WALL_H, _STATIC_H, _EGO_H, _RAY_Z, _TRAIL_Z, _PATH_Z = 1.0, 0.6, 0.4, 0.05, 0.08, 0.09
+_EDGE_Z = 1.3  # above everything: the relation graph is an overlay
 _DYNAMIC_H = {"pedestrian": 1.0, "robot": 0.5, "vehicle": 1.2}
 #: Window aspect ratio the camera frames the room for (the viewer keeps the height and
 #: widens or narrows to the right for other windows).
@@ -62,6 +64,8 @@ class NavigationVisualizer(LeafSystem):
         pose: ``[x, y, theta]`` of the robot.
         objects: ``ObjectSet`` from the world (its ``DYNAMIC`` rows are drawn and moved).
         scan: LiDAR ranges, ``scenario.sensors.lidar.beams`` long.
+        graph: (optional) ``RelationGraphState``; its ``max_edges`` strongest kept edges
+            are drawn as bars between the nodes, width proportional to R_ij.
 
     Drawing happens on a periodic publish event (every ``publish_period``) and on
     ``ForcedPublish``.
@@ -83,6 +87,7 @@ class NavigationVisualizer(LeafSystem):
         num_rays: int = 60,
         trail_spacing: float = 0.2,
         max_crumbs: int = 300,
+        max_edges: int = 40,
     ) -> None:
         """Draw the static scene in ``meshcat``, set the top-down view, declare the ports.
 
@@ -93,6 +98,7 @@ class NavigationVisualizer(LeafSystem):
             num_rays: how many of the LiDAR's beams to draw (evenly subsampled).
             trail_spacing: distance (m) the robot travels between breadcrumbs.
             max_crumbs: most breadcrumbs drawn; later motion shows only in ``finish``.
+            max_edges: most relation-graph edges drawn per frame (the strongest).
         """
         super().__init__()
         cfg = layout.scenario
@@ -111,6 +117,10 @@ class NavigationVisualizer(LeafSystem):
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self._scan = self.DeclareVectorInputPort("scan", lidar.beams)
+        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(_NO_GRAPH))
+        self._max_edges = int(max_edges)
+        self._edges_drawn = 0  # edge bars created so far
+        self._edges_visible = 0  # of them visible in the last frame
         self.DeclarePeriodicPublishEvent(self._period, 0.0, self._publish)
         self.DeclareForcedPublishEvent(self._publish)
         self._dynamic: dict[int, bool] = {}  # drawn obstacle id -> visible now
@@ -238,6 +248,9 @@ class NavigationVisualizer(LeafSystem):
             mc.SetProperty(f"{ROOT}/dynamic/obj_{oid}", "visible", False, t)
         for k in range(self._crumbs):
             mc.SetProperty(f"{ROOT}/trail/crumb_{k}", "visible", False, t)
+        for k in range(self._edges_visible):
+            mc.SetProperty(f"{ROOT}/graph/edge_{k}", "visible", False, t)
+        self._edges_visible = 0
         self._dynamic = {oid: False for oid in self._dynamic}
         self._crumbs = 0
         self._last_crumb = None
@@ -255,6 +268,8 @@ class NavigationVisualizer(LeafSystem):
             mc.SetProperty(f"{ROOT}/robot/rays/ray_{k}/length", "scale", [max(float(r), 1e-3), 1.0, 1.0], t)
         self._update_dynamic(self._objects.Eval(context), t)
         self._update_trail(pose, t)
+        if self._graph.HasValue(context):
+            self._update_graph(self._graph.Eval(context), t)
         return EventStatus.Succeeded()
 
     def _update_dynamic(self, objects: ObjectSet, t: float) -> None:
@@ -302,6 +317,40 @@ class NavigationVisualizer(LeafSystem):
         self._crumbs += 1
         self._last_crumb = p.copy()
 
+    def _update_graph(self, graph: RelationGraphState, t: float) -> None:
+        mc = self._meshcat
+        n = len(graph)
+        pairs = np.zeros((0, 2), dtype=int)
+        if n > 1:
+            r = np.where(graph.edges, graph.strength, 0.0)
+            iu, ju = np.triu_indices(n, 1)
+            # An undirected bar per pair, as strong as the stronger direction.
+            strength = np.maximum(r[iu, ju], r[ju, iu])
+            keep = np.flatnonzero(strength > 0)
+            order = keep[np.argsort(-strength[keep], kind="stable")][: self._max_edges]
+            pairs = np.column_stack([iu[order], ju[order]])
+            strength = strength[order]
+        for k, (i, j) in enumerate(pairs):
+            path = f"{ROOT}/graph/edge_{k}"
+            if k >= self._edges_drawn:
+                mc.SetObject(f"{path}/bar", Box(1.0, 1.0, 0.01), COLORS["edge"])
+                mc.SetTransform(f"{path}/bar", RigidTransform([0.5, 0, 0]))
+                if t > 0:
+                    mc.SetProperty(path, "visible", False, 0.0)
+                self._edges_drawn += 1
+            a, b = graph.positions[i], graph.positions[j]
+            d = b - a
+            length = max(float(np.hypot(*d)), 1e-3)
+            angle = float(np.arctan2(d[1], d[0]))
+            mc.SetTransform(path, RigidTransform(RotationMatrix.MakeZRotation(angle),
+                                                 [float(a[0]), float(a[1]), _EDGE_Z]), t)
+            width = self._mark * (1.0 + 6.0 * float(strength[k]))
+            mc.SetProperty(path, "scale", [length, width, 1.0], t)
+            mc.SetProperty(path, "visible", True, t)
+        for k in range(len(pairs), self._edges_visible):
+            mc.SetProperty(f"{ROOT}/graph/edge_{k}", "visible", False, t)
+        self._edges_visible = len(pairs)
+
     # --- after the episode -------------------------------------------------------------
 
     def finish(self, trajectory: np.ndarray) -> None:
@@ -315,3 +364,15 @@ class NavigationVisualizer(LeafSystem):
             return
         verts = np.vstack([traj[:, 0], traj[:, 1], np.full(len(traj), _PATH_Z)])
         self._meshcat.SetLine(f"{ROOT}/path", verts, 3.0, COLORS["path"])
+
+
+def _empty_graph() -> RelationGraphState:
+    z = np.zeros((0, 0))
+    return RelationGraphState(
+        node_ids=np.zeros(0, dtype=int), node_types=np.zeros(0, dtype=int), positions=np.zeros((0, 2)),
+        velocities=np.zeros((0, 2)), strength=z, adjacency=z, weights=z, edges=np.zeros((0, 0), dtype=bool),
+        confidence=0.0, complexity=0.0, learning_rate=0.0, exploration=0.0,
+    )
+
+
+_NO_GRAPH = _empty_graph()
