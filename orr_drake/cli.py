@@ -7,32 +7,14 @@ Errors in user input (scenario names, files, fields, options) print one line
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from orr_drake.errors import OrrError
-
-
-def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write ``data`` as JSON to ``path`` through a temp file and a rename, so a crash
-    or a bad value never leaves a half-written file behind."""
-    path = Path(path)
-    text = json.dumps(data, indent=2, sort_keys=True) + "\n"
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=directory)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+from orr_drake.fileio import write_json_atomic
 
 
 def _parse_overrides(items: list[str]) -> dict[str, Any]:

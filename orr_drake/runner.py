@@ -14,6 +14,7 @@ from pydrake.systems.framework import EventStatus
 
 from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.diagram import NavigationDiagram, build_navigation_diagram
+from orr_drake.fileio import atomic_write_text
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT, EpisodeMonitor
 
@@ -125,9 +126,6 @@ def write_html_replay(
     next to ``path`` and moved into place, so a reader never sees a partial replay.
     ``layout`` replaces the layout generated from ``seed`` (e.g. a smaller test scene).
     """
-    import os
-    import tempfile
-
     from pydrake.geometry import MeshcatParams
 
     cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
@@ -145,13 +143,5 @@ def write_html_replay(
     html = meshcat.StaticHtml()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o644)  # mkstemp makes it private; a replay is meant to be shared
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(html)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, html)
     return result

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from orr_drake.cli import main, write_json_atomic
+from orr_drake.cli import main
+from orr_drake.fileio import write_json_atomic
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
