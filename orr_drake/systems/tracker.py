@@ -1,0 +1,643 @@
+"""Multi-object Kalman tracker (paper section 3.2.2), batched over all tracks.
+
+State per track: ``[px, py, vx, vy, ax, ay]`` in the world frame with the paper's
+constant-acceleration prediction ``p(t+1) = p + vΔt + ½aΔt²``, ``v(t+1) = v + aΔt``
+(white-jerk process noise), corrected by fused observations of position and velocity.
+Static objects use the same model with ``v = a = 0`` held exactly.
+
+Association is global nearest neighbour: a position Mahalanobis gate, type compatibility,
+then the Hungarian algorithm (``scipy.optimize.linear_sum_assignment``) on the position +
+velocity Mahalanobis distance. Tracks are born tentative, confirmed after
+``confirm_hits`` hits in ``confirm_window`` ticks, and deleted when unseen too long
+(1 s for moving objects, 60 s for furniture, which the 87° detector only sees while
+facing it) or when their position σ grows too large.
+
+Latency: zero ticks. The ``tracks`` output at tick k already includes the observations of
+tick k; a new object shows up at its second hit (one tick after it is first seen).
+
+Every formula is one numpy operation over all tracks / all track-observation pairs; the
+``KalmanTracker`` system only converts frames, calls ``tracker_step`` and stores its result.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, LeafSystem, State, ValueProducer
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from orr_drake.objects import DYNAMIC, STATIC, Observations, Tracks
+
+#: χ²(2 dof) quantile at 1 - 1e-6: a true pair is gated out once in a million. A 99.9 %
+#: gate rejects one correct pair per thousand, i.e. more than one duplicate track per
+#: second among 60 objects at 20 Hz; the Hungarian step, not the gate, resolves
+#: competition between nearby objects.
+GATE_CHI2_2DOF = 27.631
+
+_BIG = 1e9  # cost of a gated-out pair in the assignment
+_DENSE_PAIRS = 10_000  # above this many track-observation pairs, prefilter with a k-d tree
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    """Tuning of the tracker (SI units).
+
+    Moving objects: white-jerk process noise of spectral density ``q_dynamic`` (m²/s⁵).
+    Static objects: the same model with velocity and acceleration held at exactly zero
+    (they are furniture), plus a position random walk ``q_static`` (m²/s) so that the
+    estimate keeps averaging and follows slow pose-estimate drift instead of freezing;
+    with a zero-velocity model a remembered chair does not wander off while unseen.
+    """
+
+    q_dynamic: float = 1.0
+    q_static: float = 1e-4
+    velocity_sigma: float = 0.1  # σ of a detected velocity component (m/s), as the detector's
+    min_position_sigma: float = 0.005  # floor on an observation's σ: no measurement is perfect
+    init_accel_sigma_dynamic: float = 1.0  # σ of the unobserved acceleration at birth (m/s²)
+    # Mahalanobis² gate on position only. Velocity enters the assignment cost but not the
+    # gate: simulated agents switch goals with a step in velocity (0.3 -> 1.1 m/s within a
+    # tick), which a velocity gate would turn into a lost track and a duplicate.
+    gate: float = GATE_CHI2_2DOF
+    confirm_hits: int = 2
+    confirm_window: int = 3  # ticks; at most 30 (bit mask)
+    max_unseen_dynamic_s: float = 1.0
+    max_unseen_static_s: float = 60.0
+    max_position_sigma: float = 2.0  # m; a track this vague is no longer useful
+    confidence_gain: float = 0.5  # EMA gain of the track confidence toward each hit's confidence
+    # Time constant (s) of the acceleration's fade while a track goes unseen (0: none).
+    # On ORCA crowds seen by a turning robot: coasting RMSE 0.22 -> 0.19 m.
+    coast_accel_decay_s: float = 0.3
+
+
+@dataclass(frozen=True, eq=False)
+class TrackState:
+    """All tracks (tentative and confirmed) after the update of tick ``tick``; rows sorted
+    by id. Held in the tracker's abstract state; never mutated once built."""
+
+    tick: int  # tick of the last update, -1 before the first
+    next_id: int
+    ids: np.ndarray  # (T,) int
+    types: np.ndarray  # (T,) int
+    kinds: np.ndarray  # (T,) int
+    x: np.ndarray  # (T, 6) [px, py, vx, vy, ax, ay]
+    P: np.ndarray  # (T, 3, 3) per-axis covariance of [p, v, a] (the 6×6 is P ⊗ I₂)
+    sizes: np.ndarray  # (T, 2)
+    confidences: np.ndarray  # (T,) EMA of the hits' detection confidences
+    truth_ids: np.ndarray  # (T,) truth id of the last associated observation (evaluation only)
+    hits: np.ndarray  # (T,) int bit mask: bit k set = hit k ticks ago
+    age: np.ndarray  # (T,) int ticks since birth, 1 at birth
+    last_seen: np.ndarray  # (T,) int tick of the last hit
+    confirmed: np.ndarray  # (T,) bool
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __copy__(self) -> TrackState:
+        return self
+
+    def __deepcopy__(self, memo: dict) -> TrackState:
+        # Immutable by contract, so a copy may share it: Drake clones abstract state values
+        # (via deepcopy) on every unrestricted update, which would cost more than the filter.
+        return self
+
+    @staticmethod
+    def empty() -> TrackState:
+        """No tracks, before the first tick."""
+        zi = np.zeros(0, dtype=np.int64)
+        return TrackState(-1, 0, zi, zi, zi, np.zeros((0, 6)), np.zeros((0, 3, 3)), np.zeros((0, 2)),
+                          np.zeros(0), zi, zi, zi, zi, np.zeros(0, dtype=bool))
+
+
+@dataclass
+class StepStats:
+    """What one ``tracker_step`` did (for tests and diagnostics)."""
+
+    matched: int = 0
+    born: int = 0
+    deleted: int = 0
+    pairs: list[tuple[int, int]] = field(default_factory=list)  # (track id, observation row)
+
+
+# ----------------------------------------------------------------------------- model
+#
+# F = F₁ ⊗ I₂ and Q = Q₁ ⊗ I₂ act on each axis alike, and every measurement has the same
+# σ on both axes (fused σ is isotropic and a rotation keeps it so), as has the covariance
+# at birth. The 6×6 covariance therefore stays exactly P₁ ⊗ I₂: the tracker carries the
+# 3×3 per-axis P₁ of [p, v, a] and updates both axes with one gain. That is exact, not an
+# approximation, and turns every 6×6 / 4×4 product and solve into closed-form 3×3 / 2×2
+# arithmetic over all tracks at once.
+
+
+def ca_transition(dt: float) -> np.ndarray:
+    """Per-axis 3×3 constant-acceleration transition of ``[p, v, a]`` (section 3.2.2:
+    ``p + vΔt + ½aΔt²``, ``v + aΔt``, ``a``); the 6×6 one is ``kron(F₁, I₂)``."""
+    return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+
+
+def ca_process_noise(dt: float) -> np.ndarray:
+    """Per-axis 3×3 white-jerk process noise for unit spectral density (times ``q``)."""
+    return np.array([
+        [dt**5 / 20, dt**4 / 8, dt**3 / 6],
+        [dt**4 / 8, dt**3 / 3, dt**2 / 2],
+        [dt**3 / 6, dt**2 / 2, dt],
+    ])
+
+
+def full_covariance(P: np.ndarray) -> np.ndarray:
+    """``(T, 6, 6)`` covariances of ``[px, py, vx, vy, ax, ay]`` from per-axis ``(T, 3, 3)``."""
+    out = np.zeros((len(P), 6, 6))
+    out[:, 0::2, 0::2] = P  # x-axis entries (indices 0, 2, 4)
+    out[:, 1::2, 1::2] = P  # y-axis entries (indices 1, 3, 5)
+    return out
+
+
+def predict(
+    x: np.ndarray, P: np.ndarray, q: np.ndarray, dt: float, q_position: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Predict all tracks ``dt`` ahead (section 3.2.2): ``x ← F x``,
+    ``P ← F P Fᵀ + q Q_jerk + q_position Δt e₀e₀ᵀ``.
+
+    Args:
+        x: ``(T, 6)`` states ``[px, py, vx, vy, ax, ay]``; P: ``(T, 3, 3)`` per-axis
+            covariances; q: ``(T,)`` jerk spectral densities (m²/s⁵); q_position:
+            ``(T,)`` position random-walk densities (m²/s), none if omitted.
+    """
+    f = ca_transition(dt)
+    x_new = (f @ x.reshape(-1, 3, 2)).reshape(-1, 6)
+    P_new = f @ P @ f.T + q[:, None, None] * ca_process_noise(dt)
+    if q_position is not None:
+        P_new[:, 0, 0] += q_position * dt
+    return x_new, P_new
+
+
+def _innovation(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Innovation ``y`` (K, 2, 2: [p, v] × axes) and the entries ``(a, b, c)`` of the
+    per-axis ``S⁻¹ = [[a, b], [b, c]]``, ``S = P_HH + diag(r)`` inverted in closed form."""
+    s00 = P[:, 0, 0] + r[:, 0]
+    s01 = P[:, 0, 1]
+    s11 = P[:, 1, 1] + r[:, 1]
+    inv_det = 1.0 / (s00 * s11 - s01 * s01)
+    y = z.reshape(-1, 2, 2) - x.reshape(-1, 3, 2)[:, :2, :]
+    return y, s11 * inv_det, -s01 * inv_det, s00 * inv_det
+
+
+def kalman_update(
+    x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Batched Kalman correction by position + velocity measurements (``H = [I₄ 0]``).
+
+    Args:
+        x: ``(K, 6)`` states; P: ``(K, 3, 3)`` per-axis covariances; z: ``(K, 4)``
+            measurements ``[px, py, vx, vy]``; r: ``(K, 2)`` variances of a position and of
+            a velocity component.
+    Returns:
+        Corrected ``x`` and ``P = P - G H P`` with ``G = P Hᵀ S⁻¹`` (symmetrised).
+    """
+    if len(x) == 0:
+        return x.copy(), P.copy()
+    y, a, b, c = _innovation(x, P, z, r)
+    ph = P[:, :, :2]  # P Hᵀ, (K, 3, 2)
+    gain = np.empty_like(ph)
+    gain[:, :, 0] = ph[:, :, 0] * a[:, None] + ph[:, :, 1] * b[:, None]
+    gain[:, :, 1] = ph[:, :, 0] * b[:, None] + ph[:, :, 1] * c[:, None]
+    x_new = (x.reshape(-1, 3, 2) + gain @ y).reshape(-1, 6)
+    P_new = P - gain @ P[:, :2, :]
+    return x_new, 0.5 * (P_new + P_new.transpose(0, 2, 1))
+
+
+def mahalanobis2(x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``(K,)`` Mahalanobis² of position + velocity measurements ``z`` (K, 4) against
+    paired tracks: the sum over both axes of ``yᵀ S⁻¹ y`` (4 degrees of freedom)."""
+    y, a, b, c = _innovation(x, P, z, r)
+    yp, yv = y[:, 0, :], y[:, 1, :]
+    return (a * (yp * yp).sum(axis=1) + 2.0 * b * (yp * yv).sum(axis=1)
+            + c * (yv * yv).sum(axis=1))
+
+
+def position_gate(
+    x: np.ndarray, P: np.ndarray, zp: np.ndarray, var: np.ndarray, threshold: float
+) -> np.ndarray:
+    """``(T, M)`` mask of track-observation pairs whose position Mahalanobis²
+    ``|Δp|² / (P_pp + σ²)`` is within ``threshold``, over all pairs at once."""
+    dx = zp[None, :, 0] - x[:, None, 0]
+    dy = zp[None, :, 1] - x[:, None, 1]
+    return dx * dx + dy * dy <= threshold * (P[:, None, 0, 0] + var[None, :])
+
+
+def _candidate_pairs_kdtree(
+    x: np.ndarray,
+    P: np.ndarray,
+    track_types: np.ndarray,
+    z: np.ndarray,
+    r: np.ndarray,
+    obs_types: np.ndarray,
+    threshold: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The pairs of ``position_gate`` & equal types, found through a k-d tree of the
+    observations instead of all T × M pairs (hundreds of objects). Each track's search
+    radius bounds its gate for the least certain observation; the exact gate follows."""
+    tree = cKDTree(z[:, :2])
+    radii = np.sqrt(threshold * (P[:, 0, 0] + r[:, 0].max()))
+    found = tree.query_ball_point(x[:, :2], radii, return_sorted=True)
+    lens = np.fromiter(map(len, found), dtype=np.int64, count=len(found))
+    ti = np.repeat(np.arange(len(x)), lens)
+    oj = np.fromiter(itertools.chain.from_iterable(found), dtype=np.int64, count=int(lens.sum()))
+    d = z[oj, :2] - x[ti, :2]
+    ok = (track_types[ti] == obs_types[oj]) & (
+        np.einsum("ki,ki->k", d, d) <= threshold * (P[ti, 0, 0] + r[oj, 0])
+    )
+    return ti[ok], oj[ok]
+
+
+def associate(
+    x: np.ndarray,
+    P: np.ndarray,
+    track_types: np.ndarray,
+    z: np.ndarray,
+    r: np.ndarray,
+    obs_types: np.ndarray,
+    params: TrackerParams,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Global nearest-neighbour association: gate, type compatibility, Hungarian.
+
+    A pair is admissible when types are equal (a static detection never updates a moving
+    track and vice versa) and the position Mahalanobis² is within ``params.gate``. Pairs
+    that are the only candidate of both their track and their observation are matched
+    directly; the rest go to ``linear_sum_assignment`` on the position + velocity
+    Mahalanobis² (so two pedestrians crossing are told apart by their headings), which
+    maximises the number of matches, then minimises the summed cost. Returns the matched
+    (track rows, observation rows), sorted by track row.
+    """
+    T, M = len(x), len(z)
+    e = np.zeros(0, dtype=np.int64)
+    if T == 0 or M == 0:
+        return e, e
+    if T * M <= _DENSE_PAIRS:
+        cand = (track_types[:, None] == obs_types[None, :]) & position_gate(
+            x, P, z[:, :2], r[:, 0], params.gate
+        )
+        ti, oj = np.nonzero(cand)
+    else:
+        ti, oj = _candidate_pairs_kdtree(x, P, track_types, z, r, obs_types, params.gate)
+    if len(ti) == 0:
+        return e, e
+    lone = (np.bincount(ti, minlength=T)[ti] == 1) & (np.bincount(oj, minlength=M)[oj] == 1)
+    if lone.all():
+        return ti, oj  # np.nonzero order: already sorted by track row
+    rest = ~lone
+    d2 = mahalanobis2(x[ti[rest]], P[ti[rest]], z[oj[rest]], r[oj[rest]])
+    ut, tr_i = np.unique(ti[rest], return_inverse=True)
+    uo, oc_i = np.unique(oj[rest], return_inverse=True)
+    cost = np.full((len(ut), len(uo)), _BIG)
+    cost[tr_i, oc_i] = d2
+    rr, cc = linear_sum_assignment(cost)
+    good = cost[rr, cc] < _BIG
+    rows = np.concatenate([ti[lone], ut[rr[good]]])
+    cols = np.concatenate([oj[lone], uo[cc[good]]])
+    order = np.argsort(rows, kind="stable")
+    return rows[order], cols[order]
+
+
+# ----------------------------------------------------------------------------- frames
+
+
+def _finite_rows(obs: Observations) -> np.ndarray:
+    """Rows of ``obs`` whose numbers are all finite, with a non-negative σ."""
+    # A sum is finite only if every term is (inf - inf is NaN): one test per row.
+    total = (obs.positions.sum(axis=1) + obs.velocities.sum(axis=1) + obs.sizes.sum(axis=1)
+             + obs.position_sigmas + obs.confidences)
+    return np.isfinite(total) & (obs.position_sigmas >= 0)
+
+
+def _rows(obs: Observations, ok: np.ndarray) -> Observations:
+    return Observations(
+        types=obs.types[ok], kinds=obs.kinds[ok], positions=obs.positions[ok],
+        velocities=obs.velocities[ok], sizes=obs.sizes[ok], confidences=obs.confidences[ok],
+        position_sigmas=obs.position_sigmas[ok], lidar_refined=obs.lidar_refined[ok],
+        truth_ids=obs.truth_ids[ok],
+    )
+
+
+def observations_to_world(obs: Observations, pose: np.ndarray) -> Observations:
+    """Observations moved from the robot frame to the world frame of ``pose = [x, y, θ]``:
+    ``p_w = p_r0 + R(θ) p``, ``v_w = R(θ) v`` (velocities are ground-relative already).
+
+    Rows with non-finite numbers are dropped; a non-finite pose drops everything (the
+    tracker then only predicts). Isotropic σ is unchanged by the rotation.
+    """
+    pose = np.asarray(pose, dtype=float).reshape(-1)
+    if len(obs) == 0 or pose.size != 3 or not np.isfinite(pose).all():
+        return Observations.empty()
+    ok = _finite_rows(obs)
+    if not ok.all():
+        obs = _rows(obs, ok)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    rot_t = np.array([[c, s], [-s, c]])  # R(θ)ᵀ, for row vectors
+    return dataclasses.replace(obs, positions=pose[:2] + obs.positions @ rot_t,
+                               velocities=obs.velocities @ rot_t)
+
+
+# ----------------------------------------------------------------------------- one step
+
+
+def tracker_step(
+    state: TrackState,
+    obs: Observations,
+    tick: int,
+    dt: float,
+    params: TrackerParams | None = None,
+    stats: StepStats | None = None,
+) -> TrackState:
+    """One full tracker update at ``tick``: predict, associate, correct, birth, confirm,
+    delete. ``obs`` is in the world frame (``observations_to_world``).
+
+    Prediction spans the ticks since ``state.tick`` (normally one, ``dt``). A new object
+    appears as a confirmed track at its ``confirm_hits``-th hit; an existing confirmed
+    track reflects the observation of ``tick`` in the result of this same step.
+    """
+    params = params if params is not None else TrackerParams()
+    if state.tick >= 0 and tick <= state.tick:
+        return state
+    ok = _finite_rows(obs)
+    if not ok.all():
+        obs = _rows(obs, ok)  # a sensor fault must not poison the filter
+    steps = tick - state.tick if state.tick >= 0 else 1
+    dt_eff = steps * dt
+    window_mask = (1 << params.confirm_window) - 1
+
+    # Predict (section 3.2.2), every track at once.
+    static = state.types == STATIC
+    x, P = predict(state.x, state.P, np.where(static, 0.0, params.q_dynamic), dt_eff,
+                   np.where(static, params.q_static, 0.0))
+
+    # Measurements: position and velocity, diagonal R.
+    n_obs = len(obs)
+    var_p = np.maximum(obs.position_sigmas, params.min_position_sigma) ** 2
+    z = np.empty((n_obs, 4))
+    z[:, :2] = obs.positions
+    z[:, 2:] = obs.velocities
+    r = np.empty((n_obs, 2))
+    r[:, 0] = var_p
+    r[:, 1] = params.velocity_sigma**2
+
+    rows, cols = associate(x, P, state.types, z, r, obs.types, params)
+    if len(rows):
+        x[rows], P[rows] = kalman_update(x[rows], P[rows], z[cols], r[cols])
+
+    hit = np.zeros(len(state), dtype=bool)
+    hit[rows] = True
+    if params.coast_accel_decay_s > 0 and not hit.all():
+        # Unseen, an acceleration estimate is extrapolated quadratically by the CA model;
+        # let it fade so a coasting track tends to constant velocity.
+        x[~hit, 4:6] *= np.exp(-dt_eff / params.coast_accel_decay_s)
+    hits = ((state.hits << min(steps, params.confirm_window)) | hit) & window_mask
+    age = state.age + steps
+    last_seen = np.where(hit, tick, state.last_seen)
+    conf = state.confidences.copy()
+    conf[rows] += params.confidence_gain * (obs.confidences[cols] - conf[rows])
+    kinds = state.kinds.copy()
+    kinds[rows] = obs.kinds[cols]
+    sizes = state.sizes.copy()
+    sizes[rows] = obs.sizes[cols]
+    truth = state.truth_ids.copy()
+    truth[rows] = obs.truth_ids[cols]
+    confirmed = state.confirmed | (np.bitwise_count(hits) >= params.confirm_hits)
+
+    # Deletion: tentative tracks that failed to confirm within their window; tracks unseen
+    # too long for their type; tracks whose position σ has grown useless; numerical faults.
+    unseen_s = (tick - last_seen) * dt
+    max_unseen = np.where(static, params.max_unseen_static_s, params.max_unseen_dynamic_s)
+    keep = (confirmed | (age < params.confirm_window)) & (unseen_s <= max_unseen)
+    keep &= P[:, 0, 0] <= params.max_position_sigma**2
+    keep &= np.isfinite(x.sum(axis=1) + P.sum(axis=(1, 2)))
+
+    # Birth: every unmatched observation starts a tentative track, ids in row order.
+    nb = n_obs - len(cols)
+    if nb:
+        free = np.ones(n_obs, dtype=bool)
+        free[cols] = False
+        fb = np.flatnonzero(free)
+        moving = (obs.types[fb] != STATIC).astype(float)
+        xb = np.zeros((nb, 6))
+        xb[:, :2] = z[fb, :2]
+        # Static: v = a = 0 with zero variance, so no velocity gain ever moves them.
+        xb[:, 2:4] = z[fb, 2:4] * moving[:, None]
+        Pb = np.zeros((nb, 3, 3))
+        Pb[:, 0, 0] = var_p[fb]
+        Pb[:, 1, 1] = moving * params.velocity_sigma**2
+        Pb[:, 2, 2] = moving * params.init_accel_sigma_dynamic**2
+
+    if stats is not None:
+        stats.matched = len(rows)
+        stats.born = nb
+        stats.deleted = int((~keep).sum())
+        stats.pairs = [(int(state.ids[r]), int(c)) for r, c in zip(rows, cols, strict=True)]
+
+    rows_kept = {
+        "ids": state.ids, "types": state.types, "kinds": kinds, "x": x, "P": P, "sizes": sizes,
+        "confidences": conf, "truth_ids": truth, "hits": hits, "age": age, "last_seen": last_seen,
+        "confirmed": confirmed,
+    }
+    if not keep.all():
+        rows_kept = {name: v[keep] for name, v in rows_kept.items()}
+    if nb:
+        born = {
+            "ids": state.next_id + np.arange(nb, dtype=np.int64),
+            "types": obs.types[fb].astype(np.int64), "kinds": obs.kinds[fb].astype(np.int64),
+            "x": xb, "P": Pb, "sizes": obs.sizes[fb], "confidences": obs.confidences[fb],
+            "truth_ids": obs.truth_ids[fb].astype(np.int64), "hits": np.ones(nb, dtype=np.int64),
+            "age": np.ones(nb, dtype=np.int64), "last_seen": np.full(nb, tick, dtype=np.int64),
+            "confirmed": np.full(nb, params.confirm_hits <= 1),
+        }
+        rows_kept = {name: np.concatenate([v, born[name]]) for name, v in rows_kept.items()}
+    return TrackState(tick=tick, next_id=state.next_id + nb, **rows_kept)
+
+
+def confirmed_tracks(state: TrackState, dt: float, params: TrackerParams | None = None) -> Tracks:
+    """The confirmed tracks of ``state`` as the ``Tracks`` port value (world frame).
+
+    ``confidences`` is the EMA of the hits' detection confidences, fading linearly to 0
+    over the type's allowed unseen time, so remembered furniture counts less and less.
+    """
+    params = params if params is not None else TrackerParams()
+    # Slicing with ``slice(None)`` when every track is confirmed (the usual case) skips the
+    # copies; the state is immutable, so sharing its arrays is safe.
+    c = slice(None) if state.confirmed.all() else state.confirmed
+    unseen_s = (state.tick - state.last_seen[c]) * dt
+    max_unseen = np.where(state.types[c] == STATIC, params.max_unseen_static_s, params.max_unseen_dynamic_s)
+    fade = np.clip(1.0 - unseen_s / max_unseen, 0.0, 1.0)
+    x = state.x[c]
+    return Tracks(
+        ids=state.ids[c], types=state.types[c], kinds=state.kinds[c],
+        positions=x[:, 0:2], velocities=x[:, 2:4], accelerations=x[:, 4:6],
+        sizes=state.sizes[c], covariances=full_covariance(state.P[c]),
+        confidences=np.clip(state.confidences[c] * fade, 0.0, 1.0),
+        truth_ids=state.truth_ids[c],
+    )
+
+
+# ----------------------------------------------------------------------------- system
+
+
+def held_tick(time_s: float, dt: float) -> int:
+    """Index of the latest tick at or before ``time_s`` (a zero-order hold: evaluating the
+    output between ticks shows the last tick's tracks, never a step ahead)."""
+    return int(np.floor(time_s / dt + 1e-6))
+
+
+class KalmanTracker(LeafSystem):
+    """Batched constant-acceleration Kalman tracker (paper section 3.2.2) with
+    Mahalanobis-gated Hungarian association and track life management.
+
+    Zero ticks of latency: the ``tracks`` output at tick k is computed from the state after
+    tick k-1 and the inputs at tick k (predict + associate + update); the periodic
+    unrestricted update at tick k stores exactly that result (it evaluates the same cache
+    entry). Once the update of tick k is stored, evaluating the output at the same time
+    returns the stored tracks instead of applying the observations twice.
+
+    Input ports:
+        observations: ``Observations`` in the robot frame (abstract).
+        pose_estimate: ``[x, y, theta]`` of the robot in the world frame.
+    Output ports:
+        tracks: confirmed ``Tracks`` in the world frame (abstract).
+    """
+
+    def __init__(self, dt: float = 0.05, params: TrackerParams | None = None) -> None:
+        super().__init__()
+        params = params if params is not None else TrackerParams()
+        if not 1 <= params.confirm_hits <= params.confirm_window <= 30:
+            raise ValueError("TrackerParams: expected 1 <= confirm_hits <= confirm_window <= 30")
+        self._dt = float(dt)
+        self._params = params
+        self._observations = self.DeclareAbstractInputPort(
+            "observations", AbstractValue.Make(Observations.empty())
+        )
+        self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
+        self._state_index = self.DeclareAbstractState(AbstractValue.Make(TrackState.empty()))
+        self._step = self.DeclareCacheEntry(
+            "tracker step (state after this tick's observations)",
+            ValueProducer(allocate=lambda: AbstractValue.Make(TrackState.empty()), calc=self._calc_step),
+            {self.all_sources_ticket()},
+        )
+        self.DeclareAbstractOutputPort(
+            "tracks", lambda: AbstractValue.Make(Tracks.empty()), self._calc_tracks,
+            prerequisites_of_calc={self._step.ticket()},
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+        # The same update on demand (``CalcForcedUnrestrictedUpdate``), for tests and benchmarks;
+        # a Simulator never triggers forced events.
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+
+    @property
+    def params(self) -> TrackerParams:
+        """The tracker's tuning."""
+        return self._params
+
+    def track_state(self, context: Context) -> TrackState:
+        """All tracks (tentative included) stored in ``context``."""
+        return context.get_abstract_state(self._state_index).get_value()
+
+    def _calc_step(self, context: Context, value: AbstractValue) -> None:
+        prev: TrackState = context.get_abstract_state(self._state_index).get_value()
+        tick = held_tick(context.get_time(), self._dt)
+        if prev.tick >= 0 and tick <= prev.tick:
+            value.set_value(prev)  # this tick is already stored: do not apply it twice
+            return
+        obs = observations_to_world(self._observations.Eval(context), self._pose.Eval(context))
+        value.set_value(tracker_step(prev, obs, tick, self._dt, self._params))
+
+    def _calc_tracks(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(confirmed_tracks(self._step.Eval(context), self._dt, self._params))
+
+    def _update(self, context: Context, state: State) -> None:
+        state.get_mutable_abstract_state(self._state_index).set_value(self._step.Eval(context))
+
+
+# ----------------------------------------------------------------------------- benchmark
+
+
+def bench_tracker(num_objects: int, ticks: int = 200, dt: float = 0.05, seed: int = 0) -> dict:
+    """Time one full ``tracker_step`` (predict + associate + update + birth/deletion) at
+    steady state with ``num_objects`` moving objects (section 3.2.2; DESIGN.md §4 asks for
+    60 objects well under 1 ms).
+
+    Objects circle (radius 0.5–0.9 m, 0.8–1.4 rad/s: up to 1.3 m/s and 1.8 m/s²) around the
+    nodes of a 2.5 m grid, so they never overlap, and are seen each tick with the
+    detector's default noise (σ_p 0.05–0.1 m, σ_v 0.1 m/s) and 5 % misses. The first 40
+    ticks (track confirmation) are not timed. Returns the median / p90 ms of the plain
+    step and of the same update through the ``KalmanTracker`` system (output ``Eval`` plus
+    ``CalcUnrestrictedUpdate``), the confirmed track count at the end and the fraction of
+    timed ticks in which every object is held by exactly one confirmed track.
+    """
+    rng = np.random.default_rng(seed)
+    cols = int(np.ceil(np.sqrt(num_objects)))
+    grid = np.column_stack([np.arange(num_objects) % cols, np.arange(num_objects) // cols]) * 2.5
+    radius = rng.uniform(0.5, 0.9, num_objects)
+    omega = rng.uniform(0.8, 1.4, num_objects) * rng.choice([-1.0, 1.0], num_objects)
+    phase = rng.uniform(0.0, 2 * np.pi, num_objects)
+    warm = 40
+    params = TrackerParams()
+    frames = []
+    for k in range(warm + ticks):
+        ang = phase + omega * k * dt
+        pos = grid + radius[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+        vel = (omega * radius)[:, None] * np.column_stack([-np.sin(ang), np.cos(ang)])
+        seen = rng.random(num_objects) >= 0.05
+        n = int(seen.sum())
+        sig = 0.05 * (1.0 + rng.uniform(1.0, 8.0, n) / 8.0)
+        frames.append(Observations(
+            types=np.full(n, DYNAMIC), kinds=np.zeros(n, dtype=np.int64),
+            positions=pos[seen] + sig[:, None] * rng.standard_normal((n, 2)),
+            velocities=vel[seen] + 0.1 * rng.standard_normal((n, 2)),
+            sizes=np.full((n, 2), 0.3), confidences=np.full(n, 0.9), position_sigmas=sig,
+            lidar_refined=np.zeros(n, dtype=bool), truth_ids=np.flatnonzero(seen),
+        ))
+
+    state = TrackState.empty()
+    samples, held = [], 0
+    for k, obs in enumerate(frames):
+        t0 = time.perf_counter()
+        state = tracker_step(state, obs, k, dt, params)
+        elapsed = time.perf_counter() - t0
+        if k >= warm:
+            samples.append(elapsed)
+            c = state.confirmed
+            held += int(c.sum() == num_objects and len(np.unique(state.truth_ids[c])) == num_objects)
+
+    tracker = KalmanTracker(dt, params)
+    ctx = tracker.CreateDefaultContext()
+    tracker.GetInputPort("pose_estimate").FixValue(ctx, np.zeros(3))
+    obs_port = tracker.GetInputPort("observations")
+    out_port = tracker.GetOutputPort("tracks")
+    scratch_ctx = tracker.CreateDefaultContext()  # owns the State the update writes into
+    scratch = scratch_ctx.get_mutable_state()
+    sys_samples = []
+    for k, obs in enumerate(frames):
+        ctx.SetTime(k * dt)
+        obs_port.FixValue(ctx, obs)
+        t0 = time.perf_counter()
+        out_port.Eval(ctx)
+        tracker.CalcForcedUnrestrictedUpdate(ctx, scratch)
+        ctx.SetAbstractState(0, scratch.get_abstract_state(0).get_value())
+        elapsed = time.perf_counter() - t0
+        if k >= warm:
+            sys_samples.append(elapsed)
+    a = np.asarray(samples) * 1e3
+    b = np.asarray(sys_samples) * 1e3
+    return {
+        "num_objects": num_objects,
+        "median_ms": float(np.median(a)),
+        "p90_ms": float(np.percentile(a, 90)),
+        "system_median_ms": float(np.median(b)),
+        "system_p90_ms": float(np.percentile(b, 90)),
+        "confirmed_tracks": int(state.confirmed.sum()),
+        "fraction_ticks_all_held": held / max(ticks, 1),
+    }
