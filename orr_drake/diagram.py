@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
-from pydrake.systems.primitives import LogVectorOutput, PassThrough, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.errors import OrrError
@@ -26,9 +26,14 @@ from orr_drake.systems.monitor import EpisodeMonitor
 
 #: Input port names a method may declare, and what feeds each of them.
 METHOD_INPUTS = {
-    "pose_estimate": "the robot's pose estimate [x, y, theta]",
+    "pose_estimate": "the EKF's pose estimate [x, y, theta]",
+    "velocity_estimate": "the EKF's velocity estimate [v, w]",
+    "pose_covariance": "the EKF's 3x3 pose covariance, row-major",
     "scan": "LiDAR ranges",
     "detections": "detector output (Detections, robot frame)",
+    "observations": "fused detections (Observations, robot frame)",
+    "tracks": "Kalman tracks (Tracks, world frame)",
+    "graph": "the relation graph (RelationGraphState)",
     "yaw_rate": "IMU yaw rate [w]",
     "odometry": "wheel odometry [v, w]",
 }
@@ -78,7 +83,7 @@ class NavigationDiagram:
 
     def system(self, name: str) -> System:
         """The subsystem called ``name`` (world, robot, lidar, detector, imu, monitor,
-        pose_estimate, method, visualizer)."""
+        estimator, fusion, tracker, relation_graph, method, visualizer)."""
         return self.diagram.GetSubsystemByName(name)
 
 
@@ -123,6 +128,40 @@ def add_world_and_sensors(builder: DiagramBuilder, layout: Layout) -> dict[str, 
             "imu": imu, "monitor": monitor}
 
 
+def add_perception(
+    builder: DiagramBuilder, layout: Layout, systems: dict[str, System]
+) -> dict[str, System]:
+    """Add fusion, the robot's EKF, the object tracker and the relation graph.
+
+    Reads the sensors added by ``add_world_and_sensors`` (``systems``) and returns the new
+    systems by name. Every stage is direct feedthrough (its output at tick k uses the
+    inputs of tick k), so sensor readings reach the method in the same tick.
+    """
+    from orr_drake.systems.estimator import RobotStateEstimator
+    from orr_drake.systems.fusion import SensorFusion
+    from orr_drake.systems.relation_graph import RelationGraph
+    from orr_drake.systems.tracker import KalmanTracker
+
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    estimator = builder.AddNamedSystem("estimator", RobotStateEstimator(layout, dt))
+    fusion = builder.AddNamedSystem("fusion", SensorFusion(cfg.sensors.lidar, cfg.sensors.detector))
+    tracker = builder.AddNamedSystem("tracker", KalmanTracker(dt))
+    graph = builder.AddNamedSystem("relation_graph", RelationGraph(layout.goal, dt))
+    c = builder.Connect
+    c(systems["robot"].GetOutputPort("odometry"), estimator.GetInputPort("odometry"))
+    c(systems["imu"].GetOutputPort("yaw_rate"), estimator.GetInputPort("yaw_rate"))
+    c(systems["lidar"].GetOutputPort("scan"), estimator.GetInputPort("scan"))
+    c(systems["detector"].GetOutputPort("detections"), fusion.GetInputPort("detections"))
+    c(systems["lidar"].GetOutputPort("scan"), fusion.GetInputPort("scan"))
+    c(fusion.GetOutputPort("observations"), tracker.GetInputPort("observations"))
+    c(estimator.GetOutputPort("pose_estimate"), tracker.GetInputPort("pose_estimate"))
+    c(tracker.GetOutputPort("tracks"), graph.GetInputPort("tracks"))
+    c(estimator.GetOutputPort("pose_estimate"), graph.GetInputPort("pose_estimate"))
+    c(estimator.GetOutputPort("velocity_estimate"), graph.GetInputPort("velocity_estimate"))
+    return {"estimator": estimator, "fusion": fusion, "tracker": tracker, "relation_graph": graph}
+
+
 def build_navigation_diagram(
     scenario: ScenarioConfig | str,
     method: str = "goal_seeker",
@@ -150,11 +189,15 @@ def build_navigation_diagram(
     builder = DiagramBuilder()
     systems = add_world_and_sensors(builder, layout)
     robot = systems["robot"]
-    # Until the state estimator exists, the pose estimate is the true pose.
-    pose_estimate = builder.AddNamedSystem("pose_estimate", PassThrough(3))
-    builder.Connect(robot.GetOutputPort("pose"), pose_estimate.get_input_port())
+    perception = add_perception(builder, layout, systems)
+    estimator = perception["estimator"]
     sources = {
-        "pose_estimate": pose_estimate.get_output_port(),
+        "pose_estimate": estimator.GetOutputPort("pose_estimate"),
+        "velocity_estimate": estimator.GetOutputPort("velocity_estimate"),
+        "pose_covariance": estimator.GetOutputPort("pose_covariance"),
+        "observations": perception["fusion"].GetOutputPort("observations"),
+        "tracks": perception["tracker"].GetOutputPort("tracks"),
+        "graph": perception["relation_graph"].GetOutputPort("graph"),
         "scan": systems["lidar"].GetOutputPort("scan"),
         "detections": systems["detector"].GetOutputPort("detections"),
         "yaw_rate": systems["imu"].GetOutputPort("yaw_rate"),
@@ -177,10 +220,13 @@ def build_navigation_diagram(
         builder.Connect(robot.GetOutputPort("pose"), vis.GetInputPort("pose"))
         builder.Connect(systems["world"].GetOutputPort("objects"), vis.GetInputPort("objects"))
         builder.Connect(systems["lidar"].GetOutputPort("scan"), vis.GetInputPort("scan"))
+        builder.Connect(perception["relation_graph"].GetOutputPort("graph"), vis.GetInputPort("graph"))
     logger = LogVectorOutput(robot.GetOutputPort("pose"), builder, layout.scenario.control_period_s)
     logger.set_name("pose_logger")
     builder.ExportOutput(systems["monitor"].GetOutputPort("status"), "status")
     builder.ExportOutput(robot.GetOutputPort("pose"), "pose")
+    builder.ExportOutput(estimator.GetOutputPort("pose_estimate"), "pose_estimate")
+    builder.ExportOutput(perception["relation_graph"].GetOutputPort("graph"), "graph")
     diagram = builder.Build()
     diagram.set_name(f"navigation[{cfg.name}, {method}, seed {seed}]")
     return NavigationDiagram(diagram, layout, method, logger)

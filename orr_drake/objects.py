@@ -139,7 +139,7 @@ class Tracks:
     sizes: np.ndarray  # (N, 2) half extents
     covariances: np.ndarray  # (N, 6, 6)
     confidences: np.ndarray  # (N,) in [0, 1]
-    truth_ids: np.ndarray  # (N,) int: majority truth id of the associated detections (evaluation only)
+    truth_ids: np.ndarray  # (N,) int: truth id of the last associated detection (evaluation only)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -173,6 +173,11 @@ class RelationGraphState:
     complexity: float  # C(t) = alpha_d D(t) + alpha_v V(t)
     learning_rate: float  # eta(t), eq 10
     exploration: float  # epsilon(t), eq 10
+    # Added by the relation-graph stage; defaulted so that older constructors still work.
+    raw_strength: np.ndarray | None = None  # R_ij before pruning: the eq 5 history carried to the next tick
+    external_attention: bool = False  # eq 4's Attn came from an external (learned) matrix this tick
+    degraded: bool = False  # the robot's pose / velocity estimate was not finite: confidence forced to 0
+    num_dropped: int = 0  # track rows dropped this tick (non-finite values, negative or repeated ids)
 
     def __len__(self) -> int:
         return len(self.node_ids)

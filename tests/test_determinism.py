@@ -45,3 +45,43 @@ def test_world_state_identical_for_same_seed():
         ctx = nav.system("world").GetMyContextFromRoot(sim.get_context())
         states.append(ctx.get_discrete_state_vector().CopyToVector())
     np.testing.assert_array_equal(states[0], states[1])
+
+
+def _chain_outputs(cfg, seed: int, t_end: float):
+    nav = build_navigation_diagram(cfg, seed=seed)
+    sim = Simulator(nav.diagram)
+    sim.AdvanceTo(t_end)
+    root = sim.get_context()
+    tracker, graph_sys = nav.system("tracker"), nav.system("relation_graph")
+    tracks = tracker.GetOutputPort("tracks").Eval(tracker.GetMyContextFromRoot(root))
+    graph = graph_sys.GetOutputPort("graph").Eval(graph_sys.GetMyContextFromRoot(root))
+    pose = nav.diagram.GetOutputPort("pose_estimate").Eval(root).copy()
+    return tracks, graph, pose
+
+
+def test_whole_perception_chain_is_deterministic():
+    cfg = load_scenario("indoor_dynamic", {"task.time_limit_s": 6.0, "sensors.lidar.sigma": 0.1,
+                                           "sensors.imu.drift_deg_s": 0.05})
+    (t1, g1, p1), (t2, g2, p2) = _chain_outputs(cfg, 4, 1.5), _chain_outputs(cfg, 4, 1.5)
+    assert len(t1) > 0 and len(g1) >= 2
+    np.testing.assert_array_equal(p1, p2)
+    for name in ("ids", "positions", "velocities", "accelerations", "covariances"):
+        np.testing.assert_array_equal(getattr(t1, name), getattr(t2, name))
+    for name in ("node_ids", "strength", "adjacency", "weights", "edges"):
+        np.testing.assert_array_equal(getattr(g1, name), getattr(g2, name))
+    assert g1.confidence == g2.confidence and g1.complexity == g2.complexity
+
+
+def test_methods_see_the_estimate_not_the_truth():
+    cfg = load_scenario("indoor_dynamic", {"sensors.lidar.sigma": 0.1, "sensors.imu.drift_deg_s": 0.05})
+    nav = build_navigation_diagram(cfg, seed=2)
+    sim = Simulator(nav.diagram)
+    sim.AdvanceTo(1.0)
+    root = sim.get_context()
+    truth = nav.diagram.GetOutputPort("pose").Eval(root)
+    est = nav.diagram.GetOutputPort("pose_estimate").Eval(root)
+    method = nav.system("method")
+    seen = method.GetInputPort("pose_estimate").Eval(method.GetMyContextFromRoot(root))
+    np.testing.assert_array_equal(seen, est)
+    assert not np.array_equal(est, truth)  # noisy sensors: the estimate is not the truth...
+    assert np.linalg.norm(est[:2] - truth[:2]) < 0.1  # ...but close to it
