@@ -99,7 +99,7 @@ def ray_cast_nb(ox, oy, angles, range_max, room_w, room_h, boxes, circles):  # p
 
 
 @njit(cache=True)
-def _pt_seg(px, py, ax, ay, bx, by):  # pragma: no cover
+def pt_seg_nb(px, py, ax, ay, bx, by):  # pragma: no cover
     abx = bx - ax
     aby = by - ay
     den = abx * abx + aby * aby
@@ -149,10 +149,10 @@ def seg_box_min_nb(ax, ay, bx, by, boxes):  # pragma: no cover
         if crosses and lo <= hi:
             return 0.0
         d = min(_pt_box(ax, ay, x0, y0, x1, y1), _pt_box(bx, by, x0, y0, x1, y1))
-        d = min(d, _pt_seg(x0, y0, ax, ay, bx, by))
-        d = min(d, _pt_seg(x1, y0, ax, ay, bx, by))
-        d = min(d, _pt_seg(x1, y1, ax, ay, bx, by))
-        d = min(d, _pt_seg(x0, y1, ax, ay, bx, by))
+        d = min(d, pt_seg_nb(x0, y0, ax, ay, bx, by))
+        d = min(d, pt_seg_nb(x1, y0, ax, ay, bx, by))
+        d = min(d, pt_seg_nb(x1, y1, ax, ay, bx, by))
+        d = min(d, pt_seg_nb(x0, y1, ax, ay, bx, by))
         if d < best:
             best = d
     return best
@@ -163,7 +163,7 @@ def seg_circle_min_nb(ax, ay, bx, by, circles):  # pragma: no cover
     """Smallest surface distance from segment a-b to any circle (negative inside)."""
     best = math.inf
     for k in range(circles.shape[0]):
-        d = _pt_seg(circles[k, 0], circles[k, 1], ax, ay, bx, by) - circles[k, 2]
+        d = pt_seg_nb(circles[k, 0], circles[k, 1], ax, ay, bx, by) - circles[k, 2]
         if d < best:
             best = d
     return best

@@ -137,6 +137,7 @@ def add_perception(
     systems by name. Every stage is direct feedthrough (its output at tick k uses the
     inputs of tick k), so sensor readings reach the method in the same tick.
     """
+    from orr_drake.reasoning import params_for_scenario
     from orr_drake.systems.estimator import RobotStateEstimator
     from orr_drake.systems.fusion import SensorFusion
     from orr_drake.systems.relation_graph import RelationGraph
@@ -147,7 +148,9 @@ def add_perception(
     estimator = builder.AddNamedSystem("estimator", RobotStateEstimator(layout, dt))
     fusion = builder.AddNamedSystem("fusion", SensorFusion(cfg.sensors.lidar, cfg.sensors.detector))
     tracker = builder.AddNamedSystem("tracker", KalmanTracker(dt))
-    graph = builder.AddNamedSystem("relation_graph", RelationGraph(layout.goal, dt))
+    graph = builder.AddNamedSystem(
+        "relation_graph", RelationGraph(layout.goal, dt, params_for_scenario(cfg))
+    )
     c = builder.Connect
     c(systems["robot"].GetOutputPort("odometry"), estimator.GetInputPort("odometry"))
     c(systems["imu"].GetOutputPort("yaw_rate"), estimator.GetInputPort("yaw_rate"))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
@@ -33,19 +35,19 @@ def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
     Returns:
         The new ``[x, y, theta]`` with theta wrapped to [-pi, pi).
     """
-    x, y, th = pose
+    x, y, th = (float(c) for c in pose[:3])
     dth = w * dt
-    if abs(dth) < 1e-9:
-        # Second-order expansion avoids dividing by a vanishing w.
-        mid = th + 0.5 * dth
-        nx, ny = x + v * dt * np.cos(mid), y + v * dt * np.sin(mid)
-    else:
-        # Chord form 2 r sin(dth/2) along the mean heading: exact, and free of the
-        # cancellation in sin(th + dth) - sin(th) when dth is small.
-        chord = 2.0 * (v / w) * np.sin(0.5 * dth)
-        mid = th + 0.5 * dth
-        nx, ny = x + chord * np.cos(mid), y + chord * np.sin(mid)
-    return np.array([nx, ny, float(wrap_angle(th + dth))])
+    mid = th + 0.5 * dth
+    # Chord 2 r sin(dth/2) along the mean heading: exact for an arc, free of the
+    # cancellation in sin(th + dth) - sin(th), and v dt in the limit w -> 0.
+    chord = v * dt if abs(dth) < 1e-9 else 2.0 * (v / w) * math.sin(0.5 * dth)
+    return np.array([x + chord * math.cos(mid), y + chord * math.sin(mid), _wrap(th + dth)])
+
+
+def _wrap(a: float) -> float:
+    """Scalar ``wrap_angle`` (Python's float % floors like numpy's, so results agree)."""
+    w = (a + math.pi) % (2 * math.pi) - math.pi
+    return w - 2 * math.pi if w >= math.pi else w
 
 
 def traction_limit(friction: float, track_width: float) -> tuple[float, float]:
@@ -68,23 +70,23 @@ def step_robot(
     v_cmd, w_cmd = float(command[0]), float(command[1])
     if not (np.isfinite(v_cmd) and np.isfinite(w_cmd)):
         v_cmd, w_cmd = 0.0, 0.0  # a broken command stops the robot instead of crashing
-    v_cmd = float(np.clip(v_cmd, cfg.v_min, cfg.v_max))
-    w_cmd = float(np.clip(w_cmd, -cfg.w_max, cfg.w_max))
-    vw = state[V_WHEEL] + np.clip(v_cmd - state[V_WHEEL], -cfg.a_motor * dt, cfg.a_motor * dt)
-    ww = state[W_WHEEL] + np.clip(
-        w_cmd - state[W_WHEEL], -cfg.alpha_motor * dt, cfg.alpha_motor * dt
-    )
-    a = (vw - state[V]) / dt
-    alpha = (ww - state[W]) / dt
+    _, _, _, v0, w0, vw0, ww0 = state.tolist()
+    v_cmd = min(max(v_cmd, cfg.v_min), cfg.v_max)
+    w_cmd = min(max(w_cmd, -cfg.w_max), cfg.w_max)
+    da, dal = cfg.a_motor * dt, cfg.alpha_motor * dt
+    vw = vw0 + min(max(v_cmd - vw0, -da), da)
+    ww = ww0 + min(max(w_cmd - ww0, -dal), dal)
+    a = (vw - v0) / dt
+    alpha = (ww - w0) / dt
     cap = friction * DRIVE_LOAD_FRACTION * GRAVITY
     demand = abs(a) + abs(alpha) * cfg.track_width / 2
     if demand > cap:
         scale = cap / demand
         a *= scale
         alpha *= scale
-    v = state[V] + a * dt
-    w = state[W] + alpha * dt
-    pose = integrate_arc(state[:3], 0.5 * (state[V] + v), 0.5 * (state[W] + w), dt)
+    v = v0 + a * dt
+    w = w0 + alpha * dt
+    pose = integrate_arc(state[:3], 0.5 * (v0 + v), 0.5 * (w0 + w), dt)
     return np.array([pose[0], pose[1], pose[2], v, w, vw, ww])
 
 

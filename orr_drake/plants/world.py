@@ -211,16 +211,19 @@ class ObstacleWorld(LeafSystem):
             lay = self._layout
             rng = self._orca_rng.at(step)
             to_goal = agents[:, 6:8] - agents[:, 0:2]
-            dist = np.linalg.norm(to_goal, axis=1)
+            dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
             speed = np.minimum(lay.agent_speeds, lay.agent_speeds * dist)  # slow near goal
-            with np.errstate(invalid="ignore", divide="ignore"):
-                pref = np.where(dist[:, None] > 1e-6, to_goal / dist[:, None], 0.0) * speed[:, None]
+            pref = to_goal * (speed / np.maximum(dist, 1e-9))[:, None]
             pref += PREF_JITTER * rng.standard_normal((self._na, 2))
             sim = self._sim
+            # Plain floats: pybind converts them far faster than numpy scalars.
+            rows = agents[:, 0:4].tolist()
+            prefs = pref.tolist()
             for i in range(self._na):
-                sim.set_agent_position(i, (agents[i, 0], agents[i, 1]))
-                sim.set_agent_velocity(i, (agents[i, 2], agents[i, 3]))
-                sim.set_agent_pref_velocity(i, (pref[i, 0], pref[i, 1]))
+                px, py, vx, vy = rows[i]
+                sim.set_agent_position(i, (px, py))
+                sim.set_agent_velocity(i, (vx, vy))
+                sim.set_agent_pref_velocity(i, tuple(prefs[i]))
             k = self._na
             if self._robot_visible:
                 vel = (rv[0] * np.cos(robot[2]), rv[0] * np.sin(robot[2]))
@@ -234,13 +237,16 @@ class ObstacleWorld(LeafSystem):
                 sim.set_agent_velocity(k + j, vel)
                 sim.set_agent_pref_velocity(k + j, vel)
             sim.do_step()
+            out = []
             for i in range(self._na):
                 p = sim.get_agent_position(i)
                 v = sim.get_agent_velocity(i)
-                new_agents[i, 0:4] = (p.x, p.y, v.x, v.y)
+                out.append((p.x, p.y, v.x, v.y))
+            new_agents[:, 0:4] = out
             new_agents[:, 4:6] = (new_agents[:, 2:4] - agents[:, 2:4]) / dt
             new_agents[:, 8] = agents[:, 8] + dt
-            reached = np.linalg.norm(new_agents[:, 6:8] - new_agents[:, 0:2], axis=1) < GOAL_REACHED
+            gap = new_agents[:, 6:8] - new_agents[:, 0:2]
+            reached = np.hypot(gap[:, 0], gap[:, 1]) < GOAL_REACHED
             for i in np.flatnonzero(reached | (new_agents[:, 8] > GOAL_PATIENCE)):
                 g = self._new_goal(int(i), new_agents[i, 0:2], step)
                 if g is not None:

@@ -418,8 +418,11 @@ def update_relation_graph(
         w_ = weights[i0:i1, c0:]
         np.multiply(a_, exp_scale, out=w_)
         np.exp(w_, out=w_)
-        np.multiply(w_, b_ if attn is None else attn[i0:i1], out=w_)
-        w_[diag] = 0.0
+        if attn is None:
+            np.multiply(w_, b_, out=w_)  # R⁰'s zero diagonal zeroes W's
+        else:
+            np.multiply(w_, attn[i0:i1], out=w_)
+            w_[diag] = 0.0
         r0_rows = b_
         if symmetric:
             if i0:
@@ -435,7 +438,7 @@ def update_relation_graph(
         w_ = weights[i0:i1]
         s5 = scratch[:, :blk * n].reshape(5, blk, n)
         c_, d_ = s5[2], s5[3]
-        scale = np.maximum(w_.max(axis=1), tiny)
+        scale = np.maximum(np.maximum.reduce(w_, axis=1), tiny)
         np.divide(1.0 - omega, scale, out=scale)
         scaled = np.multiply(corr_rows[:, i0:i1], scale)  # s u_x, s u_y, s/2
         np.multiply(scaled[0:2, :, None], unit[:, None, :], out=s5[2:4])
@@ -457,7 +460,8 @@ def update_relation_graph(
         r_[arange[:blk], arange[:blk] + i0] = 0.0
     # Pruning at τr, over the whole matrix at once.
     edges = np.greater_equal(raw, p.tau_r)
-    edges.reshape(-1)[:: n + 1] = False
+    if p.tau_r <= 0.0:  # else R's zero diagonal already keeps self pairs out
+        edges.reshape(-1)[:: n + 1] = False
     pruned = np.multiply(raw, edges)
     count = int(np.count_nonzero(edges))
     # ``pruned`` is 0 off the edges, so its plain sum is Conf(t)'s sum over E.

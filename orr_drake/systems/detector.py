@@ -36,9 +36,9 @@ def detect(
     """
     m = objects.types != TARGET
     rel_w = objects.positions[m] - pose[:2]
-    dist = np.linalg.norm(rel_w, axis=1)
+    dist = np.hypot(rel_w[:, 0], rel_w[:, 1])
     bearing = (np.arctan2(rel_w[:, 1], rel_w[:, 0]) - pose[2] + np.pi) % (2 * np.pi) - np.pi
-    extent = np.linalg.norm(objects.half_extents[m], axis=1)
+    extent = np.hypot(objects.half_extents[m, 0], objects.half_extents[m, 1])
     cand = (dist - extent < cfg.range_max) & (np.abs(bearing) <= np.deg2rad(cfg.fov_deg) / 2)
     idx = np.flatnonzero(m)[cand]
     if len(idx) == 0:
@@ -54,7 +54,7 @@ def detect(
     n = len(idx)
     if n == 0:
         return Detections.empty()
-    d = np.linalg.norm(objects.positions[idx] - pose[:2], axis=1)
+    d = dist[cand][seen]
     c, s = np.cos(pose[2]), np.sin(pose[2])
     rot = np.array([[c, s], [-s, c]])  # world -> robot frame
     sigma_p = cfg.position_sigma * (1.0 + d / cfg.range_max)

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from orr_drake._kernels import moving_min_nb, seg_box_min_nb, seg_circle_min_nb
-from orr_drake.geometry import point_segment_distance
+from orr_drake._kernels import moving_min_nb, pt_seg_nb, seg_box_min_nb, seg_circle_min_nb
 from orr_drake.objects import DYNAMIC, ObjectSet
 
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
@@ -146,7 +146,7 @@ class EpisodeMonitor(LeafSystem):
         check = check_step(p0, p1, self._radius, self._room, self._boxes, self._circles,
                            dyn0, dyn_pos, dyn_r)
         new[_MIN_CLEAR] = min(x[_MIN_CLEAR], check.clearance)
-        new[_PATH] = x[_PATH] + float(np.linalg.norm(p1 - p0))
+        new[_PATH] = x[_PATH] + math.hypot(p1[0] - p0[0], p1[1] - p0[1])
         new[_PX:_PY + 1] = p1
         new[_HEADER:] = dyn_pos.ravel()
         new[_STEPS] = steps + 1
@@ -154,7 +154,7 @@ class EpisodeMonitor(LeafSystem):
         if check.hit:
             new[_STATUS] = COLLISION
             new[_HIT_KIND] = self.HIT_KINDS.index(check.hit)
-        elif point_segment_distance(self._goal[None], p0, p1)[0] <= self._tol:
+        elif pt_seg_nb(self._goal[0], self._goal[1], p0[0], p0[1], p1[0], p1[1]) <= self._tol:
             new[_STATUS] = SUCCESS
         elif t >= self._time_limit - 1e-9:
             new[_STATUS] = TIMEOUT
