@@ -169,6 +169,27 @@ def bench_stages(layout: Layout, n: int) -> dict[str, dict[str, float]]:
     }
 
 
+def bench_perception(ticks: int, sizes: tuple[int, ...] = (10, 60, 500)) -> dict:
+    """Tracker and relation-graph update times at several object counts, and the EKF."""
+    from orr_drake.reasoning import bench_relation_graph
+    from orr_drake.systems.estimator import bench_estimator
+    from orr_drake.systems.tracker import bench_tracker
+
+    return {
+        "tracker": {n: bench_tracker(n, ticks) for n in sizes},
+        "relation_graph": {n: bench_relation_graph(n, ticks) for n in sizes},
+        "estimator": bench_estimator(ticks),
+    }
+
+
+def _growth(figures: dict, key: str = "median_ms") -> str:
+    sizes = sorted(figures)
+    lo, hi = sizes[0], sizes[-1]
+    ratio = figures[hi][key] / figures[lo][key]
+    exponent = np.log(ratio) / np.log(hi / lo)
+    return f"x{ratio:.1f} from {lo} to {hi} objects (~N^{exponent:.2f})"
+
+
 def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print) -> dict:
     """Run every benchmark, print a report and return the figures."""
     pin = _pin_one_core()
@@ -192,8 +213,23 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print) -> 
     for name, s in stages.items():
         ratio = s["median_ms"] / ref["median_ms"]
         printer(f"  stage {name:16s} median {s['median_ms']:.3f} ms ({ratio:.1f}x reference)")
+    perception = bench_perception(max(ticks // 2, 50))
+    printer("perception (issue 3):")
+    for name, target in (("tracker", {}), ("relation_graph", {60: 0.3, 500: 5.0})):
+        figs = perception[name]
+        for n, f in figs.items():
+            goal = target.get(n)
+            met = goal is not None and f["median_ms"] <= goal
+            verdict = "" if goal is None else f" | target <= {goal} ms: {'met' if met else 'NOT met'}"
+            printer(f"  {name:15s} {n:4d} objects: median {f['median_ms']:.3f} ms, p90 {f['p90_ms']:.3f} ms "
+                    f"({f['median_ms'] / ref['median_ms']:.0f}x reference){verdict}")
+        printer(f"  {name:15s} growth: {_growth(figs)}")
+    est = perception["estimator"]
+    printer(f"  estimator (EKF)      update: median {est['median_ms']:.3f} ms, p90 {est['p90_ms']:.3f} ms")
     return {"pin": pin, "layout_seed": layout.seed, "num_static": layout.num_static,
-            "reference_tick": ref, "world_tick": world, "stages": stages}
+            "reference_tick": ref, "world_tick": world, "stages": stages,
+            "perception": {k: ({str(n): f for n, f in v.items()} if k != "estimator" else v)
+                           for k, v in perception.items()}}
 
 
 def cfg_beams(layout: Layout) -> int:
