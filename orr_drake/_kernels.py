@@ -189,3 +189,56 @@ def moving_min_nb(a0x, a0y, a1x, a1y, b0, b1, radii):  # pragma: no cover
         if d < best:
             best = d
     return best
+
+
+@njit(cache=True, fastmath=True)
+def relation_core_nb(pos, vel, cls, table, alpha, beta, d_max, v_max, d_th, v_still, omega,
+                     prev_r, src, attn, weights, raw):  # pragma: no cover
+    """Eqs 1, 4 and 5 of the relation graph for all pairs, row by row.
+
+    ``table`` is γF by node class; ``src[i]`` the row of node i in ``prev_r`` (-1: new
+    node, its pairs start from eq 1); ``attn`` an (n, n) external attention or (0, 0) for
+    Attn = eq 1's strength. Writes eq 4's W into ``weights`` and eq 5's R into ``raw``.
+    Mirrors ``reasoning.pipeline.reference_relation_graph`` (tested against it). Rows are
+    computed whole (both triangles) because contiguous writes beat halving the work.
+    """
+    n = pos.shape[0]
+    external = attn.shape[0] == n and n > 0
+    ux = np.empty(n)
+    uy = np.empty(n)
+    for i in range(n):
+        s = math.sqrt(2.0) * max(math.sqrt(vel[i, 0] ** 2 + vel[i, 1] ** 2), v_still)
+        ux[i] = vel[i, 0] / s
+        uy[i] = vel[i, 1] / s
+    r0 = np.empty(n)
+    inv_dmax = 1.0 / d_max
+    inv_vmax = 1.0 / v_max
+    inv_dth = 1.0 / d_th
+    for i in range(n):
+        px, py, vx, vy, ci = pos[i, 0], pos[i, 1], vel[i, 0], vel[i, 1], cls[i]
+        rowmax = 0.0
+        for j in range(n):
+            dx = px - pos[j, 0]
+            dy = py - pos[j, 1]
+            d = math.sqrt(dx * dx + dy * dy)
+            closing = -(dx * (vx - vel[j, 0]) + dy * (vy - vel[j, 1])) / max(d, 1e-12)
+            spatial = min(max(1.0 - d * inv_dmax, 0.0), 1.0) * alpha
+            motion = min(max(closing * inv_vmax, -1.0), 1.0) * beta
+            r = min(max(spatial + motion + table[ci, cls[j]], 0.0), 1.0)
+            r0[j] = r
+            a = attn[i, j] if external else r
+            w = a * math.exp(-d * inv_dth)
+            if j == i:
+                w = 0.0
+            weights[i, j] = w
+            rowmax = max(rowmax, w)
+        si = src[i]
+        for j in range(n):
+            corr = min(max(0.5 + ux[i] * ux[j] + uy[i] * uy[j], 0.0), 1.0)
+            hist = r0[j]
+            if si >= 0 and src[j] >= 0:
+                hist = prev_r[si, src[j]]
+            # W / max W first: stays in [0, 1] even for a row of subnormal weights.
+            norm = weights[i, j] / rowmax if rowmax > 0.0 else 0.0
+            value = min(max(norm * corr * (1.0 - omega) + omega * hist, 0.0), 1.0)
+            raw[i, j] = 0.0 if j == i else value

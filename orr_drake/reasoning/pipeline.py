@@ -6,7 +6,8 @@ Two implementations of the same tick, both pure functions of (previous graph, no
 - ``reference_relation_graph`` composes the public formulas of ``relations`` in float64,
   one whole-matrix call per formula: the specification, easy to read against the paper;
 - ``update_relation_graph`` is what the ``RelationGraph`` LeafSystem calls and
-  ``bench_relation_graph`` times. It runs the same formulas in float32 over blocks of
+  ``bench_relation_graph`` times. Small graphs go through one compiled loop
+  (``_kernels.relation_core_nb``); large ones run the same formulas in float32 over blocks of
   rows (all of eqs 1, 4, 5 and pruning are row-local once a row is whole), with the
   constant factors folded into per-node vectors, so that the working set stays in the
   L2 cache; tests hold it to the reference.
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from orr_drake._kernels import relation_core_nb
 from orr_drake.objects import DYNAMIC, TARGET, RelationGraphState, Tracks
 from orr_drake.reasoning.relations import (
     ROBOT,
@@ -253,6 +255,52 @@ def _finish(
     )
 
 
+#: Up to this many nodes ``update_relation_graph`` runs eqs 1, 4 and 5 in one compiled
+#: loop (numpy's per-call overhead dominates small graphs); above it, the blocked float32
+#: numpy path below wins because numpy's vectorised exp beats the scalar loop.
+KERNEL_MAX_NODES = 160
+
+
+def _update_small(
+    previous: RelationGraphState | None,
+    nodes: GraphNodes,
+    p: RelationParams,
+    omega: float,
+    attn: np.ndarray | None,
+    f: np.dtype,
+) -> RelationGraphState:
+    """``update_relation_graph`` for small graphs, via ``_kernels.relation_core_nb``."""
+    ids, n = nodes.ids, len(nodes.ids)
+    prev_r = previous.raw_strength if previous is not None else None
+    prev_ids = previous.node_ids if previous is not None else ids[:0]
+    src = np.full(n, -1, dtype=np.int64)
+    if prev_r is not None and len(prev_r) == len(prev_ids) and len(prev_r):
+        rows, found = _lookup(prev_ids, ids)
+        src[found] = rows[found]
+    else:
+        prev_r = np.zeros((0, 0))
+    weights = np.empty((n, n))
+    raw = np.empty((n, n))
+    relation_core_nb(
+        np.ascontiguousarray(nodes.positions, dtype=np.float64),
+        np.ascontiguousarray(nodes.velocities, dtype=np.float64),
+        node_classes(nodes.types).astype(np.int64),
+        np.ascontiguousarray(p.gamma * p.table(), dtype=np.float64),
+        float(p.alpha), float(p.beta), float(p.d_max), float(p.v_max), float(p.d_th), float(p.v_still),
+        float(omega), np.ascontiguousarray(prev_r, dtype=np.float64), src,
+        np.zeros((0, 0)) if attn is None else np.ascontiguousarray(attn, dtype=np.float64),
+        weights, raw,
+    )
+    weights, raw = weights.astype(f, copy=False), raw.astype(f, copy=False)
+    edges = np.greater_equal(raw, p.tau_r)
+    if p.tau_r <= 0.0:
+        edges.reshape(-1)[:: n + 1] = False
+    pruned = np.multiply(raw, edges)
+    count = int(np.count_nonzero(edges))
+    conf = 0.0 if nodes.degraded or count == 0 else float(pruned.sum(dtype=np.float64)) / count
+    return _finish(nodes, p, raw, pruned, edges, weights, conf, attn is not None)
+
+
 #: Pairs per row block of ``update_relation_graph``: its float32 scratch (five blocks of
 #: this size, 1.25 MiB) stays in a core's L2 cache, where an elementwise pass runs about
 #: 2-3x faster than over a whole 500 x 500 matrix (measured best of 16k-300k pairs).
@@ -328,6 +376,8 @@ def update_relation_graph(
     n = len(ids)
     f = np.dtype(dtype)
     attn = None if attention is None else external_attention(attention, ids)
+    if n <= KERNEL_MAX_NODES:
+        return _update_small(previous, nodes, p, omega, attn, f)
 
     # Per-node vectors in float64, rounded once: q = κ p with κ = α/d_max (so the pair
     # distance comes out as eq 1's α d/d_max), m = -β v / v_max (eq 1's motion term is

@@ -421,12 +421,16 @@ def temporal_update(
         w = w.copy()
         np.fill_diagonal(w, 0.0)
     rowmax = w.max(axis=1) if n else np.zeros(0)
-    scale = np.zeros(n, dtype=w.dtype)
-    np.divide(1.0 - omega, rowmax, out=scale, where=rowmax > 0.0)
-    r = np.multiply(w, corr)
-    r *= scale[:, None]
+    # Normalise first: W / max W stays in [0, 1] even for subnormal rows, where
+    # (1 - ω) / max W would overflow to inf.
+    r = np.zeros_like(w)
+    np.divide(w, rowmax[:, None], out=r, where=rowmax[:, None] > 0.0)
+    r *= corr
+    r *= 1.0 - omega
     tmp = np.multiply(strength_prev, omega)
     r += tmp
+    # A convex blend of values in [0, 1]; rounding may step a hair outside.
+    np.clip(r, 0.0, 1.0, out=r)
     np.fill_diagonal(r, 0.0)
     return r
 
