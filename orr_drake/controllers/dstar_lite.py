@@ -1,0 +1,471 @@
+"""D* Lite (Koenig & Likhachev 2002, the optimized version with the key modifier k_m) on an
+8-connected 2D grid with per-cell traversal costs.
+
+Graph model:
+    * cell ``(i, j)`` has a cost multiplier ``cost[i, j]`` >= 1 (1 = free floor, larger =
+      discouraged, ``inf`` = blocked);
+    * moving between neighbours ``u`` and ``v`` costs ``step * (cost[u] + cost[v]) / 2`` with
+      ``step = resolution`` for a side move and ``sqrt(2) * resolution`` for a diagonal one,
+      so the graph is undirected (``Pred = Succ``), which D* Lite's backward search needs
+      (internally rounded to whole units of 1e-4 cells, so that sums are exact; multipliers
+      up to ~1e8 stay exact);
+    * a diagonal move is blocked when either cell it cuts past is blocked (no corner
+      cutting through walls).
+
+The heuristic is the octile distance times ``resolution``; it is consistent because every
+cost multiplier is at least 1 (checked on input).
+
+The search state lives in flat numpy arrays (``g``, ``rhs``, the open list's keys) and a
+binary heap of ``(k1, k2, cell)`` entries with lazy deletion: a heap entry is live only
+while its cell is open with exactly that key. The loops are compiled with numba: the
+pure-Python version costs ~10x more per expansion, and the planner runs every 0.05 s tick.
+Ties are broken by cell index, so results are deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Edge costs are whole numbers of units (a side step between free cells = _SIDE, a diagonal
+# = _DIAG ~ sqrt(2) * _SIDE, 0.0015 % short), so g, rhs and the keys are sums of integers,
+# exact in float64. With float costs the start's key and the key of a node on the straight
+# line to it differ by an ulp (g + h vs. the path summed edge by edge), which makes the
+# search stop early with stale g-values (seen in tests): exact arithmetic removes that.
+_SIDE = 10000.0
+_DIAG = 14142.0
+# Neighbour offsets: side moves first, then diagonals; the order fixes tie-breaking.
+_DI = np.array([1, -1, 0, 0, 1, 1, -1, -1], dtype=np.int64)
+_DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], dtype=np.int64)
+# meta slots: heap size, expansions, start, goal
+_HSIZE, _EXP, _START, _GOAL = 0, 1, 2, 3
+
+
+# ----------------------------------------------------------------------------- kernels
+
+
+@njit(cache=True, inline="always")
+def _less(a1, a2, an, b1, b2, bn):  # pragma: no cover - compiled
+    if a1 != b1:
+        return a1 < b1
+    if a2 != b2:
+        return a2 < b2
+    return an < bn
+
+
+@njit(cache=True)
+def _heap_push(hk1, hk2, hn, meta, k1, k2, n):  # pragma: no cover - compiled
+    i = meta[_HSIZE]
+    meta[_HSIZE] = i + 1
+    while i > 0:
+        p = (i - 1) >> 1
+        if _less(k1, k2, n, hk1[p], hk2[p], hn[p]):
+            hk1[i] = hk1[p]
+            hk2[i] = hk2[p]
+            hn[i] = hn[p]
+            i = p
+        else:
+            break
+    hk1[i] = k1
+    hk2[i] = k2
+    hn[i] = n
+
+
+@njit(cache=True)
+def _heap_pop(hk1, hk2, hn, meta):  # pragma: no cover - compiled
+    size = meta[_HSIZE] - 1
+    meta[_HSIZE] = size
+    if size == 0:
+        return
+    k1 = hk1[size]
+    k2 = hk2[size]
+    n = hn[size]
+    i = 0
+    while True:
+        c = 2 * i + 1
+        if c >= size:
+            break
+        if c + 1 < size and _less(hk1[c + 1], hk2[c + 1], hn[c + 1], hk1[c], hk2[c], hn[c]):
+            c += 1
+        if _less(hk1[c], hk2[c], hn[c], k1, k2, n):
+            hk1[i] = hk1[c]
+            hk2[i] = hk2[c]
+            hn[i] = hn[c]
+            i = c
+        else:
+            break
+    hk1[i] = k1
+    hk2[i] = k2
+    hn[i] = n
+
+
+@njit(cache=True)
+def _heap_compact(hk1, hk2, hn, meta, kk1, kk2, inopen):  # pragma: no cover - compiled
+    # Rebuild from the open set alone: drops every stale entry (used when the heap is full).
+    meta[_HSIZE] = 0
+    for n in range(inopen.shape[0]):
+        if inopen[n]:
+            _heap_push(hk1, hk2, hn, meta, kk1[n], kk2[n], n)
+
+
+@njit(cache=True)
+def _drop_stale(hk1, hk2, hn, meta, kk1, kk2, inopen):  # pragma: no cover - compiled
+    while meta[_HSIZE] > 0:
+        n = hn[0]
+        if inopen[n] and hk1[0] == kk1[n] and hk2[0] == kk2[n]:
+            return
+        _heap_pop(hk1, hk2, hn, meta)
+
+
+@njit(cache=True, inline="always")
+def _h(a, b, ny, res):  # pragma: no cover - compiled
+    # Octile distance in integer units (``res`` is unused: everything is in units of a cell).
+    dx = abs(a // ny - b // ny)
+    dy = abs(a % ny - b % ny)
+    if dx > dy:
+        return _SIDE * dx + (_DIAG - _SIDE) * dy
+    return _SIDE * dy + (_DIAG - _SIDE) * dx
+
+
+@njit(cache=True)
+def _edge(cost, nx, ny, u, k, res):  # pragma: no cover - compiled
+    """Neighbour ``k`` of ``u`` and the cost of the move (-1 when off the grid)."""
+    ui = u // ny
+    uj = u % ny
+    di = _DI[k]
+    dj = _DJ[k]
+    vi = ui + di
+    vj = uj + dj
+    if vi < 0 or vi >= nx or vj < 0 or vj >= ny:
+        return -1, np.inf
+    v = vi * ny + vj
+    cu = cost[u]
+    cv = cost[v]
+    if cu == np.inf or cv == np.inf:
+        return v, np.inf
+    if di != 0 and dj != 0:
+        if cost[vi * ny + uj] == np.inf or cost[ui * ny + vj] == np.inf:
+            return v, np.inf
+        return v, math.floor(_DIAG * 0.5 * (cu + cv) + 0.5)
+    return v, math.floor(_SIDE * 0.5 * (cu + cv) + 0.5)
+
+
+@njit(cache=True)
+def _best_rhs(cost, g, nx, ny, u, res):  # pragma: no cover - compiled
+    best = np.inf
+    for k in range(8):
+        v, c = _edge(cost, nx, ny, u, k, res)
+        if v >= 0 and c + g[v] < best:
+            best = c + g[v]
+    return best
+
+
+@njit(cache=True)
+def _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res):  # pragma: no cover
+    if g[u] != rhs[u]:
+        m = min(g[u], rhs[u])
+        k1 = m + _h(meta[_START], u, ny, res) + km
+        if not inopen[u] or kk1[u] != k1 or kk2[u] != m:
+            if meta[_HSIZE] >= hn.shape[0]:
+                _heap_compact(hk1, hk2, hn, meta, kk1, kk2, inopen)
+            kk1[u] = k1
+            kk2[u] = m
+            inopen[u] = True
+            _heap_push(hk1, hk2, hn, meta, k1, m, u)
+    else:
+        inopen[u] = False
+
+
+@njit(cache=True)
+def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res):  # pragma: no cover
+    start = meta[_START]
+    goal = meta[_GOAL]
+    while True:
+        _drop_stale(hk1, hk2, hn, meta, kk1, kk2, inopen)
+        if meta[_HSIZE] == 0:
+            break
+        ms = min(g[start], rhs[start])
+        s1 = ms + km  # h(start, start) = 0
+        t1 = hk1[0]
+        t2 = hk2[0]
+        top_lower = t1 < s1 or (t1 == s1 and t2 < ms)
+        if not (top_lower or rhs[start] != g[start]):
+            break
+        u = hn[0]
+        _heap_pop(hk1, hk2, hn, meta)
+        inopen[u] = False
+        mu = min(g[u], rhs[u])
+        n1 = mu + _h(start, u, ny, res) + km
+        if t1 < n1 or (t1 == n1 and t2 < mu):
+            # The key was a lower bound from before the start moved: re-queue with the true key.
+            kk1[u] = n1
+            kk2[u] = mu
+            inopen[u] = True
+            _heap_push(hk1, hk2, hn, meta, n1, mu, u)
+            continue
+        meta[_EXP] += 1
+        if g[u] > rhs[u]:
+            g[u] = rhs[u]
+            for k in range(8):
+                s, c = _edge(cost, nx, ny, u, k, res)
+                if s < 0 or s == goal:
+                    continue
+                if c + g[u] < rhs[s]:
+                    rhs[s] = c + g[u]
+                    _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+        else:
+            g_old = g[u]
+            g[u] = np.inf
+            for k in range(8):
+                s, c = _edge(cost, nx, ny, u, k, res)
+                if s < 0 or s == goal:
+                    continue
+                if rhs[s] == c + g_old:
+                    rhs[s] = _best_rhs(cost, g, nx, ny, s, res)
+                _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+            if u != goal:
+                rhs[u] = _best_rhs(cost, g, nx, ny, u, res)
+            _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+
+
+@njit(cache=True)
+def _update_cells(cells, new_costs, cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny,
+                  res, mark):  # pragma: no cover - compiled
+    """Set cell costs and repair rhs of every vertex with a changed incident edge.
+
+    A cell's cost enters the edges to its 8 neighbours and, as a corner, the diagonals
+    between two of its neighbours: so the affected vertices are the cell and its 8
+    neighbours. Recomputing their rhs from scratch is equivalent to the paper's per-edge
+    rule and simpler with cell (rather than edge) costs.
+    """
+    touched = np.empty(9 * cells.shape[0], dtype=np.int64)
+    nt = 0
+    for idx in range(cells.shape[0]):
+        u = cells[idx]
+        if cost[u] == new_costs[idx]:
+            continue
+        cost[u] = new_costs[idx]
+        ui = u // ny
+        uj = u % ny
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                vi = ui + di
+                vj = uj + dj
+                if vi < 0 or vi >= nx or vj < 0 or vj >= ny:
+                    continue
+                v = vi * ny + vj
+                if not mark[v]:
+                    mark[v] = True
+                    touched[nt] = v
+                    nt += 1
+    goal = meta[_GOAL]
+    for t in range(nt):
+        v = touched[t]
+        mark[v] = False
+        if v != goal:
+            rhs[v] = _best_rhs(cost, g, nx, ny, v, res)
+        _update_vertex(v, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+    return nt
+
+
+@njit(cache=True)
+def _path(cost, g, nx, ny, start, goal, res):  # pragma: no cover - compiled
+    out = np.empty(nx * ny, dtype=np.int64)
+    if g[start] == np.inf:
+        return out[:0]
+    out[0] = start
+    n = 1
+    u = start
+    while u != goal:
+        best = np.inf
+        nxt = -1
+        for k in range(8):
+            v, c = _edge(cost, nx, ny, u, k, res)
+            if v >= 0 and c + g[v] < best:
+                best = c + g[v]
+                nxt = v
+        if nxt < 0 or best == np.inf or n >= out.shape[0]:
+            return out[:0]  # inconsistent descent: no usable path
+        out[n] = nxt
+        n += 1
+        u = nxt
+    return out[:n]
+
+
+# ----------------------------------------------------------------------------- class
+
+
+def _check_costs(costs: np.ndarray, what: str) -> None:
+    if np.any(np.isnan(costs)) or np.any(costs < 1.0):
+        bad = costs[np.isnan(costs) | (costs < 1.0)].flat[0]
+        raise ValueError(f"DStarLite: {what} must be >= 1 (1 = free) or inf (blocked), got {bad}")
+
+
+class DStarLite:
+    """Incremental shortest paths to a fixed goal from a moving start (D* Lite, optimized).
+
+    Args:
+        cost_grid: ``(nx, ny)`` per-cell cost multipliers, >= 1, ``inf`` = blocked.
+        goal_cell: ``(i, j)`` of the goal.
+        start_cell: ``(i, j)`` of the start.
+        resolution: cell size (m); a side move between two free cells costs this much.
+
+    Typical use per tick: ``move_start``, ``update_cells``, ``compute_shortest_path``,
+    ``path``. ``expansions`` counts vertex expansions since the last ``reset_expansions``.
+    """
+
+    def __init__(self, cost_grid: np.ndarray, goal_cell: tuple[int, int], start_cell: tuple[int, int],
+                 resolution: float = 0.1) -> None:
+        cost_grid = np.asarray(cost_grid, dtype=np.float64)
+        if cost_grid.ndim != 2 or min(cost_grid.shape) < 1:
+            raise ValueError(f"DStarLite: cost_grid must be a non-empty 2D array, got {cost_grid.shape}")
+        _check_costs(cost_grid, "cost_grid")
+        if not resolution > 0:
+            raise ValueError(f"DStarLite: resolution must be > 0, got {resolution!r}")
+        self.shape: tuple[int, int] = (int(cost_grid.shape[0]), int(cost_grid.shape[1]))
+        self.resolution = float(resolution)
+        n = self.shape[0] * self.shape[1]
+        self._cost = cost_grid.ravel().copy()
+        self._g = np.full(n, np.inf)
+        self._rhs = np.full(n, np.inf)
+        self._kk1 = np.zeros(n)
+        self._kk2 = np.zeros(n)
+        self._inopen = np.zeros(n, dtype=np.bool_)
+        self._mark = np.zeros(n, dtype=np.bool_)
+        cap = 2 * n + 16  # compaction keeps at most n live entries, so this never overflows
+        self._hk1 = np.zeros(cap)
+        self._hk2 = np.zeros(cap)
+        self._hn = np.zeros(cap, dtype=np.int64)
+        self._meta = np.zeros(4, dtype=np.int64)
+        self._km = 0.0
+        goal = self._flat(goal_cell)
+        start = self._flat(start_cell)
+        self._meta[_GOAL] = goal
+        self._meta[_START] = start
+        self._last = start
+        self._rhs[goal] = 0.0
+        self._update_vertex(goal)
+
+    # -- helpers
+    def _flat(self, cell: tuple[int, int]) -> int:
+        i, j = int(cell[0]), int(cell[1])
+        if not (0 <= i < self.shape[0] and 0 <= j < self.shape[1]):
+            raise ValueError(f"DStarLite: cell {cell!r} outside the grid {self.shape}")
+        return i * self.shape[1] + j
+
+    def _cell(self, n: int) -> tuple[int, int]:
+        return int(n // self.shape[1]), int(n % self.shape[1])
+
+    def _update_vertex(self, u: int) -> None:
+        _update_vertex(u, self._g, self._rhs, self._kk1, self._kk2, self._inopen, self._hk1, self._hk2,
+                       self._hn, self._meta, self._km, self.shape[1], self.resolution)
+
+    # -- API
+    @property
+    def expansions(self) -> int:
+        """Vertices expanded since construction or the last ``reset_expansions``."""
+        return int(self._meta[_EXP])
+
+    def reset_expansions(self) -> None:
+        """Set the expansion counter to 0."""
+        self._meta[_EXP] = 0
+
+    @property
+    def start(self) -> tuple[int, int]:
+        """Current start cell."""
+        return self._cell(int(self._meta[_START]))
+
+    @property
+    def goal(self) -> tuple[int, int]:
+        """Goal cell."""
+        return self._cell(int(self._meta[_GOAL]))
+
+    @property
+    def cost_grid(self) -> np.ndarray:
+        """Current cost grid ``(nx, ny)`` (a read-only view: change it with ``update_cells``)."""
+        view = self._cost.reshape(self.shape).view()
+        view.flags.writeable = False
+        return view
+
+    def compute_shortest_path(self) -> None:
+        """Expand vertices until the start is consistent and no open key is below its key."""
+        _compute(self._cost, self._g, self._rhs, self._kk1, self._kk2, self._inopen, self._hk1, self._hk2,
+                 self._hn, self._meta, self._km, self.shape[0], self.shape[1], self.resolution)
+
+    def update_cells(self, cells: np.ndarray, new_costs: np.ndarray | float) -> int:
+        """Change the cost of ``cells`` (``(K, 2)`` cell indices, or ``(K,)`` flat indices)
+        to ``new_costs`` (``(K,)`` or a scalar). Returns the number of vertices re-queued.
+        Call ``compute_shortest_path`` afterwards.
+        """
+        cells = np.asarray(cells, dtype=np.int64)
+        if cells.ndim == 2:
+            if cells.shape[1] != 2:
+                raise ValueError(f"DStarLite.update_cells: cells must be (K, 2) or (K,), got {cells.shape}")
+            if len(cells) and (np.any(cells < 0) or np.any(cells >= np.array(self.shape))):
+                raise ValueError("DStarLite.update_cells: a cell is outside the grid")
+            flat = cells[:, 0] * self.shape[1] + cells[:, 1]
+        else:
+            flat = cells.reshape(-1)
+            if len(flat) and (flat.min() < 0 or flat.max() >= self._cost.size):
+                raise ValueError("DStarLite.update_cells: a cell is outside the grid")
+        costs = np.broadcast_to(np.asarray(new_costs, dtype=np.float64), flat.shape).copy()
+        _check_costs(costs, "new_costs")
+        if len(flat) == 0:
+            return 0
+        return int(_update_cells(flat, costs, self._cost, self._g, self._rhs, self._kk1, self._kk2,
+                                 self._inopen, self._hk1, self._hk2, self._hn, self._meta, self._km,
+                                 self.shape[0], self.shape[1], self.resolution, self._mark))
+
+    def move_start(self, new_start_cell: tuple[int, int]) -> None:
+        """Move the start (the robot) to ``new_start_cell``; raises k_m by the heuristic
+        distance moved so that queued keys stay lower bounds (no re-keying of the queue)."""
+        s = self._flat(new_start_cell)
+        if s == self._meta[_START]:
+            return
+        self._km += _h(self._last, s, self.shape[1], self.resolution)
+        self._last = s
+        self._meta[_START] = s
+
+    def path(self) -> list[tuple[int, int]]:
+        """Cells from the start to the goal by greedy descent on ``edge cost + g``;
+        empty when the goal is unreachable. Call after ``compute_shortest_path``."""
+        flat = _path(self._cost, self._g, self.shape[0], self.shape[1], int(self._meta[_START]),
+                     int(self._meta[_GOAL]), self.resolution)
+        ny = self.shape[1]
+        return [(int(n // ny), int(n % ny)) for n in flat]
+
+    def path_array(self) -> np.ndarray:
+        """``path()`` as an ``(L, 2)`` int array (faster for long paths)."""
+        flat = _path(self._cost, self._g, self.shape[0], self.shape[1], int(self._meta[_START]),
+                     int(self._meta[_GOAL]), self.resolution)
+        return np.column_stack([flat // self.shape[1], flat % self.shape[1]])
+
+    def cost_to_goal(self) -> float:
+        """Cost (m x cost multiplier) of the shortest path from the start; ``inf`` when
+        unreachable."""
+        return float(self._g[self._meta[_START]]) * self.resolution / _SIDE
+
+    def g_grid(self) -> np.ndarray:
+        """Copy of the g-values ``(nx, ny)`` in metres (cost to goal where computed)."""
+        return self._g.reshape(self.shape) * (self.resolution / _SIDE)
+
+    def copy(self) -> DStarLite:
+        """Independent copy of the search state (a few hundred kB of memcpy; only the live
+        part of the heap is copied)."""
+        new = object.__new__(DStarLite)
+        new.shape = self.shape
+        new.resolution = self.resolution
+        for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
+            setattr(new, name, getattr(self, name).copy())
+        new._mark = np.zeros_like(self._mark)
+        size = int(self._meta[_HSIZE])
+        for name in ("_hk1", "_hk2", "_hn"):
+            src = getattr(self, name)
+            dst = np.empty_like(src)
+            dst[:size] = src[:size]
+            setattr(new, name, dst)
+        new._km = self._km
+        new._last = self._last
+        return new

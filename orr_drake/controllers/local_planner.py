@@ -1,0 +1,442 @@
+"""D* Lite local planner (the paper's backup strategy, sections 2.3 / 3.4) as a Drake system.
+
+Plain functions build the cost grid (``static_cost_grid``, ``dynamic_cost_update``) and
+run one planning tick (``planner_step``); ``DStarLitePlanner`` only reads its ports, calls
+them and stores the search state. ``bench_dstar`` times the incremental update per tick.
+
+Cost model (multipliers of the distance travelled, see ``dstar_lite``):
+    * static shapes and walls inflated by robot radius + margin: blocked (inf);
+    * a dynamic track's current footprint, inflated by its radius + the robot radius:
+      blocked (inf);
+    * the same disc swept along the track's constant-velocity prediction over
+      ``horizon_s``: ``sweep_cost`` (default 5, i.e. crossing there counts five times its
+      length). The sweep is a penalty, not a wall, because a pedestrian walking down the
+      only corridor would otherwise leave no path at all, while the planner re-plans every
+      tick anyway. Pass ``sweep_cost=inf`` to block it.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numba import njit
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
+
+from orr_drake.controllers.dstar_lite import DStarLite
+from orr_drake.geometry import grid_cell, occupancy_grid
+from orr_drake.objects import DYNAMIC, Tracks
+from orr_drake.plants.layout import Layout
+
+#: Extra static inflation beyond the robot radius: half a cell diagonal, so that the straight
+#: segment between two free 8-neighbour cell centres keeps the robot radius of clearance.
+DEFAULT_MARGIN_CELLS = float(np.sqrt(0.5))
+
+
+# ----------------------------------------------------------------------------- cost grid
+
+
+def static_cost_grid(layout: Layout, resolution: float = 0.1, margin: float | None = None) -> np.ndarray:
+    """Cost grid ``(nx, ny)`` of the static map: inf within robot radius + ``margin`` of a
+    shape or wall, 1 elsewhere. ``margin`` defaults to half a cell diagonal."""
+    margin = resolution * DEFAULT_MARGIN_CELLS if margin is None else float(margin)
+    occ = occupancy_grid(layout.size, layout.boxes, layout.circles, layout.scenario.robot.radius + margin,
+                         resolution)
+    return np.where(occ, np.inf, 1.0)
+
+
+@njit(cache=True)
+def _stamp_tracks(cost, positions, velocities, radii, horizon, res, sweep_cost):  # pragma: no cover
+    nx, ny = cost.shape
+    for k in range(positions.shape[0]):
+        px, py = positions[k, 0], positions[k, 1]
+        qx, qy = px + velocities[k, 0] * horizon, py + velocities[k, 1] * horizon
+        r = radii[k]
+        r2 = r * r
+        i0 = max(int(np.floor((min(px, qx) - r) / res)), 0)
+        i1 = min(int(np.floor((max(px, qx) + r) / res)) + 1, nx)
+        j0 = max(int(np.floor((min(py, qy) - r) / res)), 0)
+        j1 = min(int(np.floor((max(py, qy) + r) / res)) + 1, ny)
+        dx, dy = qx - px, qy - py
+        dd = dx * dx + dy * dy
+        for i in range(i0, i1):
+            cx = (i + 0.5) * res
+            for j in range(j0, j1):
+                cy = (j + 0.5) * res
+                ex, ey = cx - px, cy - py
+                if ex * ex + ey * ey < r2:
+                    cost[i, j] = np.inf
+                    continue
+                if dd > 0.0 and sweep_cost > cost[i, j]:
+                    s = min(max((ex * dx + ey * dy) / dd, 0.0), 1.0)
+                    fx, fy = ex - s * dx, ey - s * dy
+                    if fx * fx + fy * fy < r2:
+                        cost[i, j] = sweep_cost
+
+
+def _valid_dynamic(tracks: Tracks) -> np.ndarray:
+    if len(tracks) == 0:
+        return np.zeros(0, dtype=bool)
+    ok = tracks.types == DYNAMIC
+    ok &= np.isfinite(tracks.positions).all(axis=1) & np.isfinite(tracks.velocities).all(axis=1)
+    ok &= np.isfinite(tracks.sizes).all(axis=1)
+    return ok
+
+
+def dynamic_cost_update(
+    static_cost: np.ndarray,
+    tracks: Tracks,
+    resolution: float,
+    robot_radius: float,
+    horizon_s: float = 1.0,
+    current_cost: np.ndarray | None = None,
+    sweep_cost: float = 5.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The static grid with the dynamic tracks stamped on, and the cells that changed.
+
+    Each DYNAMIC track with finite values is a disc of radius ``max(sizes) + robot_radius``
+    (the larger half extent: exact for the circles pedestrians and robots are); its
+    current footprint is blocked and its sweep over ``horizon_s`` at constant velocity
+    costs ``sweep_cost`` (never lowering a higher cost). Other track types are the static
+    map's furniture, which ``static_cost`` already holds.
+
+    Args:
+        static_cost: ``(nx, ny)`` grid from ``static_cost_grid``.
+        tracks: world-frame tracks.
+        resolution: cell size (m).
+        robot_radius: the robot's radius (m).
+        horizon_s: prediction horizon (s).
+        current_cost: the grid the planner holds now (default ``static_cost``).
+        sweep_cost: cost multiplier of the predicted sweep (>= 1, inf blocks).
+
+    Returns:
+        ``(new_cost, changed)``: the new grid and the flat indices (``i * ny + j``) where it
+        differs from ``current_cost``.
+    """
+    new = np.array(static_cost, dtype=np.float64, copy=True, order="C")
+    ok = _valid_dynamic(tracks)
+    if ok.any():
+        radii = np.ascontiguousarray(tracks.sizes[ok].max(axis=1) + robot_radius, dtype=np.float64)
+        _stamp_tracks(new, np.ascontiguousarray(tracks.positions[ok], dtype=np.float64),
+                      np.ascontiguousarray(tracks.velocities[ok], dtype=np.float64), radii,
+                      float(horizon_s), float(resolution), float(sweep_cost))
+    ref = static_cost if current_cost is None else current_cost
+    changed = np.flatnonzero(new.ravel() != np.asarray(ref).ravel())
+    return new, changed
+
+
+def nearest_free_cell(cost: np.ndarray, point: np.ndarray, resolution: float) -> tuple[int, int] | None:
+    """The finite-cost cell whose centre is nearest ``point`` (ties: lowest flat index);
+    None when every cell is blocked."""
+    c = grid_cell(point, resolution, cost.shape)
+    if np.isfinite(cost[c]):
+        return c
+    nx, ny = cost.shape
+    for r in (4, 16, max(nx, ny)):  # grow the window: the free cell is usually near
+        i0, i1 = max(c[0] - r, 0), min(c[0] + r + 1, nx)
+        j0, j1 = max(c[1] - r, 0), min(c[1] + r + 1, ny)
+        win = cost[i0:i1, j0:j1]
+        free = np.isfinite(win)
+        if not free.any():
+            continue
+        xs = (np.arange(i0, i1) + 0.5) * resolution - point[0]
+        ys = (np.arange(j0, j1) + 0.5) * resolution - point[1]
+        d2 = np.where(free, xs[:, None] ** 2 + ys[None, :] ** 2, np.inf)
+        k = int(np.argmin(d2))
+        best = (i0 + k // win.shape[1], j0 + k % win.shape[1])
+        # A window edge closer than the best candidate could hide a nearer cell outside it.
+        edge = min(point[0] - i0 * resolution, i1 * resolution - point[0],
+                   point[1] - j0 * resolution, j1 * resolution - point[1])
+        if d2.flat[k] <= edge * edge or r >= max(nx, ny):
+            return best
+    return None
+
+
+def simplify_cells(cells: np.ndarray) -> np.ndarray:
+    """Keep the first and last cell and each cell where the step direction changes."""
+    if len(cells) <= 2:
+        return cells
+    d = np.diff(cells, axis=0)
+    turn = np.any(d[1:] != d[:-1], axis=1)
+    keep = np.concatenate([[True], turn, [True]])
+    return cells[keep]
+
+
+# ----------------------------------------------------------------------------- one tick
+
+
+def planner_step(
+    planner: DStarLite | None,
+    static_cost: np.ndarray,
+    goal: np.ndarray,
+    pose: np.ndarray,
+    tracks: Tracks,
+    resolution: float,
+    robot_radius: float,
+    horizon_s: float = 1.0,
+    sweep_cost: float = 5.0,
+) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
+    """One planning tick; mutates and returns ``planner`` (a new one when None).
+
+    Returns ``(planner, waypoints (K, 2), stats [path_cost, expansions, found])``. The
+    waypoints run from the robot's position to ``goal`` through the simplified cell
+    centres; ``(0, 2)`` when no path exists. When the robot's cell is blocked (an obstacle
+    inflated onto it, or the robot hugging a wall), the search starts from the nearest
+    free cell, which then is the first waypoint after the robot.
+    """
+    empty = np.zeros((0, 2))
+    pose = np.asarray(pose, dtype=float)
+    if pose.shape[0] < 2 or not np.all(np.isfinite(pose[:2])):
+        return planner, empty, np.array([np.inf, 0.0, 0.0])
+    current = None if planner is None else planner.cost_grid
+    new_cost, changed = dynamic_cost_update(static_cost, tracks, resolution, robot_radius, horizon_s,
+                                            current, sweep_cost)
+    start = nearest_free_cell(new_cost, pose[:2], resolution)
+    if planner is None:
+        goal_cell = nearest_free_cell(static_cost, goal, resolution)
+        if goal_cell is None or start is None:
+            return planner, empty, np.array([np.inf, 0.0, 0.0])
+        planner = DStarLite(new_cost, goal_cell, start, resolution)
+    else:
+        planner.reset_expansions()
+        if start is not None:
+            planner.move_start(start)
+        if len(changed):
+            planner.update_cells(changed, new_cost.ravel()[changed])
+    if start is None:
+        return planner, empty, np.array([np.inf, 0.0, 0.0])
+    planner.compute_shortest_path()
+    stats = np.array([planner.cost_to_goal(), float(planner.expansions), 0.0])
+    cells = planner.path_array()
+    if len(cells) == 0:
+        return planner, empty, stats
+    stats[2] = 1.0
+    cells = simplify_cells(cells)
+    pts = (cells + 0.5) * resolution
+    own = grid_cell(pose[:2], resolution, static_cost.shape)
+    # The robot stands in its own start cell: its centre adds nothing but a detour.
+    if tuple(cells[0]) == own:
+        pts = pts[1:]
+    pts = np.vstack([pose[None, :2], pts[:-1] if len(pts) else pts, np.asarray(goal, float)[None, :2]])
+    return planner, pts, stats
+
+
+# ----------------------------------------------------------------------------- system
+
+
+class _Held:
+    """The search state in the Context's abstract state.
+
+    pydrake deep-copies abstract state values on every update; the D* Lite arrays are
+    ~1 MB. A held planner is never mutated (each tick plans on a copy), so copies of the
+    holder may share it.
+    """
+
+    __slots__ = ("planner",)
+
+    def __init__(self, planner: DStarLite | None) -> None:
+        self.planner = planner
+
+    def __deepcopy__(self, memo: dict) -> _Held:
+        return self
+
+    def __copy__(self) -> _Held:
+        return self
+
+
+class _TickResult:
+    __slots__ = ("held", "path", "stats")
+
+    def __init__(self, held: _Held, path: np.ndarray, stats: np.ndarray) -> None:
+        self.held = held
+        self.path = path
+        self.stats = stats
+
+    def __deepcopy__(self, memo: dict) -> _TickResult:
+        return self
+
+    def __copy__(self) -> _TickResult:
+        return self
+
+
+class DStarLitePlanner(LeafSystem):
+    """D* Lite replanning to the layout's goal on the static map plus the tracked dynamic
+    obstacles (the classical fallback of sections 2.3 / 3.4).
+
+    Determinism: the search state is in the Context (abstract state). The output at a tick
+    is computed on a copy of the state stored at the previous tick, with this tick's
+    inputs; the periodic update stores that copy. Nothing is kept on ``self``, so the
+    result is a function of the Context alone (the pose and tracks over the ticks so far),
+    whatever else ran in the process; evaluating the output twice in a tick gives the same
+    result. The first tick runs the full search.
+
+    Latency: none added (the output at tick k uses the tick-k inputs).
+
+    Input ports:
+        pose_estimate: ``[x, y, theta]`` of the robot (world frame).
+        tracks: ``Tracks`` (world frame); unconnected means none.
+    Output ports:
+        local_path: ``(K, 2)`` world waypoints from the robot to the goal; ``(0, 2)`` when
+            no path exists or the pose is not finite.
+        planner_stats: ``[path_cost, expansions_this_tick, path_found]`` (path_cost inf
+            when no path).
+    """
+
+    def __init__(self, layout: Layout, dt: float = 0.05, resolution: float = 0.1, horizon_s: float = 1.0,
+                 sweep_cost: float = 5.0, margin: float | None = None) -> None:
+        super().__init__()
+        if not dt > 0 or not resolution > 0 or not horizon_s >= 0:
+            raise ValueError(f"DStarLitePlanner: expected dt > 0, resolution > 0, horizon_s >= 0; got "
+                             f"{dt!r}, {resolution!r}, {horizon_s!r}")
+        if not sweep_cost >= 1:
+            raise ValueError(f"DStarLitePlanner: sweep_cost must be >= 1, got {sweep_cost!r}")
+        self._dt = float(dt)
+        self._res = float(resolution)
+        self._horizon = float(horizon_s)
+        self._sweep = float(sweep_cost)
+        self._radius = float(layout.scenario.robot.radius)
+        self._goal = np.asarray(layout.goal, dtype=float)[:2].copy()
+        self._static = static_cost_grid(layout, self._res, margin)
+        self._static.flags.writeable = False
+        self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
+        self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_Held(None)))
+        empty = _TickResult(_Held(None), np.zeros((0, 2)), np.array([np.inf, 0.0, 0.0]))
+        self._step = self.DeclareCacheEntry(
+            "D* Lite tick (search state after this tick's inputs)",
+            ValueProducer(allocate=lambda: AbstractValue.Make(empty), calc=self._calc_step),
+            {self.all_sources_ticket()},
+        )
+        self.DeclareAbstractOutputPort(
+            "local_path", lambda: AbstractValue.Make(np.zeros((0, 2))), self._calc_path,
+            prerequisites_of_calc={self._step.ticket()},
+        )
+        self.DeclareVectorOutputPort("planner_stats", 3, self._calc_stats,
+                                     prerequisites_of_calc={self._step.ticket()})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareForcedUnrestrictedUpdateEvent(self._update)
+
+    @property
+    def static_cost(self) -> np.ndarray:
+        """The static cost grid (read-only)."""
+        return self._static
+
+    def planner(self, context: Context) -> DStarLite | None:
+        """The D* Lite state stored in ``context`` (do not mutate it)."""
+        return context.get_abstract_state(self._state).get_value().planner
+
+    def _calc_step(self, context: Context, value: AbstractValue) -> None:
+        prev = self.planner(context)
+        work = None if prev is None else prev.copy()
+        tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
+        pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
+        work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
+                                         self._radius, self._horizon, self._sweep)
+        path.flags.writeable = False
+        value.set_value(_TickResult(_Held(work), path, stats))
+
+    def _calc_path(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._step.Eval(context).path)
+
+    def _calc_stats(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._step.Eval(context).stats)
+
+    def _update(self, context: Context, state: State) -> None:
+        state.get_mutable_abstract_state(self._state).set_value(self._step.Eval(context).held)
+
+
+# ----------------------------------------------------------------------------- benchmark
+
+
+def scripted_pedestrians(layout: Layout, count: int = 6, speed: float = 1.0, seed: int = 0):
+    """A function ``tick -> Tracks`` of ``count`` pedestrians (radius 0.25 m) walking back
+    and forth across the room at ``speed`` m/s between the robot's start and goal rows."""
+    rng = np.random.default_rng(seed)
+    w, h = layout.size
+    y = np.linspace(0.3, 0.7, count) * h + rng.uniform(-0.3, 0.3, count)
+    x0 = rng.uniform(0.5, w - 0.5, count)
+    sign = rng.choice([-1.0, 1.0], count)
+    span = w - 1.0
+
+    def at(tick: int, dt: float = 0.05) -> Tracks:
+        s = (x0 - 0.5 + sign * speed * tick * dt) % (2 * span)  # reflect at the walls
+        fwd = s < span
+        x = np.where(fwd, 0.5 + s, 0.5 + 2 * span - s)
+        vx = np.where(fwd, speed, -speed) * sign
+        n = count
+        z2 = np.zeros((n, 2))
+        return Tracks(ids=np.arange(n), types=np.full(n, DYNAMIC), kinds=np.full(n, 11),
+                      positions=np.column_stack([x, y]), velocities=np.column_stack([vx, np.zeros(n)]),
+                      accelerations=z2, sizes=np.full((n, 2), 0.25), covariances=np.zeros((n, 6, 6)),
+                      confidences=np.ones(n), truth_ids=np.arange(n))
+
+    return at
+
+
+def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolution: float = 0.1,
+                dt: float = 0.05) -> dict:
+    """Time the D* Lite planner per tick on an indoor_dynamic layout (100 x 150 cells).
+
+    ``pedestrians`` scripted tracks walk across the room at 1 m/s; the robot advances
+    0.5 m/s along its planned path. Timed per tick: the incremental update (move_start +
+    update_cells + compute_shortest_path) alone, and the whole ``planner_step`` (cost
+    grid, update, path extraction). The first tick's full search is reported apart.
+    """
+    from orr_drake.config import load_scenario
+    from orr_drake.plants.layout import generate_layout
+
+    layout = generate_layout(load_scenario("indoor_dynamic"), seed)
+    static = static_cost_grid(layout, resolution)
+    radius = layout.scenario.robot.radius
+    peds = scripted_pedestrians(layout, pedestrians, 1.0, seed)
+    # Warm the numba caches outside the timing.
+    planner_step(None, static, layout.goal, layout.start, peds(0), resolution, radius)
+    pose = layout.start[:2].copy()
+    t0 = time.perf_counter()
+    new_cost, _ = dynamic_cost_update(static, peds(0), resolution, radius)
+    goal_cell = nearest_free_cell(static, layout.goal, resolution)
+    planner = DStarLite(new_cost, goal_cell, nearest_free_cell(new_cost, pose, resolution), resolution)
+    planner.compute_shortest_path()
+    full_ms = (time.perf_counter() - t0) * 1e3
+    full_exp = planner.expansions
+    update_ms, step_ms, changed_n, exps = [], [], [], []
+    for k in range(1, ticks + 1):
+        tracks = peds(k, dt)
+        t0 = time.perf_counter()
+        new_cost, changed = dynamic_cost_update(static, tracks, resolution, radius, 1.0, planner.cost_grid)
+        start = nearest_free_cell(new_cost, pose, resolution)
+        t1 = time.perf_counter()
+        planner.reset_expansions()
+        planner.move_start(start)
+        planner.update_cells(changed, new_cost.ravel()[changed])
+        planner.compute_shortest_path()
+        t2 = time.perf_counter()
+        cells = planner.path_array()
+        t3 = time.perf_counter()
+        update_ms.append((t2 - t1) * 1e3)
+        step_ms.append((t3 - t0) * 1e3)
+        changed_n.append(len(changed))
+        exps.append(planner.expansions)
+        if len(cells) > 1:  # advance the robot 0.5 m/s towards the next cells
+            target = (cells[min(3, len(cells) - 1)] + 0.5) * resolution
+            d = target - pose
+            n = np.linalg.norm(d)
+            if n > 1e-9:
+                pose = pose + d / n * min(n, 0.5 * dt)
+    u, s = np.asarray(update_ms), np.asarray(step_ms)
+    return {
+        "grid": list(static.shape),
+        "ticks": ticks,
+        "pedestrians": pedestrians,
+        "full_search_ms": full_ms,
+        "full_search_expansions": int(full_exp),
+        "update_median_ms": float(np.median(u)),
+        "update_p90_ms": float(np.percentile(u, 90)),
+        "tick_median_ms": float(np.median(s)),
+        "tick_p90_ms": float(np.percentile(s, 90)),
+        "changed_cells_median": float(np.median(changed_n)),
+        "changed_cells_max": int(np.max(changed_n)),
+        "expansions_median": float(np.median(exps)),
+        "expansions_p90": float(np.percentile(exps, 90)),
+    }

@@ -1,0 +1,371 @@
+"""D* Lite against a reference Dijkstra, its incremental repairs against fresh searches, and
+the DStarLitePlanner system on an indoor_dynamic layout."""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+import pytest
+
+from orr_drake.config import load_scenario
+from orr_drake.controllers.dstar_lite import DStarLite
+from orr_drake.controllers.local_planner import (
+    DStarLitePlanner,
+    bench_dstar,
+    dynamic_cost_update,
+    nearest_free_cell,
+    planner_step,
+    simplify_cells,
+    static_cost_grid,
+)
+from orr_drake.objects import DYNAMIC, STATIC, Tracks
+from orr_drake.plants.layout import generate_layout
+
+RES = 0.1
+
+
+def reference_cost(cost: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
+                   res: float = RES) -> float:
+    """Plain Dijkstra on the same graph model (exact sqrt(2) diagonals, no corner cutting)."""
+    nx, ny = cost.shape
+    if not (np.isfinite(cost[start]) and np.isfinite(cost[goal])):
+        return math.inf
+    dist = np.full(cost.shape, math.inf)
+    dist[start] = 0.0
+    heap = [(0.0, start)]
+    while heap:
+        d, (i, j) = heapq.heappop(heap)
+        if d > dist[i, j]:
+            continue
+        if (i, j) == goal:
+            return d
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                a, b = i + di, j + dj
+                if (di == dj == 0) or not (0 <= a < nx and 0 <= b < ny) or not np.isfinite(cost[a, b]):
+                    continue
+                if di and dj and not (np.isfinite(cost[a, j]) and np.isfinite(cost[i, b])):
+                    continue
+                step = res * (math.sqrt(2.0) if di and dj else 1.0) * 0.5 * (cost[i, j] + cost[a, b])
+                if d + step < dist[a, b]:
+                    dist[a, b] = d + step
+                    heapq.heappush(heap, (d + step, (a, b)))
+    return math.inf
+
+
+def path_cost(cost: np.ndarray, cells: list[tuple[int, int]], res: float = RES) -> float:
+    total = 0.0
+    for (i, j), (a, b) in zip(cells[:-1], cells[1:], strict=True):
+        assert max(abs(a - i), abs(b - j)) == 1, "path steps must be 8-neighbour moves"
+        diag = a != i and b != j
+        if diag:
+            assert np.isfinite(cost[a, j]) and np.isfinite(cost[i, b]), "corner cut"
+        total += res * (math.sqrt(2.0) if diag else 1.0) * 0.5 * (cost[i, j] + cost[a, b])
+    return total
+
+
+def random_grid(rng: np.random.Generator, shape=(20, 30), p_block=0.25) -> np.ndarray:
+    cost = rng.choice([1.0, 1.0, 3.0], size=shape)
+    cost[rng.random(shape) < p_block] = np.inf
+    return cost
+
+
+def fresh(cost, goal, start) -> DStarLite:
+    d = DStarLite(cost, goal, start, RES)
+    d.compute_shortest_path()
+    return d
+
+
+def same_cost(a: float, b: float) -> bool:
+    # Diagonals are sqrt(2) to 1.5e-5 relative inside D* Lite (integer units).
+    return (math.isinf(a) and math.isinf(b)) or math.isclose(a, b, rel_tol=1e-4)
+
+
+# ----------------------------------------------------------------------------- core
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_matches_dijkstra_on_random_grids(seed):
+    rng = np.random.default_rng(seed)
+    cost = random_grid(rng)
+    start, goal = (0, 0), (19, 29)
+    cost[start] = cost[goal] = 1.0
+    d = fresh(cost, goal, start)
+    ref = reference_cost(cost, start, goal)
+    assert same_cost(d.cost_to_goal(), ref)
+    cells = d.path()
+    if math.isinf(ref):
+        assert cells == []
+    else:
+        assert cells[0] == start and cells[-1] == goal
+        assert all(np.isfinite(cost[c]) for c in cells)
+        assert math.isclose(path_cost(cost, cells), ref, rel_tol=1e-4)
+
+
+def test_no_corner_cutting_and_diagonal_cost():
+    cost = np.ones((3, 3))
+    assert math.isclose(fresh(cost, (2, 2), (0, 0)).cost_to_goal(), 2 * math.sqrt(2) * RES, rel_tol=1e-4)
+    cost[1, 0] = np.inf
+    cost[0, 1] = np.inf
+    # (0, 0) can only leave diagonally past two blocked cells: no path.
+    d = fresh(cost, (2, 2), (0, 0))
+    assert d.cost_to_goal() == math.inf and d.path() == []
+
+
+def test_no_path_start_equals_goal_and_blocked_start():
+    cost = np.ones((10, 10))
+    cost[5, :] = np.inf
+    d = fresh(cost, (9, 9), (0, 0))
+    assert d.cost_to_goal() == math.inf and d.path() == []
+    d = fresh(np.ones((5, 5)), (2, 3), (2, 3))
+    assert d.cost_to_goal() == 0.0 and d.path() == [(2, 3)]
+    cost = np.ones((5, 5))
+    cost[0, 0] = np.inf
+    assert fresh(cost, (4, 4), (0, 0)).path() == []
+
+
+def test_rejects_bad_input():
+    with pytest.raises(ValueError):
+        DStarLite(np.full((3, 3), 0.5), (0, 0), (2, 2))
+    with pytest.raises(ValueError):
+        DStarLite(np.ones((3, 3)), (0, 0), (3, 0))
+    d = DStarLite(np.ones((3, 3)), (0, 0), (2, 2))
+    with pytest.raises(ValueError):
+        d.update_cells(np.array([[1, 1]]), np.nan)
+
+
+def test_incremental_equals_fresh_on_random_changes():
+    rng = np.random.default_rng(7)
+    for _trial in range(40):
+        cost = random_grid(rng, (12, 12), 0.2)
+        goal = (11, 11)
+        cost[goal] = 1.0
+        d = fresh(cost, goal, (0, 0))
+        for _step in range(6):
+            start = (int(rng.integers(12)), int(rng.integers(12)))
+            d.move_start(start)
+            cells = rng.integers(0, 144, 4)
+            cells = np.unique(cells[cells != 143])
+            vals = np.where(rng.random(len(cells)) < 0.5, np.inf, rng.choice([1.0, 3.0], len(cells)))
+            d.update_cells(cells, vals)
+            d.compute_shortest_path()
+            grid = np.array(d.cost_grid)
+            assert same_cost(d.cost_to_goal(), reference_cost(grid, start, goal))
+            assert same_cost(d.cost_to_goal(), fresh(grid, goal, start).cost_to_goal())
+
+
+def corridor_world() -> np.ndarray:
+    """100 x 150 room split by a wall at j = 75 with a door (i 10..14) and a second, closed
+    door (i 80..84)."""
+    cost = np.ones((100, 150))
+    cost[:, 75] = np.inf
+    cost[10:15, 75] = 1.0
+    return cost
+
+
+def test_incremental_block_open_move_expands_far_fewer_nodes():
+    cost = corridor_world()
+    goal, start = (50, 145), (50, 5)
+    d = fresh(cost, goal, start)
+    counts = {}
+
+    def step(name, fn):
+        d.reset_expansions()
+        fn()
+        d.compute_shortest_path()
+        grid = np.array(d.cost_grid)
+        f = fresh(grid, goal, d.start)
+        assert same_cost(d.cost_to_goal(), f.cost_to_goal()), name
+        assert same_cost(d.cost_to_goal(), reference_cost(grid, d.start, goal)), name
+        counts[name] = (d.expansions, f.expansions)
+        print(f"{name:24s} incremental {d.expansions:6d}  fresh {f.expansions:6d}  "
+              f"cost {d.cost_to_goal():.3f}")
+
+    # Open the second door: the new route is shorter; only the region near it is repaired.
+    step("open door", lambda: d.update_cells(np.array([[i, 75] for i in range(80, 85)]), 1.0))
+    # Robot walks 3 cells along its path.
+    step("move start", lambda: d.move_start(d.path()[3]))
+    # A small obstacle in the open room, off the path.
+    step("block off path", lambda: d.update_cells(np.array([[90, 20], [90, 21], [91, 20]]), np.inf))
+    # Block the door the robot is heading for: it must take the other one.
+    step("block corridor (door)", lambda: d.update_cells(np.array([[i, 75] for i in range(80, 85)]), np.inf))
+    inc, fr = counts["move start"]
+    assert inc < fr / 3
+    inc, fr = counts["block off path"]
+    assert inc < fr / 3
+
+
+def test_deterministic():
+    def run():
+        rng = np.random.default_rng(3)
+        cost = random_grid(rng, (30, 30), 0.15)
+        cost[0, 0] = cost[29, 29] = 1.0
+        d = fresh(cost, (29, 29), (0, 0))
+        out = [d.path()]
+        for _ in range(5):
+            cells = rng.integers(1, 899, 10)
+            d.update_cells(cells, np.where(rng.random(10) < 0.5, np.inf, 1.0))
+            d.compute_shortest_path()
+            out.append((d.path(), d.cost_to_goal(), d.expansions))
+        return out
+
+    assert run() == run()
+
+
+def test_copy_is_independent():
+    d = fresh(np.ones((20, 20)), (19, 19), (0, 0))
+    c = d.copy()
+    d.update_cells(np.array([[10, k] for k in range(19)]), np.inf)
+    d.compute_shortest_path()
+    c.compute_shortest_path()
+    assert c.cost_to_goal() < d.cost_to_goal()
+    assert same_cost(c.cost_to_goal(), fresh(np.ones((20, 20)), (19, 19), (0, 0)).cost_to_goal())
+
+
+# ----------------------------------------------------------------------------- cost grid
+
+
+def make_tracks(positions, velocities=None, radius=0.25, types=None) -> Tracks:
+    p = np.asarray(positions, dtype=float).reshape(-1, 2)
+    n = len(p)
+    v = np.zeros((n, 2)) if velocities is None else np.asarray(velocities, dtype=float).reshape(-1, 2)
+    t = np.full(n, DYNAMIC) if types is None else np.asarray(types)
+    return Tracks(ids=np.arange(n), types=t, kinds=np.full(n, 11), positions=p, velocities=v,
+                  accelerations=np.zeros((n, 2)), sizes=np.full((n, 2), radius),
+                  covariances=np.zeros((n, 6, 6)), confidences=np.ones(n), truth_ids=np.arange(n))
+
+
+def test_dynamic_cost_update_footprint_sweep_and_changes():
+    static = np.ones((50, 50))
+    tracks = make_tracks([[2.0, 2.0], [4.0, 4.0]], [[1.0, 0.0], [0.0, 0.0]], radius=0.2)
+    new, changed = dynamic_cost_update(static, tracks, RES, 0.3, horizon_s=1.0)
+    assert new[20, 20] == np.inf and new[40, 40] == np.inf  # footprints
+    assert new[28, 20] == 5.0  # swept 0.8 m ahead at 1 m/s
+    assert new[20, 28] == 1.0  # nothing sideways beyond 0.5 m
+    assert new[40, 47] == 1.0
+    assert set(changed) == set(np.flatnonzero(new.ravel() != 1.0))
+    # Static tracks and non-finite rows are ignored; no change means no changed cells.
+    bad = make_tracks([[1.0, 1.0], [np.nan, 1.0]], types=[STATIC, DYNAMIC])
+    new2, changed2 = dynamic_cost_update(static, bad, RES, 0.3)
+    assert np.array_equal(new2, static) and len(changed2) == 0
+    _, again = dynamic_cost_update(static, tracks, RES, 0.3, current_cost=new)
+    assert len(again) == 0
+
+
+def test_helpers():
+    cells = np.array([[0, 0], [1, 1], [2, 2], [3, 2], [4, 2]])
+    assert simplify_cells(cells).tolist() == [[0, 0], [2, 2], [4, 2]]
+    cost = np.ones((10, 10))
+    cost[:5, :5] = np.inf
+    assert nearest_free_cell(cost, np.array([0.25, 0.15]), RES) == (5, 1)
+    assert nearest_free_cell(np.full((4, 4), np.inf), np.array([0.1, 0.1]), RES) is None
+
+
+# ----------------------------------------------------------------------------- system
+
+
+@pytest.fixture(scope="module")
+def layout():
+    return generate_layout(load_scenario("indoor_dynamic"), 0)
+
+
+def sampled(path: np.ndarray, step: float = 0.02) -> np.ndarray:
+    pts = [path[:1]]
+    for a, b in zip(path[:-1], path[1:], strict=True):
+        n = max(int(np.ceil(np.linalg.norm(b - a) / step)), 1)
+        pts.append(a + (b - a) * (np.arange(1, n + 1) / n)[:, None])
+    return np.vstack(pts)
+
+
+class Harness:
+    """Drives one DStarLitePlanner context tick by tick (output Eval + stored update)."""
+
+    def __init__(self, system: DStarLitePlanner) -> None:
+        self.sys = system
+        self.ctx = system.CreateDefaultContext()
+        self.scratch_ctx = system.CreateDefaultContext()
+        self.tick = 0
+
+    def step(self, pose, tracks: Tracks) -> tuple[np.ndarray, np.ndarray]:
+        self.ctx.SetTime(self.tick * 0.05)
+        self.sys.GetInputPort("pose_estimate").FixValue(self.ctx, np.asarray(pose, dtype=float))
+        self.sys.GetInputPort("tracks").FixValue(self.ctx, tracks)
+        path = np.array(self.sys.GetOutputPort("local_path").Eval(self.ctx))
+        stats = np.array(self.sys.GetOutputPort("planner_stats").Eval(self.ctx))
+        scratch = self.scratch_ctx.get_mutable_state()
+        self.sys.CalcForcedUnrestrictedUpdate(self.ctx, scratch)
+        self.ctx.SetAbstractState(0, scratch.get_abstract_state(0).get_value())
+        self.tick += 1
+        return path, stats
+
+
+def test_planner_system_collision_free_and_reacts(layout):
+    system = DStarLitePlanner(layout)
+    radius = layout.scenario.robot.radius
+    h = Harness(system)
+    far = make_tracks([[0.8, 7.5], [9.2, 7.5]], [[0.0, 1.0], [0.0, -1.0]])
+    path, stats = h.step(layout.start, far)
+    assert stats[2] == 1.0 and np.isfinite(stats[0]) and stats[1] > 0
+    assert path.shape[1] == 2 and len(path) >= 2
+    np.testing.assert_allclose(path[0], layout.start[:2])
+    np.testing.assert_allclose(path[-1], layout.goal)
+    assert np.all(layout.static_clearance(path) >= radius)
+    assert np.all(layout.static_clearance(sampled(path)) >= radius)
+    print(f"\ninitial: {len(path)} waypoints, cost {stats[0]:.2f}, expansions {stats[1]:.0f}")
+
+    # The same inputs again: a cheap incremental tick, same path.
+    path2, stats2 = h.step(layout.start, far)
+    np.testing.assert_array_equal(path2, path)
+    assert stats2[1] < stats[1] / 3
+
+    # A pedestrian standing on the path (midway): the new path goes around it.
+    s = sampled(path, 0.1)
+    blocker = s[len(s) // 2]
+    ped = make_tracks(np.vstack([far.positions, blocker]), np.vstack([far.velocities, [0.0, 0.0]]))
+    path3, stats3 = h.step(layout.start, ped)
+    assert stats3[2] == 1.0 and not np.array_equal(path3, path)
+    d = np.linalg.norm(sampled(path3) - blocker, axis=1)
+    assert d.min() >= 0.25 + radius - RES * 0.75
+    assert np.all(layout.static_clearance(path3) >= radius)
+    print(f"blocked: cost {stats[0]:.2f} -> {stats3[0]:.2f}, expansions {stats3[1]:.0f}")
+
+    # An obstacle on top of the robot: search from the nearest free cell.
+    on_robot = make_tracks(layout.start[None, :2])
+    path4, stats4 = h.step(layout.start, on_robot)
+    assert stats4[2] == 1.0 and len(path4) >= 3
+    # Non-finite pose: no path, no crash.
+    path5, stats5 = h.step([np.nan, 0.0, 0.0], far)
+    assert path5.shape == (0, 2) and stats5[2] == 0.0
+
+
+def test_planner_system_deterministic_and_pure(layout):
+    def run(extra_eval: bool):
+        h = Harness(DStarLitePlanner(layout))
+        out = []
+        for k in range(15):
+            tracks = make_tracks([[1.0 + 0.05 * k, 7.0], [8.0 - 0.05 * k, 9.0]], [[1.0, 0.0], [-1.0, 0.0]])
+            if extra_eval:  # evaluating the outputs more often must not change anything
+                h.sys.GetOutputPort("local_path").Eval(h.ctx)
+            out.append(h.step(layout.start, tracks))
+        return out
+
+    a, b = run(False), run(True)
+    for (pa, sa), (pb, sb) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(pa, pb)
+        np.testing.assert_array_equal(sa, sb)
+    # The result equals a plain planner_step run on the same input sequence.
+    static = static_cost_grid(layout)
+    planner = None
+    for k in range(15):
+        tracks = make_tracks([[1.0 + 0.05 * k, 7.0], [8.0 - 0.05 * k, 9.0]], [[1.0, 0.0], [-1.0, 0.0]])
+        planner, path, stats = planner_step(planner, static, layout.goal, layout.start, tracks, RES,
+                                            layout.scenario.robot.radius)
+        np.testing.assert_array_equal(path, a[k][0])
+
+
+def test_bench_runs():
+    r = bench_dstar(20)
+    print(r)
+    assert r["grid"] == [100, 150] and r["update_median_ms"] > 0
