@@ -112,3 +112,17 @@ def test_forced_publish_draws_dynamic_kinds(meshcat: Meshcat) -> None:
     ctx.SetTime(0.0)
     vis.ForcedPublish(ctx)
     assert vis.num_crumbs == 1
+
+
+def test_relation_graph_edges_are_drawn():
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    from orr_drake.config import load_scenario
+    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.runner import simulate
+
+    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    cfg = load_scenario("indoor_dynamic", {"task.time_limit_s": 2.0})
+    nav = build_navigation_diagram(cfg, seed=1, meshcat=meshcat)
+    simulate(nav)
+    assert meshcat.HasPath("/navigation/graph/edge_0")
