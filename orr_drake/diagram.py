@@ -70,6 +70,11 @@ def _register_builtin_methods() -> None:
             lambda layout: GoalSeeker(layout.goal, dt=layout.scenario.control_period_s),
             "drive at the goal with a heading PID, ignoring obstacles",
         )
+    if "classical" not in _METHODS:
+        from orr_drake.controllers.classical import make_classical
+
+        register_method("classical", make_classical,
+                        "OMPL global path + D* Lite avoidance + pure pursuit + PID")
 
 
 @dataclass

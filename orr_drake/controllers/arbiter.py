@@ -1,0 +1,88 @@
+"""Policy / fallback arbitration on the relation graph's confidence (paper §3.4)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+
+from orr_drake.objects import RelationGraphState
+
+
+def use_fallback(
+    policy: np.ndarray | None, confidence: float | None, tau_c: float,
+    v_limits: tuple[float, float], w_limits: tuple[float, float], available: bool = True,
+) -> bool:
+    """True when the fallback must drive: no policy (or flagged unavailable), a non-finite
+    or out-of-range policy command, or no graph / ``Conf(t) < tau_c``."""
+    if policy is None or not available:
+        return True
+    policy = np.asarray(policy, dtype=float)
+    if policy.shape != (2,) or not np.all(np.isfinite(policy)):
+        return True
+    tol = 1e-9
+    if not (v_limits[0] - tol <= policy[0] <= v_limits[1] + tol
+            and w_limits[0] - tol <= policy[1] <= w_limits[1] + tol):
+        return True
+    return confidence is None or not np.isfinite(confidence) or confidence < tau_c
+
+
+class Arbiter(LeafSystem):
+    """Pass the policy's command, or the fallback's when the policy cannot be trusted.
+
+    Direct feedthrough (no added tick). Each policy→fallback transition counts as one
+    switch (the paper's "policy adaptive adjustments"); the count lives in discrete state
+    and restarts with each episode's context. The first tick sets the mode without counting.
+
+    Input ports:
+        policy_command: ``[v, w]`` (may be left unconnected: fallback).
+        fallback_command: ``[v, w]``.
+        graph: abstract RelationGraphState (unconnected: fallback).
+        policy_available: optional ``[flag]``, ≥ 0.5 when the policy may drive.
+    Output ports:
+        command: ``[v, w]``.
+        arbiter_stats: ``[using_fallback 0/1, switches so far]``.
+    """
+
+    def __init__(self, tau_c: float = 0.2, v_limits: tuple[float, float] = (-0.3, 1.0),
+                 w_limits: tuple[float, float] = (-1.5, 1.5), dt: float = 0.05) -> None:
+        super().__init__()
+        self._tau_c = float(tau_c)
+        self._v_limits = (float(v_limits[0]), float(v_limits[1]))
+        self._w_limits = (float(w_limits[0]), float(w_limits[1]))
+        self._state = self.DeclareDiscreteState(3)  # using fallback, switches, started
+        self._policy = self.DeclareVectorInputPort("policy_command", 2)
+        self._fallback = self.DeclareVectorInputPort("fallback_command", 2)
+        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(RelationGraphState(
+            *(np.zeros(0),) * 8, 0.0, 0.0, 0.0, 0.0)))
+        self._available = self.DeclareVectorInputPort("policy_available", 1)
+        self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._update)
+        self.DeclareVectorOutputPort("command", 2, self._calc_command)
+        self.DeclareVectorOutputPort("arbiter_stats", 2, self._calc_stats)
+
+    def _decide(self, context: Context) -> tuple[bool, float]:
+        policy = self._policy.Eval(context) if self._policy.HasValue(context) else None
+        conf = self._graph.Eval(context).confidence if self._graph.HasValue(context) else None
+        available = (not self._available.HasValue(context)) or self._available.Eval(context)[0] >= 0.5
+        fallback = use_fallback(policy, conf, self._tau_c, self._v_limits, self._w_limits, bool(available))
+        prev, switches, started = context.get_discrete_state(self._state).get_value()
+        if started > 0.5 and fallback and prev < 0.5:
+            switches += 1
+        return fallback, switches
+
+    def _calc_command(self, context: Context, output: BasicVector) -> None:
+        fallback, _ = self._decide(context)
+        if fallback:
+            cmd = self._fallback.Eval(context) if self._fallback.HasValue(context) else np.zeros(2)
+            cmd = np.where(np.isfinite(cmd), cmd, 0.0)  # a broken fallback stops the robot
+        else:
+            cmd = self._policy.Eval(context)
+        output.SetFromVector(cmd)
+
+    def _calc_stats(self, context: Context, output: BasicVector) -> None:
+        fallback, switches = self._decide(context)
+        output.SetFromVector([float(fallback), switches])
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        fallback, switches = self._decide(context)
+        discrete_state.set_value(self._state, [float(fallback), switches, 1.0])

@@ -1,0 +1,124 @@
+"""The ``classical`` reference method: OMPL global path + D* Lite avoidance + pure pursuit + PID.
+
+Wiring (every stage direct feedthrough except D* Lite's own state, so a pose estimate
+reaches the command in the same tick)::
+
+    GlobalPlanner ─ waypoints ─┐
+    DStarLitePlanner ─ local_path ─► PathSelector ─ path ─► PathFollower ─► PidTracker ─► command
+    pose_estimate, tracks ─────┘                                    velocity_estimate ─┘
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
+
+from orr_drake.controllers.global_planner import GlobalPlanner
+from orr_drake.controllers.path_follower import _project, point_at
+from orr_drake.controllers.pid import PidTracker
+from orr_drake.geometry import point_segment_distance
+from orr_drake.objects import Tracks
+from orr_drake.plants.layout import Layout
+
+
+def path_ahead_blocked(
+    pose: np.ndarray, path: np.ndarray, tracks: Tracks, clearance: float,
+    distance: float = 3.0, horizon_s: float = 1.0, step: float = 0.2,
+) -> bool:
+    """True when a tracked object (now, or ``horizon_s`` ahead at constant velocity) comes
+    within its size + ``clearance`` of the next ``distance`` metres of ``path``."""
+    if len(tracks) == 0 or len(path) < 2:
+        return False
+    ok = np.all(np.isfinite(tracks.positions), axis=1) & np.all(np.isfinite(tracks.velocities), axis=1)
+    if not np.any(ok):
+        return False
+    s, cum = _project(np.asarray(pose[:2], dtype=float), path)
+    ss = np.arange(s, min(s + distance, cum[-1]) + step, step)
+    pts = np.array([point_at(path, cum, x) for x in ss])
+    radii = np.max(tracks.sizes[ok], axis=1) + clearance
+    for pos in (tracks.positions[ok], tracks.positions[ok] + horizon_s * tracks.velocities[ok]):
+        a, b = pts[:-1], pts[1:]
+        if len(a) == 0:
+            d = np.linalg.norm(pos - pts[0], axis=1)
+        else:
+            d = np.array([point_segment_distance(pos, a[k], b[k]) for k in range(len(a))]).min(axis=0)
+        if np.any(d < radii):
+            return True
+    return False
+
+
+class PathSelector(LeafSystem):
+    """Follow the global path while its next metres are clear of tracked objects, else
+    D* Lite's local path (when it has one). Stateless, direct feedthrough.
+
+    Input ports:
+        pose_estimate: ``[x, y, theta]``.
+        tracks: abstract Tracks.
+        global_path: abstract ``(K, 2)``.
+        local_path: abstract ``(K, 2)`` (empty: none found).
+    Output ports:
+        path: abstract ``(K, 2)``.
+        selection: ``[1]`` while the local path is followed, else ``[0]``.
+    """
+
+    def __init__(self, clearance: float, distance: float = 3.0, horizon_s: float = 1.0) -> None:
+        super().__init__()
+        self._clearance = float(clearance)
+        self._distance = float(distance)
+        self._horizon = float(horizon_s)
+        empty = AbstractValue.Make(np.zeros((0, 2)))
+        self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
+        self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
+        self._global = self.DeclareAbstractInputPort("global_path", empty)
+        self._local = self.DeclareAbstractInputPort("local_path", empty)
+        self.DeclareAbstractOutputPort("path", lambda: AbstractValue.Make(np.zeros((0, 2))),
+                                       self._calc)
+        self.DeclareVectorOutputPort("selection", 1,
+                                     lambda c, o: o.SetFromVector([float(self._use_local(c))]))
+
+    def _use_local(self, context: Context) -> bool:
+        local = self._local.Eval(context)
+        if len(local) == 0:
+            return False
+        return path_ahead_blocked(self._pose.Eval(context), self._global.Eval(context),
+                                  self._tracks.Eval(context), self._clearance, self._distance, self._horizon)
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        chosen = self._local if self._use_local(context) else self._global
+        output.set_value(chosen.Eval(context))
+
+
+def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> Diagram:
+    """The classical method for ``layout`` as a Diagram.
+
+    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``; output ``command``.
+    ``local_planner`` replaces the D* Lite planner (any system with ``pose_estimate`` and
+    ``tracks`` inputs and a ``local_path`` output).
+    """
+    from orr_drake.controllers.local_planner import DStarLitePlanner
+    from orr_drake.controllers.path_follower import PathFollower
+
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    b = DiagramBuilder()
+    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
+    local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
+    select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3))
+    follow = b.AddNamedSystem("path_follower", PathFollower(layout))
+    pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
+    b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
+    b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
+    b.Connect(select.GetOutputPort("path"), follow.GetInputPort("path"))
+    b.Connect(follow.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
+    b.ExportInput(follow.GetInputPort("pose_estimate"), "pose_estimate")
+    b.ConnectInput("pose_estimate", local.GetInputPort("pose_estimate"))
+    b.ConnectInput("pose_estimate", select.GetInputPort("pose_estimate"))
+    b.ExportInput(local.GetInputPort("tracks"), "tracks")
+    b.ConnectInput("tracks", select.GetInputPort("tracks"))
+    b.ExportInput(pid.GetInputPort("velocity_estimate"), "velocity_estimate")
+    b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(select.GetOutputPort("selection"), "selection")
+    diagram = b.Build()
+    diagram.set_name("classical")
+    return diagram

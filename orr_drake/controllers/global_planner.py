@@ -1,0 +1,287 @@
+"""Global path planning on the static map: OMPL RRT* (sampling) + path simplification
+(optimisation), with a grid A* fallback (paper §2.3).
+
+Determinism: OMPL's ``RNG.setSeed`` complains once random numbers have been drawn, but it
+still resets the global seed generator from which every *new* RNG (planner, samplers,
+simplifier) takes its seed. Re-seeding right before building a fresh planner therefore
+gives the same path for the same seed whatever ran before in the process (tested). OMPL
+ignores seed 0, so episode seeds are mapped to a non-zero 32-bit value. The planner stops
+on a cost threshold or an iteration budget, never on wall time, so results do not depend
+on machine speed.
+"""
+
+from __future__ import annotations
+
+import heapq
+import statistics
+import time
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, LeafSystem
+
+from orr_drake.geometry import grid_cell, occupancy_grid
+from orr_drake.plants.layout import Layout
+
+#: Extra clearance (m) beyond the robot radius demanded of planned states.
+DEFAULT_MARGIN = 0.3
+
+
+def _ompl_seed(seed: int) -> int:
+    # OMPL ignores seed 0; a large odd multiplier spreads nearby episode seeds apart.
+    return (int(seed) * 2654435761 + 12345) % (2**31 - 1) + 1
+
+
+def shortcut_path(layout: Layout, path: np.ndarray, radius: float) -> np.ndarray:
+    """Greedy deterministic shortcutting: from each kept vertex jump to the farthest later
+    vertex reachable in a straight line clear by ``radius``."""
+    if len(path) <= 2:
+        return path
+    out = [path[0]]
+    i = 0
+    while i < len(path) - 1:
+        j = len(path) - 1
+        while j > i + 1 and not layout.line_clear(path[i], path[j], radius):
+            j -= 1
+        out.append(path[j])
+        i = j
+    return np.array(out)
+
+
+def path_is_clear(layout: Layout, path: np.ndarray, radius: float) -> bool:
+    """True when every segment of ``path`` is clear of static shapes by ``radius``."""
+    if len(path) == 0:
+        return False
+    if len(path) == 1:
+        return bool(layout.static_clearance(path[:1])[0] >= radius)
+    return all(layout.line_clear(path[k], path[k + 1], radius) for k in range(len(path) - 1))
+
+
+def grid_astar_path(
+    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, resolution: float = 0.1
+) -> np.ndarray | None:
+    """8-connected A* on the occupancy grid inflated by ``radius`` (+ half a cell diagonal,
+    so that every move between free neighbouring cell centres, diagonals included, stays
+    clear: each point of it lies within half a diagonal of one of its ends), then shortcut.
+
+    Returns ``(K, 2)`` world points from ``start`` to ``goal``, or None when no route exists.
+    """
+    inflate = radius + resolution * np.sqrt(0.5)
+    occ = occupancy_grid(layout.size, layout.boxes, layout.circles, inflate, resolution)
+    s = grid_cell(start, resolution, occ.shape)
+    g = grid_cell(goal, resolution, occ.shape)
+    occ[s] = occ[g] = False  # start and goal are known clear in continuous space
+    nx, ny = occ.shape
+    moves = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
+             (1, 1, 2**0.5), (1, -1, 2**0.5), (-1, 1, 2**0.5), (-1, -1, 2**0.5)]
+    gi, gj = g
+    dist = {s: 0.0}
+    parent: dict[tuple[int, int], tuple[int, int]] = {}
+    heap = [(0.0, 0.0, s)]
+    closed = set()
+    while heap:
+        _, d, c = heapq.heappop(heap)
+        if c in closed:
+            continue
+        closed.add(c)
+        if c == g:
+            break
+        ci, cj = c
+        for di, dj, w in moves:
+            ni, nj = ci + di, cj + dj
+            if not (0 <= ni < nx and 0 <= nj < ny) or occ[ni, nj]:
+                continue
+            nd = d + w
+            n = (ni, nj)
+            if nd < dist.get(n, np.inf):
+                dist[n] = nd
+                parent[n] = c
+                h = np.hypot(ni - gi, nj - gj)
+                heapq.heappush(heap, (nd + h, nd, n))
+    if g not in closed:
+        return None
+    cells = [g]
+    while cells[-1] != s:
+        cells.append(parent[cells[-1]])
+    pts = (np.array(cells[::-1], dtype=float) + 0.5) * resolution
+    pts[0], pts[-1] = start, goal
+    return shortcut_path(layout, pts, radius)
+
+
+def _ompl_path(
+    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, seed: int,
+    cost_factor: float, max_iterations: int, extra_iterations: int, check_resolution: float,
+    planner_name: str,
+) -> np.ndarray | None:
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    previous = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)  # silences the reseed complaint and planner chatter
+    try:
+        ou.RNG.setSeed(_ompl_seed(seed))
+        space = ob.RealVectorStateSpace(2)
+        bounds = ob.RealVectorBounds(2)
+        bounds.setLow(0, radius)
+        bounds.setHigh(0, layout.size[0] - radius)
+        bounds.setLow(1, radius)
+        bounds.setHigh(1, layout.size[1] - radius)
+        space.setBounds(bounds)
+        si = ob.SpaceInformation(space)
+
+        # Conservative lookup instead of an exact distance per state (which made planning
+        # take seconds): a cell is free when its centre clears radius + half a diagonal,
+        # so every point inside it clears ``radius``.
+        res = check_resolution
+        free = ~occupancy_grid(layout.size, layout.boxes, layout.circles, radius + res * np.sqrt(0.5), res)
+        free_rows = free.tolist()  # list indexing is cheaper than numpy scalar indexing
+        inv = 1.0 / res
+        nx, ny = free.shape
+
+        def valid(state) -> bool:
+            i, j = int(state[0] * inv), int(state[1] * inv)
+            return 0 <= i < nx and 0 <= j < ny and free_rows[i][j]
+
+        si.setStateValidityChecker(valid)
+        extent = max(layout.size)
+        si.setStateValidityCheckingResolution(check_resolution / extent)
+        si.setup()
+        s = space.allocState()
+        s[0], s[1] = float(start[0]), float(start[1])
+        g = space.allocState()
+        g[0], g[1] = float(goal[0]), float(goal[1])
+        pdef = ob.ProblemDefinition(si)
+        pdef.setStartAndGoalStates(s, g)
+        objective = ob.PathLengthOptimizationObjective(si)
+        straight = float(np.linalg.norm(goal - start))
+        objective.setCostThreshold(ob.Cost(cost_factor * straight))
+        pdef.setOptimizationObjective(objective)
+        planner = og.BITstar(si) if planner_name == "bitstar" else og.RRTstar(si)
+        if planner_name != "bitstar":
+            planner.setRange(min(2.0, 0.25 * extent))
+        planner.setProblemDefinition(pdef)
+        planner.setup()
+        calls = {"n": 0, "solved_at": None}
+
+        def stop() -> bool:
+            # Iteration budget instead of wall time: the planner polls this once per iteration.
+            calls["n"] += 1
+            if calls["solved_at"] is None and pdef.hasExactSolution():
+                calls["solved_at"] = calls["n"]
+            if calls["solved_at"] is not None and calls["n"] - calls["solved_at"] >= extra_iterations:
+                return True
+            return calls["n"] >= max_iterations
+
+        planner.solve(ob.PlannerTerminationCondition(stop))
+        if not pdef.hasExactSolution():
+            return None
+        path = pdef.getSolutionPath()
+        simplifier = og.PathSimplifier(si)
+        simplifier.simplifyMax(path)
+        pts = np.array([[path.getState(i)[0], path.getState(i)[1]] for i in range(path.getStateCount())])
+        return pts
+    finally:
+        ou.setLogLevel(previous)
+
+
+def plan_global_path(
+    layout: Layout,
+    seed: int = 0,
+    margin: float = DEFAULT_MARGIN,
+    planner: str = "rrtstar",
+    cost_factor: float = 1.2,
+    max_iterations: int = 4000,
+    extra_iterations: int = 300,
+    check_resolution: float = 0.05,
+    start: np.ndarray | None = None,
+    goal: np.ndarray | None = None,
+) -> np.ndarray:
+    """A collision-free path ``(K, 2)`` from the layout's start to its goal on the static map.
+
+    OMPL RRT* (or ``planner="bitstar"``) in R² with states valid when their static
+    clearance is at least robot radius + ``margin`` and motions checked every
+    ``check_resolution`` metres. It stops once the path is shorter than ``cost_factor`` ×
+    the straight-line distance, ``extra_iterations`` after the first solution, or after
+    ``max_iterations``; the path is then simplified and shortcut. When OMPL finds nothing,
+    or its path fails the exact segment check, an 8-connected grid A* is used instead.
+
+    Deterministic for a given ``(layout, seed)``, whatever was planned before.
+
+    Raises:
+        RuntimeError: neither OMPL nor A* found a route (generate_layout guarantees one).
+    """
+    radius = layout.scenario.robot.radius
+    start = np.asarray(layout.start[:2] if start is None else start, dtype=float)[:2]
+    goal = np.asarray(layout.goal if goal is None else goal, dtype=float)
+    clear = radius + margin
+    # A straight shot needs no sampling at all.
+    if layout.line_clear(start, goal, clear):
+        return np.stack([start, goal])
+    path = None
+    try:
+        path = _ompl_path(layout, start, goal, clear, seed, cost_factor, max_iterations,
+                          extra_iterations, check_resolution, planner)
+    except ImportError:  # OMPL is optional at run time; the grid planner is always there
+        path = None
+    if path is not None:
+        path = shortcut_path(layout, path, clear)
+        if not path_is_clear(layout, path, radius):
+            path = None
+    if path is None:
+        for m in (margin, 0.5 * margin, 0.1 * margin, 0.0):
+            path = grid_astar_path(layout, start, goal, radius + m)
+            if path is not None and path_is_clear(layout, path, radius):
+                break
+            path = None
+    if path is None:
+        raise RuntimeError(
+            f"{layout.scenario.name} seed {layout.seed}: no collision-free global path for "
+            f"robot radius {radius} m"
+        )
+    return path
+
+
+class GlobalPlanner(LeafSystem):
+    """The global path on the static map, planned once at construction.
+
+    Output ports:
+        waypoints: abstract ``np.ndarray (K, 2)`` world points, start to goal.
+    """
+
+    def __init__(self, layout: Layout, seed: int | None = None, **plan_kwargs) -> None:
+        super().__init__()
+        self._path = plan_global_path(layout, layout.seed if seed is None else seed, **plan_kwargs)
+        self._path.setflags(write=False)
+        self.DeclareAbstractOutputPort(
+            "waypoints", lambda: AbstractValue.Make(np.zeros((0, 2))), self._calc,
+            {self.nothing_ticket()},
+        )
+
+    @property
+    def path(self) -> np.ndarray:
+        """The planned path (read-only)."""
+        return self._path
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(self._path)
+
+
+def bench_global_planner(seeds: range = range(5), **plan_kwargs) -> dict:
+    """Median planning time (s) and path length (m) per built-in scenario over ``seeds``."""
+    from orr_drake.config import builtin_scenario_names, load_scenario
+    from orr_drake.plants.layout import generate_layout
+
+    out = {}
+    for name in builtin_scenario_names():
+        cfg = load_scenario(name)
+        times, lengths = [], []
+        for seed in seeds:
+            layout = generate_layout(cfg, seed)
+            t0 = time.perf_counter()
+            path = plan_global_path(layout, seed, **plan_kwargs)
+            times.append(time.perf_counter() - t0)
+            lengths.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
+        out[name] = {"median_s": statistics.median(times), "max_s": max(times),
+                     "median_length_m": statistics.median(lengths)}
+    return out

@@ -1,0 +1,137 @@
+"""Global planner, pure pursuit, PID tracker, arbiter and the classical method."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+
+from orr_drake.config import RobotConfig, builtin_scenario_names, load_scenario
+from orr_drake.controllers.arbiter import Arbiter
+from orr_drake.controllers.global_planner import GlobalPlanner, plan_global_path
+from orr_drake.controllers.path_follower import pure_pursuit
+from orr_drake.controllers.pid import PidTracker, friction_adapted_kp
+from orr_drake.objects import RelationGraphState
+from orr_drake.plants.layout import generate_layout
+from orr_drake.plants.robot import DifferentialDriveRobot
+
+
+@pytest.fixture(scope="module")
+def layouts():
+    return {(n, s): generate_layout(load_scenario(n), s) for n in builtin_scenario_names() for s in range(10)}
+
+
+def test_global_path_collision_free_everywhere(layouts):
+    for (name, seed), layout in layouts.items():
+        path = plan_global_path(layout, seed)
+        r = layout.scenario.robot.radius
+        assert np.allclose(path[0], layout.start[:2]) and np.allclose(path[-1], layout.goal), (name, seed)
+        for a, b in zip(path[:-1], path[1:], strict=True):
+            assert layout.line_clear(a, b, r), (name, seed)
+
+
+def test_global_path_deterministic_per_seed(layouts):
+    layout = layouts[("outdoor_semistructured", 1)]
+    first = plan_global_path(layout, 3)
+    plan_global_path(layouts[("campus", 2)], 7)  # whatever ran in between
+    plan_global_path(layout, 4)
+    again = plan_global_path(layout, 3)
+    assert np.array_equal(first, again)
+
+
+def test_global_planner_system(layouts):
+    layout = layouts[("office", 0)]
+    sys = GlobalPlanner(layout)
+    path = sys.GetOutputPort("waypoints").Eval(sys.CreateDefaultContext())
+    assert path.shape[1] == 2 and np.array_equal(path, plan_global_path(layout, layout.seed))
+
+
+def test_pure_pursuit_straight_turn_and_stop():
+    path = np.array([[0.0, 0.0], [10.0, 0.0]])
+    v, w = pure_pursuit(np.array([0.0, 0.0, 0.0]), path, 0.8, 0.8)
+    assert v == pytest.approx(0.8) and w == pytest.approx(0.0)
+    v, w = pure_pursuit(np.array([5.0, 0.5, 0.0]), path, 0.8, 0.8)  # left of the path: turn right
+    assert 0 < v < 0.8 and w < 0
+    v, w = pure_pursuit(np.array([5.0, 0.0, np.pi]), path, 0.8, 0.8)  # facing away: turn on the spot
+    assert v == 0.0 and abs(w) > 0
+    v_near, _ = pure_pursuit(np.array([9.5, 0.0, 0.0]), path, 0.8, 0.8)
+    assert 0 < v_near < 0.8  # slows near the end
+    assert pure_pursuit(np.array([10.0, 0.0, 0.0]), path, 0.8, 0.8) == (0.0, 0.0)
+    assert pure_pursuit(np.array([1.0, 1.0, 0.0]), np.zeros((0, 2)), 0.8, 0.8) == (0.0, 0.0)
+
+
+def test_kp_friction_mapping():
+    assert friction_adapted_kp(0.28) == pytest.approx(1.2)
+    assert friction_adapted_kp(0.45) == pytest.approx(1.8)
+    assert friction_adapted_kp(0.1) == pytest.approx(1.2) and friction_adapted_kp(0.9) == pytest.approx(1.8)
+    assert 1.2 < friction_adapted_kp(0.36) < 1.8
+
+
+def _step_response(mu: float, ref: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    cfg = RobotConfig()
+    b = DiagramBuilder()
+    src = b.AddSystem(ConstantVectorSource(np.array(ref)))
+    pid = b.AddSystem(PidTracker(cfg, mu, 0.05))
+    robot = b.AddSystem(DifferentialDriveRobot(cfg, mu, np.zeros(3), 0.05, 0))
+    b.Connect(src.get_output_port(), pid.GetInputPort("velocity_reference"))
+    b.Connect(robot.GetOutputPort("velocity"), pid.GetInputPort("velocity_estimate"))
+    b.Connect(pid.GetOutputPort("command"), robot.GetInputPort("command"))
+    log = LogVectorOutput(robot.GetOutputPort("velocity"), b, 0.05)
+    sim = Simulator(b.Build())
+    sim.AdvanceTo(4.0)
+    data = log.FindLog(sim.get_context())
+    return data.sample_times(), data.data()
+
+
+@pytest.mark.parametrize("mu", [0.3, 0.45])
+@pytest.mark.parametrize("channel,ref", [(0, [0.8, 0.0]), (1, [0.0, 1.0])])
+def test_pid_step_response(mu, channel, ref):
+    t, y = _step_response(mu, ref)
+    r, yy = ref[channel], y[channel]
+    assert (yy.max() - r) / r <= 0.10  # overshoot
+    outside = np.flatnonzero(np.abs(yy - r) > 0.02 * r)
+    settle = t[outside[-1] + 1]
+    assert settle <= 1.5
+    assert abs(yy[-1] - r) < 0.02 * r
+
+
+def _graph(conf: float) -> RelationGraphState:
+    z = np.zeros(0)
+    return RelationGraphState(z, z, z, z, z, z, z, z, conf, 0.0, 0.0, 0.0)
+
+
+def test_arbiter_switching_and_counting():
+    arb = Arbiter(tau_c=0.2, v_limits=(-0.3, 1.0), w_limits=(-1.5, 1.5))
+    ctx = arb.CreateDefaultContext()
+    arb.GetInputPort("fallback_command").FixValue(ctx, [0.1, 0.0])
+    cmd, stats = arb.GetOutputPort("command"), arb.GetOutputPort("arbiter_stats")
+    # No policy connected: fallback; the first tick sets the mode without counting.
+    assert np.allclose(cmd.Eval(ctx), [0.1, 0.0]) and np.allclose(stats.Eval(ctx), [1, 0])
+    arb.GetInputPort("policy_command").FixValue(ctx, [0.5, 0.2])
+    graph = arb.GetInputPort("graph")
+    step = [(0.5, [0.5, 0.2], 0), (0.1, [0.1, 0.0], 1), (0.1, [0.1, 0.0], 1), (0.9, [0.5, 0.2], 1),
+            (0.15, [0.1, 0.0], 2)]
+    for k, (conf, expected, switches) in enumerate([(0.9, [0.1, 0.0], 0)] + step):
+        graph.FixValue(ctx, _graph(conf))
+        if k == 0:
+            arb.GetInputPort("policy_command").FixValue(ctx, [np.nan, 0.0])  # NaN: fallback
+        else:
+            arb.GetInputPort("policy_command").FixValue(ctx, [0.5, 0.2])
+        assert np.allclose(cmd.Eval(ctx), expected), k
+        assert stats.Eval(ctx)[1] == switches, k
+        ctx.SetDiscreteState(arb.EvalUniquePeriodicDiscreteUpdate(ctx))
+    graph.FixValue(ctx, _graph(0.9))
+    arb.GetInputPort("policy_command").FixValue(ctx, [3.0, 0.0])  # out of range
+    assert np.allclose(cmd.Eval(ctx), [0.1, 0.0])
+    arb.GetInputPort("policy_command").FixValue(ctx, [0.5, 0.2])
+    arb.GetInputPort("policy_available").FixValue(ctx, [0.0])
+    assert np.allclose(cmd.Eval(ctx), [0.1, 0.0])
+
+
+def test_classical_episode_runs():
+    from orr_drake.runner import run_episode
+
+    r = run_episode(load_scenario("corridor", {"task.time_limit_s": 20}), method="classical", seed=0)
+    assert r.steps > 0 and r.path_length > 1.0
