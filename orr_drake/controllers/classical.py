@@ -4,8 +4,9 @@ Wiring (every stage direct feedthrough except D* Lite's own state, so a pose est
 reaches the command in the same tick)::
 
     GlobalPlanner ─ waypoints ─┐
-    DStarLitePlanner ─ local_path ─► PathSelector ─ path ─► PathFollower ─► PidTracker ─► command
-    pose_estimate, tracks ─────┘                                    velocity_estimate ─┘
+    DStarLitePlanner ─ local_path ─► PathSelector ─ path ─► PathFollower ─► SpeedGovernor ─► PidTracker
+                                                                                               └► command
+    pose_estimate, tracks ─────┘                                     scan ─┘      velocity_estimate ─┘
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSyst
 from orr_drake.controllers.global_planner import GlobalPlanner
 from orr_drake.controllers.path_follower import _project, point_at
 from orr_drake.controllers.pid import PidTracker
+from orr_drake.controllers.safety import SpeedGovernor
 from orr_drake.geometry import point_segment_distance
 from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
@@ -92,7 +94,7 @@ class PathSelector(LeafSystem):
 def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> Diagram:
     """The classical method for ``layout`` as a Diagram.
 
-    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``; output ``command``.
+    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; output ``command``.
     ``local_planner`` replaces the D* Lite planner (any system with ``pose_estimate`` and
     ``tracks`` inputs and a ``local_path`` output).
     """
@@ -106,11 +108,14 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
     local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
     select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3))
     follow = b.AddNamedSystem("path_follower", PathFollower(layout))
+    governor = b.AddNamedSystem("speed_governor", SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius))
     pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
     b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
     b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
     b.Connect(select.GetOutputPort("path"), follow.GetInputPort("path"))
-    b.Connect(follow.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
+    b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
+    b.Connect(governor.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
+    b.ExportInput(governor.GetInputPort("scan"), "scan")
     b.ExportInput(follow.GetInputPort("pose_estimate"), "pose_estimate")
     b.ConnectInput("pose_estimate", local.GetInputPort("pose_estimate"))
     b.ConnectInput("pose_estimate", select.GetInputPort("pose_estimate"))

@@ -23,6 +23,7 @@ import numpy as np
 from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
+from scipy import ndimage
 
 from orr_drake.controllers.dstar_lite import DStarLite
 from orr_drake.geometry import grid_cell, occupancy_grid
@@ -37,13 +38,28 @@ DEFAULT_MARGIN_CELLS = float(np.sqrt(0.5))
 # ----------------------------------------------------------------------------- cost grid
 
 
-def static_cost_grid(layout: Layout, resolution: float = 0.1, margin: float | None = None) -> np.ndarray:
+#: Width (m) beyond the blocked cells where the static cost rises, and the extra cost at
+#: the blocked edge (a cell there costs 1 + CLEARANCE_COST times a free one).
+CLEARANCE_BAND = 0.4
+CLEARANCE_COST = 3.0
+
+
+def static_cost_grid(
+    layout: Layout, resolution: float = 0.1, margin: float | None = None,
+    clearance_band: float = CLEARANCE_BAND, clearance_cost: float = CLEARANCE_COST,
+) -> np.ndarray:
     """Cost grid ``(nx, ny)`` of the static map: inf within robot radius + ``margin`` of a
-    shape or wall, 1 elsewhere. ``margin`` defaults to half a cell diagonal."""
+    shape or wall; within a further ``clearance_band`` the cost rises linearly from 1 to
+    ``1 + clearance_cost`` at the blocked edge, so paths keep to the middle of gaps
+    instead of grazing furniture; 1 elsewhere. ``margin`` defaults to half a cell diagonal."""
     margin = resolution * DEFAULT_MARGIN_CELLS if margin is None else float(margin)
     occ = occupancy_grid(layout.size, layout.boxes, layout.circles, layout.scenario.robot.radius + margin,
                          resolution)
-    return np.where(occ, np.inf, 1.0)
+    if clearance_band <= 0 or clearance_cost <= 0 or not occ.any():
+        return np.where(occ, np.inf, 1.0)
+    dist = ndimage.distance_transform_edt(~occ) * resolution  # free cell -> nearest blocked cell
+    cost = 1.0 + clearance_cost * np.clip(1.0 - (dist - resolution) / clearance_band, 0.0, 1.0)
+    return np.where(occ, np.inf, cost)
 
 
 @njit(cache=True)

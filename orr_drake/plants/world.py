@@ -23,6 +23,7 @@ AGENT_FIELDS = 9
 #: Per-vehicle state: arc length along its route, speed, tangential acceleration.
 VEHICLE_FIELDS = 3
 
+ROBOT_PERSONAL_SPACE = 0.1  # m: extra radius ORCA agents keep from our robot
 GOAL_REACHED = 0.3  # m: an agent picks a new goal within this distance of its goal
 GOAL_PATIENCE = 40.0  # s: an agent that has not reached its goal by then picks another
 PREF_JITTER = 0.01  # m/s: breaks the symmetric deadlocks of ORCA (DESIGN.md 4)
@@ -178,7 +179,9 @@ class ObstacleWorld(LeafSystem):
             sim.set_agent_max_speed(k, float(lay.agent_speeds[i]) * 1.2)
         if self._robot_visible:
             k = sim.add_agent((float(lay.start[0]), float(lay.start[1])))
-            sim.set_agent_radius(k, float(self._robot_radius))
+            # ORCA keeps agents exactly touching when squeezed; people leave a little room
+            # around a robot, so they see it this much larger than it is.
+            sim.set_agent_radius(k, float(self._robot_radius) + ROBOT_PERSONAL_SPACE)
         for _ in range(self._nv):
             k = sim.add_agent((-100.0, -100.0))
             sim.set_agent_radius(k, float(lay.vehicle_radius))
