@@ -320,9 +320,11 @@ def test_planner_system_collision_free_and_reacts(layout):
     np.testing.assert_array_equal(path2, path)
     assert stats2[1] < stats[1] / 3
 
-    # A pedestrian standing on the path (midway): the new path goes around it.
+    # A pedestrian standing on the path where it crosses open floor (a pedestrian in a
+    # gap may close the only way through): the new path goes around it.
     s = sampled(path, 0.1)
-    blocker = s[len(s) // 2]
+    inner = s[len(s) // 4: 3 * len(s) // 4]
+    blocker = inner[np.argmax(layout.static_clearance(inner))]
     ped = make_tracks(np.vstack([far.positions, blocker]), np.vstack([far.velocities, [0.0, 0.0]]))
     path3, stats3 = h.step(layout.start, ped)
     assert stats3[2] == 1.0 and not np.array_equal(path3, path)

@@ -58,16 +58,29 @@ def path_is_clear(layout: Layout, path: np.ndarray, radius: float) -> bool:
 
 
 def grid_astar_path(
-    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, resolution: float = 0.1
+    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, resolution: float = 0.1,
+    clearance_band: float = 0.0, clearance_cost: float = 0.0, shortcut_radius: float | None = None,
 ) -> np.ndarray | None:
     """8-connected A* on the occupancy grid inflated by ``radius`` (+ half a cell diagonal,
     so that every move between free neighbouring cell centres, diagonals included, stays
     clear: each point of it lies within half a diagonal of one of its ends), then shortcut.
 
+    With ``clearance_cost > 0`` a move into a cell within ``clearance_band`` of the blocked
+    cells costs up to ``1 + clearance_cost`` times more, so the route keeps to the middle of
+    narrow gaps; shortcuts then must clear ``shortcut_radius`` (default ``radius``).
+
     Returns ``(K, 2)`` world points from ``start`` to ``goal``, or None when no route exists.
     """
     inflate = radius + resolution * np.sqrt(0.5)
     occ = occupancy_grid(layout.size, layout.boxes, layout.circles, inflate, resolution)
+    if clearance_cost > 0 and clearance_band > 0 and occ.any():
+        from scipy import ndimage
+
+        dist_to_occ = ndimage.distance_transform_edt(~occ) * resolution
+        penalty = (1.0 + clearance_cost * np.clip(1.0 - (dist_to_occ - resolution) / clearance_band,
+                                                   0.0, 1.0)).tolist()
+    else:
+        penalty = None
     s = grid_cell(start, resolution, occ.shape)
     g = grid_cell(goal, resolution, occ.shape)
     occ[s] = occ[g] = False  # start and goal are known clear in continuous space
@@ -91,7 +104,7 @@ def grid_astar_path(
             ni, nj = ci + di, cj + dj
             if not (0 <= ni < nx and 0 <= nj < ny) or occ[ni, nj]:
                 continue
-            nd = d + w
+            nd = d + (w if penalty is None else w * penalty[ni][nj])
             n = (ni, nj)
             if nd < dist.get(n, np.inf):
                 dist[n] = nd
@@ -105,7 +118,7 @@ def grid_astar_path(
         cells.append(parent[cells[-1]])
     pts = (np.array(cells[::-1], dtype=float) + 0.5) * resolution
     pts[0], pts[-1] = start, goal
-    return shortcut_path(layout, pts, radius)
+    return shortcut_path(layout, pts, radius if shortcut_radius is None else shortcut_radius)
 
 
 def _ompl_path(
@@ -230,7 +243,9 @@ def plan_global_path(
             path = None
     if path is None:
         for m in (margin, 0.5 * margin, 0.1 * margin, 0.0):
-            path = grid_astar_path(layout, start, goal, radius + m)
+            # A route through a gap narrower than the margin keeps to the gap's middle.
+            path = grid_astar_path(layout, start, goal, radius + m, clearance_band=0.4,
+                                   clearance_cost=3.0, shortcut_radius=radius + max(m, 0.12))
             if path is not None and path_is_clear(layout, path, radius):
                 break
             path = None

@@ -16,30 +16,9 @@ from orr_drake.config import LidarConfig
 from orr_drake.systems.lidar import beam_angles
 
 
-def safe_velocity(
-    v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
-    margin: float = 0.03, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
-) -> tuple[float, float]:
-    """Limit ``v`` so that the arc of ``(v, w)`` stays clear of the scan's returns.
-
-    Args:
-        v, w: reference linear (m/s) and angular (rad/s) velocity.
-        scan: LiDAR ranges; ``angles`` their beam angles in the robot frame.
-        radius: the robot's footprint radius; ``margin`` extra clearance kept.
-    Returns:
-        ``(v_safe, w)``; non-finite scan values are ignored.
-    """
-    if not (np.isfinite(v) and np.isfinite(w)) or v <= 0.0:
-        return (0.0 if not np.isfinite(v) else float(v)), (0.0 if not np.isfinite(w) else float(w))
-    ok = np.isfinite(scan) & (scan < range_max - 1e-6)
-    if not np.any(ok):
-        return float(v), float(w)
-    pts = np.column_stack([scan[ok] * np.cos(angles[ok]), scan[ok] * np.sin(angles[ok])])
-    reach = v * horizon + radius + margin
-    pts = pts[np.einsum("ij,ij->i", pts, pts) < reach * reach]
-    if len(pts) == 0:
-        return float(v), float(w)
-    # Arc samples from the robot's centre (robot frame), by arc length s.
+def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
+                     steps: int) -> float:
+    """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``."""
     s = np.linspace(0.0, v * horizon, steps)
     if abs(w) > 1e-6:
         r = v / w
@@ -48,11 +27,61 @@ def safe_velocity(
     else:
         arc = np.column_stack([s, np.zeros_like(s)])
     d2 = ((arc[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2).min(axis=1)
-    hit = np.flatnonzero(d2 < (radius + margin) ** 2)
+    hit = np.flatnonzero(d2 < radius * radius)
     if len(hit) == 0:
+        return float(s[-1])
+    return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
+
+
+def safe_velocity(
+    v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
+    margin: float = 0.03, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
+    w_max: float = 1.5, turn_offsets: tuple[float, ...] = (0.3, 0.6, 1.0),
+) -> tuple[float, float]:
+    """Limit ``v`` so that the arc of ``(v, w)`` stays clear of the scan's returns.
+
+    When the reference arc is blocked, nearby arcs (``w`` ± ``turn_offsets``) are tried
+    and the one allowing the highest speed, less a penalty for turning away from the
+    reference, is taken: a small dynamic window, which lets the robot slip through a gap
+    its path follower aims slightly off instead of stopping in front of it for good.
+
+    Args:
+        v, w: reference linear (m/s) and angular (rad/s) velocity.
+        scan: LiDAR ranges; ``angles`` their beam angles in the robot frame.
+        radius: the robot's footprint radius; ``margin`` extra clearance kept.
+    Returns:
+        ``(v_safe, w_safe)``; non-finite scan values are ignored.
+    """
+    if not (np.isfinite(v) and np.isfinite(w)):
+        return 0.0, 0.0
+    if v <= 0.0:
         return float(v), float(w)
-    free = s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0)
-    return float(min(v, np.sqrt(2.0 * a_brake * max(free, 0.0)))), float(w)
+    ok = np.isfinite(scan) & (scan < range_max - 1e-6)
+    if not np.any(ok):
+        return float(v), float(w)
+    pts = np.column_stack([scan[ok] * np.cos(angles[ok]), scan[ok] * np.sin(angles[ok])])
+    foot = radius + margin
+    reach = v * horizon + foot
+    pts = pts[np.einsum("ij,ij->i", pts, pts) < reach * reach]
+    if len(pts) == 0:
+        return float(v), float(w)
+
+    def speed_on(wc: float) -> float:
+        free = _arc_free_length(v, wc, pts, foot, horizon, steps)
+        return min(v, float(np.sqrt(2.0 * a_brake * max(free, 0.0))))
+
+    best_v, best_w = speed_on(w), float(w)
+    if best_v >= 0.9 * v:
+        return best_v, best_w
+    best_score = best_v
+    for off in turn_offsets:
+        for wc in (w + off, w - off):
+            wc = float(np.clip(wc, -w_max, w_max))
+            vc = speed_on(wc)
+            score = vc - 0.3 * v * off
+            if score > best_score + 1e-9:
+                best_score, best_v, best_w = score, vc, wc
+    return best_v, best_w
 
 
 class SpeedGovernor(LeafSystem):

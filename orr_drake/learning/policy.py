@@ -1,0 +1,414 @@
+"""Policy network of the paper's §3.3 (state S = [S_rob, S_env, S_rel], eq 6, eq 9).
+
+Structure (§3.3.3, "Encoder-Decoder Structure"):
+
+* ``ScanCNN`` — a 1D CNN over the normalised LiDAR scan extracts the spatial features
+  of S_env as a short sequence of tokens.
+* ``TokenTransformer`` — a small Transformer encoder over ``[robot token, scan tokens]``
+  "captures global dependencies"; its robot-token output is part of S_rob and the mean of
+  its scan-token outputs is S_env.
+* ``GraphEncoder`` — a dense GNN over the padded relation graph (nodes, eq 2's A_ij,
+  mask) followed by eq 6's readout
+  ``S_rel = 1/|V| Σ_i Σ_j A_ij ReLU(W_h h_i + b_h)``. GAT (4 heads, 64 hidden, §4.2.2) is
+  the paper's choice; GCN and GraphSAGE are the ablation's alternatives.
+* ``OrrFeaturesExtractor`` — the SB3 features extractor producing S.
+* ``OrrActorCriticPolicy`` — the decoder: an SB3 actor-critic whose Gaussian actor has
+  eq 9's *state-dependent* standard deviation ``σ_a(S) = exp(W_σ S + b_σ)`` (SB3's stock
+  policy has a state-independent log std), plus a floor ``σ_min`` that the adaptive
+  mechanism of §3.4 (eq 10) sets as its exploration rate ε(t).
+
+``relation=False`` removes the graph branch entirely (no S_rel): the "RL navigation without
+ORR" baseline of §4.1 with otherwise the same network.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn.functional as F
+from stable_baselines3.common.distributions import DiagGaussianDistribution
+from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from torch import Tensor, nn
+from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
+
+from orr_drake.errors import OrrError
+
+GRAPH_KINDS = ("gat", "gcn", "sage")
+OBS_KEYS = ("robot", "scan", "nodes", "adjacency", "mask")
+
+# Bounds on the raw log-std head: keeps exp() finite early in training when the head's
+# outputs can be large, and keeps PPO's log-prob ratios well conditioned.
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 1.0
+
+
+# --------------------------------------------------------------------------------------
+# Plain functions (tested on hand-computed cases)
+# --------------------------------------------------------------------------------------
+
+
+def masked_adjacency(adj: Tensor, mask: Tensor) -> Tensor:
+    """``A_ij · m_i · m_j``: padded nodes neither send nor receive relations, whatever the
+    padding rows of the observation hold."""
+    m = mask.to(adj.dtype)
+    return adj * m.unsqueeze(-1) * m.unsqueeze(-2)
+
+
+def eq6_readout(h: Tensor, adj: Tensor, mask: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """Eq 6 exactly: ``S_rel = 1/|V| Σ_i Σ_j A_ij · ReLU(W_h h_i + b_h)``, batched.
+
+    Args:
+        h: node embeddings ``(B, N, F)`` (the GNN's output h_i).
+        adj: eq 2's relation weights ``(B, N, N)``; entries of padded nodes are ignored.
+        mask: ``(B, N)``, 1 for real nodes.
+        weight, bias: W_h ``(D, F)`` and b_h ``(D,)``.
+
+    Returns:
+        ``(B, D)``. Σ_j A_ij is node i's row sum, so node i's hidden vector is weighted
+        by its total outgoing relation strength; |V| counts the real nodes (at least 1,
+        so an empty graph gives zeros rather than NaN).
+    """
+    a = masked_adjacency(adj, mask)
+    m = mask.to(h.dtype)
+    z = F.relu(F.linear(h, weight, bias))  # (B, N, D)
+    row = a.sum(dim=-1) * m  # Σ_j A_ij, (B, N)
+    n_v = m.sum(dim=-1, keepdim=True).clamp(min=1.0)  # |V|
+    return torch.einsum("bn,bnd->bd", row, z) / n_v
+
+
+def gat_attention(conv: DenseGATConv, x: Tensor, adj: Tensor, add_loop: bool = True) -> Tensor:
+    """The attention coefficients α_ij of a ``DenseGATConv`` layer, ``(B, N, N, H)``.
+
+    torch-geometric 2.8.1's ``DenseGATConv.forward`` has no ``return_attention_weights``
+    (the sparse ``GATConv`` has), so this repeats its computation from the layer's own
+    parameters (``lin``, ``att_src``, ``att_dst``) in eval semantics (no dropout):
+    ``α[b, i, j, h]`` is how much node i attends to node j in head h; rows sum to 1
+    over the neighbours (self-loop included when ``add_loop``).
+    """
+    x = x.unsqueeze(0) if x.dim() == 2 else x
+    adj = adj.unsqueeze(0) if adj.dim() == 2 else adj
+    b, n, _ = x.shape
+    if add_loop:
+        adj = adj.clone()
+        idx = torch.arange(n, device=adj.device)
+        adj[:, idx, idx] = 1.0
+    xh = conv.lin(x).view(b, n, conv.heads, conv.out_channels)
+    a_src = (xh * conv.att_src).sum(dim=-1)  # (B, N, H)
+    a_dst = (xh * conv.att_dst).sum(dim=-1)
+    alpha = F.leaky_relu(a_src.unsqueeze(1) + a_dst.unsqueeze(2), conv.negative_slope)
+    alpha = alpha.masked_fill(adj.unsqueeze(-1) == 0, float("-inf"))
+    return alpha.softmax(dim=2)
+
+
+# --------------------------------------------------------------------------------------
+# Modules
+# --------------------------------------------------------------------------------------
+
+
+class ScanCNN(nn.Module):
+    """1D CNN over the LiDAR scan (§3.3.3: "the encoder extracts the spatial features of
+    S_env through a CNN"). Three stride-2 convolutions turn ``(B, beams)`` into
+    ``(B, L, d_model)`` tokens (90 beams → 12 tokens), each seeing ~30° of the scan."""
+
+    def __init__(self, beams: int, d_model: int = 64, channels: int = 32) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv1d(1, channels, kernel_size=5, stride=2, padding=2),
+            nn.ReLU(),
+            nn.Conv1d(channels, d_model, kernel_size=5, stride=2, padding=2),
+            nn.ReLU(),
+            nn.Conv1d(d_model, d_model, kernel_size=3, stride=2, padding=1),
+            nn.ReLU(),
+        )
+        with torch.no_grad():
+            self.n_tokens = int(self.net(torch.zeros(1, 1, beams)).shape[-1])
+
+    def forward(self, scan: Tensor) -> Tensor:
+        return self.net(scan.unsqueeze(1)).transpose(1, 2)  # (B, L, d_model)
+
+
+class TokenTransformer(nn.Module):
+    """Transformer encoder over ``[robot token, scan tokens]`` (§3.3.3: "the Transformer
+    captures global dependencies"). Returns the robot token's output and the mean of the
+    scan tokens' outputs (S_env). Pre-norm and no dropout: PPO's ratio needs the same
+    network at rollout and update time, and pre-norm trains stably without warm-up."""
+
+    def __init__(self, robot_dim: int, n_scan_tokens: int, d_model: int = 64, n_heads: int = 4,
+                 n_layers: int = 1, ff_dim: int = 128) -> None:
+        super().__init__()
+        self.robot_embed = nn.Linear(robot_dim, d_model)
+        self.pos = nn.Parameter(torch.zeros(1, n_scan_tokens + 1, d_model))
+        nn.init.normal_(self.pos, std=0.02)
+        layer = nn.TransformerEncoderLayer(d_model, n_heads, dim_feedforward=ff_dim, dropout=0.0,
+                                           batch_first=True, norm_first=True)
+        # Nested tensors only help with padding masks, which we do not use.
+        self.encoder = nn.TransformerEncoder(layer, n_layers, enable_nested_tensor=False)
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, robot: Tensor, scan_tokens: Tensor) -> tuple[Tensor, Tensor]:
+        tokens = torch.cat([self.robot_embed(robot).unsqueeze(1), scan_tokens], dim=1) + self.pos
+        out = self.norm(self.encoder(tokens))
+        return out[:, 0], out[:, 1:].mean(dim=1)
+
+
+class GraphEncoder(nn.Module):
+    """Dense GNN over the padded relation graph, then eq 6's readout → S_rel ``(B, out_dim)``.
+
+    ``kind="gat"``: ``n_layers`` DenseGATConv layers with ``heads`` heads of ``hidden``
+    channels; hidden layers concatenate the heads (heads × hidden), the last averages them
+    (hidden), as in the GAT paper. ``"gcn"`` / ``"sage"``: DenseGCNConv / DenseSAGEConv
+    layers of ``hidden`` channels (§4.2.2's ablation). The dense layers are 5–50× faster
+    than the sparse ones on padded batches (DESIGN §4). GCN uses A_ij's values as edge
+    weights; GAT uses A_ij only as the neighbourhood (attention supplies the weights);
+    eq 6's readout uses the values in every case.
+    """
+
+    def __init__(self, node_dim: int, kind: str = "gat", hidden: int = 64, heads: int = 4,
+                 n_layers: int = 2, out_dim: int = 64) -> None:
+        super().__init__()
+        if kind not in GRAPH_KINDS:
+            raise ValueError(f"graph must be one of {GRAPH_KINDS}, got {kind!r}")
+        self.kind = kind
+        self.convs = nn.ModuleList()
+        d_in = node_dim
+        for layer in range(n_layers):
+            last = layer == n_layers - 1
+            if kind == "gat":
+                self.convs.append(DenseGATConv(d_in, hidden, heads=heads, concat=not last))
+                d_in = hidden if last else hidden * heads
+            elif kind == "gcn":
+                self.convs.append(DenseGCNConv(d_in, hidden))
+                d_in = hidden
+            else:
+                self.convs.append(DenseSAGEConv(d_in, hidden))
+                d_in = hidden
+        self.readout = nn.Linear(d_in, out_dim)  # W_h, b_h of eq 6
+        self.out_dim = out_dim
+
+    def node_embeddings(self, nodes: Tensor, adj: Tensor, mask: Tensor) -> Tensor:
+        """h_i of eq 6: the GNN's node embeddings ``(B, N, F)`` (zero on padded nodes)."""
+        a = masked_adjacency(adj, mask)
+        h = nodes
+        for k, conv in enumerate(self.convs):
+            h = conv(h, a, mask)
+            if k < len(self.convs) - 1:
+                h = F.elu(h) if self.kind == "gat" else F.relu(h)
+        return h
+
+    def forward(self, nodes: Tensor, adj: Tensor, mask: Tensor) -> Tensor:
+        h = self.node_embeddings(nodes, adj, mask)
+        return eq6_readout(h, adj, mask, self.readout.weight, self.readout.bias)
+
+    @torch.no_grad()
+    def attention(self, nodes: Tensor, adj: Tensor, mask: Tensor) -> list[Tensor]:
+        """Per-layer GAT attention α ``(B, N, N, H)`` (for drawing or re-weighting the
+        relation graph). Raises ``ValueError`` for GCN/SAGE, which have no attention."""
+        if self.kind != "gat":
+            raise ValueError(f"graph '{self.kind}' has no attention coefficients")
+        a = masked_adjacency(adj, mask)
+        h, out = nodes, []
+        for k, conv in enumerate(self.convs):
+            out.append(gat_attention(conv, h, a))
+            h = conv(h, a, mask)
+            if k < len(self.convs) - 1:
+                h = F.elu(h)
+        return out
+
+
+class OrrFeaturesExtractor(BaseFeaturesExtractor):
+    """SB3 features extractor producing the paper's state S = [S_rob, S_env, S_rel] (§3.3.1).
+
+    * S_rob = [raw robot vector (8), Transformer robot-token output (d_model)] — the raw
+      vector is kept so the goal/waypoint geometry reaches the actor undistorted.
+    * S_env = mean of the Transformer's scan-token outputs (d_model).
+    * S_rel = eq 6 over the GNN embeddings (``rel_dim``); absent when ``relation=False``.
+
+    Args:
+        observation_space: the env's Dict space with keys robot, scan, nodes, adjacency, mask.
+        graph: "gat" (paper), "gcn" or "sage".
+        relation: False drops the graph branch (the no-ORR baseline).
+        d_model, n_heads, n_layers: Transformer size; gnn_hidden, gnn_heads, gnn_layers,
+            rel_dim: graph encoder size.
+    """
+
+    def __init__(self, observation_space: gym.spaces.Dict, graph: str = "gat", relation: bool = True,
+                 d_model: int = 64, n_heads: int = 4, n_layers: int = 1, gnn_hidden: int = 64,
+                 gnn_heads: int = 4, gnn_layers: int = 2, rel_dim: int = 64) -> None:
+        needed = OBS_KEYS if relation else OBS_KEYS[:2]
+        missing = [k for k in needed if k not in observation_space.spaces]
+        if missing:
+            raise ValueError(f"observation space lacks {missing}; has {list(observation_space.spaces)}")
+        robot_dim = int(np.prod(observation_space["robot"].shape))
+        beams = int(np.prod(observation_space["scan"].shape))
+        features = robot_dim + 2 * d_model + (rel_dim if relation else 0)
+        super().__init__(observation_space, features_dim=features)
+        self.relation = relation
+        self.graph_kind = graph
+        self.cnn = ScanCNN(beams, d_model)
+        self.transformer = TokenTransformer(robot_dim, self.cnn.n_tokens, d_model, n_heads, n_layers)
+        self.graph: GraphEncoder | None = None
+        if relation:
+            node_dim = int(observation_space["nodes"].shape[-1])
+            self.graph = GraphEncoder(node_dim, graph, gnn_hidden, gnn_heads, gnn_layers, rel_dim)
+
+    def forward(self, obs: dict[str, Tensor]) -> Tensor:
+        robot = obs["robot"].flatten(1)
+        s_rob, s_env = self.transformer(robot, self.cnn(obs["scan"].flatten(1)))
+        parts = [robot, s_rob, s_env]
+        if self.graph is not None:
+            parts.append(self.graph(obs["nodes"], obs["adjacency"], obs["mask"]))
+        return torch.cat(parts, dim=1)
+
+
+class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
+    """SB3 actor-critic with eq 9's state-dependent Gaussian actor.
+
+    ``π(a|S) = N(μ_a(S), σ_a(S))`` with ``μ_a = W_a z + b_a`` and
+    ``σ_a = σ_min + exp(clamp(W_σ z + b_σ))``, where z is the actor latent. With
+    ``net_arch=dict(pi=[], vf=[...])`` (the default of ``train``) z = S, which is eq 9
+    exactly, plus the floor σ_min: it is the exploration rate ε(t) of eq 10 that the
+    training callback sets (``set_std_floor``); σ_min = 0 gives eq 9 unchanged. The floor
+    is added rather than max()-ed so the head keeps a gradient below it.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        if not isinstance(self.action_dist, DiagGaussianDistribution):
+            raise ValueError("OrrActorCriticPolicy needs a Box action space (Gaussian actor)")
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        # Replace SB3's state-independent log std parameter with eq 9's head W_σ, b_σ.
+        del self.log_std
+        action_dim = self.action_net.out_features
+        self.log_std_net = nn.Linear(self.mlp_extractor.latent_dim_pi, action_dim)
+        nn.init.orthogonal_(self.log_std_net.weight, gain=0.01)
+        nn.init.constant_(self.log_std_net.bias, math.log(0.5))
+        self.register_buffer("std_floor", torch.zeros(()))
+        # super()._build made the optimizer before the head existed.
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def set_std_floor(self, value: float) -> None:
+        """Set σ_min (the exploration rate ε of eq 10, in action units of [-1, 1])."""
+        self.std_floor.fill_(float(value))
+
+    def action_log_std(self, latent_pi: Tensor) -> Tensor:
+        """log σ_a(S) of eq 9 (with the floor), ``(B, action_dim)``."""
+        raw = self.log_std_net(latent_pi).clamp(LOG_STD_MIN, LOG_STD_MAX)
+        floor = self.std_floor.clamp(min=1e-8).log().expand_as(raw)
+        return torch.logaddexp(raw, floor)  # log(exp(raw) + σ_min)
+
+    def _get_action_dist_from_latent(self, latent_pi: Tensor) -> DiagGaussianDistribution:
+        mean_actions = self.action_net(latent_pi)
+        return self.action_dist.proba_distribution(mean_actions, self.action_log_std(latent_pi))
+
+
+# --------------------------------------------------------------------------------------
+# Building a policy from a plain config (checkpoints, PolicySystem)
+# --------------------------------------------------------------------------------------
+
+
+def observation_space(robot_dim: int = 8, scan_beams: int = 90, max_nodes: int = 32,
+                      node_dim: int = 9) -> gym.spaces.Dict:
+    """The env's observation space (OrrNav-v0) rebuilt from its sizes."""
+    inf = np.inf
+    return gym.spaces.Dict({
+        "robot": gym.spaces.Box(-inf, inf, (robot_dim,), np.float32),
+        "scan": gym.spaces.Box(0.0, 1.0, (scan_beams,), np.float32),
+        "nodes": gym.spaces.Box(-inf, inf, (max_nodes, node_dim), np.float32),
+        "adjacency": gym.spaces.Box(0.0, 1.0, (max_nodes, max_nodes), np.float32),
+        "mask": gym.spaces.Box(0.0, 1.0, (max_nodes,), np.float32),
+    })
+
+
+def space_sizes(space: gym.spaces.Dict) -> dict[str, int]:
+    """The sizes ``observation_space`` needs, read from an env's space."""
+    return {"robot_dim": int(space["robot"].shape[0]), "scan_beams": int(space["scan"].shape[0]),
+            "max_nodes": int(space["nodes"].shape[0]), "node_dim": int(space["nodes"].shape[1])}
+
+
+def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
+    """Rebuild the (untrained) policy described by a checkpoint's ``config``.
+
+    ``config`` holds plain types only (so ``torch.load(weights_only=True)`` reads it):
+    ``policy`` ("orr" or "mlp" for SB3's stock MultiInputPolicy), ``sizes``
+    (``space_sizes``), ``net_arch`` and, for "orr", ``features_kwargs``.
+    """
+    obs_space = observation_space(**config["sizes"])
+    act_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    net_arch = config.get("net_arch")
+
+    def lr(_: float) -> float:
+        return 0.0
+
+    if config["policy"] == "orr":
+        return OrrActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch,
+                                    features_extractor_class=OrrFeaturesExtractor,
+                                    features_extractor_kwargs=dict(config.get("features_kwargs", {})))
+    if config["policy"] == "mlp":
+        return MultiInputActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch)
+    raise ValueError(f"unknown policy kind {config['policy']!r} (expected 'orr' or 'mlp')")
+
+
+def count_parameters(module: nn.Module) -> int:
+    """Number of trainable parameters."""
+    return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+POLICY_FORMAT = "orr_drake.policy/1"
+
+
+def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
+    """Load a ``policy.pt`` written by ``train`` into a fresh network, in eval mode.
+
+    Reads with ``torch.load(map_location="cpu", weights_only=True)`` (no code runs from the
+    file). Raises ``OrrError`` with one line naming the file and what did not fit: an
+    unreadable file, a wrong format, missing/unexpected parameters, or a shape mismatch.
+    """
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error, whatever the cause
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise OrrError(f"{path}: cannot read policy checkpoint ({type(e).__name__}: {first})") from None
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise OrrError(f"{path}: not an orr_drake policy checkpoint (format {fmt!r}, "
+                       f"expected {POLICY_FORMAT!r})")
+    config, state = payload.get("config"), payload.get("state_dict")
+    if not isinstance(config, dict) or not isinstance(state, dict):
+        raise OrrError(f"{path}: policy checkpoint lacks 'config' or 'state_dict'")
+    try:
+        policy = build_policy(config)
+    except (KeyError, TypeError, ValueError) as e:
+        raise OrrError(f"{path}: field 'config': cannot build the network ({e})") from None
+    check_state_dict(path, policy, state, config)
+    policy.load_state_dict(state, strict=True)
+    policy.set_training_mode(False)
+    return policy, config
+
+
+def check_state_dict(path: str | Path, module: nn.Module, state: dict[str, Any],
+                     config: dict[str, Any]) -> None:
+    """Raise a one-line ``OrrError`` if ``state`` does not fit ``module`` exactly."""
+    own = module.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [f"{k} {tuple(state[k].shape)} vs network {tuple(v.shape)}" for k, v in own.items()
+              if k in state and tuple(getattr(state[k], "shape", ())) != tuple(v.shape)]
+    if not (missing or unexpected or shapes):
+        return
+    what = []
+    if missing:
+        what.append(f"missing {len(missing)} parameters (e.g. {', '.join(missing[:3])})")
+    if unexpected:
+        what.append(f"unexpected {len(unexpected)} parameters (e.g. {', '.join(unexpected[:3])})")
+    if shapes:
+        what.append(f"{len(shapes)} shape mismatches (e.g. {shapes[0]})")
+    net = f"policy={config.get('policy')!r}, features={config.get('features_kwargs', {})}"
+    raise OrrError(f"{path}: field 'state_dict' does not fit the network ({net}): " + "; ".join(what))

@@ -1,0 +1,433 @@
+"""PPO training of the navigation policy (§3.3) with the adaptive mechanism of §3.4 (eq 10).
+
+Methods (§4.1's comparison):
+
+* ``"orr"`` — the full method: CNN + Transformer + GAT encoder with eq 6's S_rel, eq 9's
+  state-dependent σ_a, reward r_base + λ_r r_rel, and eq 10 adapting η and ε to C(t).
+* ``"no_orr"`` — "RL navigation without ORR": the same network with ``relation=False``,
+  the env without relation features, reward r_base only. Fixed η0, ε0 (no C(t) without
+  the relation module).
+* ``"ppo"`` — "traditional PPO": SB3's stock MultiInputPolicy (MLP over the flattened
+  observation, state-independent log std), env without relation features, reward r_base.
+
+Eq 10, as implemented by ``AdaptiveCallback`` (for ``"orr"``):
+
+* C(t) is the mean of the envs' ``info["complexity"]`` over the rollout just collected
+  (0 if the env does not report it, with a warning).
+* η(t) = η0 · exp(-k_η C), k_η = 0.8, η0 = 1e-3 (the paper's values), set on the Adam
+  optimizer for the update that follows that rollout. SB3 re-sets the learning rate from
+  ``model.lr_schedule`` at every update, so the callback replaces that schedule as well.
+* ε(t) = ε0 · exp(k_ε C), k_ε = 1.2, ε0 = 0.1, mapped (default ``exploration="std_floor"``)
+  onto a floor on the actor's standard deviation, σ_a ≥ ε, in the normalised action units
+  of Box(-1, 1): PPO's continuous actor has no ε-greedy rate, and a std floor is the direct
+  analogue (ε0 = 0.1 → σ ≥ 0.1; at C = 1, σ ≥ 0.33). The floor is applied at the *start*
+  of the next rollout, so the rollout's stored log-probs and the PPO update that uses them
+  see the same distribution. ``exploration="ent_coef"`` maps instead to the entropy bonus,
+  ``ent_coef = ent_k · ε(t)`` (ent_k = 0.1 → 0.01 at C = 0, SB3's common value).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import math
+import os
+import re
+import shlex
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from orr_drake.fileio import write_json_atomic
+from orr_drake.learning.policy import POLICY_FORMAT, OrrActorCriticPolicy, OrrFeaturesExtractor, space_sizes
+
+METHODS = ("orr", "no_orr", "ppo")
+
+# Env keyword arguments per method (the env owns their meaning; see OrrNavEnv).
+METHOD_ENV_KWARGS: dict[str, dict[str, Any]] = {
+    "orr": {"relation_features": True, "reward": "two_layer"},
+    "no_orr": {"relation_features": False, "reward": "base"},
+    "ppo": {"relation_features": False, "reward": "base"},
+}
+
+# Eq 10's constants (§3.4).
+ETA0, EPS0, K_ETA, K_EPS = 1e-3, 0.1, 0.8, 1.2
+
+
+class ConstantSchedule:
+    """A picklable constant learning-rate schedule (SB3 saves ``lr_schedule`` with the model)."""
+
+    def __init__(self, value: float) -> None:
+        self.value = float(value)
+
+    def __call__(self, _progress_remaining: float) -> float:
+        return self.value
+
+
+class MakeRegisteredEnv:
+    """Picklable ``gym.make(env_id, **kwargs)`` that registers OrrNav-v0 first.
+
+    SubprocVecEnv workers start from a fresh forkserver interpreter that has not imported
+    ``orr_drake.learning``, so a bare env id string would be unknown there.
+    """
+
+    def __init__(self, env_id: str) -> None:
+        self.env_id = env_id
+
+    def __call__(self, **kwargs: Any) -> gym.Env:
+        import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
+
+        return gym.make(self.env_id, **kwargs)
+
+
+class AdaptiveCallback(BaseCallback):
+    """Eq 10: η(t) = η0 exp(-k_η C), ε(t) = ε0 exp(k_ε C) from the rollout's mean C(t).
+
+    Args:
+        lr0, eps0, k_eta, k_eps: eq 10's η0, ε0, k_η, k_ε.
+        exploration: "std_floor" (σ_a ≥ ε; needs ``OrrActorCriticPolicy``) or "ent_coef"
+            (ent_coef = ent_k · ε).
+        adaptive: False keeps η0 and ε0 fixed (the baselines) while still logging C.
+    """
+
+    def __init__(self, lr0: float = ETA0, eps0: float = EPS0, k_eta: float = K_ETA, k_eps: float = K_EPS,
+                 exploration: str = "std_floor", ent_k: float = 0.1, adaptive: bool = True) -> None:
+        super().__init__()
+        if exploration not in ("std_floor", "ent_coef"):
+            raise ValueError(f"exploration must be 'std_floor' or 'ent_coef', got {exploration!r}")
+        self.lr0, self.eps0, self.k_eta, self.k_eps = lr0, eps0, k_eta, k_eps
+        self.exploration, self.ent_k, self.adaptive = exploration, ent_k, adaptive
+        self._sum = 0.0
+        self._n = 0
+        self._warned = False
+        self.pending_eps = eps0
+        self.history: list[tuple[int, float, float, float]] = []  # (steps, C, η, ε)
+
+    def _init_callback(self) -> None:
+        self._apply_lr(self.lr0)
+        self._apply_eps(self.eps0)
+
+    def _apply_lr(self, lr: float) -> None:
+        self.model.lr_schedule = ConstantSchedule(lr)
+        for group in self.model.policy.optimizer.param_groups:
+            group["lr"] = lr
+
+    def _apply_eps(self, eps: float) -> None:
+        if self.exploration == "ent_coef":
+            self.model.ent_coef = self.ent_k * eps
+        elif isinstance(self.model.policy, OrrActorCriticPolicy):
+            self.model.policy.set_std_floor(eps)
+
+    def _on_rollout_start(self) -> None:
+        if self.exploration == "std_floor":
+            self._apply_eps(self.pending_eps)
+        self._sum, self._n = 0.0, 0
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", ()):
+            c = info.get("complexity")
+            if c is not None and math.isfinite(float(c)):
+                self._sum += float(c)
+                self._n += 1
+        return True
+
+    def _on_rollout_end(self) -> None:
+        if self._n == 0 and not self._warned:
+            warnings.warn("env reports no info['complexity']; eq 10 uses C = 0", stacklevel=1)
+            self._warned = True
+        c = self._sum / self._n if self._n else 0.0
+        if self.adaptive:
+            eta = self.lr0 * math.exp(-self.k_eta * c)
+            eps = self.eps0 * math.exp(self.k_eps * c)
+        else:
+            eta, eps = self.lr0, self.eps0
+        self._apply_lr(eta)
+        self.pending_eps = eps
+        if self.exploration == "ent_coef":
+            self._apply_eps(eps)  # read by the update that follows; no consistency issue
+        self.history.append((self.num_timesteps, c, eta, eps))
+        self.logger.record("adaptive/complexity", c)
+        self.logger.record("adaptive/eta", eta)
+        self.logger.record("adaptive/epsilon", eps)
+
+
+class EpisodeStatsCallback(BaseCallback):
+    """Episode returns (from the Monitor's ``info["episode"]``) and success flags.
+
+    Success is ``info["is_success"]`` (SB3's convention) or ``info["status"] == "success"``.
+    """
+
+    def __init__(self, window: int = 100) -> None:
+        super().__init__()
+        self.returns: deque[float] = deque(maxlen=window)
+        self.successes: deque[float] = deque(maxlen=window)
+        self.episodes = 0
+
+    def _on_step(self) -> bool:
+        for done, info in zip(self.locals["dones"], self.locals["infos"], strict=False):
+            if not done:
+                continue
+            self.episodes += 1
+            if "episode" in info:
+                self.returns.append(float(info["episode"]["r"]))
+            ok = info.get("is_success", info.get("status") == "success")
+            self.successes.append(float(bool(ok)))
+        if self.successes:
+            self.logger.record("rollout/success_rate", float(np.mean(self.successes)))
+        return True
+
+
+class TqdmCallback(BaseCallback):
+    """A tqdm progress bar (SB3's own ``progress_bar=True`` needs ``rich``, not installed)."""
+
+    def __init__(self, total: int, initial: int = 0) -> None:
+        super().__init__()
+        self.total, self.initial = total, initial
+        self.bar: Any = None
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(total=self.total, initial=self.initial, unit="step", dynamic_ncols=True)
+
+    def _on_step(self) -> bool:
+        # update() respects tqdm's mininterval; forcing a refresh every step floods logs.
+        self.bar.update(min(self.num_timesteps, self.total) - self.bar.n)
+        return True
+
+    def _on_training_end(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@dataclass
+class TrainResult:
+    """What ``train`` produced."""
+
+    out_dir: Path
+    model_path: Path
+    policy_path: Path
+    metadata_path: Path
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def latest_checkpoint(ckpt_dir: str | Path, prefix: str = "ppo") -> Path | None:
+    """The checkpoint with the most steps in ``ckpt_dir`` (CheckpointCallback's names)."""
+    best, best_steps = None, -1
+    for p in glob.glob(os.path.join(str(ckpt_dir), f"{prefix}_*_steps.zip")):
+        m = re.search(r"_(\d+)_steps\.zip$", p)
+        if m and int(m.group(1)) > best_steps:
+            best, best_steps = Path(p), int(m.group(1))
+    return best
+
+
+def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Plain-typed description of the policy network, stored in ``policy.pt``."""
+    net_arch = model.policy.net_arch
+    return {"policy": "mlp" if method == "ppo" else "orr", "method": method,
+            "sizes": space_sizes(model.observation_space),
+            "net_arch": dict(net_arch) if isinstance(net_arch, dict) else list(net_arch),
+            "features_kwargs": dict(features_kwargs)}
+
+
+def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict[str, Any]) -> None:
+    """Write ``{"format", "config", "state_dict"}`` atomically; readable with ``weights_only=True``."""
+    path = Path(path)
+    payload = {"format": POLICY_FORMAT, "config": policy_config(model, method, features_kwargs),
+               "state_dict": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()}}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(payload, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _save_model_atomic(model: PPO, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.zip", dir=path.parent)
+    os.close(fd)
+    try:
+        model.save(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+def _env_name(env: str | Callable[..., gym.Env]) -> str:
+    if isinstance(env, str):
+        return env
+    return f"{getattr(env, '__module__', '?')}.{getattr(env, '__qualname__', env)}"
+
+
+def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", steps: int = 100_000,
+          seed: int = 0, out_dir: str | Path = "runs/orr", n_envs: int = 2, *, graph: str = "gat",
+          env_kwargs: dict[str, Any] | None = None, lr0: float = ETA0, eps0: float = EPS0,
+          adaptive: bool | None = None, exploration: str = "std_floor", ent_k: float = 0.1,
+          n_steps: int = 512, batch_size: int = 64, n_epochs: int = 10, gamma: float = 0.99,
+          net_arch: Any = None, features_kwargs: dict[str, Any] | None = None,
+          ppo_kwargs: dict[str, Any] | None = None, checkpoint_every: int = 10_000, resume: bool = True,
+          progress: bool = True, torch_threads: int | None = 1, verbose: int = 0,
+          command: str | None = None, callbacks: list[BaseCallback] | None = None) -> TrainResult:
+    """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
+
+    Args:
+        env_id_or_factory: a registered env id (``"OrrNav-v0"``) or a callable
+            ``factory(**env_kwargs) -> gym.Env``.
+        method: "orr", "no_orr" or "ppo" (see the module docstring).
+        steps: total environment steps (summed over the vectorised envs).
+        seed: env i is seeded ``seed + i`` on its first reset; PPO/torch are seeded ``seed``.
+        out_dir: receives ``tb/`` (TensorBoard), ``monitor/``, ``checkpoints/``,
+            ``model.zip``, ``policy.pt`` and ``metadata.json``.
+        n_envs: parallel envs; > 1 uses SubprocVecEnv (one process per env/core).
+        graph: "gat", "gcn" or "sage" for the "orr" graph encoder.
+        env_kwargs: overrides of ``METHOD_ENV_KWARGS[method]``; pass ``{}``-compatible ones
+            for envs that take none (a factory receives them as keywords).
+        lr0, eps0: eq 10's η0 and ε0. adaptive: apply eq 10 (default: only for "orr").
+        exploration, ent_k: how ε maps onto PPO (module docstring).
+        net_arch: SB3 net_arch; default ``dict(pi=[], vf=[64, 64])`` for orr/no_orr (linear
+            μ_a, σ_a on S: eq 9) and SB3's default for ppo.
+        checkpoint_every: steps between checkpoints. resume: continue from the latest one.
+        torch_threads: torch threads in the learner (1 leaves the other core to the envs).
+        command: the command line recorded in metadata.json (default: rebuilt).
+        callbacks: extra SB3 callbacks (run after the built-in ones).
+
+    Returns:
+        A ``TrainResult`` with the output paths and the printed summary.
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    out = Path(out_dir)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    (out / "monitor").mkdir(exist_ok=True)
+    if torch_threads:
+        torch.set_num_threads(torch_threads)
+    adaptive = (method == "orr") if adaptive is None else adaptive
+    kwargs = {**METHOD_ENV_KWARGS[method], **(env_kwargs or {})}
+    vec_cls = SubprocVecEnv if n_envs > 1 else DummyVecEnv
+    factory = env_id_or_factory
+    if isinstance(factory, str):
+        factory = MakeRegisteredEnv(factory)
+    venv = make_vec_env(factory, n_envs=n_envs, seed=seed, env_kwargs=kwargs,
+                        monitor_dir=str(out / "monitor"), vec_env_cls=vec_cls)
+
+    fkw: dict[str, Any] = {}
+    if method == "ppo":
+        policy: Any = "MultiInputPolicy"
+        policy_kwargs: dict[str, Any] = {} if net_arch is None else {"net_arch": net_arch}
+    else:
+        fkw = {"graph": graph, "relation": method == "orr", **(features_kwargs or {})}
+        policy = OrrActorCriticPolicy
+        policy_kwargs = {"features_extractor_class": OrrFeaturesExtractor, "features_extractor_kwargs": fkw,
+                         "net_arch": net_arch if net_arch is not None else dict(pi=[], vf=[64, 64])}
+
+    ckpt = latest_checkpoint(out / "checkpoints") if resume else None
+    if ckpt is not None:
+        model = PPO.load(ckpt, env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        print(f"resuming from {ckpt} at {model.num_timesteps} steps")
+    else:
+        model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
+                    n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
+                    tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
+    start_steps = model.num_timesteps
+
+    adaptive_cb = AdaptiveCallback(lr0, eps0, exploration=exploration, ent_k=ent_k, adaptive=adaptive)
+    stats_cb = EpisodeStatsCallback()
+    ckpt_cb = CheckpointCallback(max(checkpoint_every // n_envs, 1), str(out / "checkpoints"),
+                                 name_prefix="ppo")
+    cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
+    if progress:
+        cbs.append(TqdmCallback(steps, start_steps))
+
+    t0 = time.perf_counter()
+    remaining = steps - start_steps
+    if remaining > 0:
+        model.learn(remaining, callback=CallbackList(cbs), tb_log_name=method,
+                    reset_num_timesteps=False)
+    wall = time.perf_counter() - t0
+    venv.close()
+
+    model_path, policy_path, meta_path = out / "model.zip", out / "policy.pt", out / "metadata.json"
+    _save_model_atomic(model, model_path)
+    save_policy(policy_path, model, method, fkw)
+    if command is None:
+        env_arg = env_id_or_factory if isinstance(env_id_or_factory, str) else "<factory>"
+        argv = [sys.executable, "-m", "orr_drake.learning.train", "--env", env_arg, "--method", method,
+                "--steps", str(steps), "--seed", str(seed), "--out", str(out), "--n-envs", str(n_envs),
+                "--graph", graph]
+        if isinstance(kwargs.get("scenario"), str):
+            argv += ["--scenario", kwargs["scenario"]]
+        command = shlex.join(argv)
+    summary = {
+        "method": method, "steps": int(model.num_timesteps),
+        "steps_this_run": int(model.num_timesteps - start_steps),
+        "wall_time_s": round(wall, 2), "episodes": stats_cb.episodes,
+        "mean_episode_reward": float(np.mean(stats_cb.returns)) if stats_cb.returns else None,
+        "success_rate": float(np.mean(stats_cb.successes)) if stats_cb.successes else None,
+        "resumed_from": str(ckpt) if ckpt else None,
+    }
+    meta = {**summary, "scenario": _env_name(env_id_or_factory), "env_kwargs": kwargs, "seed": seed,
+            "n_envs": n_envs, "graph": graph if method != "ppo" else None, "adaptive": adaptive,
+            "exploration": exploration, "lr0": lr0, "eps0": eps0, "git_commit": _git_commit(),
+            "command": command, "torch": torch.__version__,
+            "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]]}
+    write_json_atomic(meta_path, meta)
+    print("training summary: " + ", ".join(f"{k}={v}" for k, v in summary.items()))
+    return TrainResult(out, model_path, policy_path, meta_path, summary)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line: ``python -m orr_drake.learning.train --env OrrNav-v0 --method orr ...``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="OrrNav-v0")
+    ap.add_argument("--method", choices=METHODS, default="orr")
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="runs/orr")
+    ap.add_argument("--n-envs", type=int, default=2)
+    ap.add_argument("--graph", choices=("gat", "gcn", "sage"), default="gat")
+    ap.add_argument("--scenario", default=None, help="OrrNavEnv scenario (built-in name or YAML path)")
+    ap.add_argument("--no-resume", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
+
+    given = sys.argv[1:] if argv is None else argv
+    command = shlex.join([sys.executable, "-m", "orr_drake.learning.train", *given])
+    env_kwargs = {"scenario": args.scenario} if args.scenario else None
+    train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
+          env_kwargs=env_kwargs,
+          resume=not args.no_resume, progress=not args.no_progress, command=command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""The trained navigation policy (§3.3, eq 9) as a Drake LeafSystem.
+
+Ports (observation entries as ``OrrNavEnv`` builds them, see ``orr_drake.learning.env``):
+
+* ``robot`` (8): ``[goal_x, goal_y, goal_dist, wp_x, wp_y, v, w, time_fraction]``.
+* ``scan`` (scan_beams): normalised LiDAR ranges.
+* ``graph_obs`` (abstract): a dict with ``nodes (max_nodes, 9)``, ``adjacency
+  (max_nodes, max_nodes)`` and ``mask (max_nodes,)`` — what
+  ``orr_drake.learning.env.graph_observation`` returns, as a dict. It may stay unconnected
+  for a policy without a graph branch (no-ORR), which then never reads it.
+* output ``policy_command`` (2): ``[v, w]``, the actor's deterministic mean μ_a(S)
+  clipped to [-1, 1] and scaled exactly as the env scales actions
+  (``v = clip(a0 v_max, v_min, v_max)``, ``w = a1 w_max``).
+
+The output is computed from the current inputs (direct feedthrough, no state), so the
+policy adds no tick of delay to the sensor → wheel chain (DESIGN §2).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
+
+from orr_drake.errors import OrrError
+from orr_drake.learning.policy import load_policy
+
+
+class PolicySystem(LeafSystem):
+    """Deterministic action of a ``policy.pt`` checkpoint written by ``learning.train``.
+
+    Args:
+        checkpoint_path: the ``policy.pt`` file. A file that does not fit the network it
+            describes raises ``OrrError`` with one line naming the file and the mismatch.
+        v_min, v_max, w_max: the robot's limits (``RobotConfig``), as the env uses them.
+        threads: torch intra-op threads for the forward pass (1: deterministic and fast
+            for a single sample).
+    """
+
+    def __init__(self, checkpoint_path: str | Path, v_min: float = -0.3, v_max: float = 1.0,
+                 w_max: float = 1.5, threads: int | None = 1) -> None:
+        super().__init__()
+        self._path = Path(checkpoint_path)
+        self._policy, self.config = load_policy(self._path)
+        if threads:
+            torch.set_num_threads(threads)
+        sizes = self.config["sizes"]
+        self._n, self._f = int(sizes["max_nodes"]), int(sizes["node_dim"])
+        fkw = self.config.get("features_kwargs", {})
+        # The stock MLP policy (method "ppo") flattens every entry, so it needs the graph too.
+        self.needs_graph = self.config["policy"] == "mlp" or bool(fkw.get("relation", True))
+        # The env's own action map, so the diagram and training scale actions identically;
+        # imported here, not at module level, because the env imports the diagram factory.
+        from orr_drake.learning.env import action_to_velocity
+
+        self._scale = action_to_velocity
+        self._limits = (float(v_min), float(v_max), float(w_max))
+        self._robot = self.DeclareVectorInputPort("robot", int(sizes["robot_dim"]))
+        self._scan = self.DeclareVectorInputPort("scan", int(sizes["scan_beams"]))
+        self._graph = self.DeclareAbstractInputPort("graph_obs", AbstractValue.Make(self.empty_graph_obs()))
+        self.DeclareVectorOutputPort("policy_command", 2, self._calc)
+
+    def empty_graph_obs(self) -> dict[str, np.ndarray]:
+        """An all-padding graph observation (the model value of ``graph_obs``)."""
+        n, f = self._n, self._f
+        return {"nodes": np.zeros((n, f), np.float32), "adjacency": np.zeros((n, n), np.float32),
+                "mask": np.zeros(n, np.float32)}
+
+    def observation(self, context: Context) -> dict[str, np.ndarray]:
+        """The observation dict the policy sees (non-finite entries → 0, as the env does)."""
+        obs: dict[str, Any] = {"robot": self._robot.Eval(context), "scan": self._scan.Eval(context)}
+        if self.needs_graph:
+            if not self._graph.HasValue(context):
+                raise OrrError(f"{self._path}: policy needs the 'graph_obs' input, which is not connected")
+            g = self._graph.Eval(context)
+            obs.update(nodes=g["nodes"], adjacency=g["adjacency"], mask=g["mask"])
+        else:
+            obs.update(self.empty_graph_obs())
+        return {k: np.nan_to_num(np.asarray(v, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+                for k, v in obs.items()}
+
+    @torch.no_grad()
+    def action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """μ_a(S) of eq 9 for one observation, clipped to the action box [-1, 1]²."""
+        t = {k: torch.as_tensor(v).unsqueeze(0) for k, v in obs.items()}
+        mean = self._policy.get_distribution(t).mode()
+        return np.clip(mean.squeeze(0).numpy().astype(float), -1.0, 1.0)
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._scale(self.action(self.observation(context)), *self._limits))

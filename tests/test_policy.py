@@ -1,0 +1,227 @@
+"""Policy network (eq 6, eq 9), PPO training with eq 10, checkpoints and PolicySystem."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
+from orr_drake.errors import OrrError
+from orr_drake.learning.policy import (
+    GRAPH_KINDS,
+    GraphEncoder,
+    OrrActorCriticPolicy,
+    OrrFeaturesExtractor,
+    eq6_readout,
+    gat_attention,
+    load_policy,
+    observation_space,
+)
+from orr_drake.learning.train import EPS0, ETA0, K_EPS, K_ETA, latest_checkpoint, train
+
+N, F, BEAMS = 32, 9, 90
+COMPLEXITY = 0.3
+
+
+class StubNavEnv(gym.Env):
+    """Tiny env with OrrNav-v0's spaces: a point robot steering to a goal in 20 steps."""
+
+    def __init__(self, **_: object) -> None:
+        super().__init__()
+        self.observation_space = observation_space(8, BEAMS, N, F)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        g = self.goal - self.pos
+        robot = np.array([g[0], g[1], np.linalg.norm(g), g[0], g[1], 0.0, 0.0, self.t / 20], np.float32)
+        nodes = np.zeros((N, F), np.float32)
+        nodes[:4, :2] = self.others
+        nodes[0, 5] = nodes[1, 6] = nodes[2, 7] = nodes[3, 8] = 1.0
+        adj = np.zeros((N, N), np.float32)
+        adj[:4, :4] = 0.5
+        np.fill_diagonal(adj, 0.0)
+        mask = np.zeros(N, np.float32)
+        mask[:4] = 1.0
+        scan = self.np_random.uniform(0.2, 1.0, BEAMS).astype(np.float32)
+        return {"robot": robot, "scan": scan, "nodes": nodes, "adjacency": adj, "mask": mask}
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.pos = np.zeros(2)
+        self.goal = self.np_random.uniform(-1, 1, 2)
+        self.others = self.np_random.uniform(-1, 1, (4, 2)).astype(np.float32)
+        self.t = 0
+        return self._obs(), {"complexity": COMPLEXITY}
+
+    def step(self, action):
+        self.pos = self.pos + 0.1 * np.clip(action, -1, 1)
+        self.t += 1
+        d = float(np.linalg.norm(self.goal - self.pos))
+        ok = d < 0.1
+        info = {"complexity": COMPLEXITY, "is_success": ok}
+        return self._obs(), -d, ok, self.t >= 20, info
+
+
+def _batch(b: int = 3) -> dict[str, torch.Tensor]:
+    env = StubNavEnv()
+    obs = [env.reset(seed=i)[0] for i in range(b)]
+    return {k: torch.as_tensor(np.stack([o[k] for o in obs])) for k in obs[0]}
+
+
+@pytest.mark.parametrize("graph,relation", [(g, True) for g in GRAPH_KINDS] + [("gat", False)])
+def test_extractor_shapes(graph, relation):
+    ex = OrrFeaturesExtractor(observation_space(), graph=graph, relation=relation)
+    s = ex(_batch(3))
+    assert s.shape == (3, ex.features_dim)
+    assert ex.features_dim == 8 + 64 + 64 + (64 if relation else 0)
+    assert (ex.graph is None) == (not relation)  # no-ORR: the branch is gone, not zeroed
+    assert torch.isfinite(s).all()
+
+
+def test_eq6_readout_hand_computed():
+    # 3 real nodes and 1 padding node whose junk features and edges must not count.
+    h = torch.tensor([[[1.0, 2.0], [-1.0, 0.5], [3.0, -2.0], [9.0, 9.0]]])
+    a = torch.tensor([[[0.0, 0.5, 0.0, 1.0], [1.0, 0.0, 0.5, 1.0],
+                       [0.0, 0.0, 0.0, 1.0], [1.0, 1.0, 1.0, 1.0]]])
+    mask = torch.tensor([[1.0, 1.0, 1.0, 0.0]])
+    w = torch.eye(2)
+    b = torch.tensor([0.0, -1.0])
+    # ReLU(W h_i + b): [1, 1], [0, 0], [3, 0]; row sums Σ_j A_ij over real j: 0.5, 1.5, 0.
+    expected = (0.5 * torch.tensor([1.0, 1.0]) + 1.5 * torch.tensor([0.0, 0.0]) + 0.0) / 3
+    out = eq6_readout(h, a, mask, w, b)
+    torch.testing.assert_close(out, expected.unsqueeze(0))
+
+
+def test_gat_attention_reproduces_layer():
+    enc = GraphEncoder(F, "gat")
+    obs = _batch(2)
+    att = enc.attention(obs["nodes"], obs["adjacency"], obs["mask"])
+    assert att[0].shape == (2, N, N, 4)
+    torch.testing.assert_close(att[0].sum(dim=2), torch.ones(2, N, 4))
+    conv = enc.convs[0]
+    xh = conv.lin(obs["nodes"]).view(2, N, 4, -1)
+    manual = torch.einsum("bijh,bjhc->bihc", att[0], xh).reshape(2, N, -1) + conv.bias
+    manual = manual * obs["mask"].unsqueeze(-1)
+    a = obs["adjacency"] * obs["mask"].unsqueeze(-1) * obs["mask"].unsqueeze(-2)
+    torch.testing.assert_close(manual, conv(obs["nodes"], a, obs["mask"]), atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="no attention"):
+        GraphEncoder(F, "gcn").attention(obs["nodes"], obs["adjacency"], obs["mask"])
+    assert gat_attention(conv, obs["nodes"][0], a[0]).shape == (1, N, N, 4)
+
+
+def test_extractor_in_sb3_ppo_state_dependent_std():
+    env = StubNavEnv()
+    model = PPO(OrrActorCriticPolicy, env, n_steps=32, batch_size=16, n_epochs=1, seed=0, device="cpu",
+                policy_kwargs=dict(features_extractor_class=OrrFeaturesExtractor,
+                                   features_extractor_kwargs=dict(graph="gcn"),
+                                   net_arch=dict(pi=[], vf=[32])))
+    model.learn(64)
+    obs = _batch(2)
+    dist = model.policy.get_distribution(obs)
+    std = dist.distribution.stddev
+    assert std.shape == (2, 2)
+    assert not torch.allclose(std[0], std[1])  # σ_a(S) depends on the state (eq 9)
+    model.policy.set_std_floor(0.5)
+    assert (model.policy.get_distribution(obs).distribution.stddev >= 0.5).all()
+    action, _ = model.predict(env.reset(seed=3)[0], deterministic=True)
+    assert action.shape == (2,)
+
+
+class _Snapshot(BaseCallback):
+    def _on_training_start(self) -> None:
+        self.initial = {k: v.clone() for k, v in self.model.policy.state_dict().items()}
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_tiny_training_changes_weights_and_round_trips(tmp_path):
+    snap = _Snapshot()
+    res = train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+                n_epochs=2, checkpoint_every=128, progress=False, callbacks=[snap])
+    payload = torch.load(res.policy_path, map_location="cpu", weights_only=True)
+    trained = payload["state_dict"]
+    changed = [k for k, v in snap.initial.items() if not torch.equal(v, trained[k])]
+    assert any(k.startswith("features_extractor.graph") for k in changed)
+    assert any(k.startswith("log_std_net") for k in changed)
+    zip_sd = PPO.load(res.model_path, device="cpu").policy.state_dict()
+    policy, config = load_policy(res.policy_path)
+    for k, v in trained.items():
+        assert torch.equal(v, zip_sd[k]) and torch.equal(v, policy.state_dict()[k]), k
+    assert config["features_kwargs"] == {"graph": "gat", "relation": True}
+
+    meta = json.loads(res.metadata_path.read_text())
+    for key in ("scenario", "steps", "seed", "wall_time_s", "git_commit", "command"):
+        assert key in meta
+    assert meta["steps"] == 256
+    # Eq 10 with C = 0.3 on every step.
+    _, c, eta, eps = meta["adaptive_history"][-1]
+    assert c == pytest.approx(COMPLEXITY)
+    assert eta == pytest.approx(ETA0 * math.exp(-K_ETA * COMPLEXITY))
+    assert eps == pytest.approx(EPS0 * math.exp(K_EPS * COMPLEXITY))
+    assert latest_checkpoint(tmp_path / "checkpoints").name == "ppo_256_steps.zip"
+
+    # Resume from the latest checkpoint and continue to 384 steps.
+    res2 = train(StubNavEnv, "orr", steps=384, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+                 n_epochs=1, checkpoint_every=128, progress=False)
+    assert res2.summary["resumed_from"].endswith("ppo_256_steps.zip")
+    assert res2.summary["steps"] == 384
+
+
+@pytest.mark.parametrize("method", ["no_orr", "ppo"])
+def test_baselines_train(tmp_path, method):
+    res = train(StubNavEnv, method, steps=64, seed=1, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
+                n_epochs=1, progress=False)
+    policy, config = load_policy(res.policy_path)
+    assert config["policy"] == ("mlp" if method == "ppo" else "orr")
+    if method == "no_orr":
+        assert policy.features_extractor.graph is None
+
+
+def test_mismatched_checkpoint_one_line_error(tmp_path):
+    res = train(StubNavEnv, "orr", steps=64, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
+                n_epochs=1, progress=False)
+    payload = torch.load(res.policy_path, map_location="cpu", weights_only=True)
+    payload["config"]["features_kwargs"]["graph"] = "gcn"  # the weights are GAT's
+    bad = tmp_path / "bad.pt"
+    torch.save(payload, bad)
+    with pytest.raises(OrrError) as err:
+        load_policy(bad)
+    msg = str(err.value)
+    assert "\n" not in msg and str(bad) in msg and "does not fit" in msg
+    (tmp_path / "junk.pt").write_text("not a checkpoint")
+    with pytest.raises(OrrError, match="cannot read"):
+        load_policy(tmp_path / "junk.pt")
+
+    from orr_drake.systems.policy_system import PolicySystem
+
+    with pytest.raises(OrrError, match="bad.pt"):
+        PolicySystem(bad)
+
+
+def test_policy_system_outputs_scaled_mean(tmp_path):
+    from pydrake.common.value import AbstractValue
+
+    from orr_drake.systems.policy_system import PolicySystem
+
+    res = train(StubNavEnv, "orr", steps=64, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
+                n_epochs=1, progress=False)
+    sys_ = PolicySystem(res.policy_path, v_min=-0.3, v_max=1.0, w_max=1.5)
+    ctx = sys_.CreateDefaultContext()
+    obs = StubNavEnv().reset(seed=5)[0]
+    sys_.GetInputPort("robot").FixValue(ctx, obs["robot"].astype(float))
+    sys_.GetInputPort("scan").FixValue(ctx, obs["scan"].astype(float))
+    g = {k: obs[k] for k in ("nodes", "adjacency", "mask")}
+    sys_.GetInputPort("graph_obs").FixValue(ctx, AbstractValue.Make(g))
+    cmd = sys_.GetOutputPort("policy_command").Eval(ctx)
+    model = PPO.load(res.model_path, device="cpu")
+    a, _ = model.predict(obs, deterministic=True)
+    a = np.clip(a, -1, 1)
+    np.testing.assert_allclose(cmd, [np.clip(a[0] * 1.0, -0.3, 1.0), a[1] * 1.5], rtol=1e-5, atol=1e-6)
