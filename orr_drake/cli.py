@@ -109,6 +109,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
+    """``orr-nav train``: PPO training (see ``python -m orr_drake.learning.train --help``)."""
+    from orr_drake.learning.train import main as train_main
+
+    return train_main(rest)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``orr-nav``."""
     parser = argparse.ArgumentParser(prog="orr-nav", description=__doc__.splitlines()[0])
@@ -127,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     sc.set_defaults(func=cmd_scenarios)
     me = sub.add_parser("methods", help="list the navigation methods")
     me.set_defaults(func=cmd_methods)
+    tr = sub.add_parser("train", help="train a policy with PPO (options: orr-nav train --help)",
+                        add_help=False)
+    tr.set_defaults(func=cmd_train)
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
@@ -137,9 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``orr-nav`` console script."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, rest = parser.parse_known_args(argv)
+    if args.func is not cmd_train and rest:
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
     try:
-        return args.func(args)
+        return args.func(args, rest) if args.func is cmd_train else args.func(args)
     except OrrError as exc:
         print(f"orr-nav: error: {exc}", file=sys.stderr)
         return 2

@@ -417,12 +417,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default=None, help="OrrNavEnv scenario (built-in name or YAML path)")
     ap.add_argument("--no-resume", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--progress-weight", type=float, default=None,
+                    help="weight of the dense goal-progress reward term (not in the paper; default off)")
     args = ap.parse_args(argv)
     import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
 
     given = sys.argv[1:] if argv is None else argv
     command = shlex.join([sys.executable, "-m", "orr_drake.learning.train", *given])
-    env_kwargs = {"scenario": args.scenario} if args.scenario else None
+    env_kwargs = {"scenario": args.scenario} if args.scenario else {}
+    if args.progress_weight is not None:
+        env_kwargs["progress_weight"] = args.progress_weight
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
           env_kwargs=env_kwargs,
           resume=not args.no_resume, progress=not args.no_progress, command=command)
