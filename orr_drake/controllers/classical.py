@@ -52,20 +52,28 @@ def path_ahead_blocked(
 
 class PathSelector(LeafSystem):
     """Follow the global path while its next metres are clear of tracked objects, else
-    D* Lite's local path (when it has one). Stateless, direct feedthrough.
+    D* Lite's local path (when it has one). Also detour on D* Lite's path for
+    ``detour_s`` once the speed governor has held the robot for ``stuck_after_s``.
+    Direct feedthrough (its only state is the end time of the current detour).
 
     Input ports:
         pose_estimate: ``[x, y, theta]``.
         tracks: abstract Tracks.
         global_path: abstract ``(K, 2)``.
         local_path: abstract ``(K, 2)`` (empty: none found).
+        blocked_time: (optional) seconds the speed governor has been holding the robot.
     Output ports:
         path: abstract ``(K, 2)``.
         selection: ``[1]`` while the local path is followed, else ``[0]``.
     """
 
-    def __init__(self, clearance: float, distance: float = 3.0, horizon_s: float = 1.0) -> None:
+    def __init__(self, clearance: float, distance: float = 3.0, horizon_s: float = 1.0,
+                 dt: float = 0.05, stuck_after_s: float = 1.0, detour_s: float = 4.0) -> None:
         super().__init__()
+        self._dt, self._stuck_after, self._detour = float(dt), float(stuck_after_s), float(detour_s)
+        self._blocked = self.DeclareVectorInputPort("blocked_time", 1)
+        self._detour_until = self.DeclareDiscreteState([-1.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self._clearance = float(clearance)
         self._distance = float(distance)
         self._horizon = float(horizon_s)
@@ -79,10 +87,22 @@ class PathSelector(LeafSystem):
         self.DeclareVectorOutputPort("selection", 1,
                                      lambda c, o: o.SetFromVector([float(self._use_local(c))]))
 
+    def _stuck(self, context: Context) -> bool:
+        return self._blocked.HasValue(context) and float(self._blocked.Eval(context)[0]) >= self._stuck_after
+
+    def _update(self, context: Context, state) -> None:
+        if self._stuck(context):
+            state.set_value(self._detour_until, [context.get_time() + self._detour])
+
     def _use_local(self, context: Context) -> bool:
         local = self._local.Eval(context)
         if len(local) == 0:
             return False
+        # Held back by the speed governor for a while: detour on D* Lite's path, which is
+        # planned from where the robot is and keeps to the middle of gaps.
+        if self._stuck(context) or context.get_time() < context.get_discrete_state(
+                self._detour_until).get_value()[0]:
+            return True
         return path_ahead_blocked(self._pose.Eval(context), self._global.Eval(context),
                                   self._tracks.Eval(context), self._clearance, self._distance, self._horizon)
 
@@ -106,9 +126,10 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
     b = DiagramBuilder()
     glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
     local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
-    select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3))
+    select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3, dt=dt))
     follow = b.AddNamedSystem("path_follower", PathFollower(layout))
-    governor = b.AddNamedSystem("speed_governor", SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius))
+    governor = b.AddNamedSystem("speed_governor",
+                                SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius, dt=dt))
     pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
     b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
     b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
@@ -116,6 +137,7 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
     b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
     b.Connect(governor.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
     b.ExportInput(governor.GetInputPort("scan"), "scan")
+    b.Connect(governor.GetOutputPort("blocked_time"), select.GetInputPort("blocked_time"))
     b.ExportInput(follow.GetInputPort("pose_estimate"), "pose_estimate")
     b.ConnectInput("pose_estimate", local.GetInputPort("pose_estimate"))
     b.ConnectInput("pose_estimate", select.GetInputPort("pose_estimate"))

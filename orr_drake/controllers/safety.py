@@ -85,18 +85,29 @@ def safe_velocity(
 
 
 class SpeedGovernor(LeafSystem):
-    """``safe_velocity`` as a direct-feedthrough system.
+    """``safe_velocity`` as a direct-feedthrough system, which also times how long it has
+    been holding the robot back (so a planner can try another route).
 
     Input ports:
         velocity_reference: ``[v, w]``.
         scan: LiDAR ranges.
     Output ports:
-        velocity_reference: ``[v_safe, w]``.
+        velocity_reference: ``[v_safe, w_safe]``.
+        blocked_time: ``[s]`` seconds the reference has been cut to a near stop, as of the
+            last tick (state only, so it can feed back to path selection without a loop).
     """
 
     def __init__(self, lidar: LidarConfig, radius: float, margin: float = 0.03,
-                 horizon: float = 1.5, a_brake: float = 1.0) -> None:
+                 horizon: float = 1.5, a_brake: float = 1.0, dt: float = 0.05) -> None:
         super().__init__()
+        self._dt = float(dt)
+        self._blocked = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "blocked_time", 1,
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._blocked).get_value()),
+            {self.xd_ticket()},
+        )
         self._angles = beam_angles(lidar)
         self._range_max = float(lidar.range_max)
         self._radius, self._margin = float(radius), float(margin)
@@ -105,8 +116,17 @@ class SpeedGovernor(LeafSystem):
         self._scan = self.DeclareVectorInputPort("scan", lidar.beams)
         self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
 
-    def _calc(self, context: Context, output: BasicVector) -> None:
+    def _safe(self, context: Context) -> tuple[float, float]:
         v, w = self._ref.Eval(context)
-        output.SetFromVector(safe_velocity(
+        return safe_velocity(
             float(v), float(w), np.asarray(self._scan.Eval(context)), self._angles, self._radius,
-            self._range_max, self._margin, self._horizon, self._a_brake))
+            self._range_max, self._margin, self._horizon, self._a_brake)
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        output.SetFromVector(self._safe(context))
+
+    def _update(self, context: Context, state) -> None:
+        v_ref = float(self._ref.Eval(context)[0])
+        held = v_ref > 0.1 and self._safe(context)[0] < 0.05
+        previous = float(context.get_discrete_state(self._blocked).get_value()[0])
+        state.set_value(self._blocked, [previous + self._dt if held else 0.0])

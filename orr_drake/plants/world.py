@@ -26,6 +26,8 @@ VEHICLE_FIELDS = 3
 ROBOT_PERSONAL_SPACE = 0.1  # m: extra radius ORCA agents keep from our robot
 GOAL_REACHED = 0.3  # m: an agent picks a new goal within this distance of its goal
 GOAL_PATIENCE = 40.0  # s: an agent that has not reached its goal by then picks another
+FROZEN_SPEED = 0.05  # m/s: an agent slower than this ...
+FROZEN_PATIENCE = 2.0  # s: ... this long after picking its goal picks another
 PREF_JITTER = 0.01  # m/s: breaks the symmetric deadlocks of ORCA (DESIGN.md 4)
 VEHICLE_ACCEL = 2.0  # m/s^2
 VEHICLE_BRAKE = 6.0  # m/s^2
@@ -250,7 +252,11 @@ class ObstacleWorld(LeafSystem):
             new_agents[:, 8] = agents[:, 8] + dt
             gap = new_agents[:, 6:8] - new_agents[:, 0:2]
             reached = np.hypot(gap[:, 0], gap[:, 1]) < GOAL_REACHED
-            for i in np.flatnonzero(reached | (new_agents[:, 8] > GOAL_PATIENCE)):
+            # ORCA is local: an agent whose straight line to its goal runs into furniture (or
+            # into a crowd that will not part) stops dead. After a while it picks another goal.
+            speed = np.hypot(new_agents[:, 2], new_agents[:, 3])
+            frozen = (speed < FROZEN_SPEED) & (new_agents[:, 8] > FROZEN_PATIENCE)
+            for i in np.flatnonzero(reached | frozen | (new_agents[:, 8] > GOAL_PATIENCE)):
                 g = self._new_goal(int(i), new_agents[i, 0:2], step)
                 if g is not None:
                     new_agents[i, 6:8] = g
