@@ -226,7 +226,20 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print) -> 
         printer(f"  {name:15s} growth: {_growth(figs)}")
     est = perception["estimator"]
     printer(f"  estimator (EKF)      update: median {est['median_ms']:.3f} ms, p90 {est['p90_ms']:.3f} ms")
-    return {"pin": pin, "layout_seed": layout.seed, "num_static": layout.num_static,
+    from orr_drake.controllers.global_planner import bench_global_planner
+    from orr_drake.controllers.local_planner import bench_dstar
+
+    planning = {"global_planner": bench_global_planner(range(3)), "dstar": bench_dstar(max(ticks // 2, 50))}
+    printer("planning (issue 4):")
+    for name, f in planning["global_planner"].items():
+        printer(f"  global plan {name:24s} median {1e3 * f['median_s']:7.1f} ms "
+                f"(max {1e3 * f['max_s']:.0f} ms), path {f['median_length_m']:.1f} m")
+    d = planning["dstar"]
+    met = "met" if d["update_median_ms"] <= 2.0 else "NOT met"
+    printer(f"  D* Lite on the indoor grid {d['grid'][0]}x{d['grid'][1]}: "
+            f"full search {d['full_search_ms']:.1f} ms; incremental update median "
+            f"{d['update_median_ms']:.2f} ms, p90 {d['update_p90_ms']:.2f} ms | target <= 2 ms: {met}")
+    return {"pin": pin, "layout_seed": layout.seed, "num_static": layout.num_static, "planning": planning,
             "reference_tick": ref, "world_tick": world, "stages": stages,
             "perception": {k: ({str(n): f for n, f in v.items()} if k != "estimator" else v)
                            for k, v in perception.items()}}
