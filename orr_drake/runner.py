@@ -35,6 +35,9 @@ class EpisodeResult:
     steps: int
     min_clearance: float
     collided_with: str
+    #: Policy→fallback switches of the method's Arbiter (the paper's "number of policy
+    #: adaptive adjustments"); None for methods without an arbiter.
+    fallback_switches: int | None
     trajectory_hash: str
     wall_s: float
     trajectory: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
@@ -52,6 +55,19 @@ class EpisodeResult:
 def trajectory_hash(traj: np.ndarray) -> str:
     """SHA-256 of the exact float64 bytes of a trajectory (bit-identical ⇔ same hash)."""
     return hashlib.sha256(np.ascontiguousarray(traj, dtype=np.float64).tobytes()).hexdigest()
+
+
+def _arbiter_switches(nav: NavigationDiagram, root_context) -> int | None:
+    """Switch count of the first Arbiter inside the method (None when it has none)."""
+    from orr_drake.controllers.arbiter import Arbiter
+
+    method = nav.system("method")
+    systems = [method] + (list(method.GetSystems()) if hasattr(method, "GetSystems") else [])
+    for system in systems:
+        if isinstance(system, Arbiter):
+            stats = system.GetOutputPort("arbiter_stats").Eval(system.GetMyContextFromRoot(root_context))
+            return int(stats[1])
+    return None
 
 
 def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResult:
@@ -94,6 +110,7 @@ def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResul
         steps=steps,
         min_clearance=float(status[3]),
         collided_with=EpisodeMonitor.HIT_KINDS[int(status[4])],
+        fallback_switches=_arbiter_switches(nav, context),
         trajectory_hash=trajectory_hash(traj),
         wall_s=round(time.perf_counter() - t0, 3),
         trajectory=traj,

@@ -135,3 +135,33 @@ def test_classical_episode_runs():
 
     r = run_episode(load_scenario("corridor", {"task.time_limit_s": 20}), method="classical", seed=0)
     assert r.steps > 0 and r.path_length > 1.0
+
+
+def test_episode_json_reports_arbiter_switches():
+    """A method with an Arbiter reports its switch count; others report None."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from orr_drake.controllers.arbiter import Arbiter
+    from orr_drake.controllers.goal_seeker import GoalSeeker
+    from orr_drake.diagram import register_method
+    from orr_drake.runner import run_episode
+
+    def make(layout):
+        b = DiagramBuilder()
+        policy = b.AddSystem(ConstantVectorSource([0.3, 0.0]))  # a valid "policy" command
+        seeker = b.AddSystem(GoalSeeker(layout.goal))
+        arbiter = b.AddNamedSystem("arbiter", Arbiter())
+        b.Connect(policy.get_output_port(), arbiter.GetInputPort("policy_command"))
+        b.Connect(seeker.GetOutputPort("command"), arbiter.GetInputPort("fallback_command"))
+        b.ExportInput(seeker.GetInputPort("pose_estimate"), "pose_estimate")
+        b.ExportInput(arbiter.GetInputPort("graph"), "graph")
+        b.ExportOutput(arbiter.GetOutputPort("command"), "command")
+        return b.Build()
+
+    register_method("test_arbitrated", make, "test only")
+    cfg = load_scenario("corridor", {"task.time_limit_s": 4.0})
+    with_arbiter = run_episode(cfg, method="test_arbitrated", seed=0)
+    assert isinstance(with_arbiter.fallback_switches, int) and with_arbiter.fallback_switches >= 0
+    assert "fallback_switches" in with_arbiter.to_json_dict()
+    assert run_episode(cfg, method="goal_seeker", seed=0).fallback_switches is None
