@@ -40,8 +40,8 @@ DEFAULT_MARGIN_CELLS = float(np.sqrt(0.5))
 
 #: Width (m) beyond the blocked cells where the static cost rises, and the extra cost at
 #: the blocked edge (a cell there costs 1 + CLEARANCE_COST times a free one).
-CLEARANCE_BAND = 0.4
-CLEARANCE_COST = 3.0
+CLEARANCE_BAND = 0.3
+CLEARANCE_COST = 1.0
 
 
 def static_cost_grid(
