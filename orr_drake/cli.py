@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one episode")
     run.add_argument("scenario", help="built-in scenario name or path to a scenario YAML file")
-    run.add_argument("--method", default="goal_seeker", help="navigation method (see `orr-nav methods`)")
+    run.add_argument("--method", default="classical", help="navigation method (see `orr-nav methods`)")
     run.add_argument("--seed", type=int, default=0, help="episode seed (layout and all noise)")
     run.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
     run.add_argument("--meshcat", action="store_true", help="watch live in Meshcat (localhost)")
