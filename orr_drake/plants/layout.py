@@ -369,6 +369,25 @@ def route_point(route: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
     return route[k] + (s - cum[k]) * u, u
 
 
+class RouteTable:
+    """One closed route's segments, precomputed so that many arc lengths are located at
+    once (``route_point`` does the same for one point, from scratch)."""
+
+    def __init__(self, route: np.ndarray) -> None:
+        self.starts = np.asarray(route, dtype=float)
+        seg = np.roll(self.starts, -1, axis=0) - self.starts
+        lengths = np.linalg.norm(seg, axis=1)
+        self.units = seg / lengths[:, None]
+        self.cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        self.total = float(self.cum[-1])
+
+    def locate(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions and unit directions ``(n, 2)`` at arc lengths ``s`` ``(n,)``."""
+        s = np.asarray(s, dtype=float) % self.total
+        k = np.clip(np.searchsorted(self.cum, s, side="right") - 1, 0, len(self.starts) - 1)
+        return self.starts[k] + (s - self.cum[k])[:, None] * self.units[k], self.units[k]
+
+
 def _place_vehicles(rng: np.random.Generator, layout: Layout) -> None:
     cfg = layout.scenario.vehicles
     routes = tuple(np.array(r, dtype=float) for r in cfg.routes)

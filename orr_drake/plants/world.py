@@ -8,7 +8,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
-from orr_drake.plants.layout import Layout, _regions_or_room, route_point, sample_free_point
+from orr_drake.plants.layout import Layout, RouteTable, _regions_or_room, sample_free_point
 from orr_drake.seeding import (
     STREAM_AGENT_GOALS,
     STREAM_GOAL_CANDIDATES,
@@ -79,6 +79,7 @@ class ObstacleWorld(LeafSystem):
             "robot": _regions_or_room(cfg.robots.regions, layout.size),
         }
         self._static = self._static_objects()
+        self._route_tables = [RouteTable(route) for route in layout.routes]
         self._template = self._make_template()
         self._goal_candidates = {
             kind: self._candidate_goals(kind, regions) for kind, regions in self._regions.items()
@@ -194,9 +195,10 @@ class ObstacleWorld(LeafSystem):
         """Positions and unit directions ``(Nv, 2)`` of vehicles with state rows ``veh``."""
         pos = np.zeros((self._nv, 2))
         dirs = np.zeros((self._nv, 2))
-        for i in range(self._nv):
-            route = self._layout.routes[self._layout.vehicle_routes[i]]
-            pos[i], dirs[i] = route_point(route, veh[i, 0])
+        for r, table in enumerate(self._route_tables):
+            on = self._layout.vehicle_routes == r
+            if np.any(on):
+                pos[on], dirs[on] = table.locate(veh[on, 0])
         return pos, dirs
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
