@@ -19,7 +19,6 @@ from orr_drake.controllers.global_planner import GlobalPlanner
 from orr_drake.controllers.path_follower import _project, point_at
 from orr_drake.controllers.pid import PidTracker
 from orr_drake.controllers.safety import SpeedGovernor
-from orr_drake.geometry import point_segment_distance
 from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
 
@@ -40,14 +39,22 @@ def path_ahead_blocked(
     pts = np.array([point_at(path, cum, x) for x in ss])
     radii = np.max(tracks.sizes[ok], axis=1) + clearance
     for pos in (tracks.positions[ok], tracks.positions[ok] + horizon_s * tracks.velocities[ok]):
-        a, b = pts[:-1], pts[1:]
-        if len(a) == 0:
-            d = np.linalg.norm(pos - pts[0], axis=1)
-        else:
-            d = np.array([point_segment_distance(pos, a[k], b[k]) for k in range(len(a))]).min(axis=0)
-        if np.any(d < radii):
+        if np.any(_polyline_distance(pos, pts) < radii):
             return True
     return False
+
+
+def _polyline_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points (P, 2)`` to the polyline ``poly (K, 2)``, all segments
+    at once."""
+    if len(poly) == 1:
+        return np.linalg.norm(points - poly[0], axis=1)
+    a, ab = poly[:-1], np.diff(poly, axis=0)  # (S, 2)
+    den = np.einsum("ij,ij->i", ab, ab)
+    rel = points[:, None, :] - a[None, :, :]  # (P, S, 2)
+    t = np.clip(np.einsum("psk,sk->ps", rel, ab) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+    gap = rel - t[:, :, None] * ab[None, :, :]
+    return np.sqrt(np.einsum("psk,psk->ps", gap, gap)).min(axis=1)
 
 
 class PathSelector(LeafSystem):
