@@ -29,6 +29,7 @@ from orr_drake.controllers.dstar_lite import DStarLite
 from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
+from orr_drake.systems.tracker import held_tick
 
 #: Extra static inflation beyond the robot radius: half a cell diagonal, so that the straight
 #: segment between two free 8-neighbour cell centres keeps the robot radius of clearance.
@@ -249,10 +250,14 @@ class _Held:
     holder may share it.
     """
 
-    __slots__ = ("planner",)
+    __slots__ = ("planner", "tick", "path", "stats")
 
-    def __init__(self, planner: DStarLite | None) -> None:
+    def __init__(self, planner: DStarLite | None, tick: int = -1, path: np.ndarray | None = None,
+                 stats: np.ndarray | None = None) -> None:
         self.planner = planner
+        self.tick = tick  # the tick this planner state has consumed (-1: none yet)
+        self.path = np.zeros((0, 2)) if path is None else path
+        self.stats = np.array([np.inf, 0.0, 0.0]) if stats is None else stats
 
     def __deepcopy__(self, memo: dict) -> _Held:
         return self
@@ -343,14 +348,21 @@ class DStarLitePlanner(LeafSystem):
         return context.get_abstract_state(self._state).get_value().planner
 
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
-        prev = self.planner(context)
+        held: _Held = context.get_abstract_state(self._state).get_value()
+        tick = held_tick(context.get_time(), self._dt)
+        if held.tick >= 0 and tick <= held.tick:
+            # Drake applies this update before the discrete updates of the same tick read
+            # the path: the tick is already planned, so return it instead of planning again.
+            value.set_value(_TickResult(held, held.path, held.stats))
+            return
+        prev = held.planner
         work = None if prev is None else prev.copy()
         tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
                                          self._radius, self._horizon, self._sweep)
         path.flags.writeable = False
-        value.set_value(_TickResult(_Held(work), path, stats))
+        value.set_value(_TickResult(_Held(work, tick, path, stats), path, stats))
 
     def _calc_path(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._step.Eval(context).path)
