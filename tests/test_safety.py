@@ -1,0 +1,63 @@
+"""The LiDAR speed governor: stop short of what the scan shows, slip through gaps."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from orr_drake.config import LidarConfig
+from orr_drake.controllers.safety import SpeedGovernor, safe_velocity
+from orr_drake.systems.lidar import beam_angles, simulate_scan
+
+CFG = LidarConfig(beams=360, range_max=10.0, sigma=0.0)
+ANGLES = beam_angles(CFG)
+R = 0.25
+
+
+def _scan(boxes=(), circles=()):
+    return simulate_scan(np.array([0.0, 0.0, 0.0]), CFG, None, np.array(boxes, dtype=float).reshape(-1, 4),
+                         np.array(circles, dtype=float).reshape(-1, 3))
+
+
+def test_free_space_passes_the_reference_through():
+    v, w = safe_velocity(0.8, 0.2, _scan(), ANGLES, R, CFG.range_max)
+    assert (v, w) == (0.8, 0.2)
+
+
+def test_wall_ahead_limits_speed_to_a_stop_before_it():
+    scan = _scan(boxes=[[1.0, -5.0, 1.2, 5.0]])  # a wall 1 m ahead, across the way
+    v, _ = safe_velocity(0.8, 0.0, scan, ANGLES, R, CFG.range_max, margin=0.03, a_brake=1.0)
+    free = 1.0 - (R + 0.03)
+    assert 0.0 < v <= np.sqrt(2 * 1.0 * free) + 1e-9
+    v_close, _ = safe_velocity(0.8, 0.0, _scan(boxes=[[0.3, -5, 0.4, 5]]), ANGLES, R, CFG.range_max)
+    assert v_close == 0.0
+
+
+def test_blocked_arc_turns_away_from_the_obstacle():
+    # A post ahead and to the right: the straight arc must brake, a left turn need not.
+    scan = _scan(circles=[[0.7, -0.3, 0.15]])
+    v_straight, _ = safe_velocity(0.8, 0.0, scan, ANGLES, R, CFG.range_max, a_brake=0.3, turn_offsets=())
+    v, w = safe_velocity(0.8, 0.0, scan, ANGLES, R, CFG.range_max, a_brake=0.3)
+    assert v_straight < 0.5 and v == 0.8 and w > 0.0
+
+
+def test_rotation_in_place_and_bad_values():
+    scan = _scan(boxes=[[0.3, -5, 0.4, 5]])
+    assert safe_velocity(0.0, 1.0, scan, ANGLES, R, CFG.range_max) == (0.0, 1.0)
+    assert safe_velocity(float("nan"), 1.0, scan, ANGLES, R, CFG.range_max) == (0.0, 0.0)
+    nan_scan = np.full(360, np.nan)
+    assert safe_velocity(0.5, 0.0, nan_scan, ANGLES, R, CFG.range_max) == (0.5, 0.0)
+
+
+def test_system_times_how_long_it_holds_the_robot():
+    gov = SpeedGovernor(CFG, R, dt=0.05)
+    ctx = gov.CreateDefaultContext()
+    gov.GetInputPort("velocity_reference").FixValue(ctx, [0.8, 0.0])
+    gov.GetInputPort("scan").FixValue(ctx, _scan(boxes=[[0.3, -5, 0.4, 5]]))
+    assert gov.GetOutputPort("velocity_reference").Eval(ctx)[0] == 0.0
+    for k in range(3):
+        ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx).value())
+        ctx.SetTime((k + 1) * 0.05)
+    assert np.isclose(gov.GetOutputPort("blocked_time").Eval(ctx)[0], 0.15)
+    gov.GetInputPort("scan").FixValue(ctx, _scan())  # the way clears: the timer resets
+    ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx).value())
+    assert gov.GetOutputPort("blocked_time").Eval(ctx)[0] == 0.0
