@@ -111,6 +111,9 @@ def test_different_seeds_give_different_layouts(name):
     a, b = generate_layout(cfg, 0), generate_layout(cfg, 1)
     assert not np.array_equal(a.start, b.start)
     assert not np.array_equal(a.goal, b.goal)
+    if cfg.static.density[1] == 0:  # a fixed static map (e.g. cooperative): the agents differ
+        assert not np.array_equal(a.agent_positions, b.agent_positions)
+        return
     assert len(a.boxes) != len(b.boxes) or len(a.circles) != len(b.circles) or not (
         np.array_equal(a.boxes, b.boxes) and np.array_equal(a.circles, b.circles))
 
