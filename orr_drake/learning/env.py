@@ -22,6 +22,7 @@ and the PID are direct feedthrough, so a scan at ``t_k`` reaches the wheels at `
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -181,6 +182,52 @@ def graph_observation(
     np.nan_to_num(nodes, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
     np.nan_to_num(adj, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
     return nodes, adj, mask
+
+
+@dataclass(frozen=True)
+class ObservationParams:
+    """Everything ``build_observation`` needs besides the tick's signals."""
+
+    goal: np.ndarray
+    time_limit: float
+    beam_index: np.ndarray
+    range_max: float
+    max_nodes: int
+    robot_radius: float
+    goal_tolerance: float
+    relation_features: bool = True
+    waypoint_ahead: float = 1.5
+
+
+def build_observation(
+    params: ObservationParams, pose: np.ndarray, velocity: np.ndarray, scan: np.ndarray,
+    graph: RelationGraphState, tracks: Tracks, global_path: np.ndarray, time_s: float,
+) -> dict[str, np.ndarray]:
+    """The policy's observation (the env's Dict space) from one tick's estimates.
+
+    Shared by ``OrrNavEnv`` and the ``ObservationBuilder`` system, so that a policy sees
+    the same numbers in training and in the navigation diagram.
+    """
+    pose = np.asarray(pose, dtype=float)
+    if not np.all(np.isfinite(pose)):  # a degraded EKF must not crash the policy
+        pose = np.nan_to_num(pose, nan=0.0, posinf=0.0, neginf=0.0)
+    goal_r = to_robot_frame(params.goal, pose)
+    wp_r = to_robot_frame(lookahead_point(global_path, pose[:2], params.waypoint_ahead), pose)
+    robot = np.array([goal_r[0] / DIST_SCALE, goal_r[1] / DIST_SCALE,
+                      np.linalg.norm(goal_r) / DIST_SCALE, wp_r[0] / DIST_SCALE, wp_r[1] / DIST_SCALE,
+                      velocity[0], velocity[1], time_s / params.time_limit])
+    scan_obs = np.asarray(scan, dtype=float)[params.beam_index] / params.range_max
+    nodes, adj, mask = graph_observation(
+        graph, tracks, pose, params.max_nodes, params.robot_radius, params.goal_tolerance,
+        params.relation_features,
+    )
+    return {
+        "robot": np.nan_to_num(robot, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32),
+        "scan": np.clip(np.nan_to_num(scan_obs, nan=1.0), 0.0, 1.0).astype(np.float32),
+        "nodes": nodes,
+        "adjacency": np.clip(adj, 0.0, 1.0),
+        "mask": mask,
+    }
 
 
 class OrrNavEnv(gym.Env):
@@ -394,28 +441,20 @@ class OrrNavEnv(gym.Env):
     def _observe(self) -> dict[str, np.ndarray]:
         ctx = self._ctx
         p = self._ports
-        pose = np.asarray(p["pose_estimate"].Eval(ctx), dtype=float)
-        vel = np.asarray(p["velocity_estimate"].Eval(ctx), dtype=float)
-        if not np.all(np.isfinite(pose)):  # a degraded EKF must not crash the learner
-            pose = np.nan_to_num(pose, nan=0.0, posinf=0.0, neginf=0.0)
-        goal = self._layout.goal
-        goal_r = to_robot_frame(goal, pose)
-        wp_r = to_robot_frame(lookahead_point(self._path, pose[:2], self.waypoint_ahead), pose)
-        robot = np.array([goal_r[0] / DIST_SCALE, goal_r[1] / DIST_SCALE,
-                          np.linalg.norm(goal_r) / DIST_SCALE, wp_r[0] / DIST_SCALE, wp_r[1] / DIST_SCALE,
-                          vel[0], vel[1], ctx.get_time() / self.time_limit])
-        scan = np.asarray(p["scan"].Eval(ctx), dtype=float)[self._beam_index] / self._range_max
-        nodes, adj, mask = graph_observation(
-            p["graph"].Eval(ctx), p["tracks"].Eval(ctx), pose, self.max_nodes,
-            self.cfg.robot.radius, self.cfg.task.goal_tolerance, self.relation_features,
+        return build_observation(
+            self._obs_params, np.asarray(p["pose_estimate"].Eval(ctx), dtype=float),
+            np.asarray(p["velocity_estimate"].Eval(ctx), dtype=float), np.asarray(p["scan"].Eval(ctx)),
+            p["graph"].Eval(ctx), p["tracks"].Eval(ctx), self._path, ctx.get_time(),
         )
-        return {
-            "robot": np.nan_to_num(robot, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32),
-            "scan": np.clip(np.nan_to_num(scan, nan=1.0), 0.0, 1.0).astype(np.float32),
-            "nodes": nodes,
-            "adjacency": np.clip(adj, 0.0, 1.0),
-            "mask": mask,
-        }
+
+    @property
+    def _obs_params(self) -> ObservationParams:
+        return ObservationParams(
+            goal=self._layout.goal, time_limit=self.time_limit, beam_index=self._beam_index,
+            range_max=self._range_max, max_nodes=self.max_nodes, robot_radius=self.cfg.robot.radius,
+            goal_tolerance=self.cfg.task.goal_tolerance, relation_features=self.relation_features,
+            waypoint_ahead=self.waypoint_ahead,
+        )
 
     def _info(self, status: np.ndarray) -> dict[str, Any]:
         graph: RelationGraphState = self._ports["graph"].Eval(self._ctx)
