@@ -52,21 +52,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.method not in method_names():
         known = ", ".join(method_names())
         raise OrrError(f"--method: unknown method '{args.method}'; expected one of: {known}")
+    kwargs = {"policy": args.policy} if args.policy else {}
+    if kwargs and args.method != "orr":
+        raise OrrError(f"--policy: only the 'orr' method takes a policy, not '{args.method}'")
     if args.html:
         from orr_drake.runner import write_html_replay
 
-        result = write_html_replay(cfg, args.method, args.seed, args.html)
+        result = write_html_replay(cfg, args.method, args.seed, args.html, method_kwargs=kwargs)
     elif args.meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams
 
         meshcat = Meshcat(MeshcatParams(host="localhost"))
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-        nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed, meshcat=meshcat)
+        nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed, meshcat=meshcat,
+                                       method_kwargs=kwargs)
         result = simulate(nav, realtime_rate=1.0)
         if sys.stdin.isatty():
             input("Episode over; press Enter to close Meshcat.")
     else:
-        nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed)
+        nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed, method_kwargs=kwargs)
         result = simulate(nav)
     summary = result.to_json_dict()
     print(
@@ -127,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
     run.add_argument("--meshcat", action="store_true", help="watch live in Meshcat (localhost)")
     run.add_argument("--json", metavar="FILE", help="write outcome and metrics as JSON")
+    run.add_argument("--policy", metavar="FILE", help="policy checkpoint (policy.pt) for --method orr")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario field, e.g. --set pedestrians.count=8")
     run.set_defaults(func=cmd_run)

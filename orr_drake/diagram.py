@@ -38,13 +38,13 @@ METHOD_INPUTS = {
     "odometry": "wheel odometry [v, w]",
 }
 
-MethodFactory = Callable[[Layout], System]
+MethodFactory = Callable[..., System]  # factory(layout, **method_kwargs) -> System
 _METHODS: dict[str, MethodFactory] = {}
 _DESCRIPTIONS: dict[str, str] = {}
 
 
 def register_method(name: str, factory: MethodFactory, description: str = "") -> None:
-    """Make ``factory(layout) -> System`` selectable as ``--method name``."""
+    """Make ``factory(layout, **method_kwargs) -> System`` selectable as ``--method name``."""
     _METHODS[name] = factory
     _DESCRIPTIONS[name] = description
 
@@ -75,6 +75,11 @@ def _register_builtin_methods() -> None:
 
         register_method("classical", make_classical,
                         "OMPL global path + D* Lite avoidance + pure pursuit + PID")
+    if "orr" not in _METHODS:
+        from orr_drake.controllers.orr_method import make_orr
+
+        register_method("orr", make_orr,
+                        "relation-aware policy (--policy FILE) with the D* Lite fallback when Conf < 0.2")
 
 
 @dataclass
@@ -176,6 +181,7 @@ def build_navigation_diagram(
     seed: int = 0,
     meshcat: Meshcat | None = None,
     layout: Layout | None = None,
+    method_kwargs: dict | None = None,
 ) -> NavigationDiagram:
     """Build the closed-loop navigation diagram for one episode.
 
@@ -185,6 +191,7 @@ def build_navigation_diagram(
         seed: episode seed; fixes the layout and every noise draw.
         meshcat: when given, a visualizer draws the scene in it.
         layout: use this layout instead of generating one from ``seed``.
+        method_kwargs: passed to the method's factory (e.g. ``{"policy": path}`` for ``orr``).
 
     Raises:
         OrrError: unknown method, or a method declaring an unknown input port.
@@ -211,7 +218,7 @@ def build_navigation_diagram(
         "yaw_rate": systems["imu"].GetOutputPort("yaw_rate"),
         "odometry": robot.GetOutputPort("odometry"),
     }
-    controller = builder.AddNamedSystem("method", _METHODS[method](layout))
+    controller = builder.AddNamedSystem("method", _METHODS[method](layout, **(method_kwargs or {})))
     for i in range(controller.num_input_ports()):
         port = controller.get_input_port(i)
         if port.get_name() not in sources:

@@ -123,10 +123,12 @@ def run_episode(
     seed: int = 0,
     meshcat: Meshcat | None = None,
     realtime_rate: float = 0.0,
+    method_kwargs: dict | None = None,
 ) -> EpisodeResult:
     """Build the diagram for ``(scenario, method, seed)`` and simulate one episode."""
     cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
-    nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat)
+    nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat,
+                                   method_kwargs=method_kwargs)
     return simulate(nav, realtime_rate)
 
 
@@ -136,6 +138,7 @@ def write_html_replay(
     seed: int = 0,
     path: str | Path = "replay.html",
     layout: Layout | None = None,
+    method_kwargs: dict | None = None,
 ) -> EpisodeResult:
     """Simulate one episode while recording it in Meshcat; write a self-contained HTML replay.
 
@@ -148,7 +151,8 @@ def write_html_replay(
     cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
     # Meshcat's default host is every interface; a replay needs no outside connection.
     meshcat = Meshcat(MeshcatParams(host="localhost"))
-    nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat, layout=layout)
+    nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat, layout=layout,
+                                   method_kwargs=method_kwargs)
     vis = nav.system("visualizer")
     # Frames only at the visualizer's publish times keep the replay small.
     meshcat.StartRecording(frames_per_second=1.0 / vis.publish_period,

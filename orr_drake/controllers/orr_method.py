@@ -1,0 +1,170 @@
+"""The full method ``orr``: the relation-aware policy with the D* Lite fallback (§3.4).
+
+Wiring (every stage direct feedthrough, so a reading reaches the wheels in the same tick)::
+
+    GlobalPlanner ─ waypoints ─► ObservationBuilder ─► PolicySystem ─ policy_command ─┐
+    DStarLitePlanner ─ local_path ─► PathFollower ─► SpeedGovernor ─ fallback_command ─┤
+    RelationGraph ─ graph (Conf(t)) ──────────────────────────────────────────► Arbiter
+                                                                 Arbiter ─► PidTracker ─► command
+
+The arbiter passes the policy's (v, w) while Conf(t) ≥ τc = 0.2 and the command is valid,
+else D* Lite's. The policy's command is not filtered by the speed governor, so its own
+collisions count; the fallback keeps the governor of the classical method.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem, ValueProducer
+
+from orr_drake.errors import OrrError
+from orr_drake.objects import RelationGraphState, Tracks
+from orr_drake.plants.layout import Layout
+
+#: Where shipped policies live: models/orr_<scenario>/policy.pt at the repository root.
+MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+
+
+def resolve_policy(layout: Layout, policy: str | Path | None = None) -> Path:
+    """The checkpoint for ``layout``'s scenario: ``policy`` if given, else ``$ORR_POLICY``,
+    else the shipped ``models/orr_<scenario>/policy.pt``.
+
+    Raises:
+        OrrError: no such file (one line saying how to get one).
+    """
+    chosen = policy or os.environ.get("ORR_POLICY")
+    path = Path(chosen) if chosen else MODELS_DIR / f"orr_{layout.scenario.name}" / "policy.pt"
+    if not path.is_file():
+        raise OrrError(
+            f"--policy: no policy checkpoint at '{path}'; expected a policy.pt from "
+            f"`orr-nav train --method orr --scenario {layout.scenario.name} --out DIR` "
+            "(pass --policy DIR/policy.pt)"
+        )
+    return path
+
+
+class ObservationBuilder(LeafSystem):
+    """The policy's observation from the estimates, as the env builds it (``build_observation``).
+
+    Input ports: ``pose_estimate`` (3), ``velocity_estimate`` (2), ``scan`` (beams),
+    ``graph`` (RelationGraphState), ``tracks`` (Tracks), ``global_path`` ((K, 2) array).
+    Output ports: ``robot`` (8), ``scan_obs`` (scan_beams), ``graph_obs`` (dict of nodes,
+    adjacency, mask).
+    """
+
+    def __init__(self, layout: Layout, scan_beams: int, max_nodes: int,
+                 relation_features: bool = True) -> None:
+        super().__init__()
+        from orr_drake.learning.env import ObservationParams
+
+        cfg = layout.scenario
+        beams = cfg.sensors.lidar.beams
+        self._params = ObservationParams(
+            goal=np.asarray(layout.goal, dtype=float), time_limit=cfg.task.time_limit_s,
+            beam_index=(np.arange(scan_beams) * beams) // scan_beams, range_max=cfg.sensors.lidar.range_max,
+            max_nodes=max_nodes, robot_radius=cfg.robot.radius, goal_tolerance=cfg.task.goal_tolerance,
+            relation_features=relation_features,
+        )
+        self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
+        self._vel = self.DeclareVectorInputPort("velocity_estimate", 2)
+        self._scan = self.DeclareVectorInputPort("scan", beams)
+        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(_empty_graph()))
+        self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
+        self._path = self.DeclareAbstractInputPort("global_path", AbstractValue.Make(np.zeros((0, 2))))
+        self._obs = self.DeclareCacheEntry(
+            "observation",
+            ValueProducer(allocate=lambda: AbstractValue.Make({}), calc=self._calc_obs),
+            {self.all_input_ports_ticket(), self.time_ticket()},
+        )
+        self.DeclareVectorOutputPort("robot", 8, lambda c, o: o.SetFromVector(self._get(c)["robot"]),
+                                     {self._obs.ticket()})
+        self.DeclareVectorOutputPort("scan_obs", scan_beams,
+                                     lambda c, o: o.SetFromVector(self._get(c)["scan"]), {self._obs.ticket()})
+        self.DeclareAbstractOutputPort(
+            "graph_obs", lambda: AbstractValue.Make({}),
+            lambda c, o: o.set_value({k: self._get(c)[k] for k in ("nodes", "adjacency", "mask")}),
+            {self._obs.ticket()})
+
+    def _get(self, context: Context) -> dict:
+        return self._obs.Eval(context)
+
+    def _calc_obs(self, context: Context, value: AbstractValue) -> None:
+        from orr_drake.learning.env import build_observation
+
+        value.set_value(build_observation(
+            self._params, np.asarray(self._pose.Eval(context)), np.asarray(self._vel.Eval(context)),
+            np.asarray(self._scan.Eval(context)), self._graph.Eval(context), self._tracks.Eval(context),
+            self._path.Eval(context), context.get_time()))
+
+
+def _empty_graph() -> RelationGraphState:
+    z = np.zeros((0, 0))
+    return RelationGraphState(
+        node_ids=np.zeros(0, dtype=int), node_types=np.zeros(0, dtype=int), positions=np.zeros((0, 2)),
+        velocities=np.zeros((0, 2)), strength=z, adjacency=z, weights=z, edges=np.zeros((0, 0), dtype=bool),
+        confidence=0.0, complexity=0.0, learning_rate=0.0, exploration=0.0,
+    )
+
+
+def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
+    """The ``orr`` method for ``layout`` (see the module docstring).
+
+    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``,
+    ``tracks``; output ``command``. ``policy`` selects the checkpoint (``resolve_policy``).
+    """
+    from orr_drake.controllers.arbiter import Arbiter
+    from orr_drake.controllers.global_planner import GlobalPlanner
+    from orr_drake.controllers.local_planner import DStarLitePlanner
+    from orr_drake.controllers.path_follower import PathFollower
+    from orr_drake.controllers.pid import PidTracker
+    from orr_drake.controllers.safety import SpeedGovernor
+    from orr_drake.systems.policy_system import PolicySystem
+
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    robot = cfg.robot
+    b = DiagramBuilder()
+    pol = b.AddNamedSystem("policy", PolicySystem(resolve_policy(layout, policy), robot.v_min, robot.v_max,
+                                                  robot.w_max))
+    sizes = pol.config["sizes"]
+    obs = b.AddNamedSystem("observation", ObservationBuilder(
+        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
+    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
+    local = b.AddNamedSystem("local_planner", DStarLitePlanner(layout, dt=dt))
+    follow = b.AddNamedSystem("fallback_follower", PathFollower(layout))
+    governor = b.AddNamedSystem("speed_governor", SpeedGovernor(cfg.sensors.lidar, robot.radius, dt=dt))
+    arbiter = b.AddNamedSystem("arbiter", Arbiter(v_limits=(robot.v_min, robot.v_max),
+                                                  w_limits=(-robot.w_max, robot.w_max), dt=dt))
+    pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
+    b.Connect(glob.GetOutputPort("waypoints"), obs.GetInputPort("global_path"))
+    b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
+    b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
+    b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
+    b.Connect(local.GetOutputPort("local_path"), follow.GetInputPort("path"))
+    b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
+    b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
+    b.Connect(governor.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
+    b.Connect(arbiter.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))
+    b.ExportInput(obs.GetInputPort("pose_estimate"), "pose_estimate")
+    b.ConnectInput("pose_estimate", local.GetInputPort("pose_estimate"))
+    b.ConnectInput("pose_estimate", follow.GetInputPort("pose_estimate"))
+    b.ExportInput(obs.GetInputPort("velocity_estimate"), "velocity_estimate")
+    b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
+    b.ExportInput(obs.GetInputPort("scan"), "scan")
+    b.ConnectInput("scan", governor.GetInputPort("scan"))
+    b.ExportInput(obs.GetInputPort("graph"), "graph")
+    b.ConnectInput("graph", arbiter.GetInputPort("graph"))
+    b.ExportInput(obs.GetInputPort("tracks"), "tracks")
+    b.ConnectInput("tracks", local.GetInputPort("tracks"))
+    b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(arbiter.GetOutputPort("arbiter_stats"), "arbiter_stats")
+    diagram = b.Build()
+    diagram.set_name("orr")
+    return diagram
+
+
+__all__ = ["MODELS_DIR", "ObservationBuilder", "make_orr", "resolve_policy"]

@@ -1,0 +1,36 @@
+"""The ``orr`` method: policy + Arbiter + D* Lite fallback + PID, wired from a checkpoint."""
+
+from __future__ import annotations
+
+import pytest
+
+from orr_drake.cli import main
+from orr_drake.config import load_scenario
+from orr_drake.runner import run_episode
+
+
+@pytest.fixture(scope="module")
+def tiny_policy(tmp_path_factory):
+    """A policy trained for a few dozen steps: enough to exercise the wiring, not to drive."""
+    from orr_drake.learning.train import train
+
+    out = tmp_path_factory.mktemp("tiny_orr")
+    train("OrrNav-v0", "orr", steps=64, seed=0, out_dir=str(out), n_envs=1,
+          env_kwargs={"scenario": "corridor"}, progress=False)
+    return out / "policy.pt"
+
+
+def test_orr_episode_runs_deterministically_and_reports_switches(tiny_policy):
+    cfg = load_scenario("corridor", {"task.time_limit_s": 3.0})
+    a = run_episode(cfg, method="orr", seed=0, method_kwargs={"policy": str(tiny_policy)})
+    b = run_episode(cfg, method="orr", seed=0, method_kwargs={"policy": str(tiny_policy)})
+    assert a.trajectory_hash == b.trajectory_hash and a.steps == b.steps > 0
+    assert isinstance(a.fallback_switches, int)
+
+
+def test_missing_or_misplaced_policy_is_one_clear_line(tmp_path, capsys):
+    assert main(["run", "corridor", "--method", "orr", "--policy", str(tmp_path / "none.pt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "none.pt" in err
+    assert main(["run", "corridor", "--method", "classical", "--policy", "x.pt"]) == 2
+    assert "only the 'orr' method" in capsys.readouterr().err
