@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from orr_drake.objects import RelationGraphState
+from orr_drake.reasoning.pipeline import empty_graph
 
 
 def use_fallback(
@@ -53,8 +53,7 @@ class Arbiter(LeafSystem):
         self._state = self.DeclareDiscreteState(3)  # using fallback, switches, started
         self._policy = self.DeclareVectorInputPort("policy_command", 2)
         self._fallback = self.DeclareVectorInputPort("fallback_command", 2)
-        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(RelationGraphState(
-            *(np.zeros(0),) * 8, 0.0, 0.0, 0.0, 0.0)))
+        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(empty_graph()))
         self._available = self.DeclareVectorInputPort("policy_available", 1)
         self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._update)
         self.DeclareVectorOutputPort("command", 2, self._calc_command)

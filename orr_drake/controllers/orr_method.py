@@ -22,8 +22,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem, ValueProducer
 
 from orr_drake.errors import OrrError
-from orr_drake.objects import RelationGraphState, Tracks
+from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
+from orr_drake.reasoning.pipeline import empty_graph
 
 #: Where shipped policies live: models/orr_<scenario>/policy.pt at the repository root.
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
@@ -72,7 +73,7 @@ class ObservationBuilder(LeafSystem):
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._vel = self.DeclareVectorInputPort("velocity_estimate", 2)
         self._scan = self.DeclareVectorInputPort("scan", beams)
-        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(_empty_graph()))
+        self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(empty_graph()))
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._path = self.DeclareAbstractInputPort("global_path", AbstractValue.Make(np.zeros((0, 2))))
         self._obs = self.DeclareCacheEntry(
@@ -99,15 +100,6 @@ class ObservationBuilder(LeafSystem):
             self._params, np.asarray(self._pose.Eval(context)), np.asarray(self._vel.Eval(context)),
             np.asarray(self._scan.Eval(context)), self._graph.Eval(context), self._tracks.Eval(context),
             self._path.Eval(context), context.get_time()))
-
-
-def _empty_graph() -> RelationGraphState:
-    z = np.zeros((0, 0))
-    return RelationGraphState(
-        node_ids=np.zeros(0, dtype=int), node_types=np.zeros(0, dtype=int), positions=np.zeros((0, 2)),
-        velocities=np.zeros((0, 2)), strength=z, adjacency=z, weights=z, edges=np.zeros((0, 0), dtype=bool),
-        confidence=0.0, complexity=0.0, learning_rate=0.0, exploration=0.0,
-    )
 
 
 def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:

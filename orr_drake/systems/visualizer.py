@@ -23,6 +23,7 @@ from pydrake.systems.framework import Context, EventStatus, LeafSystem
 
 from orr_drake.objects import DYNAMIC, KIND_NAMES, ObjectSet, RelationGraphState
 from orr_drake.plants.layout import Layout
+from orr_drake.reasoning.pipeline import empty_graph
 from orr_drake.systems.lidar import beam_angles
 
 #: Root of everything this visualizer draws in the Meshcat scene tree.
@@ -366,13 +367,4 @@ class NavigationVisualizer(LeafSystem):
         self._meshcat.SetLine(f"{ROOT}/path", verts, 3.0, COLORS["path"])
 
 
-def _empty_graph() -> RelationGraphState:
-    z = np.zeros((0, 0))
-    return RelationGraphState(
-        node_ids=np.zeros(0, dtype=int), node_types=np.zeros(0, dtype=int), positions=np.zeros((0, 2)),
-        velocities=np.zeros((0, 2)), strength=z, adjacency=z, weights=z, edges=np.zeros((0, 0), dtype=bool),
-        confidence=0.0, complexity=0.0, learning_rate=0.0, exploration=0.0,
-    )
-
-
-_NO_GRAPH = _empty_graph()
+_NO_GRAPH = empty_graph()
