@@ -118,6 +118,28 @@ class PathSelector(LeafSystem):
         output.set_value(chosen.Eval(context))
 
 
+def add_dstar_chain(
+    b: DiagramBuilder, layout: Layout, local_planner: LeafSystem | None = None,
+    follower_name: str = "path_follower",
+) -> tuple[LeafSystem, LeafSystem, LeafSystem]:
+    """Add D* Lite's planner, a pure-pursuit follower and the speed governor to ``b``,
+    governor fed by the follower. The follower's ``path`` input is left to the caller.
+
+    Returns ``(local_planner, follower, governor)``.
+    """
+    from orr_drake.controllers.local_planner import DStarLitePlanner
+    from orr_drake.controllers.path_follower import PathFollower
+
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
+    follow = b.AddNamedSystem(follower_name, PathFollower(layout))
+    governor = b.AddNamedSystem("speed_governor",
+                                SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius, dt=dt))
+    b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
+    return local, follow, governor
+
+
 def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> Diagram:
     """The classical method for ``layout`` as a Diagram.
 
@@ -125,23 +147,16 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
     ``local_planner`` replaces the D* Lite planner (any system with ``pose_estimate`` and
     ``tracks`` inputs and a ``local_path`` output).
     """
-    from orr_drake.controllers.local_planner import DStarLitePlanner
-    from orr_drake.controllers.path_follower import PathFollower
-
     cfg = layout.scenario
     dt = cfg.control_period_s
     b = DiagramBuilder()
     glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
-    local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
+    local, follow, governor = add_dstar_chain(b, layout, local_planner)
     select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3, dt=dt))
-    follow = b.AddNamedSystem("path_follower", PathFollower(layout))
-    governor = b.AddNamedSystem("speed_governor",
-                                SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius, dt=dt))
     pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
     b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
     b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
     b.Connect(select.GetOutputPort("path"), follow.GetInputPort("path"))
-    b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
     b.Connect(governor.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
     b.ExportInput(governor.GetInputPort("scan"), "scan")
     b.Connect(governor.GetOutputPort("blocked_time"), select.GetInputPort("blocked_time"))

@@ -109,11 +109,9 @@ def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
     ``tracks``; output ``command``. ``policy`` selects the checkpoint (``resolve_policy``).
     """
     from orr_drake.controllers.arbiter import Arbiter
+    from orr_drake.controllers.classical import add_dstar_chain
     from orr_drake.controllers.global_planner import GlobalPlanner
-    from orr_drake.controllers.local_planner import DStarLitePlanner
-    from orr_drake.controllers.path_follower import PathFollower
     from orr_drake.controllers.pid import PidTracker
-    from orr_drake.controllers.safety import SpeedGovernor
     from orr_drake.systems.policy_system import PolicySystem
 
     cfg = layout.scenario
@@ -126,9 +124,7 @@ def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
     obs = b.AddNamedSystem("observation", ObservationBuilder(
         layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
     glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
-    local = b.AddNamedSystem("local_planner", DStarLitePlanner(layout, dt=dt))
-    follow = b.AddNamedSystem("fallback_follower", PathFollower(layout))
-    governor = b.AddNamedSystem("speed_governor", SpeedGovernor(cfg.sensors.lidar, robot.radius, dt=dt))
+    local, follow, governor = add_dstar_chain(b, layout, follower_name="fallback_follower")
     arbiter = b.AddNamedSystem("arbiter", Arbiter(v_limits=(robot.v_min, robot.v_max),
                                                   w_limits=(-robot.w_max, robot.w_max), dt=dt))
     pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
@@ -137,7 +133,6 @@ def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
     b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
     b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
     b.Connect(local.GetOutputPort("local_path"), follow.GetInputPort("path"))
-    b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
     b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
     b.Connect(governor.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
     b.Connect(arbiter.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))

@@ -114,7 +114,7 @@ class SpeedGovernor(LeafSystem):
         self._horizon, self._a_brake = float(horizon), float(a_brake)
         self._ref = self.DeclareVectorInputPort("velocity_reference", 2)
         self._scan = self.DeclareVectorInputPort("scan", lidar.beams)
-        self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
+        self._out = self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
 
     def _safe(self, context: Context) -> tuple[float, float]:
         v, w = self._ref.Eval(context)
@@ -127,6 +127,7 @@ class SpeedGovernor(LeafSystem):
 
     def _update(self, context: Context, state) -> None:
         v_ref = float(self._ref.Eval(context)[0])
-        held = v_ref > 0.1 and self._safe(context)[0] < 0.05
+        # The output is cached for this context: reading it does not roll out the arcs again.
+        held = v_ref > 0.1 and self._out.Eval(context)[0] < 0.05
         previous = float(context.get_discrete_state(self._blocked).get_value()[0])
         state.set_value(self._blocked, [previous + self._dt if held else 0.0])
