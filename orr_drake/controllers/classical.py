@@ -143,7 +143,9 @@ def add_dstar_chain(
 def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> Diagram:
     """The classical method for ``layout`` as a Diagram.
 
-    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; output ``command``.
+    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; outputs
+    ``command`` (the PID's), ``velocity_reference`` (the governed ``[v, w]`` before the PID,
+    what a learned policy's action maps to: the imitation label) and ``selection``.
     ``local_planner`` replaces the D* Lite planner (any system with ``pose_estimate`` and
     ``tracks`` inputs and a ``local_path`` output).
     """
@@ -167,6 +169,7 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
     b.ConnectInput("tracks", select.GetInputPort("tracks"))
     b.ExportInput(pid.GetInputPort("velocity_estimate"), "velocity_estimate")
     b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(governor.GetOutputPort("velocity_reference"), "velocity_reference")
     b.ExportOutput(select.GetOutputPort("selection"), "selection")
     diagram = b.Build()
     diagram.set_name("classical")

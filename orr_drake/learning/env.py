@@ -260,6 +260,10 @@ class OrrNavEnv(gym.Env):
         l_max: eq 7's L_max (default ``time_limit · v_max``).
         progress_weight: weight of the optional dense progress term (not in the paper; 0 = off).
         waypoint_ahead: how far along the global path the observed waypoint lies (m).
+        expert: also run the ``classical`` method on the same estimates, and report its
+            governed command as a normalised action in ``info["expert_action"]`` (the
+            label for imitation learning, ``learning.imitation``). The expert only
+            watches: the robot follows ``step``'s action.
     """
 
     metadata = {"render_modes": []}
@@ -277,8 +281,10 @@ class OrrNavEnv(gym.Env):
         l_max: float | None = None,
         progress_weight: float = 0.0,
         waypoint_ahead: float = 1.5,
+        expert: bool = False,
     ) -> None:
         super().__init__()
+        self.expert = bool(expert)
         if reward not in REWARD_KINDS:
             raise ValueError(
                 f"OrrNavEnv: reward '{reward}' unknown; expected one of: {', '.join(REWARD_KINDS)}"
@@ -363,6 +369,15 @@ class OrrNavEnv(gym.Env):
         c(systems["robot"].GetOutputPort("pose"), reward.GetInputPort("pose"))
         c(systems["world"].GetOutputPort("objects"), reward.GetInputPort("objects"))
         c(perception["relation_graph"].GetOutputPort("graph"), reward.GetInputPort("graph"))
+        if self.expert:
+            from orr_drake.controllers.classical import make_classical
+
+            teacher = builder.AddNamedSystem("expert", make_classical(layout))
+            c(estimator.GetOutputPort("pose_estimate"), teacher.GetInputPort("pose_estimate"))
+            c(estimator.GetOutputPort("velocity_estimate"), teacher.GetInputPort("velocity_estimate"))
+            c(perception["tracker"].GetOutputPort("tracks"), teacher.GetInputPort("tracks"))
+            c(systems["lidar"].GetOutputPort("scan"), teacher.GetInputPort("scan"))
+            builder.ExportOutput(teacher.GetOutputPort("velocity_reference"), "expert_velocity")
         builder.ExportInput(amap.GetInputPort("actions"), "actions")
         # Fed by the env with the monitor's pending update (see the module docstring).
         builder.ExportInput(reward.GetInputPort("status"), "reward_status")
@@ -384,6 +399,8 @@ class OrrNavEnv(gym.Env):
         self._monitor_scratch = self._monitor.CreateDefaultContext()
         self._ports = {name: diagram.GetOutputPort(name) for name in
                        ("pose_estimate", "velocity_estimate", "scan", "graph", "tracks", "reward")}
+        if self.expert:
+            self._ports["expert_velocity"] = diagram.GetOutputPort("expert_velocity")
         self._actions = diagram.GetInputPort("actions")
         self._reward_status = diagram.GetInputPort("reward_status")
         self._actions.FixValue(ctx, np.zeros(2))
@@ -474,4 +491,14 @@ class OrrNavEnv(gym.Env):
             "learning_rate": float(graph.learning_rate),
             "exploration": float(graph.exploration),
             "running": code == RUNNING,
+            **({"expert_action": self.expert_action()} if self.expert else {}),
         }
+
+    def expert_action(self) -> np.ndarray:
+        """The classical expert's command for the current observation as a normalised
+        action (the inverse of ``action_to_velocity``); needs ``expert=True``."""
+        if not self.expert:
+            raise RuntimeError("OrrNavEnv.expert_action() needs OrrNavEnv(expert=True)")
+        v, w = np.asarray(self._ports["expert_velocity"].Eval(self._ctx), dtype=float)
+        r = self.cfg.robot
+        return np.clip(np.array([v / r.v_max, w / r.w_max], dtype=np.float32), -1.0, 1.0)

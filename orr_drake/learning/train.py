@@ -41,6 +41,7 @@ import time
 import warnings
 from collections import deque
 from collections.abc import Callable
+from dataclasses import asdict as dataclasses_asdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -245,6 +246,23 @@ def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any]) -> d
             "features_kwargs": dict(features_kwargs)}
 
 
+def method_policy_kwargs(method: str, graph: str = "gat", net_arch: Any = None,
+                         features_kwargs: dict[str, Any] | None = None) -> tuple[dict[str, Any], Any]:
+    """``(features_kwargs, net_arch)`` of ``method``'s network, as ``train`` builds it."""
+    if method == "ppo":
+        return {}, net_arch if net_arch is not None else dict(pi=[64, 64], vf=[64, 64])
+    fkw = {"graph": graph, "relation": method == "orr", **(features_kwargs or {})}
+    return fkw, net_arch if net_arch is not None else dict(pi=[], vf=[64, 64])
+
+
+def policy_config_for(method: str, sizes: dict[str, int], graph: str = "gat", net_arch: Any = None,
+                      features_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The ``policy.pt`` config of ``method``'s network without building a PPO model."""
+    fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
+    return {"policy": "mlp" if method == "ppo" else "orr", "method": method, "sizes": dict(sizes),
+            "net_arch": dict(arch) if isinstance(arch, dict) else list(arch), "features_kwargs": fkw}
+
+
 def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict[str, Any]) -> None:
     """Write ``{"format", "config", "state_dict"}`` atomically; readable with ``weights_only=True``."""
     path = Path(path)
@@ -258,6 +276,18 @@ def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _load_init_policy(model: PPO, path: str | Path) -> None:
+    """Copy a ``policy.pt``'s weights into ``model.policy`` (one-line OrrError on a mismatch)."""
+    from orr_drake.learning.policy import load_policy
+
+    policy, _ = load_policy(path)
+    from orr_drake.learning.policy import check_state_dict
+
+    state = policy.state_dict()
+    check_state_dict(path, model.policy, state, {"policy": type(model.policy).__name__})
+    model.policy.load_state_dict(state, strict=True)
 
 
 def _save_model_atomic(model: PPO, path: Path) -> None:
@@ -296,7 +326,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           net_arch: Any = None, features_kwargs: dict[str, Any] | None = None,
           ppo_kwargs: dict[str, Any] | None = None, checkpoint_every: int = 10_000, resume: bool = True,
           progress: bool = True, torch_threads: int | None = 1, verbose: int = 0,
-          command: str | None = None, callbacks: list[BaseCallback] | None = None) -> TrainResult:
+          command: str | None = None, callbacks: list[BaseCallback] | None = None,
+          init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None) -> TrainResult:
     """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
 
     Args:
@@ -319,6 +350,9 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         torch_threads: torch threads in the learner (1 leaves the other core to the envs).
         command: the command line recorded in metadata.json (default: rebuilt).
         callbacks: extra SB3 callbacks (run after the built-in ones).
+        init_policy: a ``policy.pt`` of the same network to start from (e.g. the DAgger warm
+            start of ``learning.imitation``); ignored when resuming from a checkpoint.
+        extra_metadata: merged into ``metadata.json`` (e.g. the imitation stage's record).
 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
@@ -339,15 +373,14 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     venv = make_vec_env(factory, n_envs=n_envs, seed=seed, env_kwargs=kwargs,
                         monitor_dir=str(out / "monitor"), vec_env_cls=vec_cls)
 
-    fkw: dict[str, Any] = {}
+    fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
     if method == "ppo":
         policy: Any = "MultiInputPolicy"
-        policy_kwargs: dict[str, Any] = {} if net_arch is None else {"net_arch": net_arch}
+        policy_kwargs: dict[str, Any] = {"net_arch": arch}
     else:
-        fkw = {"graph": graph, "relation": method == "orr", **(features_kwargs or {})}
         policy = OrrActorCriticPolicy
         policy_kwargs = {"features_extractor_class": OrrFeaturesExtractor, "features_extractor_kwargs": fkw,
-                         "net_arch": net_arch if net_arch is not None else dict(pi=[], vf=[64, 64])}
+                         "net_arch": arch}
 
     ckpt = latest_checkpoint(out / "checkpoints") if resume else None
     if ckpt is not None:
@@ -357,6 +390,9 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                     n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                     tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
+        if init_policy is not None:
+            _load_init_policy(model, init_policy)
+            print(f"starting from the weights of {init_policy}")
     start_steps = model.num_timesteps
 
     adaptive_cb = AdaptiveCallback(lr0, eps0, exploration=exploration, ent_k=ent_k, adaptive=adaptive)
@@ -398,7 +434,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             "n_envs": n_envs, "graph": graph if method != "ppo" else None, "adaptive": adaptive,
             "exploration": exploration, "lr0": lr0, "eps0": eps0, "git_commit": _git_commit(),
             "command": command, "torch": torch.__version__,
-            "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]]}
+            "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]], **(extra_metadata or {})}
     write_json_atomic(meta_path, meta)
     print("training summary: " + ", ".join(f"{k}={v}" for k, v in summary.items()))
     return TrainResult(out, model_path, policy_path, meta_path, summary)
@@ -419,7 +455,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--progress-weight", type=float, default=None,
                     help="weight of the dense goal-progress reward term (not in the paper; default off)")
+    ap.add_argument("--dagger-rounds", type=int, default=0,
+                    help="DAgger rounds from the classical planner before PPO (learning.imitation; 0: none)")
+    ap.add_argument("--dagger-episodes", type=int, default=16, help="episodes collected per DAgger round")
+    ap.add_argument("--dagger-grad-steps", type=int, default=300, help="Adam steps per DAgger round")
     args = ap.parse_args(argv)
+    for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps"):
+        low = 1 if name == "n_envs" else 0
+        if getattr(args, name) < low:
+            ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
 
     given = sys.argv[1:] if argv is None else argv
@@ -427,10 +471,37 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"scenario": args.scenario} if args.scenario else {}
     if args.progress_weight is not None:
         env_kwargs["progress_weight"] = args.progress_weight
+    init_policy, extra = None, None
+    if args.dagger_rounds > 0:
+        init_policy, extra = _dagger_stage(args, env_kwargs)
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
-          env_kwargs=env_kwargs,
-          resume=not args.no_resume, progress=not args.no_progress, command=command)
+          env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
+          command=command, init_policy=init_policy, extra_metadata=extra)
     return 0
+
+
+def _dagger_stage(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """Run (or reuse, when already complete) the DAgger warm start into ``OUT/imitation``."""
+    import json
+
+    from orr_drake.learning.env import OrrNavEnv
+    from orr_drake.learning.imitation import DaggerConfig, run_dagger
+
+    out = Path(args.out) / "imitation"
+    record_path = out / "imitation.json"
+    cfg = DaggerConfig(iterations=args.dagger_rounds, episodes=args.dagger_episodes,
+                       grad_steps=args.dagger_grad_steps)
+    kwargs = {**METHOD_ENV_KWARGS[args.method], **env_kwargs}
+    if not args.no_resume and record_path.is_file():
+        record = json.loads(record_path.read_text())
+        if record.get("config") == dataclasses_asdict(cfg) and (out / "policy.pt").is_file():
+            print(f"reusing the DAgger warm start in {out}")
+            return out / "policy.pt", {"imitation": record}
+    sizes = space_sizes(OrrNavEnv(**kwargs).observation_space)
+    config = policy_config_for(args.method, sizes, args.graph)
+    record = run_dagger(config, kwargs, out, args.seed, cfg, workers=args.n_envs)
+    write_json_atomic(record_path, record)
+    return out / "policy.pt", {"imitation": record}
 
 
 if __name__ == "__main__":
