@@ -225,3 +225,20 @@ def test_policy_system_outputs_scaled_mean(tmp_path):
     a, _ = model.predict(obs, deterministic=True)
     a = np.clip(a, -1, 1)
     np.testing.assert_allclose(cmd, [np.clip(a[0] * 1.0, -0.3, 1.0), a[1] * 1.5], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["orr", "ppo"])
+def test_policy_system_trace_matches_eager_network(tmp_path, method):
+    from orr_drake.systems.policy_system import PolicySystem
+
+    res = train(StubNavEnv, method, steps=64, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
+                n_epochs=1, progress=False)
+    traced = PolicySystem(res.policy_path, trace=True)
+    eager = PolicySystem(res.policy_path, trace=False)
+    env = StubNavEnv()
+    for s in range(5):
+        obs = env.reset(seed=s)[0]
+        a, b = traced.action(obs), eager.action(obs)
+        np.testing.assert_allclose(a, b, atol=1e-6)
+        np.testing.assert_array_equal(a, traced.action(obs))  # the same input, the same action
+    assert isinstance(traced._fast, torch.jit.ScriptModule)

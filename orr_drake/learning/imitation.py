@@ -183,9 +183,9 @@ def fit_policy(policy, data: dict[str, np.ndarray], returns: np.ndarray, cfg: Da
         loss.backward()
         torch.nn.utils.clip_grad_norm_(policy.parameters(), 1.0)
         optimizer.step()
-        sums["action_mse"] += float(action_mse)
-        sums["value_mse"] += float(value_mse)
-        sums["std_nll"] += float(std_nll)
+        sums["action_mse"] += float(action_mse.detach())
+        sums["value_mse"] += float(value_mse.detach())
+        sums["std_nll"] += float(std_nll.detach())
     policy.set_training_mode(False)
     return {k: v / max(cfg.grad_steps, 1) for k, v in sums.items()}
 
@@ -221,7 +221,7 @@ def _concat(chunks: list[dict[str, Any]]) -> dict[str, Any]:
 
 def run_dagger(config: dict[str, Any], env_kwargs: dict[str, Any], out_dir: str | Path, seed: int,
                cfg: DaggerConfig = DaggerConfig(), workers: int = 2, torch_threads: int = 2,
-               log=print) -> dict[str, Any]:
+               log: Any = print) -> dict[str, Any]:
     """DAgger rounds writing ``out_dir/policy.pt`` after each (so a stopped run keeps its
     last round). ``config`` is the policy config (``learning.train.policy_config_for``).
 

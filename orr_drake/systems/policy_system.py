@@ -27,7 +27,37 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.errors import OrrError
-from orr_drake.learning.policy import load_policy
+from orr_drake.learning.policy import OBS_KEYS, load_policy
+
+
+class _ActorMean(torch.nn.Module):
+    """μ_a(S) of an SB3 actor-critic policy from the observation tensors in ``OBS_KEYS``
+    order (what ``policy.get_distribution(obs).mode()`` gives, without SB3's dispatch)."""
+
+    def __init__(self, policy: torch.nn.Module) -> None:
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, robot: torch.Tensor, scan: torch.Tensor, nodes: torch.Tensor,
+                adjacency: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        obs = {"robot": robot, "scan": scan, "nodes": nodes, "adjacency": adjacency, "mask": mask}
+        p = self.policy
+        features = p.extract_features(obs, p.pi_features_extractor)
+        return p.action_net(p.mlp_extractor.forward_actor(features))
+
+
+def _compile_actor(policy: torch.nn.Module, example: list[torch.Tensor]) -> torch.nn.Module:
+    """``_ActorMean`` traced and frozen for inference; the eager module if tracing fails."""
+    import warnings
+
+    eager = _ActorMean(policy).eval()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # TorchScript's deprecation and tracer notices
+            traced = torch.jit.trace(eager, tuple(example), check_trace=False)
+            return torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
+    except Exception:  # an exotic network that does not trace still runs, only slower
+        return eager
 
 
 class PolicySystem(LeafSystem):
@@ -39,11 +69,17 @@ class PolicySystem(LeafSystem):
         v_min, v_max, w_max: the robot's limits (``RobotConfig``), as the env uses them.
         threads: torch intra-op threads for the forward pass (1: deterministic and fast
             for a single sample).
+        trace: run the actor mean as a frozen TorchScript trace (built at the first tick):
+            about 2x faster for one sample than eager PyTorch, which spends most of a
+            forward pass of this small network in Python dispatch. It agrees with the eager
+            network to ~1e-8, not bit for bit; either is deterministic run to run.
     """
 
     def __init__(self, checkpoint_path: str | Path, v_min: float = -0.3, v_max: float = 1.0,
-                 w_max: float = 1.5, threads: int | None = 1) -> None:
+                 w_max: float = 1.5, threads: int | None = 1, trace: bool = True) -> None:
         super().__init__()
+        self._trace = bool(trace)
+        self._fast: torch.nn.Module | None = None
         self._path = Path(checkpoint_path)
         self._policy, self.config = load_policy(self._path)
         if threads:
@@ -83,11 +119,13 @@ class PolicySystem(LeafSystem):
         return {k: np.nan_to_num(np.asarray(v, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
                 for k, v in obs.items()}
 
-    @torch.no_grad()
     def action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """μ_a(S) of eq 9 for one observation, clipped to the action box [-1, 1]²."""
-        t = {k: torch.as_tensor(v).unsqueeze(0) for k, v in obs.items()}
-        mean = self._policy.get_distribution(t).mode()
+        with torch.inference_mode():
+            t = [torch.as_tensor(obs[k]).unsqueeze(0) for k in OBS_KEYS]
+            if self._fast is None:
+                self._fast = _compile_actor(self._policy, t) if self._trace else _ActorMean(self._policy)
+            mean = self._fast(*t)
         return np.clip(mean.squeeze(0).numpy().astype(float), -1.0, 1.0)
 
     def _calc(self, context: Context, output: BasicVector) -> None:
