@@ -7,6 +7,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake.reasoning.pipeline import empty_graph
+from orr_drake.timing import timed
 
 
 def use_fallback(
@@ -69,6 +70,7 @@ class Arbiter(LeafSystem):
             switches += 1
         return fallback, switches
 
+    @timed("arbiter")
     def _calc_command(self, context: Context, output: BasicVector) -> None:
         fallback, _ = self._decide(context)
         if fallback:

@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake.plants.robot import wrap_angle
+from orr_drake.timing import timed
 
 
 @dataclass
@@ -70,6 +71,7 @@ class GoalSeeker(LeafSystem):
             self._pose.Eval(context), self._goal, integral, prev, self._gains, self._dt, started < 0.5
         )
 
+    @timed("goal_seeker")
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._step(context)[0])
 

@@ -30,6 +30,7 @@ from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.tracker import held_tick
+from orr_drake.timing import timed
 
 #: Extra static inflation beyond the robot radius: half a cell diagonal, so that the straight
 #: segment between two free 8-neighbour cell centres keeps the robot radius of clearance.
@@ -347,6 +348,7 @@ class DStarLitePlanner(LeafSystem):
         """The D* Lite state stored in ``context`` (do not mutate it)."""
         return context.get_abstract_state(self._state).get_value().planner
 
+    @timed("local_planner")
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
         held: _Held = context.get_abstract_state(self._state).get_value()
         tick = held_tick(context.get_time(), self._dt)

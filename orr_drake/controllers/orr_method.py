@@ -25,6 +25,7 @@ from orr_drake.errors import OrrError
 from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.reasoning.pipeline import empty_graph
+from orr_drake.timing import timed
 
 #: Where shipped policies live: models/orr_<scenario>/policy.pt at the repository root.
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
@@ -93,6 +94,7 @@ class ObservationBuilder(LeafSystem):
     def _get(self, context: Context) -> dict:
         return self._obs.Eval(context)
 
+    @timed("observation")
     def _calc_obs(self, context: Context, value: AbstractValue) -> None:
         from orr_drake.learning.env import build_observation
 

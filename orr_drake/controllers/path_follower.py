@@ -10,6 +10,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.plants.layout import Layout
 from orr_drake.plants.robot import wrap_angle
+from orr_drake.timing import timed
 
 
 @dataclass
@@ -114,6 +115,7 @@ class PathFollower(LeafSystem):
         self._path = self.DeclareAbstractInputPort("path", AbstractValue.Make(np.zeros((0, 2))))
         self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
 
+    @timed("path_follower")
     def _calc(self, context: Context, output: BasicVector) -> None:
         p = self._params
         v, w = pure_pursuit(self._pose.Eval(context), self._path.Eval(context), p.lookahead, p.v_max, p)

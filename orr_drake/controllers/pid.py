@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake.config import RobotConfig
+from orr_drake.timing import timed
 
 #: The paper's k_p range and the friction range it spans (§4.3).
 KP_RANGE = (1.2, 1.8)
@@ -117,6 +118,7 @@ class PidTracker(LeafSystem):
                                   self._kp, self._gains, self._lo, self._hi, self._dt, x[4] < 0.5)
         return u, integral, np.where(np.isfinite(y), y, 0.0)
 
+    @timed("pid")
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._step(context)[0])
 

@@ -14,6 +14,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.config import LidarConfig
 from orr_drake.systems.lidar import beam_angles
+from orr_drake.timing import timed
 
 
 def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
@@ -122,6 +123,7 @@ class SpeedGovernor(LeafSystem):
             float(v), float(w), np.asarray(self._scan.Eval(context)), self._angles, self._radius,
             self._range_max, self._margin, self._horizon, self._a_brake)
 
+    @timed("speed_governor")
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._safe(context))
 

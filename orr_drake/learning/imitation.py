@@ -14,7 +14,8 @@ The network is the same as PPO's (``OrrActorCriticPolicy``): the actor mean μ_a
 to the expert's normalised action (MSE), σ_a by the Gaussian likelihood of that action
 (with the mean detached, so σ only says how well the mean fits), and the critic V(S) to
 the discounted return of the env's reward along the collected episodes (eq 7 + λ_r eq 8
-for ``orr``), so that a PPO fine-tune starts with a critic that is not random.
+for ``orr``), on detached features, so that a PPO fine-tune starts with a critic that is
+not random without the critic's large targets steering the shared encoder.
 
 Episode seeds (``imitation_seeds``): ``seed + 1000·j + 500``, disjoint from PPO's env
 sequences (``seed + i + 1000·j``, i < 500) and, for ``seed ≥ 100000``, from every evaluation
@@ -167,7 +168,10 @@ def fit_policy(policy, data: dict[str, np.ndarray], returns: np.ndarray, cfg: Da
         idx = torch.randint(0, n, (min(cfg.batch_size, n),), generator=generator)
         obs = {k: v[idx] for k, v in tensors.items()}
         features = policy.extract_features(obs, policy.pi_features_extractor)
-        latent_pi, latent_vf = policy.mlp_extractor(features)
+        latent_pi = policy.mlp_extractor.forward_actor(features)
+        # The critic learns on detached features: returns are O(10-100) and their gradient
+        # would otherwise swamp the action loss in the shared encoder.
+        latent_vf = policy.mlp_extractor.forward_critic(features.detach())
         mean = policy.action_net(latent_pi)
         # SB3's stock MLP policy (the "ppo" baseline) has a state-independent log σ.
         log_std = (policy.action_log_std(latent_pi) if hasattr(policy, "action_log_std")

@@ -21,6 +21,7 @@ from pydrake.systems.framework import Context, LeafSystem
 from orr_drake.config import DetectorConfig, LidarConfig
 from orr_drake.objects import Detections, Observations
 from orr_drake.systems.lidar import beam_angles
+from orr_drake.timing import timed
 
 #: Default consistency gate: LiDAR and camera ranges may differ by this many combined σ.
 GATE_SIGMAS = 3.0
@@ -221,6 +222,7 @@ class SensorFusion(LeafSystem):
             },
         )
 
+    @timed("fusion")
     def _calc(self, context: Context, output: AbstractValue) -> None:
         output.set_value(
             fuse(self._detections.Eval(context), self._scan.Eval(context), self._angles,

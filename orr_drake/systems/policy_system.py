@@ -28,6 +28,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.errors import OrrError
 from orr_drake.learning.policy import OBS_KEYS, load_policy
+from orr_drake.timing import timed
 
 
 class _ActorMean(torch.nn.Module):
@@ -128,5 +129,6 @@ class PolicySystem(LeafSystem):
             mean = self._fast(*t)
         return np.clip(mean.squeeze(0).numpy().astype(float), -1.0, 1.0)
 
+    @timed("policy")
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._scale(self.action(self.observation(context)), *self._limits))

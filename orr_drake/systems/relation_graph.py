@@ -14,6 +14,7 @@ from orr_drake.reasoning.pipeline import (
     update_relation_graph,
 )
 from orr_drake.reasoning.relations import RelationParams
+from orr_drake.timing import timed
 
 
 class _Held:
@@ -115,6 +116,7 @@ class RelationGraph(LeafSystem):
         """The graph stored at the last update (the eq 5 history)."""
         return context.get_abstract_state(self._state).get_value().graph
 
+    @timed("relation_graph")
     def _calc(self, context: Context, output: AbstractValue) -> None:
         previous = self.previous_graph(context)
         tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()

@@ -33,6 +33,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from orr_drake.objects import DYNAMIC, STATIC, Observations, Tracks
+from orr_drake.timing import timed
 
 #: χ²(2 dof) quantile at 1 - 1e-6: a true pair is gated out once in a million. A 99.9 %
 #: gate rejects one correct pair per thousand, i.e. more than one duplicate track per
@@ -545,6 +546,7 @@ class KalmanTracker(LeafSystem):
         """All tracks (tentative included) stored in ``context``."""
         return context.get_abstract_state(self._state_index).get_value()
 
+    @timed("tracking")
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
         prev: TrackState = context.get_abstract_state(self._state_index).get_value()
         tick = held_tick(context.get_time(), self._dt)

@@ -1,0 +1,77 @@
+"""Episode metrics of §4.1: path length, ratio to the optimum, collisions, success."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from orr_drake.plants.layout import Layout
+
+
+def path_length(trajectory: np.ndarray) -> float:
+    """Length of the driven polyline through the ``(T, ≥2)`` poses' positions (m)."""
+    xy = np.asarray(trajectory, dtype=float).reshape(len(trajectory), -1)[:, :2]
+    if len(xy) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
+
+
+def shortest_static_path(layout: Layout) -> float:
+    """Length of the shortest collision-free path from start to goal through the static
+    map (8-connected grid A* at 0.1 m on the map inflated by the robot's radius, then
+    shortcut); NaN when there is none."""
+    from orr_drake.controllers.global_planner import grid_astar_path
+
+    path = grid_astar_path(layout, layout.start[:2], layout.goal, layout.scenario.robot.radius)
+    if path is None or len(path) < 2:
+        return float("nan")
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def path_ratio(driven: float, optimal: float, success: bool) -> float:
+    """Driven length over the optimum for a successful episode; NaN otherwise (a robot
+    that stopped halfway would otherwise score a ratio below 1)."""
+    if not success or not (optimal > 0) or not math.isfinite(optimal):
+        return float("nan")
+    return float(driven / optimal)
+
+
+def count_collisions(trajectory: np.ndarray, radius: float, room: tuple[float, float] | None,
+                     boxes: np.ndarray, circles: np.ndarray, dynamic: np.ndarray | None = None) -> int:
+    """Number of collision *onsets* along a trajectory: steps whose swept disc touches an
+    obstacle while the previous step's did not.
+
+    Args:
+        trajectory: ``(T, ≥2)`` robot positions, one per tick.
+        radius: the robot's radius.
+        room: ``(width, height)`` walls, or None.
+        boxes: ``(M, 4)`` static boxes ``[cx, cy, hx, hy]``; circles ``(K, 3)`` ``[x, y, r]``.
+        dynamic: optional ``(T, N, 3)`` moving discs ``[x, y, r]`` per tick.
+    """
+    from orr_drake.systems.monitor import check_step
+
+    xy = np.asarray(trajectory, dtype=float).reshape(len(trajectory), -1)[:, :2]
+    boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
+    circles = np.asarray(circles, dtype=float).reshape(-1, 3)
+    count, touching = 0, False
+    for k in range(len(xy) - 1):
+        if dynamic is not None and len(dynamic[k]):
+            d0, d1 = np.asarray(dynamic[k])[:, :2], np.asarray(dynamic[k + 1])[:, :2]
+            dr = np.asarray(dynamic[k])[:, 2]
+        else:
+            d0 = d1 = np.zeros((0, 2))
+            dr = np.zeros(0)
+        hit = check_step(xy[k], xy[k + 1], radius, room, boxes, circles, d0, d1, dr).clearance <= 0.0
+        if hit and not touching:
+            count += 1
+        touching = hit
+    return count
+
+
+def is_success(reached_goal: bool, nav_time: float, time_limit: float, collisions: int) -> bool:
+    """§4.1's success: the goal reached within the time limit, without any collision."""
+    return bool(reached_goal) and nav_time <= time_limit and collisions == 0
+
+
+__all__ = ["count_collisions", "is_success", "path_length", "path_ratio", "shortest_static_path"]

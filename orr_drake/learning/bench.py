@@ -1,0 +1,183 @@
+"""Decision response time and training throughput (issue 5's benchmark figures).
+
+Decision response: wall time from the sensors' outputs to the wheel command for one tick,
+through the systems of the ``orr`` diagram that lie on that path: SensorFusion →
+KalmanTracker → RelationGraph → ObservationBuilder → PolicySystem → Arbiter → PidTracker.
+The chain is a Drake diagram whose inputs (detections, scan, pose and velocity estimates,
+the global path) are fixed each tick; each stage is timed by evaluating its output port in
+chain order, so each ``Eval`` computes exactly that stage from cached upstream values (the
+sum is what evaluating the wheel command alone costs, plus a few µs of port calls). The
+D* Lite fallback is not on this path: its planner runs in its own update, timed by the
+planning benchmark.
+
+Objects: ``num_objects`` pedestrians circling around the robot (the tracker benchmark's
+motion), detected each tick in the robot frame with the detector's noise.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from orr_drake.objects import DYNAMIC, Detections
+
+STAGES = ("fusion", "tracking", "relation_graph", "observation", "policy", "arbiter", "pid")
+
+
+def _random_policy_file(directory: Path, sizes: dict[str, int]) -> Path:
+    """A ``policy.pt`` of the ``orr`` network with random weights (timing does not depend on them)."""
+    from orr_drake.learning.imitation import save_policy_state
+    from orr_drake.learning.policy import build_policy
+    from orr_drake.learning.train import policy_config_for
+
+    torch.manual_seed(0)
+    config = policy_config_for("orr", sizes)
+    path = directory / "policy.pt"
+    save_policy_state(path, config, build_policy(config))
+    return path
+
+
+def bench_decision(num_objects: int, ticks: int = 200, policy: str | Path | None = None,
+                   warmup: int = 40, seed: int = 0) -> dict[str, Any]:
+    """Per-tick decision response time at ``num_objects`` objects.
+
+    Returns ``total`` and one entry per stage in ``STAGES``, each ``median_ms``/``p99_ms``,
+    and ``tracks`` / ``graph_nodes`` at the end (what the chain carried).
+    """
+    from orr_drake.bench import bench_layout
+    from orr_drake.controllers.arbiter import Arbiter
+    from orr_drake.controllers.global_planner import plan_global_path
+    from orr_drake.controllers.orr_method import ObservationBuilder
+    from orr_drake.controllers.pid import PidTracker
+    from orr_drake.reasoning import params_for_scenario
+    from orr_drake.systems.fusion import SensorFusion
+    from orr_drake.systems.policy_system import PolicySystem
+    from orr_drake.systems.relation_graph import RelationGraph
+    from orr_drake.systems.tracker import KalmanTracker
+
+    layout = bench_layout()
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    robot = cfg.robot
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(policy) if policy else _random_policy_file(
+            Path(tmp), {"robot_dim": 8, "scan_beams": 90, "max_nodes": 32, "node_dim": 9})
+        pol_sys = PolicySystem(path, robot.v_min, robot.v_max, robot.w_max)
+    sizes = pol_sys.config["sizes"]
+    b = DiagramBuilder()
+    fusion = b.AddNamedSystem("fusion", SensorFusion(cfg.sensors.lidar, cfg.sensors.detector))
+    tracker = b.AddNamedSystem("tracker", KalmanTracker(dt))
+    graph = b.AddNamedSystem("relation_graph", RelationGraph(layout.goal, dt, params_for_scenario(cfg)))
+    obs = b.AddNamedSystem("observation", ObservationBuilder(layout, int(sizes["scan_beams"]),
+                                                             int(sizes["max_nodes"])))
+    pol = b.AddNamedSystem("policy", pol_sys)
+    arb = b.AddNamedSystem("arbiter", Arbiter(v_limits=(robot.v_min, robot.v_max),
+                                              w_limits=(-robot.w_max, robot.w_max), dt=dt))
+    pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
+    c = b.Connect
+    c(fusion.GetOutputPort("observations"), tracker.GetInputPort("observations"))
+    c(tracker.GetOutputPort("tracks"), graph.GetInputPort("tracks"))
+    c(tracker.GetOutputPort("tracks"), obs.GetInputPort("tracks"))
+    c(graph.GetOutputPort("graph"), obs.GetInputPort("graph"))
+    c(graph.GetOutputPort("graph"), arb.GetInputPort("graph"))
+    c(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
+    c(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
+    c(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
+    c(pol.GetOutputPort("policy_command"), arb.GetInputPort("policy_command"))
+    c(arb.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))
+    b.ExportInput(fusion.GetInputPort("detections"), "detections")
+    b.ExportInput(fusion.GetInputPort("scan"), "scan")
+    b.ConnectInput("scan", obs.GetInputPort("scan"))
+    b.ExportInput(tracker.GetInputPort("pose_estimate"), "pose_estimate")
+    b.ConnectInput("pose_estimate", graph.GetInputPort("pose_estimate"))
+    b.ConnectInput("pose_estimate", obs.GetInputPort("pose_estimate"))
+    b.ExportInput(graph.GetInputPort("velocity_estimate"), "velocity_estimate")
+    b.ConnectInput("velocity_estimate", obs.GetInputPort("velocity_estimate"))
+    b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
+    b.ExportInput(obs.GetInputPort("global_path"), "global_path")
+    b.ExportInput(arb.GetInputPort("fallback_command"), "fallback_command")
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    root = sim.get_mutable_context()
+    path = plan_global_path(layout, layout.seed)
+    diagram.GetInputPort("global_path").FixValue(root, AbstractValue.Make(path))
+    diagram.GetInputPort("fallback_command").FixValue(root, np.zeros(2))
+    pose = np.asarray(layout.start, dtype=float)
+    diagram.GetInputPort("pose_estimate").FixValue(root, pose)
+    diagram.GetInputPort("velocity_estimate").FixValue(root, np.array([0.5, 0.0]))
+    from orr_drake.geometry import ray_cast
+    from orr_drake.systems.lidar import beam_angles
+
+    scan = ray_cast(pose[:2], pose[2] + beam_angles(cfg.sensors.lidar), cfg.sensors.lidar.range_max,
+                    layout.size, layout.boxes, layout.circles)
+    diagram.GetInputPort("scan").FixValue(root, scan)
+    diagram.GetInputPort("detections").FixValue(root, AbstractValue.Make(Detections.empty()))
+    sim.Initialize()
+    ports = [(fusion, fusion.GetOutputPort("observations")), (tracker, tracker.GetOutputPort("tracks")),
+             (graph, graph.GetOutputPort("graph")), (obs, obs.GetOutputPort("graph_obs")),
+             (pol, pol.GetOutputPort("policy_command")), (arb, arb.GetOutputPort("command")),
+             (pid, pid.GetOutputPort("command"))]
+    det_port = diagram.GetInputPort("detections")
+    rng = np.random.default_rng(seed)
+    n = int(num_objects)
+    cols = int(np.ceil(np.sqrt(n)))
+    grid = (np.column_stack([np.arange(n) % cols, np.arange(n) // cols]) - (cols - 1) / 2) * 2.5
+    grid[:, 0] += 1.5  # keep the robot itself clear of the nearest circles
+    radius = rng.uniform(0.5, 0.9, n)
+    omega = rng.uniform(0.8, 1.4, n) * rng.choice([-1.0, 1.0], n)
+    phase = rng.uniform(0.0, 2 * np.pi, n)
+    samples = np.zeros((ticks, len(STAGES)))
+    for k in range(warmup + ticks):
+        ang = phase + omega * k * dt
+        pos = grid + radius[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+        vel = (omega * radius)[:, None] * np.column_stack([-np.sin(ang), np.cos(ang)])
+        det = Detections(types=np.full(n, DYNAMIC), kinds=np.zeros(n, dtype=np.int64),
+                         positions=pos + 0.05 * rng.standard_normal((n, 2)),
+                         velocities=vel + 0.1 * rng.standard_normal((n, 2)),
+                         sizes=np.full((n, 2), 0.3), confidences=np.full(n, 0.9), truth_ids=np.arange(n))
+        sim.AdvanceTo(k * dt)
+        det_port.FixValue(root, AbstractValue.Make(det))
+        times = []
+        for system, port in ports:
+            t0 = time.perf_counter()
+            port.Eval(system.GetMyContextFromRoot(root))
+            times.append(time.perf_counter() - t0)
+        if k >= warmup:
+            samples[k - warmup] = times
+    ms = samples * 1e3
+    total = ms.sum(axis=1)
+    def stats(a: np.ndarray) -> dict[str, float]:
+        return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99))}
+
+    out: dict[str, Any] = {"total": stats(total), **{name: stats(ms[:, i]) for i, name in enumerate(STAGES)}}
+    g = graph.GetOutputPort("graph").Eval(graph.GetMyContextFromRoot(root))
+    out["tracks"] = len(tracker.GetOutputPort("tracks").Eval(tracker.GetMyContextFromRoot(root)))
+    out["graph_nodes"] = len(g)
+    return out
+
+
+def bench_training_throughput(steps: int = 1024, n_envs: int = 2, scenario: str = "indoor_dynamic",
+                              method: str = "orr") -> dict[str, Any]:
+    """Environment steps per second of PPO training (rollouts and updates) on ``n_envs``
+    processes: a fresh ``train`` run of ``steps`` steps, timed end to end (env start-up
+    excluded, as ``train`` reports ``wall_time_s`` around ``learn`` only)."""
+    from orr_drake.learning.train import train
+
+    with tempfile.TemporaryDirectory() as tmp:
+        res = train("OrrNav-v0", method, steps=steps, seed=123, out_dir=tmp, n_envs=n_envs,
+                    env_kwargs={"scenario": scenario}, n_steps=max(steps // n_envs // 2, 64),
+                    progress=False, resume=False)
+    wall = float(res.summary["wall_time_s"])
+    return {"steps": int(res.summary["steps_this_run"]), "wall_s": wall,
+            "steps_per_s": res.summary["steps_this_run"] / wall if wall > 0 else float("nan")}
+
+
+__all__ = ["STAGES", "bench_decision", "bench_training_throughput"]
