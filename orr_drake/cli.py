@@ -16,6 +16,9 @@ import yaml
 from orr_drake.errors import OrrError
 from orr_drake.fileio import write_json_atomic
 
+#: Methods that run a policy checkpoint (``--policy``).
+LEARNED_METHODS = ("orr", "no_orr", "ppo", "dqn_slam")
+
 
 def _parse_overrides(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
@@ -53,8 +56,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         known = ", ".join(method_names())
         raise OrrError(f"--method: unknown method '{args.method}'; expected one of: {known}")
     kwargs = {"policy": args.policy} if args.policy else {}
-    if kwargs and args.method != "orr":
-        raise OrrError(f"--policy: only the 'orr' method takes a policy, not '{args.method}'")
+    if kwargs and args.method not in LEARNED_METHODS:
+        raise OrrError(f"--policy: only the learned methods ({', '.join(LEARNED_METHODS)}) take a policy, "
+                       f"not '{args.method}'")
     if args.html:
         from orr_drake.runner import write_html_replay
 
@@ -120,6 +124,36 @@ def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
     return train_main(rest)
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``orr-nav evaluate``: methods × scenarios × seeded episodes → tables and plots."""
+    from orr_drake.evaluation.harness import MethodSpec, evaluate
+
+    specs = [MethodSpec.parse(m) for m in args.methods.split(",") if m.strip()]
+    if not specs:
+        raise OrrError("--methods: expected a comma-separated list, e.g. orr,classical")
+    if args.workers is not None and args.workers < 1:
+        raise OrrError(f"--workers: expected an integer >= 1, got {args.workers}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise OrrError(f"--out: '{out}' exists and is not a directory")
+    _check_writable("--out", str(out))
+    evaluate(args.scenarios, specs, args.episodes, args.seed, out, args.workers,
+             progress=not args.no_progress)
+    print((out / "summary.md").read_text())
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    """``orr-nav report DIR``: rebuild summary.json / summary.md / plots from DIR/episodes.csv."""
+    from orr_drake.evaluation.harness import read_episodes
+    from orr_drake.evaluation.report import write_report
+
+    rows = read_episodes(Path(args.dir) / "episodes.csv")
+    write_report(args.dir, rows)
+    print((Path(args.dir) / "summary.md").read_text())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``orr-nav``."""
     parser = argparse.ArgumentParser(prog="orr-nav", description=__doc__.splitlines()[0])
@@ -131,7 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
     run.add_argument("--meshcat", action="store_true", help="watch live in Meshcat (localhost)")
     run.add_argument("--json", metavar="FILE", help="write outcome and metrics as JSON")
-    run.add_argument("--policy", metavar="FILE", help="policy checkpoint (policy.pt) for --method orr")
+    run.add_argument("--policy", metavar="FILE",
+                     help="policy checkpoint (policy.pt) for a learned method (orr, no_orr, ppo, dqn_slam)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario field, e.g. --set pedestrians.count=8")
     run.set_defaults(func=cmd_run)
@@ -142,6 +177,19 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a policy with PPO (options: orr-nav train --help)",
                         add_help=False)
     tr.set_defaults(func=cmd_train)
+    ev = sub.add_parser("evaluate", help="evaluate methods over seeded episodes (Tables 1 and 2)")
+    ev.add_argument("scenarios", nargs="+", help="scenario names or YAML paths")
+    ev.add_argument("--methods", default="classical",
+                    help="comma-separated methods, each METHOD, METHOD:POLICY or LABEL=METHOD[:POLICY]")
+    ev.add_argument("--episodes", type=int, default=100, help="episodes per scenario and method")
+    ev.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i for every method")
+    ev.add_argument("--out", default="results", help="output directory")
+    ev.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.set_defaults(func=cmd_evaluate)
+    rp = sub.add_parser("report", help="rebuild the tables and plots of an evaluation directory")
+    rp.add_argument("dir", help="directory holding episodes.csv")
+    rp.set_defaults(func=cmd_report)
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")

@@ -80,6 +80,13 @@ def _register_builtin_methods() -> None:
 
         register_method("orr", make_orr,
                         "relation-aware policy (--policy FILE) with the D* Lite fallback when Conf < 0.2")
+    if "no_orr" not in _METHODS:
+        from orr_drake.controllers.orr_method import make_learned
+
+        register_method("no_orr", lambda layout, policy=None: make_learned(layout, policy, "no_orr"),
+                        "RL navigation without ORR: the same network without the relation module")
+        register_method("ppo", lambda layout, policy=None: make_learned(layout, policy, "ppo"),
+                        "traditional PPO: an MLP policy over scan and goal, no relation features")
 
 
 @dataclass

@@ -31,19 +31,19 @@ from orr_drake.timing import timed
 MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
 
 
-def resolve_policy(layout: Layout, policy: str | Path | None = None) -> Path:
-    """The checkpoint for ``layout``'s scenario: ``policy`` if given, else ``$ORR_POLICY``,
-    else the shipped ``models/orr_<scenario>/policy.pt``.
+def resolve_policy(layout: Layout, policy: str | Path | None = None, method: str = "orr") -> Path:
+    """The checkpoint of ``method`` for ``layout``'s scenario: ``policy`` if given, else
+    ``$ORR_POLICY`` (``orr`` only), else the shipped ``models/<method>_<scenario>/policy.pt``.
 
     Raises:
         OrrError: no such file (one line saying how to get one).
     """
-    chosen = policy or os.environ.get("ORR_POLICY")
-    path = Path(chosen) if chosen else MODELS_DIR / f"orr_{layout.scenario.name}" / "policy.pt"
+    chosen = policy or (os.environ.get("ORR_POLICY") if method == "orr" else None)
+    path = Path(chosen) if chosen else MODELS_DIR / f"{method}_{layout.scenario.name}" / "policy.pt"
     if not path.is_file():
         raise OrrError(
             f"--policy: no policy checkpoint at '{path}'; expected a policy.pt from "
-            f"`orr-nav train --method orr --scenario {layout.scenario.name} --out DIR` "
+            f"`orr-nav train --method {method} --scenario {layout.scenario.name} --out DIR` "
             "(pass --policy DIR/policy.pt)"
         )
     return path
@@ -156,4 +156,40 @@ def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
     return diagram
 
 
-__all__ = ["MODELS_DIR", "ObservationBuilder", "make_orr", "resolve_policy"]
+def make_learned(layout: Layout, policy: str | Path | None = None, method: str = "no_orr") -> Diagram:
+    """A learned baseline (``no_orr`` or ``ppo``): the policy drives through the PID alone.
+
+    No relation module means no Conf(t), so there is no arbiter and no D* Lite fallback:
+    the baselines of §4.1 are plain RL navigation. Exported inputs: ``pose_estimate``,
+    ``velocity_estimate``, ``scan``, ``graph``, ``tracks``; output ``command``.
+    """
+    from orr_drake.controllers.global_planner import GlobalPlanner
+    from orr_drake.controllers.pid import PidTracker
+    from orr_drake.systems.policy_system import PolicySystem
+
+    cfg = layout.scenario
+    robot = cfg.robot
+    b = DiagramBuilder()
+    pol = b.AddNamedSystem("policy", PolicySystem(resolve_policy(layout, policy, method), robot.v_min,
+                                                  robot.v_max, robot.w_max))
+    sizes = pol.config["sizes"]
+    obs = b.AddNamedSystem("observation", ObservationBuilder(
+        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
+    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
+    pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, cfg.control_period_s))
+    b.Connect(glob.GetOutputPort("waypoints"), obs.GetInputPort("global_path"))
+    b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
+    b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
+    b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
+    b.Connect(pol.GetOutputPort("policy_command"), pid.GetInputPort("velocity_reference"))
+    for name in ("pose_estimate", "scan", "graph", "tracks"):
+        b.ExportInput(obs.GetInputPort(name), name)
+    b.ExportInput(obs.GetInputPort("velocity_estimate"), "velocity_estimate")
+    b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
+    b.ExportOutput(pid.GetOutputPort("command"), "command")
+    diagram = b.Build()
+    diagram.set_name(method)
+    return diagram
+
+
+__all__ = ["MODELS_DIR", "ObservationBuilder", "make_learned", "make_orr", "resolve_policy"]

@@ -11,9 +11,10 @@ from orr_drake.plants.layout import Layout
 
 def path_length(trajectory: np.ndarray) -> float:
     """Length of the driven polyline through the ``(T, ≥2)`` poses' positions (m)."""
-    xy = np.asarray(trajectory, dtype=float).reshape(len(trajectory), -1)[:, :2]
-    if len(xy) < 2:
+    t = np.asarray(trajectory, dtype=float)
+    if len(t) < 2:
         return 0.0
+    xy = t.reshape(len(t), -1)[:, :2]
     return float(np.linalg.norm(np.diff(xy, axis=0), axis=1).sum())
 
 

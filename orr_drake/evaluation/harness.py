@@ -1,0 +1,209 @@
+"""``orr-nav evaluate``: every method on the same seeded episodes, in parallel processes.
+
+Episode ``i`` of a scenario uses seed ``seed + i`` for every method, so every method meets
+the same layouts, agents and sensor noise draws. Each (scenario, method, episode) runs in
+a worker process of its own diagram; the rows are sorted before they are written, so
+``episodes.csv`` does not depend on the number of workers or on which finished first.
+
+A method is given by name (``orr-nav methods``), optionally with a policy checkpoint for
+the learned ones: ``orr:models/orr_l01/policy.pt`` runs ``orr`` with that policy and is
+labelled ``orr:models/orr_l01/policy.pt`` unless a label is given as ``LABEL=METHOD[:POLICY]``
+(``orr_l0.1=orr:runs/l01/policy.pt``).
+
+Columns of ``episodes.csv`` (``WALL_COLUMNS`` are wall-clock figures, the only ones that
+differ between reruns): scenario, method, episode, seed, outcome, success, collision,
+timeout, collisions, path_length, optimal_length, path_ratio, nav_time, steps,
+min_clearance, fallback_switches, trajectory_hash, wall_episode_s, wall_relation_ms,
+wall_decision_ms.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from orr_drake.errors import OrrError
+from orr_drake.fileio import atomic_write_text
+
+COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "collision", "timeout",
+           "collisions", "path_length", "optimal_length", "path_ratio", "nav_time", "steps", "min_clearance",
+           "fallback_switches", "trajectory_hash", "wall_episode_s", "wall_relation_ms", "wall_decision_ms")
+WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """One evaluated method: ``label`` in the tables, registered ``method``, optional ``policy``."""
+
+    label: str
+    method: str
+    policy: str | None = None
+
+    @staticmethod
+    def parse(text: str) -> MethodSpec:
+        """``METHOD``, ``METHOD:POLICY`` or ``LABEL=METHOD[:POLICY]``."""
+        from orr_drake.diagram import method_names
+
+        text = text.strip()
+        label, _, rest = text.partition("=") if "=" in text else (text, "", text)
+        method, _, policy = rest.partition(":")
+        if method not in method_names():
+            raise OrrError(f"--methods: unknown method '{method}' in '{text}'; expected one of: "
+                           f"{', '.join(method_names())}")
+        if policy and not Path(policy).is_file():
+            raise OrrError(f"--methods: '{text}': no policy checkpoint at '{policy}'")
+        return MethodSpec(label.strip(), method, policy or None)
+
+    def method_kwargs(self) -> dict[str, Any]:
+        """Keyword arguments for the method factory (the policy, when given)."""
+        return {"policy": self.policy} if self.policy else {}
+
+
+def _init_worker() -> None:
+    import torch
+
+    from orr_drake.timing import STAGE_CLOCK
+
+    torch.set_num_threads(1)
+    STAGE_CLOCK.enabled = True
+
+
+def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
+    """Run one episode and return its ``episodes.csv`` row."""
+    from orr_drake.config import load_scenario
+    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.evaluation.metrics import count_collisions, path_ratio, shortest_static_path
+    from orr_drake.runner import simulate
+    from orr_drake.timing import DECISION_STAGES, STAGE_CLOCK
+
+    cfg = load_scenario(scenario)
+    nav = build_navigation_diagram(cfg, method=spec.method, seed=seed, method_kwargs=spec.method_kwargs())
+    STAGE_CLOCK.reset()
+    r = simulate(nav)
+    ticks = max(r.steps, 1)
+    optimal = shortest_static_path(nav.layout)
+    # The monitor ends an episode at its first contact, so its count is 0 or 1; the
+    # trajectory check confirms the static part of it independently.
+    static_hits = count_collisions(r.trajectory, cfg.robot.radius, nav.layout.size, nav.layout.boxes,
+                                   nav.layout.circles)
+    collisions = max(int(r.collision), static_hits)
+    return {
+        "scenario": cfg.name, "method": spec.label, "episode": episode, "seed": seed, "outcome": r.outcome,
+        "success": int(r.success and collisions == 0), "collision": int(collisions > 0),
+        "timeout": int(r.timeout), "collisions": collisions,
+        "path_length": r.path_length, "optimal_length": optimal,
+        "path_ratio": path_ratio(r.path_length, optimal, r.success), "nav_time": r.nav_time,
+        "steps": r.steps, "min_clearance": r.min_clearance,
+        "fallback_switches": "" if r.fallback_switches is None else r.fallback_switches,
+        "trajectory_hash": r.trajectory_hash, "wall_episode_s": r.wall_s,
+        "wall_relation_ms": 1e3 * STAGE_CLOCK.total(("relation_graph",)) / ticks,
+        "wall_decision_ms": 1e3 * STAGE_CLOCK.total(DECISION_STAGES) / ticks,
+    }
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else repr(round(v, 9))
+    return str(v)
+
+
+def rows_to_csv(rows: list[dict[str, Any]]) -> str:
+    """``episodes.csv`` text (floats rounded to 1e-9, so reruns compare textually)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(COLUMNS)
+    for row in rows:
+        w.writerow([_fmt(row[c]) for c in COLUMNS])
+    return buf.getvalue()
+
+
+def read_episodes(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of an ``episodes.csv`` with numbers parsed (empty → None)."""
+    path = Path(path)
+    if not path.is_file():
+        raise OrrError(f"{path}: no such episodes.csv (run `orr-nav evaluate ... --out DIR` first)")
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in ("scenario", "method", "episode", "success", "collision") if c not in
+                   (reader.fieldnames or [])]
+        if missing:
+            raise OrrError(f"{path}: not an orr-nav episodes.csv (missing columns {', '.join(missing)})")
+        rows = []
+        for row in reader:
+            parsed: dict[str, Any] = {}
+            for k, v in row.items():
+                if k in ("scenario", "method", "outcome", "trajectory_hash"):
+                    parsed[k] = v
+                elif v == "":
+                    parsed[k] = None
+                else:
+                    try:
+                        parsed[k] = float(v)
+                    except ValueError:
+                        raise OrrError(f"{path}: column '{k}' holds '{v}', expected a number") from None
+            rows.append(parsed)
+    return rows
+
+
+def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
+             workers: int | None = None, progress: bool = True, log: Any = print) -> dict[str, Any]:
+    """Run every (scenario, method, episode), write ``episodes.csv``, ``summary.json``,
+    ``summary.md`` and the plots into ``out_dir``; return the summary."""
+    from orr_drake.config import load_scenario
+    from orr_drake.evaluation.report import write_report
+
+    if episodes < 1:
+        raise OrrError(f"--episodes must be >= 1, got {episodes}")
+    if seed < 0:
+        raise OrrError(f"--seed must be >= 0, got {seed}")
+    names = [load_scenario(s).name for s in scenarios]  # bad names fail here, before any worker starts
+    labels = [m.label for m in methods]
+    if len(set(labels)) != len(labels):
+        raise OrrError(f"--methods: labels must be unique, got {', '.join(labels)}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = [(s, m, i, seed + i) for i in range(episodes) for s in scenarios for m in methods]
+    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(tasks), unit="episode", dynamic_ncols=True)
+    if workers == 1:
+        _init_worker()
+        for t in tasks:
+            rows.append(run_one(*t))
+            if bar is not None:
+                bar.update(1)
+    else:
+        with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"),
+                                 initializer=_init_worker) as pool:
+            futures = [pool.submit(run_one, *t) for t in tasks]
+            for f in as_completed(futures):
+                rows.append(f.result())
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    wall = time.perf_counter() - t0
+    order = {m.label: k for k, m in enumerate(methods)}
+    rows.sort(key=lambda r: (names.index(r["scenario"]), order[r["method"]], r["episode"]))
+    atomic_write_text(out / "episodes.csv", rows_to_csv(rows))
+    summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
+        "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
+        "workers": workers, "wall_time_s": round(wall, 1)})
+    log(f"evaluated {len(tasks)} episodes on {workers} workers in {wall:.0f} s -> {out}")
+    return summary
+
+
+__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "evaluate", "read_episodes", "rows_to_csv", "run_one"]

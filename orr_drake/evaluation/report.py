@@ -1,0 +1,193 @@
+"""Tables 1 and 2 of §4.2 and comparison plots from an ``episodes.csv`` (``orr-nav report``)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from orr_drake.evaluation.stats import compare_methods, mean_ci
+from orr_drake.fileio import atomic_write_text, write_json_atomic
+
+#: (key, column, unit scale, only successful episodes?) of the per-method statistics.
+METRICS = (
+    ("success_pct", "success", 100.0, False),
+    ("collision_pct", "collision", 100.0, False),
+    ("nav_time_s", "nav_time", 1.0, True),
+    ("path_length_m", "path_length", 1.0, True),
+    ("path_ratio", "path_ratio", 1.0, True),
+    ("fallback_switches", "fallback_switches", 1.0, False),
+    ("relation_ms", "wall_relation_ms", 1.0, False),
+    ("decision_ms", "wall_decision_ms", 1.0, False),
+)
+#: Metrics compared between methods with ANOVA and Tukey's HSD.
+TESTED = ("success_pct", "collision_pct", "nav_time_s", "path_length_m")
+ABLATION_METHODS = ("orr", "no_orr")
+
+
+def _values(rows: list[dict[str, Any]], column: str, scale: float, successful: bool) -> list[float]:
+    out = []
+    for r in rows:
+        v = r.get(column)
+        if v is None or (successful and not r.get("success")):
+            continue
+        out.append(float(v) * scale)
+    return out
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """``{scenario: {"methods": {label: {metric: mean_ci}}, "tests": {metric: compare_methods}}}``."""
+    scenarios: dict[str, Any] = {}
+    for r in rows:
+        scenarios.setdefault(r["scenario"], {}).setdefault(r["method"], []).append(r)
+    out: dict[str, Any] = {}
+    for scen, by_method in scenarios.items():
+        methods = {m: {key: mean_ci(_values(rs, col, scale, succ)) for key, col, scale, succ in METRICS}
+                   | {"episodes": len(rs)} for m, rs in by_method.items()}
+        tests = {}
+        for key, col, scale, succ in METRICS:
+            if key in TESTED:
+                groups = {m: _values(rs, col, scale, succ) for m, rs in by_method.items()}
+                tests[key] = compare_methods(groups)
+        out[scen] = {"methods": methods, "tests": tests}
+    return out
+
+
+def _cell(s: dict[str, float], digits: int = 1) -> str:
+    if s["n"] == 0 or math.isnan(s["mean"]):
+        return "–"
+    if math.isnan(s["lo"]):
+        return f"{s['mean']:.{digits}f}"
+    return f"{s['mean']:.{digits}f} ± {(s['hi'] - s['lo']) / 2:.{digits}f}"
+
+
+def _p(p: float) -> str:
+    if math.isnan(p):
+        return "–"
+    return "< 0.001" if p < 1e-3 else f"{p:.3f}"
+
+
+def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
+    """``summary.md``: Table 1, the statistical tests and (when its methods ran) Table 2."""
+    lines = ["# Evaluation summary", ""]
+    if meta:
+        methods = ", ".join(m["label"] for m in meta.get("methods", []))
+        lines += [f"Scenarios: {', '.join(meta.get('scenarios', []))}; methods: {methods}; "
+                  f"{meta.get('episodes')} episodes each from seed {meta.get('seed')}; "
+                  f"{meta.get('workers')} workers, wall time {meta.get('wall_time_s')} s.", ""]
+    lines += ["Values are means ± the half-width of the 95% confidence interval (Student t). Navigation "
+              "time, path length and path ratio are over successful episodes only. Relation and decision "
+              "times are wall-clock milliseconds per tick measured inside the episode.", "",
+              "## Table 1: navigation performance", "",
+              "| scenario | method | success % | nav time (s) | path length (m) | path ratio | collision % |"
+              " fallback switches | relation (ms) | decision (ms) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for scen, block in summary.items():
+        for m, s in block["methods"].items():
+            lines.append(f"| {scen} | {m} | {_cell(s['success_pct'])} | {_cell(s['nav_time_s'])} | "
+                         f"{_cell(s['path_length_m'])} | {_cell(s['path_ratio'], 3)} | "
+                         f"{_cell(s['collision_pct'])} | {_cell(s['fallback_switches'])} | "
+                         f"{_cell(s['relation_ms'], 2)} | {_cell(s['decision_ms'], 2)} |")
+    lines += ["", "## Statistical tests (one-way ANOVA, Tukey's HSD)", ""]
+    for scen, block in summary.items():
+        names = list(block["methods"])
+        if len(names) < 2:
+            continue
+        first = names[0]
+        lines += [f"### {scen}: {first} against each method", "",
+                  "| metric | ANOVA F | ANOVA p | " + " | ".join(f"vs {n}: diff (p)" for n in names[1:])
+                  + " |",
+                  "|---|---|---|" + "---|" * (len(names) - 1)]
+        for key, test in block["tests"].items():
+            cells = []
+            for n in names[1:]:
+                t = test["tukey"].get(f"{first} vs {n}")
+                cells.append("–" if t is None else f"{t['diff']:+.2f} ({_p(t['p'])})")
+            f = test["anova"]["F"]
+            lines.append(f"| {key} | {'–' if math.isnan(f) else f'{f:.2f}'} | {_p(test['anova']['p'])} | "
+                         + " | ".join(cells) + " |" + (f" {test['note']}" if test.get("note") else ""))
+        lines.append("")
+    specs = {m["label"]: m["method"] for m in meta.get("methods", [])}
+    ablation = [label for label, method in specs.items() if method in ABLATION_METHODS]
+    if len(ablation) >= 2:
+        lines += ["## Table 2: ablation", "",
+                  "| scenario | variant | success % | collision % | path length (m) | decision (ms) |",
+                  "|---|---|---|---|---|---|"]
+        for scen, block in summary.items():
+            for label in ablation:
+                s = block["methods"].get(label)
+                if s is None:
+                    continue
+                lines.append(f"| {scen} | {label} | {_cell(s['success_pct'])} | "
+                             f"{_cell(s['collision_pct'])} | "
+                             f"{_cell(s['path_length_m'])} | {_cell(s['decision_ms'], 2)} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plot_summary(summary: dict[str, Any], out_dir: Path) -> list[Path]:
+    """One PNG per scenario: success, collision, navigation time and path length per method."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    panels = (("success_pct", "success (%)"), ("collision_pct", "collision (%)"),
+              ("nav_time_s", "navigation time (s)"), ("path_length_m", "path length (m)"))
+    for scen, block in summary.items():
+        names = list(block["methods"])
+        fig, axes = plt.subplots(1, 4, figsize=(14, 3.4))
+        for ax, (key, title) in zip(axes, panels, strict=True):
+            means = [block["methods"][n][key]["mean"] for n in names]
+            errs = [0.0 if math.isnan(block["methods"][n][key]["lo"]) else
+                    (block["methods"][n][key]["hi"] - block["methods"][n][key]["lo"]) / 2 for n in names]
+            ax.bar(range(len(names)), [0 if math.isnan(v) else v for v in means], yerr=errs, capsize=3,
+                   color="#4c72b0")
+            ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
+            ax.set_title(title, fontsize=10)
+        fig.suptitle(f"{scen}: means with 95% confidence intervals", fontsize=11)
+        fig.tight_layout()
+        path = out_dir / f"plot_{scen}.png"
+        tmp = out_dir / f".plot_{scen}.tmp.png"
+        fig.savefig(tmp, dpi=110)
+        plt.close(fig)
+        tmp.replace(path)
+        paths.append(path)
+    return paths
+
+
+def _json_safe(value: Any) -> Any:
+    """NaN / inf → None, recursively (strict JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    return value
+
+
+def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str, Any] | None = None
+                 ) -> dict[str, Any]:
+    """Write ``summary.json``, ``summary.md`` and ``plot_<scenario>.png`` into ``out_dir``.
+
+    ``meta`` (what ran) is stored in ``summary.json``; without it the previous
+    ``summary.json``'s is kept (``orr-nav report`` on an existing directory).
+    """
+    out = Path(out_dir)
+    if meta is None:
+        old = out / "summary.json"
+        meta = json.loads(old.read_text()).get("meta", {}) if old.is_file() else {}
+        if not meta.get("methods"):
+            meta["methods"] = [{"label": m, "method": m, "policy": None}
+                               for m in dict.fromkeys(r["method"] for r in rows)]
+    summary = summarize(rows)
+    write_json_atomic(out / "summary.json", _json_safe({"meta": meta, "scenarios": summary}))
+    atomic_write_text(out / "summary.md", render_markdown(summary, meta))
+    plot_summary(summary, out)
+    return summary
+
+
+__all__ = ["METRICS", "plot_summary", "render_markdown", "summarize", "write_report"]

@@ -1,0 +1,157 @@
+"""Evaluation (issue 6): metrics on hand-made trajectories, statistics, the harness end to end."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orr_drake.errors import OrrError
+from orr_drake.evaluation.harness import WALL_COLUMNS, MethodSpec, evaluate, read_episodes
+from orr_drake.evaluation.metrics import count_collisions, is_success, path_length, path_ratio
+from orr_drake.evaluation.stats import compare_methods, mean_ci
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "orr_drake" / "scenarios"
+
+
+# ---------------------------------------------------------------------------- metrics
+def test_path_length_of_hand_made_polylines():
+    assert path_length(np.array([[0, 0, 0], [3, 4, 0], [3, 4, 1], [3, 0, 0]])) == pytest.approx(9.0)
+    assert path_length(np.zeros((1, 3))) == 0.0
+    assert path_length(np.zeros((0, 3))) == 0.0
+
+
+def test_path_ratio_only_for_successes():
+    assert path_ratio(12.0, 10.0, True) == pytest.approx(1.2)
+    assert math.isnan(path_ratio(5.0, 10.0, False))  # a stop halfway is not a short path
+    assert math.isnan(path_ratio(5.0, float("nan"), True))
+    assert math.isnan(path_ratio(5.0, 0.0, True))
+
+
+def test_count_collisions_counts_onsets():
+    room = (10.0, 10.0)
+    boxes = np.array([[5.0, 5.0, 0.5, 0.5]])  # x in [4.5, 5.5]
+    circles = np.array([[2.0, 8.0, 0.3]])
+    r = 0.2
+    # Drive along y = 5 through the box: enter once, stay inside, leave.
+    xs = np.arange(2.0, 8.01, 0.25)
+    through = np.column_stack([xs, np.full_like(xs, 5.0)])
+    assert count_collisions(through, r, room, boxes, circles) == 1
+    # Go through, come back: two onsets.
+    back = np.vstack([through, through[::-1]])
+    assert count_collisions(back, r, room, boxes, circles) == 2
+    # Pass beside the box at a clearance of 0.05 m: none.
+    beside = np.column_stack([xs, np.full_like(xs, 5.5 + r + 0.05)])
+    assert count_collisions(beside, r, room, boxes, circles) == 0
+    # Touch the circle, and separately the wall.
+    to_circle = np.array([[1.0, 8.0], [1.6, 8.0], [1.0, 8.0], [0.8, 8.0], [0.1, 8.0]])
+    assert count_collisions(to_circle, r, room, boxes, circles) == 2
+    # A moving disc crossing a parked robot.
+    parked = np.tile([[7.0, 2.0]], (5, 1))
+    dyn = np.array([[[7.0 + dx, 2.0, 0.3]] for dx in (-2.0, -1.0, 0.0, 1.0, 2.0)])
+    assert count_collisions(parked, r, room, boxes, circles, dynamic=dyn) == 1
+
+
+def test_success_means_goal_in_time_without_collision():
+    assert is_success(True, 30.0, 60.0, 0)
+    assert not is_success(True, 61.0, 60.0, 0)
+    assert not is_success(True, 30.0, 60.0, 1)
+    assert not is_success(False, 30.0, 60.0, 0)
+
+
+# ---------------------------------------------------------------------------- statistics
+def test_mean_ci_matches_student_t():
+    s = mean_ci([1.0, 2.0, 3.0, 4.0])
+    # mean 2.5, sd 1.29099, sem 0.645497, t(0.975, 3) = 3.182446
+    assert s["mean"] == pytest.approx(2.5)
+    assert s["hi"] - s["mean"] == pytest.approx(3.182446 * 0.645497, rel=1e-5)
+    assert mean_ci([float("nan"), 2.0])["n"] == 1
+    assert mean_ci([])["n"] == 0
+    assert mean_ci([3.0, 3.0, 3.0])["lo"] == 3.0
+
+
+def test_compare_methods_anova_and_tukey():
+    rng = np.random.default_rng(0)
+    groups = {"a": rng.normal(0, 1, 40), "b": rng.normal(0, 1, 40), "c": rng.normal(3, 1, 40)}
+    res = compare_methods(groups)
+    assert res["anova"]["p"] < 1e-6
+    assert res["tukey"]["a vs c"]["p"] < 1e-6 and res["tukey"]["a vs b"]["p"] > 0.01
+    assert res["tukey"]["a vs c"]["diff"] == pytest.approx(groups["a"].mean() - groups["c"].mean())
+    same = compare_methods({"a": [1.0, 1.0], "b": [1.0, 1.0]})
+    assert same["note"] == "all values equal" and math.isnan(same["anova"]["p"])
+    assert compare_methods({"a": [1.0, 2.0]})["note"]
+
+
+# ---------------------------------------------------------------------------- harness
+def _short_scenario(tmp_path: Path, name: str = "indoor_dynamic", limit: float = 3.0) -> str:
+    text = (SCENARIOS / f"{name}.yaml").read_text().replace("time_limit_s: 60.0", f"time_limit_s: {limit}")
+    assert f"time_limit_s: {limit}" in text
+    path = tmp_path / f"{name}_short.yaml"
+    path.write_text(text)
+    return str(path)
+
+
+def test_method_spec_parsing(tmp_path):
+    assert MethodSpec.parse("classical") == MethodSpec("classical", "classical", None)
+    pol = tmp_path / "p.pt"
+    pol.write_bytes(b"x")
+    assert MethodSpec.parse(f"orr_l0.1=orr:{pol}") == MethodSpec("orr_l0.1", "orr", str(pol))
+    with pytest.raises(OrrError, match="unknown method 'nope'"):
+        MethodSpec.parse("nope")
+    with pytest.raises(OrrError, match="no policy checkpoint"):
+        MethodSpec.parse("orr:/does/not/exist.pt")
+
+
+def test_evaluate_is_deterministic_and_writes_tables(tmp_path):
+    scen = _short_scenario(tmp_path)
+    methods = [MethodSpec.parse("classical"), MethodSpec.parse("goal_seeker")]
+    a = evaluate([scen], methods, episodes=2, seed=5, out_dir=tmp_path / "a", workers=2, progress=False,
+                 log=lambda _: None)
+    evaluate([scen], methods, episodes=2, seed=5, out_dir=tmp_path / "b", workers=1, progress=False,
+             log=lambda _: None)
+    rows_a = list(csv.DictReader((tmp_path / "a" / "episodes.csv").open()))
+    rows_b = list(csv.DictReader((tmp_path / "b" / "episodes.csv").open()))
+    assert len(rows_a) == 4
+    assert [(r["method"], r["episode"], r["seed"]) for r in rows_a] == [
+        ("classical", "0", "5"), ("classical", "1", "6"),
+        ("goal_seeker", "0", "5"), ("goal_seeker", "1", "6")]
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        for k in ra:
+            if k not in WALL_COLUMNS:
+                assert ra[k] == rb[k], k  # the same seeds give the same rows, worker count aside
+    # Same seed → same layout for every method: the optimal length depends on the episode only.
+    assert rows_a[0]["optimal_length"] == rows_a[2]["optimal_length"]
+    assert rows_a[0]["optimal_length"] != rows_a[1]["optimal_length"]
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    block = summary["scenarios"]["indoor_dynamic"]
+    assert set(block["methods"]) == {"classical", "goal_seeker"}
+    assert block["methods"]["classical"]["episodes"] == 2
+    md = (tmp_path / "a" / "summary.md").read_text()
+    assert "## Table 1" in md and "| indoor_dynamic | classical |" in md
+    assert (tmp_path / "a" / "plot_indoor_dynamic.png").stat().st_size > 1000
+    assert set(a) == {"indoor_dynamic"}
+    assert float(rows_a[0]["wall_decision_ms"]) > 0  # the stage clock ran in the workers
+
+
+def test_read_episodes_rejects_bad_files(tmp_path):
+    with pytest.raises(OrrError, match="no such episodes.csv"):
+        read_episodes(tmp_path / "episodes.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("a,b\n1,2\n")
+    with pytest.raises(OrrError, match="missing columns"):
+        read_episodes(bad)
+
+
+def test_cli_evaluate_bad_input_one_line(tmp_path, capsys):
+    from orr_drake.cli import main
+
+    assert main(["evaluate", "indoor_dynamic", "--methods", "nope", "--out", str(tmp_path / "x")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "unknown method 'nope'" in err
+    assert main(["evaluate", "indoor_dynamic", "--episodes", "0", "--out", str(tmp_path / "y")]) == 2
+    assert "--episodes must be >= 1" in capsys.readouterr().err
+    assert not (tmp_path / "y" / "episodes.csv").exists()
