@@ -80,6 +80,10 @@ def _register_builtin_methods() -> None:
 
         register_method("orr", make_orr,
                         "relation-aware policy (--policy FILE) with the D* Lite fallback when Conf < 0.2")
+    if "orca" not in _METHODS:
+        from orr_drake.controllers.orca import make_orca
+
+        register_method("orca", make_orca, "the robot as an ORCA agent (pyrvo) along the global path + PID")
     if "no_orr" not in _METHODS:
         from orr_drake.controllers.orr_method import make_learned
 

@@ -34,7 +34,7 @@ def test_path_ratio_only_for_successes():
 
 def test_count_collisions_counts_onsets():
     room = (10.0, 10.0)
-    boxes = np.array([[5.0, 5.0, 0.5, 0.5]])  # x in [4.5, 5.5]
+    boxes = np.array([[4.5, 4.5, 5.5, 5.5]])  # [xmin, ymin, xmax, ymax]
     circles = np.array([[2.0, 8.0, 0.3]])
     r = 0.2
     # Drive along y = 5 through the box: enter once, stay inside, leave.

@@ -47,7 +47,7 @@ def count_collisions(trajectory: np.ndarray, radius: float, room: tuple[float, f
         trajectory: ``(T, ≥2)`` robot positions, one per tick.
         radius: the robot's radius.
         room: ``(width, height)`` walls, or None.
-        boxes: ``(M, 4)`` static boxes ``[cx, cy, hx, hy]``; circles ``(K, 3)`` ``[x, y, r]``.
+        boxes: ``(M, 4)`` static boxes ``[xmin, ymin, xmax, ymax]``; circles ``(K, 3)`` ``[x, y, r]``.
         dynamic: optional ``(T, N, 3)`` moving discs ``[x, y, r]`` per tick.
     """
     from orr_drake.systems.monitor import check_step
