@@ -190,9 +190,74 @@ def _growth(figures: dict, key: str = "median_ms") -> str:
     return f"x{ratio:.1f} from {lo} to {hi} objects (~N^{exponent:.2f})"
 
 
-def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print) -> dict:
-    """Run every benchmark, print a report and return the figures."""
+SECTIONS = ("world", "perception", "planning", "decision", "training")
+
+
+def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
+                   sections: tuple[str, ...] = SECTIONS, training_steps: int = 1024) -> dict:
+    """Run the benchmarks of ``sections``, print a report and return the figures."""
+    unknown = [s for s in sections if s not in SECTIONS]
+    if unknown:
+        raise ValueError(f"unknown benchmark sections {unknown}; expected some of {', '.join(SECTIONS)}")
+    all_cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
     pin = _pin_one_core()
+    out: dict = {"pin": pin}
+    if any(s in sections for s in ("world", "perception", "planning")):
+        out.update(_run_core_benchmarks(ticks, printer, pin, sections))
+    if "decision" in sections:
+        out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer)
+    if "training" in sections and training_steps > 0:
+        if all_cpus is not None:
+            os.sched_setaffinity(0, all_cpus)  # PPO's env workers need every core
+        out["training"] = _run_training_benchmark(training_steps, printer)
+    return out
+
+
+def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
+    from orr_drake.controllers.orr_method import MODELS_DIR
+    from orr_drake.learning.bench import STAGES, bench_decision
+
+    shipped = MODELS_DIR / "orr_indoor_dynamic" / "policy.pt"
+    policy = shipped if shipped.is_file() else None
+    printer(f"decision response (issue 5): sensors' outputs -> wheel command, one tick, "
+            f"{'shipped orr policy' if policy else 'orr network with random weights'}")
+    figures = {}
+    for n in (10, 60, 200):
+        f = bench_decision(n, ticks, policy)
+        figures[str(n)] = f
+        tot = f["total"]
+        goal = "" if n != 60 else (" | target <= 2 ms: " + ("met" if tot["median_ms"] <= 2.0 else "NOT met"))
+        printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms, "
+                f"p99 {tot['p99_ms']:.3f} ms{goal}")
+        printer("      " + ", ".join(f"{s} {f[s]['median_ms']:.3f}" for s in STAGES) + " (stage medians, ms)")
+    return figures
+
+
+def _run_training_benchmark(steps: int, printer: Callable[[str], None]) -> dict:
+    import json
+
+    from orr_drake.controllers.orr_method import MODELS_DIR
+    from orr_drake.learning.bench import bench_training_throughput
+
+    f = bench_training_throughput(steps, n_envs=2)
+    printer(f"training throughput (issue 5): PPO on indoor_dynamic, 2 env processes: "
+            f"{f['steps_per_s']:.1f} env steps/s including updates "
+            f"({f['steps']} steps in {f['wall_s']:.1f} s)")
+    shipped = {}
+    for meta_path in sorted(MODELS_DIR.glob("*/metadata.json")):
+        meta = json.loads(meta_path.read_text())
+        imitation = meta.get("imitation") or {}
+        total = float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)
+        shipped[meta_path.parent.name] = {"wall_time_s": total, "ppo_steps": meta.get("steps"),
+                                          "imitation_steps": imitation.get("env_steps")}
+        printer(f"  shipped {meta_path.parent.name}: trained in {total / 60:.1f} min "
+                f"({imitation.get('env_steps', 0)} DAgger env steps + {meta.get('steps')} PPO steps)")
+    f["shipped"] = shipped
+    return f
+
+
+def _run_core_benchmarks(ticks: int, printer: Callable[[str], None], pin: str,
+                         sections: tuple[str, ...]) -> dict:
     layout = bench_layout()
     ref = bench_reference_tick(ticks)
     world = bench_world_tick(layout, ticks)
@@ -213,36 +278,43 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print) -> 
     for name, s in stages.items():
         ratio = s["median_ms"] / ref["median_ms"]
         printer(f"  stage {name:16s} median {s['median_ms']:.3f} ms ({ratio:.1f}x reference)")
-    perception = bench_perception(max(ticks // 2, 50))
-    printer("perception (issue 3):")
-    for name, target in (("tracker", {}), ("relation_graph", {60: 0.3, 500: 5.0})):
-        figs = perception[name]
-        for n, f in figs.items():
-            goal = target.get(n)
-            met = goal is not None and f["median_ms"] <= goal
-            verdict = "" if goal is None else f" | target <= {goal} ms: {'met' if met else 'NOT met'}"
-            printer(f"  {name:15s} {n:4d} objects: median {f['median_ms']:.3f} ms, p90 {f['p90_ms']:.3f} ms "
-                    f"({f['median_ms'] / ref['median_ms']:.0f}x reference){verdict}")
-        printer(f"  {name:15s} growth: {_growth(figs)}")
-    est = perception["estimator"]
-    printer(f"  estimator (EKF)      update: median {est['median_ms']:.3f} ms, p90 {est['p90_ms']:.3f} ms")
-    from orr_drake.controllers.global_planner import bench_global_planner
-    from orr_drake.controllers.local_planner import bench_dstar
+    result = {"pin": pin, "layout_seed": layout.seed, "num_static": layout.num_static,
+              "reference_tick": ref, "world_tick": world, "stages": stages}
+    if "perception" in sections:
+        perception = bench_perception(max(ticks // 2, 50))
+        printer("perception (issue 3):")
+        for name, target in (("tracker", {}), ("relation_graph", {60: 0.3, 500: 5.0})):
+            figs = perception[name]
+            for n, f in figs.items():
+                goal = target.get(n)
+                met = goal is not None and f["median_ms"] <= goal
+                verdict = "" if goal is None else f" | target <= {goal} ms: {'met' if met else 'NOT met'}"
+                printer(f"  {name:15s} {n:4d} objects: median {f['median_ms']:.3f} ms, "
+                        f"p90 {f['p90_ms']:.3f} ms "
+                        f"({f['median_ms'] / ref['median_ms']:.0f}x reference){verdict}")
+            printer(f"  {name:15s} growth: {_growth(figs)}")
+        est = perception["estimator"]
+        printer(f"  estimator (EKF)      update: median {est['median_ms']:.3f} ms, "
+                f"p90 {est['p90_ms']:.3f} ms")
+        result["perception"] = {k: ({str(n): f for n, f in v.items()} if k != "estimator" else v)
+                                for k, v in perception.items()}
+    if "planning" in sections:
+        from orr_drake.controllers.global_planner import bench_global_planner
+        from orr_drake.controllers.local_planner import bench_dstar
 
-    planning = {"global_planner": bench_global_planner(range(3)), "dstar": bench_dstar(max(ticks // 2, 50))}
-    printer("planning (issue 4):")
-    for name, f in planning["global_planner"].items():
-        printer(f"  global plan {name:24s} median {1e3 * f['median_s']:7.1f} ms "
-                f"(max {1e3 * f['max_s']:.0f} ms), path {f['median_length_m']:.1f} m")
-    d = planning["dstar"]
-    met = "met" if d["update_median_ms"] <= 2.0 else "NOT met"
-    printer(f"  D* Lite on the indoor grid {d['grid'][0]}x{d['grid'][1]}: "
-            f"full search {d['full_search_ms']:.1f} ms; incremental update median "
-            f"{d['update_median_ms']:.2f} ms, p90 {d['update_p90_ms']:.2f} ms | target <= 2 ms: {met}")
-    return {"pin": pin, "layout_seed": layout.seed, "num_static": layout.num_static, "planning": planning,
-            "reference_tick": ref, "world_tick": world, "stages": stages,
-            "perception": {k: ({str(n): f for n, f in v.items()} if k != "estimator" else v)
-                           for k, v in perception.items()}}
+        planning = {"global_planner": bench_global_planner(range(3)),
+                    "dstar": bench_dstar(max(ticks // 2, 50))}
+        printer("planning (issue 4):")
+        for name, f in planning["global_planner"].items():
+            printer(f"  global plan {name:24s} median {1e3 * f['median_s']:7.1f} ms "
+                    f"(max {1e3 * f['max_s']:.0f} ms), path {f['median_length_m']:.1f} m")
+        d = planning["dstar"]
+        met = "met" if d["update_median_ms"] <= 2.0 else "NOT met"
+        printer(f"  D* Lite on the indoor grid {d['grid'][0]}x{d['grid'][1]}: "
+                f"full search {d['full_search_ms']:.1f} ms; incremental update median "
+                f"{d['update_median_ms']:.2f} ms, p90 {d['update_p90_ms']:.2f} ms | target <= 2 ms: {met}")
+        result["planning"] = planning
+    return result
 
 
 def cfg_beams(layout: Layout) -> int:

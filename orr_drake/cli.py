@@ -111,7 +111,16 @@ def cmd_bench(args: argparse.Namespace) -> int:
     """``orr-nav bench``: the performance figures of the issues."""
     from orr_drake.bench import run_benchmarks
 
-    results = run_benchmarks(ticks=args.ticks)
+    if args.ticks < 10:
+        raise OrrError(f"--ticks: expected an integer >= 10, got {args.ticks}")
+    sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
+    from orr_drake.bench import SECTIONS
+
+    bad = [x for x in sections if x not in SECTIONS]
+    if bad or not sections:
+        raise OrrError(f"--sections: unknown section(s) {', '.join(bad) or '(none)'}; "
+                       f"expected a comma-separated subset of {','.join(SECTIONS)}")
+    results = run_benchmarks(ticks=args.ticks, sections=sections, training_steps=args.training_steps)
     if args.json:
         write_json_atomic(args.json, results)
     return 0
@@ -193,6 +202,10 @@ def build_parser() -> argparse.ArgumentParser:
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
+    be.add_argument("--sections", default="world,perception,planning,decision,training",
+                    help="comma-separated subset of world,perception,planning,decision,training")
+    be.add_argument("--training-steps", type=int, default=1024,
+                    help="PPO steps of the training-throughput figure (uses 2 processes)")
     be.set_defaults(func=cmd_bench)
     return parser
 

@@ -1,0 +1,20 @@
+"""The benchmark helpers run and report what they measured (no timing is asserted)."""
+
+from __future__ import annotations
+
+from orr_drake.learning.bench import STAGES, bench_decision
+
+
+def test_bench_decision_carries_every_object_through_the_chain():
+    out = bench_decision(10, ticks=5, warmup=30)
+    assert set(STAGES) <= set(out) and out["total"]["median_ms"] > 0
+    assert out["tracks"] == 10  # every circling object is confirmed and tracked
+    assert out["graph_nodes"] == 12  # robot, goal and the tracks
+
+
+def test_bench_cli_rejects_unknown_sections(capsys):
+    from orr_drake.cli import main
+
+    assert main(["bench", "--sections", "world,nope"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "nope" in err
