@@ -84,6 +84,11 @@ def _register_builtin_methods() -> None:
         from orr_drake.controllers.orca import make_orca
 
         register_method("orca", make_orca, "the robot as an ORCA agent (pyrvo) along the global path + PID")
+    if "dqn_slam" not in _METHODS:
+        from orr_drake.controllers.dqn_method import make_dqn_slam
+
+        register_method("dqn_slam", make_dqn_slam,
+                        "DQN over discrete (v, w) on an online log-odds occupancy map (--policy FILE)")
     if "no_orr" not in _METHODS:
         from orr_drake.controllers.orr_method import make_learned
 

@@ -388,6 +388,7 @@ class OrrNavEnv(gym.Env):
         out(perception["relation_graph"].GetOutputPort("graph"), "graph")
         out(perception["tracker"].GetOutputPort("tracks"), "tracks")
         out(reward.GetOutputPort("reward"), "reward")
+        extra = self._add_systems(builder, layout, systems, perception)
         diagram = builder.Build()
         diagram.set_name(f"orr_nav[{cfg.name}, seed {layout.seed}]")
         self._diagram = diagram
@@ -401,11 +402,19 @@ class OrrNavEnv(gym.Env):
                        ("pose_estimate", "velocity_estimate", "scan", "graph", "tracks", "reward")}
         if self.expert:
             self._ports["expert_velocity"] = diagram.GetOutputPort("expert_velocity")
+        for name in extra:
+            self._ports[name] = diagram.GetOutputPort(name)
         self._actions = diagram.GetInputPort("actions")
         self._reward_status = diagram.GetInputPort("reward_status")
         self._actions.FixValue(ctx, np.zeros(2))
         self._reward_status.FixValue(ctx, np.zeros(6))
         self._sim.Initialize()
+
+    def _add_systems(self, builder: DiagramBuilder, layout: Layout, systems: dict, perception: dict
+                     ) -> list[str]:
+        """Hook for subclasses: add systems to the episode's diagram before it is built and
+        return the names of the outputs they export (readable as ``self._ports[name]``)."""
+        return []
 
     def _status_now(self) -> np.ndarray:
         """The monitor's status once it has checked the motion up to the current pose: its

@@ -444,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
     """Command line: ``python -m orr_drake.learning.train --env OrrNav-v0 --method orr ...``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="OrrNav-v0")
-    ap.add_argument("--method", choices=METHODS, default="orr")
+    ap.add_argument("--method", choices=(*METHODS, "dqn_slam"), default="orr")
     ap.add_argument("--steps", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="runs/orr")
@@ -459,6 +459,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="DAgger rounds from the classical planner before PPO (learning.imitation; 0: none)")
     ap.add_argument("--dagger-episodes", type=int, default=16, help="episodes collected per DAgger round")
     ap.add_argument("--dagger-grad-steps", type=int, default=300, help="Adam steps per DAgger round")
+    ap.add_argument("--demo-episodes", type=int, default=40,
+                    help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
     for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps"):
         low = 1 if name == "n_envs" else 0
@@ -468,6 +470,14 @@ def main(argv: list[str] | None = None) -> int:
 
     given = sys.argv[1:] if argv is None else argv
     command = shlex.join([sys.executable, "-m", "orr_drake.learning.train", *given])
+    if args.method == "dqn_slam":
+        from orr_drake.learning.dqn import train_dqn
+
+        if args.demo_episodes < 0:
+            ap.error(f"--demo-episodes must be >= 0, got {args.demo_episodes}")
+        train_dqn(args.scenario or "indoor_dynamic", args.steps, args.seed, args.out, args.demo_episodes,
+                  command=command)
+        return 0
     env_kwargs = {"scenario": args.scenario} if args.scenario else {}
     if args.progress_weight is not None:
         env_kwargs["progress_weight"] = args.progress_weight
