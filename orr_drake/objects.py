@@ -181,3 +181,13 @@ class RelationGraphState:
 
     def __len__(self) -> int:
         return len(self.node_ids)
+
+
+def finite(a: np.ndarray, nan: float = 0.0, posinf: float = 0.0, neginf: float = 0.0) -> np.ndarray:
+    """``np.nan_to_num`` with the given replacements, skipped (``a`` itself returned) when
+    every entry is already finite: nan_to_num costs ~10 µs even on a clean small array,
+    and the observation path calls it on every tick."""
+    a = np.asarray(a)
+    if np.isfinite(a).all():
+        return a
+    return np.nan_to_num(a, nan=nan, posinf=posinf, neginf=neginf)

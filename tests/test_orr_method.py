@@ -33,4 +33,4 @@ def test_missing_or_misplaced_policy_is_one_clear_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "none.pt" in err
     assert main(["run", "corridor", "--method", "classical", "--policy", "x.pt"]) == 2
-    assert "only the 'orr' method" in capsys.readouterr().err
+    assert "only the learned methods" in capsys.readouterr().err

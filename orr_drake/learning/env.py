@@ -36,7 +36,7 @@ from orr_drake.config import RobotConfig, ScenarioConfig, load_scenario
 from orr_drake.controllers.global_planner import plan_global_path
 from orr_drake.diagram import add_perception, add_world_and_sensors
 from orr_drake.learning.rewards import REWARD_KINDS, Reward, RewardParams, default_l_max
-from orr_drake.objects import DYNAMIC, STATIC, TARGET, RelationGraphState, Tracks
+from orr_drake.objects import DYNAMIC, STATIC, TARGET, RelationGraphState, Tracks, finite
 from orr_drake.plants.layout import Layout, generate_layout
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
 
@@ -179,8 +179,7 @@ def graph_observation(
     if relation_features:
         a = np.asarray(graph.adjacency, dtype=float)
         adj[:k, :k] = a[np.ix_(keep, keep)]
-    np.nan_to_num(nodes, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-    np.nan_to_num(adj, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
+    nodes, adj = finite(nodes), finite(adj)
     return nodes, adj, mask
 
 
@@ -222,8 +221,9 @@ def build_observation(
         params.relation_features,
     )
     return {
-        "robot": np.nan_to_num(robot, nan=0.0, posinf=0.0, neginf=0.0).astype(np.float32),
-        "scan": np.clip(np.nan_to_num(scan_obs, nan=1.0), 0.0, 1.0).astype(np.float32),
+        "robot": finite(robot).astype(np.float32),
+        "scan": np.clip(finite(scan_obs, nan=1.0, posinf=np.finfo(float).max, neginf=-np.finfo(float).max),
+                        0.0, 1.0).astype(np.float32),
         "nodes": nodes,
         "adjacency": np.clip(adj, 0.0, 1.0),
         "mask": mask,

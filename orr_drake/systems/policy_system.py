@@ -28,6 +28,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.errors import OrrError
 from orr_drake.learning.policy import OBS_KEYS, load_policy
+from orr_drake.objects import finite
 from orr_drake.timing import timed
 
 
@@ -117,8 +118,7 @@ class PolicySystem(LeafSystem):
             obs.update(nodes=g["nodes"], adjacency=g["adjacency"], mask=g["mask"])
         else:
             obs.update(self.empty_graph_obs())
-        return {k: np.nan_to_num(np.asarray(v, dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
-                for k, v in obs.items()}
+        return {k: finite(np.asarray(v, dtype=np.float32)) for k, v in obs.items()}
 
     def action(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         """μ_a(S) of eq 9 for one observation, clipped to the action box [-1, 1]²."""
