@@ -41,6 +41,14 @@ def _check_writable(option: str, path: str | None) -> None:
         raise OrrError(f"{option}: directory '{parent}' does not exist")
 
 
+def default_method(scenario: str) -> str:
+    """``orr`` where a trained policy ships for ``scenario`` (models/orr_<scenario>/policy.pt),
+    else ``classical``."""
+    from orr_drake.controllers.orr_method import MODELS_DIR
+
+    return "orr" if (MODELS_DIR / f"orr_{scenario}" / "policy.pt").is_file() else "classical"
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """``orr-nav run``: one episode, optional replay, metrics as JSON."""
     from orr_drake.config import load_scenario
@@ -52,6 +60,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_writable("--json", args.json)
     _check_writable("--html", args.html)
     cfg = load_scenario(args.scenario, _parse_overrides(args.set))
+    if args.method is None:
+        args.method = default_method(cfg.name)
     if args.method not in method_names():
         known = ", ".join(method_names())
         raise OrrError(f"--method: unknown method '{args.method}'; expected one of: {known}")
@@ -169,7 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one episode")
     run.add_argument("scenario", help="built-in scenario name or path to a scenario YAML file")
-    run.add_argument("--method", default="classical", help="navigation method (see `orr-nav methods`)")
+    run.add_argument("--method", default=None,
+                     help="navigation method (see `orr-nav methods`); default: orr where a trained policy "
+                          "ships for the scenario, else classical")
     run.add_argument("--seed", type=int, default=0, help="episode seed (layout and all noise)")
     run.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
     run.add_argument("--meshcat", action="store_true", help="watch live in Meshcat (localhost)")
