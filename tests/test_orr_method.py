@@ -34,3 +34,14 @@ def test_missing_or_misplaced_policy_is_one_clear_line(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "none.pt" in err
     assert main(["run", "corridor", "--method", "classical", "--policy", "x.pt"]) == 2
     assert "only the learned methods" in capsys.readouterr().err
+
+
+def test_run_defaults_to_orr_only_where_a_policy_ships(tmp_path, monkeypatch):
+    import orr_drake.controllers.orr_method as om
+    from orr_drake.cli import default_method
+
+    monkeypatch.setattr(om, "MODELS_DIR", tmp_path)
+    assert default_method("corridor") == "classical"
+    (tmp_path / "orr_corridor").mkdir()
+    (tmp_path / "orr_corridor" / "policy.pt").write_bytes(b"")
+    assert default_method("corridor") == "orr"
