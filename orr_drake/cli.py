@@ -17,7 +17,7 @@ from orr_drake.errors import OrrError
 from orr_drake.fileio import write_json_atomic
 
 #: Methods that run a policy checkpoint (``--policy``).
-LEARNED_METHODS = ("orr", "no_orr", "ppo", "dqn_slam")
+LEARNED_METHODS = ("orr", "orr_raw", "no_orr", "ppo", "dqn_slam")
 
 
 def _parse_overrides(items: list[str]) -> dict[str, Any]:

@@ -79,7 +79,10 @@ def _register_builtin_methods() -> None:
         from orr_drake.controllers.orr_method import make_orr
 
         register_method("orr", make_orr,
-                        "relation-aware policy (--policy FILE) with the D* Lite fallback when Conf < 0.2")
+                        "relation-aware policy (--policy FILE) behind a LiDAR speed governor, with the "
+                        "D* Lite fallback when Conf < 0.2")
+        register_method("orr_raw", lambda layout, policy=None: make_orr(layout, policy, shield=False),
+                        "orr without the speed governor on the policy's command (the paper's wiring)")
     if "orca" not in _METHODS:
         from orr_drake.controllers.orca import make_orca
 

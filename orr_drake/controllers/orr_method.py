@@ -2,14 +2,15 @@
 
 Wiring (every stage direct feedthrough, so a reading reaches the wheels in the same tick)::
 
-    GlobalPlanner ─ waypoints ─► ObservationBuilder ─► PolicySystem ─ policy_command ─┐
+    GlobalPlanner ─ waypoints ─► ObservationBuilder ─► PolicySystem ─► SpeedGovernor ─┐
     DStarLitePlanner ─ local_path ─► PathFollower ─► SpeedGovernor ─ fallback_command ─┤
     RelationGraph ─ graph (Conf(t)) ──────────────────────────────────────────► Arbiter
                                                                  Arbiter ─► PidTracker ─► command
 
 The arbiter passes the policy's (v, w) while Conf(t) ≥ τc = 0.2 and the command is valid,
-else D* Lite's. The policy's command is not filtered by the speed governor, so its own
-collisions count; the fallback keeps the governor of the classical method.
+else D* Lite's. By default the policy's command first passes a LiDAR speed governor (the
+classical stack's safety layer: it slows or bends an arc that would run into the scan's
+returns); method ``orr_raw`` leaves it out, so the policy's own collisions count.
 """
 
 from __future__ import annotations
@@ -104,11 +105,14 @@ class ObservationBuilder(LeafSystem):
             self._path.Eval(context), context.get_time()))
 
 
-def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
+def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = True) -> Diagram:
     """The ``orr`` method for ``layout`` (see the module docstring).
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``,
     ``tracks``; output ``command``. ``policy`` selects the checkpoint (``resolve_policy``).
+    ``shield`` passes the policy's command through a LiDAR ``SpeedGovernor`` (the same
+    safety layer as the classical stack's) before the arbiter; ``shield=False`` (method
+    ``orr_raw``) lets the raw policy drive, as the paper's method is described.
     """
     from orr_drake.controllers.arbiter import Arbiter
     from orr_drake.controllers.classical import add_dstar_chain
@@ -135,7 +139,14 @@ def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
     b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
     b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
     b.Connect(local.GetOutputPort("local_path"), follow.GetInputPort("path"))
-    b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
+    if shield:
+        from orr_drake.controllers.safety import SpeedGovernor
+
+        guard = b.AddNamedSystem("policy_shield", SpeedGovernor(cfg.sensors.lidar, robot.radius, dt=dt))
+        b.Connect(pol.GetOutputPort("policy_command"), guard.GetInputPort("velocity_reference"))
+        b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
+    else:
+        b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
     b.Connect(governor.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
     b.Connect(arbiter.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))
     b.ExportInput(obs.GetInputPort("pose_estimate"), "pose_estimate")
@@ -145,6 +156,8 @@ def make_orr(layout: Layout, policy: str | Path | None = None) -> Diagram:
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ExportInput(obs.GetInputPort("scan"), "scan")
     b.ConnectInput("scan", governor.GetInputPort("scan"))
+    if shield:
+        b.ConnectInput("scan", guard.GetInputPort("scan"))
     b.ExportInput(obs.GetInputPort("graph"), "graph")
     b.ConnectInput("graph", arbiter.GetInputPort("graph"))
     b.ExportInput(obs.GetInputPort("tracks"), "tracks")

@@ -23,7 +23,7 @@ METRICS = (
 )
 #: Metrics compared between methods with ANOVA and Tukey's HSD.
 TESTED = ("success_pct", "collision_pct", "nav_time_s", "path_length_m")
-ABLATION_METHODS = ("orr", "no_orr")
+ABLATION_METHODS = ("orr", "orr_raw", "no_orr")
 
 
 def _values(rows: list[dict[str, Any]], column: str, scale: float, successful: bool) -> list[float]:
