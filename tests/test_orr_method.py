@@ -45,3 +45,26 @@ def test_run_defaults_to_orr_only_where_a_policy_ships(tmp_path, monkeypatch):
     (tmp_path / "orr_corridor").mkdir()
     (tmp_path / "orr_corridor" / "policy.pt").write_bytes(b"")
     assert default_method("corridor") == "orr"
+
+
+def test_stall_gate_hands_over_after_a_hold():
+    from pydrake.systems.analysis import Simulator
+
+    from orr_drake.controllers.arbiter import StallGate
+
+    gate = StallGate(stuck_after_s=1.0, hold_s=4.0, dt=0.05)
+    sim = Simulator(gate)
+    ctx = sim.get_mutable_context()
+    port = gate.GetInputPort("blocked_time")
+    out = gate.GetOutputPort("policy_available")
+    port.FixValue(ctx, [0.5])
+    sim.Initialize()
+    assert out.Eval(ctx)[0] == 1.0
+    port.FixValue(ctx, [1.0])
+    assert out.Eval(ctx)[0] == 0.0
+    sim.AdvanceTo(0.05)  # the update at t = 0 stored the hold: until t = 4
+    port.FixValue(ctx, [0.0])
+    sim.AdvanceTo(3.9)
+    assert out.Eval(ctx)[0] == 0.0
+    sim.AdvanceTo(4.05)
+    assert out.Eval(ctx)[0] == 1.0

@@ -87,3 +87,36 @@ class Arbiter(LeafSystem):
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         fallback, switches = self._decide(context)
         discrete_state.set_value(self._state, [float(fallback), switches, 1.0])
+
+
+class StallGate(LeafSystem):
+    """Takes the policy off the wheels for ``hold_s`` once its speed governor has held the
+    robot back for ``stuck_after_s`` (a policy pushing into an obstacle it cannot pass),
+    so that the D* Lite fallback plans a way around; then the policy drives again.
+    The classical method detours the same way (``PathSelector``).
+
+    Input ports:
+        blocked_time: ``[s]`` the governor has been holding the robot.
+    Output ports:
+        policy_available: ``[1]`` while the policy may drive, ``[0]`` during a hold.
+    """
+
+    def __init__(self, stuck_after_s: float = 1.0, hold_s: float = 4.0, dt: float = 0.05) -> None:
+        super().__init__()
+        self._stuck, self._hold = float(stuck_after_s), float(hold_s)
+        self._blocked = self.DeclareVectorInputPort("blocked_time", 1)
+        self._until = self.DeclareDiscreteState([-1.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._update)
+        self.DeclareVectorOutputPort("policy_available", 1, self._calc)
+
+    def _stuck_now(self, context: Context) -> bool:
+        return float(self._blocked.Eval(context)[0]) >= self._stuck
+
+    def _calc(self, context: Context, output: BasicVector) -> None:
+        held = self._stuck_now(context) or context.get_time() < context.get_discrete_state(
+            self._until).get_value()[0]
+        output.SetFromVector([0.0 if held else 1.0])
+
+    def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
+        if self._stuck_now(context):
+            discrete_state.set_value(self._until, [context.get_time() + self._hold])

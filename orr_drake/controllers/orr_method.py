@@ -10,7 +10,8 @@ Wiring (every stage direct feedthrough, so a reading reaches the wheels in the s
 The arbiter passes the policy's (v, w) while Conf(t) ≥ τc = 0.2 and the command is valid,
 else D* Lite's. By default the policy's command first passes a LiDAR speed governor (the
 classical stack's safety layer: it slows or bends an arc that would run into the scan's
-returns); method ``orr_raw`` leaves it out, so the policy's own collisions count.
+returns), and a policy the governor has held back for 1 s yields to D* Lite for 4 s
+(``StallGate``); method ``orr_raw`` leaves both out, so the policy's own collisions count.
 """
 
 from __future__ import annotations
@@ -111,8 +112,9 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``,
     ``tracks``; output ``command``. ``policy`` selects the checkpoint (``resolve_policy``).
     ``shield`` passes the policy's command through a LiDAR ``SpeedGovernor`` (the same
-    safety layer as the classical stack's) before the arbiter; ``shield=False`` (method
-    ``orr_raw``) lets the raw policy drive, as the paper's method is described.
+    safety layer as the classical stack's) before the arbiter, and hands over to D* Lite
+    for 4 s when that governor has held the robot for 1 s (``StallGate``); ``shield=False``
+    (method ``orr_raw``) lets the raw policy drive, as the paper's method is described.
     """
     from orr_drake.controllers.arbiter import Arbiter
     from orr_drake.controllers.classical import add_dstar_chain
@@ -145,6 +147,11 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
         guard = b.AddNamedSystem("policy_shield", SpeedGovernor(cfg.sensors.lidar, robot.radius, dt=dt))
         b.Connect(pol.GetOutputPort("policy_command"), guard.GetInputPort("velocity_reference"))
         b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
+        from orr_drake.controllers.arbiter import StallGate
+
+        gate = b.AddNamedSystem("stall_gate", StallGate(dt=dt))
+        b.Connect(guard.GetOutputPort("blocked_time"), gate.GetInputPort("blocked_time"))
+        b.Connect(gate.GetOutputPort("policy_available"), arbiter.GetInputPort("policy_available"))
     else:
         b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
     b.Connect(governor.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
