@@ -145,7 +145,9 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; outputs
     ``command`` (the PID's), ``velocity_reference`` (the governed ``[v, w]`` before the PID,
-    what a learned policy's action maps to: the imitation label) and ``selection``.
+    what a learned policy's action maps to: the imitation label), ``path`` (the path it
+    follows: the global path, or D* Lite's where that is blocked; the learned methods'
+    guide) and ``selection``.
     ``local_planner`` replaces the D* Lite planner (any system with ``pose_estimate`` and
     ``tracks`` inputs and a ``local_path`` output).
     """
@@ -170,6 +172,7 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None) -> D
     b.ExportInput(pid.GetInputPort("velocity_estimate"), "velocity_estimate")
     b.ExportOutput(pid.GetOutputPort("command"), "command")
     b.ExportOutput(governor.GetOutputPort("velocity_reference"), "velocity_reference")
+    b.ExportOutput(select.GetOutputPort("path"), "path")
     b.ExportOutput(select.GetOutputPort("selection"), "selection")
     diagram = b.Build()
     diagram.set_name("classical")

@@ -1,7 +1,7 @@
 """The ``dqn_slam`` baseline as a diagram: online occupancy map → DQN (greedy) → PID.
 
     scan, pose_estimate ─► OccupancyMapper ─ local_map ─┐
-    GlobalPlanner ─► ObservationBuilder ─ robot ────────┴► DqnPolicySystem ─► PidTracker ─► command
+    planner path ─► ObservationBuilder ─ robot ─────────┴► DqnPolicySystem ─► PidTracker ─► command
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def make_dqn_slam(layout: Layout, policy: str | Path | None = None) -> Diagram:
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``, ``tracks``;
     output ``command``.
     """
-    from orr_drake.controllers.global_planner import GlobalPlanner
+    from orr_drake.controllers.classical import make_classical
     from orr_drake.controllers.orr_method import ObservationBuilder, resolve_policy
     from orr_drake.controllers.pid import PidTracker
     from orr_drake.learning.dqn import MAP_CELL, MAP_SIZE
@@ -73,9 +73,9 @@ def make_dqn_slam(layout: Layout, policy: str | Path | None = None) -> Diagram:
     mapper = b.AddNamedSystem("mapper", OccupancyMapper(
         layout.size, beam_angles(lidar), lidar.range_max, dt=dt, crop_size=MAP_SIZE, crop_cell=MAP_CELL))
     obs = b.AddNamedSystem("observation", ObservationBuilder(layout, 1, 2, relation_features=False))
-    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
+    planner = b.AddNamedSystem("planner", make_classical(layout))  # the guide path, as in training
     pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
-    b.Connect(glob.GetOutputPort("waypoints"), obs.GetInputPort("global_path"))
+    b.Connect(planner.GetOutputPort("path"), obs.GetInputPort("global_path"))
     b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
     b.Connect(mapper.GetOutputPort("local_map"), pol.GetInputPort("local_map"))
     b.Connect(pol.GetOutputPort("policy_command"), pid.GetInputPort("velocity_reference"))
@@ -85,7 +85,11 @@ def make_dqn_slam(layout: Layout, policy: str | Path | None = None) -> Diagram:
     b.ConnectInput("scan", mapper.GetInputPort("scan"))
     for name in ("graph", "tracks"):
         b.ExportInput(obs.GetInputPort(name), name)
+    b.ConnectInput("tracks", planner.GetInputPort("tracks"))
+    b.ConnectInput("pose_estimate", planner.GetInputPort("pose_estimate"))
+    b.ConnectInput("scan", planner.GetInputPort("scan"))
     b.ExportInput(obs.GetInputPort("velocity_estimate"), "velocity_estimate")
+    b.ConnectInput("velocity_estimate", planner.GetInputPort("velocity_estimate"))
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")
     diagram = b.Build()

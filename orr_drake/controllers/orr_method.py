@@ -1,16 +1,17 @@
-"""The full method ``orr``: the relation-aware policy with the D* Lite fallback (§3.4).
+"""The full method ``orr``: the relation-aware policy with the planner fallback (§3.4).
 
 Wiring (every stage direct feedthrough, so a reading reaches the wheels in the same tick)::
 
-    GlobalPlanner ─ waypoints ─► ObservationBuilder ─► PolicySystem ─► SpeedGovernor ─┐
-    DStarLitePlanner ─ local_path ─► PathFollower ─► SpeedGovernor ─ fallback_command ─┤
+    planner (classical) ─ path ─► ObservationBuilder ─► PolicySystem ─► SpeedGovernor ─┐
+    planner (classical) ─ velocity_reference ────────────────── fallback_command ─┤
     RelationGraph ─ graph (Conf(t)) ──────────────────────────────────────────► Arbiter
                                                                  Arbiter ─► PidTracker ─► command
 
 The arbiter passes the policy's (v, w) while Conf(t) ≥ τc = 0.2 and the command is valid,
-else D* Lite's. By default the policy's command first passes a LiDAR speed governor (the
+else the classical planner's (the OMPL path, with D* Lite replanning around tracked objects
+that block it). By default the policy's command first passes a LiDAR speed governor (the
 classical stack's safety layer: it slows or bends an arc that would run into the scan's
-returns), and a policy the governor has held back for 1 s yields to D* Lite for 4 s
+returns), and a policy the governor has held back for 1 s yields to the planner for 4 s
 (``StallGate``); method ``orr_raw`` leaves both out, so the policy's own collisions count.
 """
 
@@ -106,105 +107,93 @@ class ObservationBuilder(LeafSystem):
             self._path.Eval(context), context.get_time()))
 
 
+def _add_planner_and_policy(b: DiagramBuilder, layout: Layout, policy: str | Path | None, method: str
+                            ) -> tuple[LeafSystem, LeafSystem, Diagram]:
+    """Add the classical planner (the policy's guide, and the fallback), the observation
+    builder and the policy to ``b``; export the method inputs. Returns (policy, obs, planner)."""
+    from orr_drake.controllers.classical import make_classical
+    from orr_drake.systems.policy_system import PolicySystem
+
+    robot = layout.scenario.robot
+    pol = b.AddNamedSystem("policy", PolicySystem(resolve_policy(layout, policy, method), robot.v_min,
+                                                  robot.v_max, robot.w_max))
+    sizes = pol.config["sizes"]
+    obs = b.AddNamedSystem("observation", ObservationBuilder(
+        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
+    planner = b.AddNamedSystem("planner", make_classical(layout))
+    b.Connect(planner.GetOutputPort("path"), obs.GetInputPort("global_path"))
+    b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
+    b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
+    b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
+    for name in ("pose_estimate", "velocity_estimate", "scan", "tracks"):
+        b.ExportInput(obs.GetInputPort(name), name)
+        b.ConnectInput(name, planner.GetInputPort(name))
+    b.ExportInput(obs.GetInputPort("graph"), "graph")
+    return pol, obs, planner
+
+
 def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = True) -> Diagram:
     """The ``orr`` method for ``layout`` (see the module docstring).
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``,
-    ``tracks``; output ``command``. ``policy`` selects the checkpoint (``resolve_policy``).
+    ``tracks``; outputs ``command`` and ``arbiter_stats``. ``policy`` selects the
+    checkpoint (``resolve_policy``). The classical planner (OMPL path, D* Lite around
+    tracked objects that block it, pure pursuit, speed governor) runs every tick: its
+    path is the policy's guide (the observed waypoint) and its command the fallback.
     ``shield`` passes the policy's command through a LiDAR ``SpeedGovernor`` (the same
-    safety layer as the classical stack's) before the arbiter, and hands over to D* Lite
-    for 4 s when that governor has held the robot for 1 s (``StallGate``); ``shield=False``
-    (method ``orr_raw``) lets the raw policy drive, as the paper's method is described.
+    safety layer as the classical stack's) before the arbiter, and hands over to the
+    fallback for 4 s when that governor has held the robot for 1 s (``StallGate``);
+    ``shield=False`` (method ``orr_raw``) lets the raw policy drive, as the paper's method
+    is described.
     """
-    from orr_drake.controllers.arbiter import Arbiter
-    from orr_drake.controllers.classical import add_dstar_chain
-    from orr_drake.controllers.global_planner import GlobalPlanner
+    from orr_drake.controllers.arbiter import Arbiter, StallGate
     from orr_drake.controllers.pid import PidTracker
-    from orr_drake.systems.policy_system import PolicySystem
+    from orr_drake.controllers.safety import SpeedGovernor
 
     cfg = layout.scenario
     dt = cfg.control_period_s
     robot = cfg.robot
     b = DiagramBuilder()
-    pol = b.AddNamedSystem("policy", PolicySystem(resolve_policy(layout, policy), robot.v_min, robot.v_max,
-                                                  robot.w_max))
-    sizes = pol.config["sizes"]
-    obs = b.AddNamedSystem("observation", ObservationBuilder(
-        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
-    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
-    local, follow, governor = add_dstar_chain(b, layout, follower_name="fallback_follower")
+    pol, _, planner = _add_planner_and_policy(b, layout, policy, "orr")
     arbiter = b.AddNamedSystem("arbiter", Arbiter(v_limits=(robot.v_min, robot.v_max),
                                                   w_limits=(-robot.w_max, robot.w_max), dt=dt))
     pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
-    b.Connect(glob.GetOutputPort("waypoints"), obs.GetInputPort("global_path"))
-    b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
-    b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
-    b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
-    b.Connect(local.GetOutputPort("local_path"), follow.GetInputPort("path"))
     if shield:
-        from orr_drake.controllers.safety import SpeedGovernor
-
         guard = b.AddNamedSystem("policy_shield", SpeedGovernor(cfg.sensors.lidar, robot.radius, dt=dt))
         b.Connect(pol.GetOutputPort("policy_command"), guard.GetInputPort("velocity_reference"))
         b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
-        from orr_drake.controllers.arbiter import StallGate
-
+        b.ConnectInput("scan", guard.GetInputPort("scan"))
         gate = b.AddNamedSystem("stall_gate", StallGate(dt=dt))
         b.Connect(guard.GetOutputPort("blocked_time"), gate.GetInputPort("blocked_time"))
         b.Connect(gate.GetOutputPort("policy_available"), arbiter.GetInputPort("policy_available"))
     else:
         b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
-    b.Connect(governor.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
+    b.Connect(planner.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
     b.Connect(arbiter.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))
-    b.ExportInput(obs.GetInputPort("pose_estimate"), "pose_estimate")
-    b.ConnectInput("pose_estimate", local.GetInputPort("pose_estimate"))
-    b.ConnectInput("pose_estimate", follow.GetInputPort("pose_estimate"))
-    b.ExportInput(obs.GetInputPort("velocity_estimate"), "velocity_estimate")
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
-    b.ExportInput(obs.GetInputPort("scan"), "scan")
-    b.ConnectInput("scan", governor.GetInputPort("scan"))
-    if shield:
-        b.ConnectInput("scan", guard.GetInputPort("scan"))
-    b.ExportInput(obs.GetInputPort("graph"), "graph")
     b.ConnectInput("graph", arbiter.GetInputPort("graph"))
-    b.ExportInput(obs.GetInputPort("tracks"), "tracks")
-    b.ConnectInput("tracks", local.GetInputPort("tracks"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")
     b.ExportOutput(arbiter.GetOutputPort("arbiter_stats"), "arbiter_stats")
     diagram = b.Build()
-    diagram.set_name("orr")
+    diagram.set_name("orr" if shield else "orr_raw")
     return diagram
 
 
 def make_learned(layout: Layout, policy: str | Path | None = None, method: str = "no_orr") -> Diagram:
     """A learned baseline (``no_orr`` or ``ppo``): the policy drives through the PID alone.
 
-    No relation module means no Conf(t), so there is no arbiter and no D* Lite fallback:
-    the baselines of §4.1 are plain RL navigation. Exported inputs: ``pose_estimate``,
+    No relation module means no Conf(t), so there is no arbiter and no fallback: the
+    baselines of §4.1 are plain RL navigation. They see the same guide waypoint as ``orr``
+    (the classical planner's path). Exported inputs: ``pose_estimate``,
     ``velocity_estimate``, ``scan``, ``graph``, ``tracks``; output ``command``.
     """
-    from orr_drake.controllers.global_planner import GlobalPlanner
     from orr_drake.controllers.pid import PidTracker
-    from orr_drake.systems.policy_system import PolicySystem
 
     cfg = layout.scenario
-    robot = cfg.robot
     b = DiagramBuilder()
-    pol = b.AddNamedSystem("policy", PolicySystem(resolve_policy(layout, policy, method), robot.v_min,
-                                                  robot.v_max, robot.w_max))
-    sizes = pol.config["sizes"]
-    obs = b.AddNamedSystem("observation", ObservationBuilder(
-        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
-    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
-    pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, cfg.control_period_s))
-    b.Connect(glob.GetOutputPort("waypoints"), obs.GetInputPort("global_path"))
-    b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
-    b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
-    b.Connect(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
+    pol, _, _ = _add_planner_and_policy(b, layout, policy, method)
+    pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, cfg.control_period_s))
     b.Connect(pol.GetOutputPort("policy_command"), pid.GetInputPort("velocity_reference"))
-    for name in ("pose_estimate", "scan", "graph", "tracks"):
-        b.ExportInput(obs.GetInputPort(name), name)
-    b.ExportInput(obs.GetInputPort("velocity_estimate"), "velocity_estimate")
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")
     diagram = b.Build()

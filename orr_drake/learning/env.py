@@ -260,10 +260,15 @@ class OrrNavEnv(gym.Env):
         l_max: eq 7's L_max (default ``time_limit · v_max``).
         progress_weight: weight of the optional dense progress term (not in the paper; 0 = off).
         waypoint_ahead: how far along the global path the observed waypoint lies (m).
-        expert: also run the ``classical`` method on the same estimates, and report its
-            governed command as a normalised action in ``info["expert_action"]`` (the
-            label for imitation learning, ``learning.imitation``). The expert only
-            watches: the robot follows ``step``'s action.
+        expert: report the ``classical`` planner's governed command as a normalised
+            action in ``info["expert_action"]`` (the label for imitation learning,
+            ``learning.imitation``). The planner only watches: the robot follows
+            ``step``'s action.
+        guide: where the observed waypoint comes from: ``"planner"`` (default) the path
+            the ``classical`` planner, run on the same estimates, follows — the global path,
+            or D* Lite's around tracked objects blocking it; ``"global"`` the plain OMPL
+            global path. The learned methods' diagrams use the same planner, so a policy
+            sees the same waypoint in training and in ``orr-nav run``.
     """
 
     metadata = {"render_modes": []}
@@ -282,9 +287,13 @@ class OrrNavEnv(gym.Env):
         progress_weight: float = 0.0,
         waypoint_ahead: float = 1.5,
         expert: bool = False,
+        guide: str = "planner",
     ) -> None:
         super().__init__()
+        if guide not in ("planner", "global"):
+            raise ValueError(f"OrrNavEnv: guide must be 'planner' or 'global', got {guide!r}")
         self.expert = bool(expert)
+        self.guide = guide
         if reward not in REWARD_KINDS:
             raise ValueError(
                 f"OrrNavEnv: reward '{reward}' unknown; expected one of: {', '.join(REWARD_KINDS)}"
@@ -369,15 +378,16 @@ class OrrNavEnv(gym.Env):
         c(systems["robot"].GetOutputPort("pose"), reward.GetInputPort("pose"))
         c(systems["world"].GetOutputPort("objects"), reward.GetInputPort("objects"))
         c(perception["relation_graph"].GetOutputPort("graph"), reward.GetInputPort("graph"))
-        if self.expert:
+        if self.expert or self.guide == "planner":
             from orr_drake.controllers.classical import make_classical
 
-            teacher = builder.AddNamedSystem("expert", make_classical(layout))
+            teacher = builder.AddNamedSystem("planner", make_classical(layout))
             c(estimator.GetOutputPort("pose_estimate"), teacher.GetInputPort("pose_estimate"))
             c(estimator.GetOutputPort("velocity_estimate"), teacher.GetInputPort("velocity_estimate"))
             c(perception["tracker"].GetOutputPort("tracks"), teacher.GetInputPort("tracks"))
             c(systems["lidar"].GetOutputPort("scan"), teacher.GetInputPort("scan"))
             builder.ExportOutput(teacher.GetOutputPort("velocity_reference"), "expert_velocity")
+            builder.ExportOutput(teacher.GetOutputPort("path"), "guide_path")
         builder.ExportInput(amap.GetInputPort("actions"), "actions")
         # Fed by the env with the monitor's pending update (see the module docstring).
         builder.ExportInput(reward.GetInputPort("status"), "reward_status")
@@ -400,8 +410,9 @@ class OrrNavEnv(gym.Env):
         self._monitor_scratch = self._monitor.CreateDefaultContext()
         self._ports = {name: diagram.GetOutputPort(name) for name in
                        ("pose_estimate", "velocity_estimate", "scan", "graph", "tracks", "reward")}
-        if self.expert:
+        if self.expert or self.guide == "planner":
             self._ports["expert_velocity"] = diagram.GetOutputPort("expert_velocity")
+            self._ports["guide_path"] = diagram.GetOutputPort("guide_path")
         for name in extra:
             self._ports[name] = diagram.GetOutputPort(name)
         self._actions = diagram.GetInputPort("actions")
@@ -470,8 +481,17 @@ class OrrNavEnv(gym.Env):
         return build_observation(
             self._obs_params, np.asarray(p["pose_estimate"].Eval(ctx), dtype=float),
             np.asarray(p["velocity_estimate"].Eval(ctx), dtype=float), np.asarray(p["scan"].Eval(ctx)),
-            p["graph"].Eval(ctx), p["tracks"].Eval(ctx), self._path, ctx.get_time(),
+            p["graph"].Eval(ctx), p["tracks"].Eval(ctx), self.guide_path(), ctx.get_time(),
         )
+
+    def guide_path(self) -> np.ndarray:
+        """The path the observed waypoint lies on (see ``guide``); the global path when the
+        planner's is empty."""
+        if self.guide == "planner":
+            path = np.asarray(self._ports["guide_path"].Eval(self._ctx))
+            if len(path):
+                return path
+        return self._path
 
     @property
     def _obs_params(self) -> ObservationParams:
