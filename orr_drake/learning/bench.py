@@ -2,13 +2,14 @@
 
 Decision response: wall time from the sensors' outputs to the wheel command for one tick,
 through the systems of the ``orr`` diagram that lie on that path: SensorFusion →
-KalmanTracker → RelationGraph → ObservationBuilder → PolicySystem → Arbiter → PidTracker.
-The chain is a Drake diagram whose inputs (detections, scan, pose and velocity estimates,
-the global path) are fixed each tick; each stage is timed by evaluating its output port in
-chain order, so each ``Eval`` computes exactly that stage from cached upstream values (the
-sum is what evaluating the wheel command alone costs, plus a few µs of port calls). The
-D* Lite fallback is not on this path: its planner runs in its own update, timed by the
-planning benchmark.
+KalmanTracker → RelationGraph → the classical planner (the policy's guide path and the
+fallback command: path selection, D* Lite, pure pursuit, speed governor) →
+ObservationBuilder → PolicySystem → its speed governor (shield) → Arbiter → PidTracker.
+The chain is a Drake diagram (the ``orr`` method diagram itself behind fusion, tracker and
+graph) whose inputs (detections, scan, pose and velocity estimates) are fixed each tick;
+each stage is timed by evaluating its output ports in chain order, so each ``Eval``
+computes exactly that stage from cached upstream values (the sum is what evaluating the
+wheel command alone costs, plus a few µs of port calls).
 
 Objects: ``num_objects`` pedestrians circling around the robot (the tracker benchmark's
 motion), detected each tick in the robot frame with the detector's noise.
@@ -29,7 +30,8 @@ from pydrake.systems.framework import DiagramBuilder
 
 from orr_drake.objects import DYNAMIC, Detections
 
-STAGES = ("fusion", "tracking", "relation_graph", "observation", "policy", "arbiter", "pid")
+STAGES = ("fusion", "tracking", "relation_graph", "planner", "observation", "policy", "shield", "arbiter",
+          "pid")
 
 
 def _random_policy_file(directory: Path, sizes: dict[str, int]) -> Path:
@@ -53,79 +55,62 @@ def bench_decision(num_objects: int, ticks: int = 200, policy: str | Path | None
     and ``tracks`` / ``graph_nodes`` at the end (what the chain carried).
     """
     from orr_drake.bench import bench_layout
-    from orr_drake.controllers.arbiter import Arbiter
-    from orr_drake.controllers.global_planner import plan_global_path
-    from orr_drake.controllers.orr_method import ObservationBuilder
-    from orr_drake.controllers.pid import PidTracker
+    from orr_drake.controllers.orr_method import make_orr
+    from orr_drake.geometry import ray_cast
     from orr_drake.reasoning import params_for_scenario
     from orr_drake.systems.fusion import SensorFusion
-    from orr_drake.systems.policy_system import PolicySystem
+    from orr_drake.systems.lidar import beam_angles
     from orr_drake.systems.relation_graph import RelationGraph
     from orr_drake.systems.tracker import KalmanTracker
 
     layout = bench_layout()
     cfg = layout.scenario
     dt = cfg.control_period_s
-    robot = cfg.robot
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(policy) if policy else _random_policy_file(
             Path(tmp), {"robot_dim": 8, "scan_beams": 90, "max_nodes": 32, "node_dim": 9})
-        pol_sys = PolicySystem(path, robot.v_min, robot.v_max, robot.w_max)
-    sizes = pol_sys.config["sizes"]
+        method = make_orr(layout, path)
     b = DiagramBuilder()
     fusion = b.AddNamedSystem("fusion", SensorFusion(cfg.sensors.lidar, cfg.sensors.detector))
     tracker = b.AddNamedSystem("tracker", KalmanTracker(dt))
     graph = b.AddNamedSystem("relation_graph", RelationGraph(layout.goal, dt, params_for_scenario(cfg)))
-    obs = b.AddNamedSystem("observation", ObservationBuilder(layout, int(sizes["scan_beams"]),
-                                                             int(sizes["max_nodes"])))
-    pol = b.AddNamedSystem("policy", pol_sys)
-    arb = b.AddNamedSystem("arbiter", Arbiter(v_limits=(robot.v_min, robot.v_max),
-                                              w_limits=(-robot.w_max, robot.w_max), dt=dt))
-    pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
+    orr = b.AddNamedSystem("method", method)
     c = b.Connect
     c(fusion.GetOutputPort("observations"), tracker.GetInputPort("observations"))
     c(tracker.GetOutputPort("tracks"), graph.GetInputPort("tracks"))
-    c(tracker.GetOutputPort("tracks"), obs.GetInputPort("tracks"))
-    c(graph.GetOutputPort("graph"), obs.GetInputPort("graph"))
-    c(graph.GetOutputPort("graph"), arb.GetInputPort("graph"))
-    c(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
-    c(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
-    c(obs.GetOutputPort("graph_obs"), pol.GetInputPort("graph_obs"))
-    c(pol.GetOutputPort("policy_command"), arb.GetInputPort("policy_command"))
-    c(arb.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))
+    c(tracker.GetOutputPort("tracks"), orr.GetInputPort("tracks"))
+    c(graph.GetOutputPort("graph"), orr.GetInputPort("graph"))
     b.ExportInput(fusion.GetInputPort("detections"), "detections")
     b.ExportInput(fusion.GetInputPort("scan"), "scan")
-    b.ConnectInput("scan", obs.GetInputPort("scan"))
+    b.ConnectInput("scan", orr.GetInputPort("scan"))
     b.ExportInput(tracker.GetInputPort("pose_estimate"), "pose_estimate")
     b.ConnectInput("pose_estimate", graph.GetInputPort("pose_estimate"))
-    b.ConnectInput("pose_estimate", obs.GetInputPort("pose_estimate"))
+    b.ConnectInput("pose_estimate", orr.GetInputPort("pose_estimate"))
     b.ExportInput(graph.GetInputPort("velocity_estimate"), "velocity_estimate")
-    b.ConnectInput("velocity_estimate", obs.GetInputPort("velocity_estimate"))
-    b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
-    b.ExportInput(obs.GetInputPort("global_path"), "global_path")
-    b.ExportInput(arb.GetInputPort("fallback_command"), "fallback_command")
+    b.ConnectInput("velocity_estimate", orr.GetInputPort("velocity_estimate"))
     diagram = b.Build()
     sim = Simulator(diagram)
     root = sim.get_mutable_context()
-    path = plan_global_path(layout, layout.seed)
-    diagram.GetInputPort("global_path").FixValue(root, AbstractValue.Make(path))
-    diagram.GetInputPort("fallback_command").FixValue(root, np.zeros(2))
     pose = np.asarray(layout.start, dtype=float)
     diagram.GetInputPort("pose_estimate").FixValue(root, pose)
     diagram.GetInputPort("velocity_estimate").FixValue(root, np.array([0.5, 0.0]))
-    from orr_drake.geometry import ray_cast
-    from orr_drake.systems.lidar import beam_angles
-
     scan = ray_cast(pose[:2], pose[2] + beam_angles(cfg.sensors.lidar), cfg.sensors.lidar.range_max,
                     layout.size, layout.boxes, layout.circles)
     diagram.GetInputPort("scan").FixValue(root, scan)
-    diagram.GetInputPort("detections").FixValue(root, AbstractValue.Make(Detections.empty()))
-    sim.Initialize()
-    ports = [(fusion, fusion.GetOutputPort("observations")), (tracker, tracker.GetOutputPort("tracks")),
-             (graph, graph.GetOutputPort("graph")), (obs, obs.GetOutputPort("graph_obs")),
-             (pol, pol.GetOutputPort("policy_command")), (arb, arb.GetOutputPort("command")),
-             (pid, pid.GetOutputPort("command"))]
     det_port = diagram.GetInputPort("detections")
+    det_port.FixValue(root, AbstractValue.Make(Detections.empty()))
+    sim.Initialize()
+    planner = method.GetSubsystemByName("planner")
+    sub = {name: method.GetSubsystemByName(name) for name in ("observation", "policy", "policy_shield",
+                                                              "arbiter", "pid")}
+    ports = [(fusion, [fusion.GetOutputPort("observations")]), (tracker, [tracker.GetOutputPort("tracks")]),
+             (graph, [graph.GetOutputPort("graph")]),
+             (planner, [planner.GetOutputPort("path"), planner.GetOutputPort("velocity_reference")]),
+             (sub["observation"], [sub["observation"].GetOutputPort("graph_obs")]),
+             (sub["policy"], [sub["policy"].GetOutputPort("policy_command")]),
+             (sub["policy_shield"], [sub["policy_shield"].GetOutputPort("velocity_reference")]),
+             (sub["arbiter"], [sub["arbiter"].GetOutputPort("command")]),
+             (sub["pid"], [sub["pid"].GetOutputPort("command")])]
     rng = np.random.default_rng(seed)
     n = int(num_objects)
     cols = int(np.ceil(np.sqrt(n)))
@@ -146,14 +131,17 @@ def bench_decision(num_objects: int, ticks: int = 200, policy: str | Path | None
         sim.AdvanceTo(k * dt)
         det_port.FixValue(root, AbstractValue.Make(det))
         times = []
-        for system, port in ports:
+        for system, system_ports in ports:
+            ctx = system.GetMyContextFromRoot(root)
             t0 = time.perf_counter()
-            port.Eval(system.GetMyContextFromRoot(root))
+            for port in system_ports:
+                port.Eval(ctx)
             times.append(time.perf_counter() - t0)
         if k >= warmup:
             samples[k - warmup] = times
     ms = samples * 1e3
     total = ms.sum(axis=1)
+
     def stats(a: np.ndarray) -> dict[str, float]:
         return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99))}
 
