@@ -107,3 +107,15 @@ def test_run_dagger_writes_a_loadable_policy(tmp_path):
     assert record["samples"] == 4 * 10
     policy, loaded = load_policy(tmp_path / "policy.pt")
     assert loaded == config
+
+
+def test_guide_waypoint_follows_the_planner_path():
+    env = OrrNavEnv("indoor_dynamic", scenario_overrides=SHORT)
+    env.reset(options={"episode_seed": 3})
+    planner_path = env.guide_path()
+    assert planner_path.shape[1] == 2 and len(planner_path) >= 2
+    plain = OrrNavEnv("indoor_dynamic", scenario_overrides=SHORT, guide="global")
+    plain.reset(options={"episode_seed": 3})
+    np.testing.assert_array_equal(plain.guide_path(), plain.global_path)
+    with pytest.raises(ValueError, match="guide"):
+        OrrNavEnv("indoor_dynamic", guide="nope")
