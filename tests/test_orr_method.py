@@ -52,19 +52,26 @@ def test_stall_gate_hands_over_after_a_hold():
 
     from orr_drake.controllers.arbiter import StallGate
 
-    gate = StallGate(stuck_after_s=1.0, hold_s=4.0, dt=0.05)
+    gate = StallGate(stuck_after_s=1.0, hold_s=2.0, min_motion=0.25, dt=0.05)
     sim = Simulator(gate)
     ctx = sim.get_mutable_context()
-    port = gate.GetInputPort("blocked_time")
+    pose = gate.GetInputPort("pose_estimate")
     out = gate.GetOutputPort("policy_available")
-    port.FixValue(ctx, [0.5])
+    pose.FixValue(ctx, [0.0, 0.0, 0.0])
     sim.Initialize()
+    for k in range(1, 10):  # moving 0.1 m a tick: never stalled
+        pose.FixValue(ctx, [0.1 * k, 0.0, 0.0])
+        sim.AdvanceTo(0.05 * k)
+        assert out.Eval(ctx)[0] == 1.0
+    pose.FixValue(ctx, [2.0, 0.0, 0.0])
+    sim.AdvanceTo(0.5)  # the update at t = 0.45 anchors the clock at (2, 0)
+    t = 0.45
+    sim.AdvanceTo(t + 0.9)  # standing still for 0.9 s: still the policy
     assert out.Eval(ctx)[0] == 1.0
-    port.FixValue(ctx, [1.0])
+    sim.AdvanceTo(t + 1.05)  # stalled for 1 s (update at t + 1): held for 2 s
     assert out.Eval(ctx)[0] == 0.0
-    sim.AdvanceTo(0.05)  # the update at t = 0 stored the hold: until t = 4
-    port.FixValue(ctx, [0.0])
-    sim.AdvanceTo(3.9)
+    sim.AdvanceTo(t + 2.9)
     assert out.Eval(ctx)[0] == 0.0
-    sim.AdvanceTo(4.05)
+    pose.FixValue(ctx, [5.0, 0.0, 0.0])  # the fallback moved it on
+    sim.AdvanceTo(t + 3.15)
     assert out.Eval(ctx)[0] == 1.0

@@ -90,33 +90,43 @@ class Arbiter(LeafSystem):
 
 
 class StallGate(LeafSystem):
-    """Takes the policy off the wheels for ``hold_s`` once its speed governor has held the
-    robot back for ``stuck_after_s`` (a policy pushing into an obstacle it cannot pass),
-    so that the D* Lite fallback plans a way around; then the policy drives again.
-    The classical method detours the same way (``PathSelector``).
+    """Takes the policy off the wheels for ``hold_s`` when the robot has not moved
+    ``min_motion`` metres in ``stuck_after_s`` seconds (a policy pushing into an obstacle
+    its speed governor will not let it pass, or waiting for good), so that the fallback
+    plans a way around; then the policy drives again. The classical method detours the
+    same way when its governor holds it back (``PathSelector``).
 
     Input ports:
-        blocked_time: ``[s]`` the governor has been holding the robot.
+        pose_estimate: ``[x, y, theta]``.
     Output ports:
         policy_available: ``[1]`` while the policy may drive, ``[0]`` during a hold.
     """
 
-    def __init__(self, stuck_after_s: float = 1.0, hold_s: float = 4.0, dt: float = 0.05) -> None:
+    def __init__(self, stuck_after_s: float = 3.0, hold_s: float = 4.0, min_motion: float = 0.25,
+                 dt: float = 0.05) -> None:
         super().__init__()
-        self._stuck, self._hold = float(stuck_after_s), float(hold_s)
-        self._blocked = self.DeclareVectorInputPort("blocked_time", 1)
-        self._until = self.DeclareDiscreteState([-1.0])
+        self._stuck, self._hold, self._motion = float(stuck_after_s), float(hold_s), float(min_motion)
+        self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
+        # anchor x, anchor y, anchor time (< 0: not set), hold-until time
+        self._state = self.DeclareDiscreteState([0.0, 0.0, -1.0, -1.0])
         self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._update)
         self.DeclareVectorOutputPort("policy_available", 1, self._calc)
 
-    def _stuck_now(self, context: Context) -> bool:
-        return float(self._blocked.Eval(context)[0]) >= self._stuck
+    def _next(self, context: Context) -> np.ndarray:
+        ax, ay, t0, until = context.get_discrete_state(self._state).get_value()
+        t = context.get_time()
+        p = np.asarray(self._pose.Eval(context), dtype=float)
+        if not np.all(np.isfinite(p[:2])):
+            return np.array([ax, ay, t0, until])
+        if t0 < 0 or np.hypot(p[0] - ax, p[1] - ay) > self._motion:
+            return np.array([p[0], p[1], t, until])  # moving: restart the clock here
+        if t - t0 >= self._stuck:
+            return np.array([p[0], p[1], t + self._hold, t + self._hold])  # stalled: hold
+        return np.array([ax, ay, t0, until])
 
     def _calc(self, context: Context, output: BasicVector) -> None:
-        held = self._stuck_now(context) or context.get_time() < context.get_discrete_state(
-            self._until).get_value()[0]
-        output.SetFromVector([0.0 if held else 1.0])
+        until = self._next(context)[3]
+        output.SetFromVector([0.0 if context.get_time() < until else 1.0])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        if self._stuck_now(context):
-            discrete_state.set_value(self._until, [context.get_time() + self._hold])
+        discrete_state.set_value(self._state, self._next(context))

@@ -11,8 +11,8 @@ The arbiter passes the policy's (v, w) while Conf(t) ≥ τc = 0.2 and the comma
 else the classical planner's (the OMPL path, with D* Lite replanning around tracked objects
 that block it). By default the policy's command first passes a LiDAR speed governor (the
 classical stack's safety layer: it slows or bends an arc that would run into the scan's
-returns), and a policy the governor has held back for 1 s yields to the planner for 4 s
-(``StallGate``); method ``orr_raw`` leaves both out, so the policy's own collisions count.
+returns), and a policy that has not moved the robot 0.25 m in 3 s yields to the planner
+for 4 s (``StallGate``); method ``orr_raw`` leaves both out, so the policy's own collisions count.
 """
 
 from __future__ import annotations
@@ -142,7 +142,7 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     path is the policy's guide (the observed waypoint) and its command the fallback.
     ``shield`` passes the policy's command through a LiDAR ``SpeedGovernor`` (the same
     safety layer as the classical stack's) before the arbiter, and hands over to the
-    fallback for 4 s when that governor has held the robot for 1 s (``StallGate``);
+    fallback for 4 s when the robot has not moved 0.25 m in 3 s (``StallGate``);
     ``shield=False`` (method ``orr_raw``) lets the raw policy drive, as the paper's method
     is described.
     """
@@ -164,7 +164,7 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
         b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
         b.ConnectInput("scan", guard.GetInputPort("scan"))
         gate = b.AddNamedSystem("stall_gate", StallGate(dt=dt))
-        b.Connect(guard.GetOutputPort("blocked_time"), gate.GetInputPort("blocked_time"))
+        b.ConnectInput("pose_estimate", gate.GetInputPort("pose_estimate"))
         b.Connect(gate.GetOutputPort("policy_available"), arbiter.GetInputPort("policy_available"))
     else:
         b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
