@@ -193,12 +193,16 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
                 rows.append(f.result())
                 if bar is not None:
                     bar.update(1)
+                if len(rows) % 20 == 0:  # progress on disk: a stopped run keeps what it did
+                    atomic_write_text(out / "episodes.partial.csv", rows_to_csv(sorted(
+                        rows, key=lambda r: (r["scenario"], r["method"], r["episode"]))))
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
     order = {m.label: k for k, m in enumerate(methods)}
     rows.sort(key=lambda r: (names.index(r["scenario"]), order[r["method"]], r["episode"]))
     atomic_write_text(out / "episodes.csv", rows_to_csv(rows))
+    (out / "episodes.partial.csv").unlink(missing_ok=True)
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
         "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
         "workers": workers, "wall_time_s": round(wall, 1)})
