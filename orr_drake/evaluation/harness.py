@@ -185,6 +185,8 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
             rows.append(run_one(*t))
             if bar is not None:
                 bar.update(1)
+            if len(rows) % 20 == 0:
+                atomic_write_text(out / "episodes.partial.csv", rows_to_csv(rows))
     else:
         with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"),
                                  initializer=_init_worker) as pool:
