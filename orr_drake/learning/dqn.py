@@ -13,8 +13,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -27,6 +25,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 from orr_drake.errors import OrrError
+from orr_drake.fileio import atomic_torch_save
 from orr_drake.learning.env import OrrNavEnv
 
 DQN_FORMAT = "orr_drake.dqn/1"
@@ -123,14 +122,7 @@ def save_dqn_policy(path: str | Path, q_net: nn.Module, config: dict[str, Any]) 
     path = Path(path)
     payload = {"format": DQN_FORMAT, "config": config,
                "state_dict": {k: v.detach().cpu().clone() for k, v in q_net.state_dict().items()}}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_torch_save(payload, path)
 
 
 def _build_q_net(config: dict[str, Any]) -> nn.Module:

@@ -24,7 +24,6 @@ seed below 100000.
 
 from __future__ import annotations
 
-import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -36,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from orr_drake.fileio import atomic_torch_save
 from orr_drake.learning.env import SEED_STRIDE
 from orr_drake.learning.policy import OBS_KEYS, POLICY_FORMAT, build_policy
 from orr_drake.seeding import STREAM_DAGGER, episode_rng
@@ -196,19 +196,11 @@ def fit_policy(policy, data: dict[str, np.ndarray], returns: np.ndarray, cfg: Da
 
 def save_policy_state(path: str | Path, config: dict[str, Any], policy) -> None:
     """Write a ``policy.pt`` (``learning.policy.load_policy``'s format) atomically."""
-    import tempfile
 
     path = Path(path)
     payload = {"format": POLICY_FORMAT, "config": config,
                "state_dict": {k: v.detach().cpu().clone() for k, v in policy.state_dict().items()}}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_torch_save(payload, path)
 
 
 def _concat(chunks: list[dict[str, Any]]) -> dict[str, Any]:

@@ -54,7 +54,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList, Check
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from orr_drake.fileio import write_json_atomic
+from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.learning.policy import POLICY_FORMAT, OrrActorCriticPolicy, OrrFeaturesExtractor, space_sizes
 
 METHODS = ("orr", "no_orr", "ppo")
@@ -268,14 +268,7 @@ def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict
     path = Path(path)
     payload = {"format": POLICY_FORMAT, "config": policy_config(model, method, features_kwargs),
                "state_dict": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()}}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_torch_save(payload, path)
 
 
 def _load_init_policy(model: PPO, path: str | Path) -> None:
