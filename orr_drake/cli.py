@@ -157,7 +157,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise OrrError(f"--out: '{out}' exists and is not a directory")
     _check_writable("--out", str(out))
     evaluate(args.scenarios, specs, args.episodes, args.seed, out, args.workers,
-             progress=not args.no_progress)
+             progress=not args.no_progress, resume=args.resume)
     print((out / "summary.md").read_text())
     return 0
 
@@ -207,6 +207,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="results", help="output directory")
     ev.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ev.add_argument("--resume", action="store_true",
+                    help="reuse the episodes of a stopped run in OUT/episodes.partial.csv")
     ev.set_defaults(func=cmd_evaluate)
     rp = sub.add_parser("report", help="rebuild the tables and plots of an evaluation directory")
     rp.add_argument("dir", help="directory holding episodes.csv")

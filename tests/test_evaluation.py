@@ -155,3 +155,23 @@ def test_cli_evaluate_bad_input_one_line(tmp_path, capsys):
     assert main(["evaluate", "indoor_dynamic", "--episodes", "0", "--out", str(tmp_path / "y")]) == 2
     assert "--episodes must be >= 1" in capsys.readouterr().err
     assert not (tmp_path / "y" / "episodes.csv").exists()
+
+
+def test_resume_reuses_a_stopped_runs_rows(tmp_path):
+    scen = _short_scenario(tmp_path, limit=1.0)
+    methods = [MethodSpec.parse("goal_seeker")]
+    evaluate([scen], methods, episodes=3, seed=2, out_dir=tmp_path / "full", workers=1, progress=False,
+             log=lambda _: None)
+    full = (tmp_path / "full" / "episodes.csv").read_text().splitlines()
+    out = tmp_path / "resumed"
+    out.mkdir()
+    (out / "episodes.partial.csv").write_text("\n".join(full[:2]) + "\n")  # header + episode 0
+    messages = []
+    evaluate([scen], methods, episodes=3, seed=2, out_dir=out, workers=1, progress=False, log=messages.append,
+             resume=True)
+    assert "1 episodes reused" in messages[0] and "2 to run" in messages[0]
+    resumed = (out / "episodes.csv").read_text().splitlines()
+    strip = [c for c, name in enumerate(full[0].split(",")) if name.startswith("wall_")]
+    def cut(line): return [v for c, v in enumerate(line.split(",")) if c not in strip]
+    assert [cut(x) for x in resumed] == [cut(x) for x in full]
+    assert not (out / "episodes.partial.csv").exists()

@@ -153,10 +153,27 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
+def _resumable_rows(out: Path, tasks: list[tuple]) -> list[dict[str, Any]]:
+    """Rows of ``out/episodes.partial.csv`` (a stopped run) that belong to ``tasks``, kept
+    as the text they were written as, so a resumed run writes the same file."""
+    path = out / "episodes.partial.csv"
+    if not path.is_file():
+        return []
+    wanted = {(t[1].label, t[2], t[3]) for t in tasks}
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != COLUMNS:
+            return []
+        return [r for r in reader if (r["method"], int(r["episode"]), int(r["seed"])) in wanted]
+
+
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
-             workers: int | None = None, progress: bool = True, log: Any = print) -> dict[str, Any]:
+             workers: int | None = None, progress: bool = True, log: Any = print,
+             resume: bool = False) -> dict[str, Any]:
     """Run every (scenario, method, episode), write ``episodes.csv``, ``summary.json``,
-    ``summary.md`` and the plots into ``out_dir``; return the summary."""
+    ``summary.md`` and the plots into ``out_dir``; return the summary. ``resume`` reuses
+    the rows of a stopped run's ``episodes.partial.csv`` instead of running them again
+    (every row is a function of its scenario, method and seed, so the result is the same)."""
     from orr_drake.config import load_scenario
     from orr_drake.evaluation.report import write_report
 
@@ -171,9 +188,14 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, i, seed + i) for i in range(episodes) for s in scenarios for m in methods]
-    workers = max(1, min(workers or os.cpu_count() or 1, len(tasks)))
-    t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
+    if resume:
+        rows = _resumable_rows(out, tasks)
+        done = {(r["scenario"], r["method"], int(r["episode"])) for r in rows}
+        tasks = [t for t in tasks if (names[scenarios.index(t[0])], t[1].label, t[2]) not in done]
+        log(f"resuming: {len(rows)} episodes reused from episodes.partial.csv, {len(tasks)} to run")
+    workers = max(1, min(workers or os.cpu_count() or 1, max(len(tasks), 1)))
+    t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -196,13 +218,12 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
                 if bar is not None:
                     bar.update(1)
                 if len(rows) % 20 == 0:  # progress on disk: a stopped run keeps what it did
-                    atomic_write_text(out / "episodes.partial.csv", rows_to_csv(sorted(
-                        rows, key=lambda r: (r["scenario"], r["method"], r["episode"]))))
+                    atomic_write_text(out / "episodes.partial.csv", rows_to_csv(rows))
     if bar is not None:
         bar.close()
     wall = time.perf_counter() - t0
     order = {m.label: k for k, m in enumerate(methods)}
-    rows.sort(key=lambda r: (names.index(r["scenario"]), order[r["method"]], r["episode"]))
+    rows.sort(key=lambda r: (names.index(r["scenario"]), order[r["method"]], int(r["episode"])))
     atomic_write_text(out / "episodes.csv", rows_to_csv(rows))
     (out / "episodes.partial.csv").unlink(missing_ok=True)
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
