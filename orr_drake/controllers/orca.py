@@ -23,7 +23,7 @@ from orr_drake.learning.env import lookahead_point
 from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.plants.robot import wrap_angle
-from orr_drake.plants.world import _box_polygon, _circle_polygon
+from orr_drake.plants.world import add_static_obstacles
 from orr_drake.timing import timed
 
 #: Agent slots for tracked objects; the nearest this many tracks take part.
@@ -66,14 +66,7 @@ class OrcaController(LeafSystem):
         sim.set_time_step(cfg.control_period_s)
         # neighborDist, maxNeighbors, timeHorizon, timeHorizonObst, radius, maxSpeed
         sim.set_agent_defaults(5.0, MAX_NEIGHBOURS, float(time_horizon), 0.5, self._radius, self._v_max)
-        for b in layout.boxes:
-            sim.add_obstacle(_box_polygon(b))
-        for c in layout.circles:
-            sim.add_obstacle(_circle_polygon(c))
-        w, h = layout.size
-        for wall in ([-1, -1, w + 1, 0], [-1, h, w + 1, h + 1], [-1, 0, 0, h], [w, 0, w + 1, h]):
-            sim.add_obstacle(_box_polygon(np.array(wall, dtype=float)))
-        sim.process_obstacles()
+        add_static_obstacles(sim, layout)
         self._robot = sim.add_agent((float(layout.start[0]), float(layout.start[1])))
         # A small safety margin: ORCA otherwise plans exact contact.
         sim.set_agent_radius(self._robot, self._radius + 0.05)

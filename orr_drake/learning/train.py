@@ -273,12 +273,9 @@ def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict
 
 def _load_init_policy(model: PPO, path: str | Path) -> None:
     """Copy a ``policy.pt``'s weights into ``model.policy`` (one-line OrrError on a mismatch)."""
-    from orr_drake.learning.policy import load_policy
+    from orr_drake.learning.policy import check_state_dict, load_policy
 
-    policy, _ = load_policy(path)
-    from orr_drake.learning.policy import check_state_dict
-
-    state = policy.state_dict()
+    state = load_policy(path)[0].state_dict()
     check_state_dict(path, model.policy, state, {"policy": type(model.policy).__name__})
     model.policy.load_state_dict(state, strict=True)
 

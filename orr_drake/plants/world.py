@@ -46,6 +46,18 @@ def _circle_polygon(c: np.ndarray, sides: int = 8) -> list[tuple[float, float]]:
     return [(c[0] + r * np.cos(a), c[1] + r * np.sin(a)) for a in ang]
 
 
+def add_static_obstacles(sim: pyrvo.RVOSimulator, layout: Layout) -> None:
+    """The layout's boxes, circles and the four walls as RVO2 obstacles, processed."""
+    for b in layout.boxes:
+        sim.add_obstacle(_box_polygon(b))
+    for c in layout.circles:
+        sim.add_obstacle(_circle_polygon(c))
+    w, h = layout.size
+    for wall in ([-1, -1, w + 1, 0], [-1, h, w + 1, h + 1], [-1, 0, 0, h], [w, 0, w + 1, h]):
+        sim.add_obstacle(_box_polygon(np.array(wall, dtype=float)))
+    sim.process_obstacles()
+
+
 class ObstacleWorld(LeafSystem):
     """Ground truth of everything that is not our robot.
 
@@ -168,14 +180,7 @@ class ObstacleWorld(LeafSystem):
         sim.set_time_step(self._dt)
         # neighborDist, maxNeighbors, timeHorizon, timeHorizonObst, radius, maxSpeed
         sim.set_agent_defaults(4.0, 8, 2.5, 1.0, 0.3, 1.0)
-        for b in lay.boxes:
-            sim.add_obstacle(_box_polygon(b))
-        for c in lay.circles:
-            sim.add_obstacle(_circle_polygon(c))
-        w, h = lay.size
-        for wall in ([-1, -1, w + 1, 0], [-1, h, w + 1, h + 1], [-1, 0, 0, h], [w, 0, w + 1, h]):
-            sim.add_obstacle(_box_polygon(np.array(wall, dtype=float)))
-        sim.process_obstacles()
+        add_static_obstacles(sim, lay)
         for i in range(self._na):
             k = sim.add_agent(tuple(lay.agent_positions[i]))
             sim.set_agent_radius(k, float(lay.agent_radii[i]))
