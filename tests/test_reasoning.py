@@ -598,3 +598,42 @@ def test_params_for_scenario_and_bench_helper():
     assert p.v_max >= cfg.robot.v_max + 1.0 and p.tau_r == 0.15
     out = bench_relation_graph(10, 5)
     assert out["num_nodes"] == 12 and out["median_ms"] > 0.0 and out["system"]["median_ms"] > 0.0
+
+
+def test_system_discrete_update_after_the_tick_reads_the_stored_graph():
+    """Another system's discrete update runs after the graph's unrestricted update of the
+    same tick; it must see the graph that tick stored, not eq 5 applied a second time."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+    from orr_drake.reasoning.pipeline import empty_graph
+
+    seen = []
+
+    class Reader(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self._in = self.DeclareAbstractInputPort("graph", AbstractValue.Make(empty_graph()))
+            self.DeclareDiscreteState(1)
+            self.DeclarePeriodicDiscreteUpdateEvent(0.05, 0.0, self._update)
+
+        def _update(self, context, state):
+            seen.append(self._in.Eval(context))
+
+    b = DiagramBuilder()
+    graph = b.AddSystem(RelationGraph(np.array([6.0, 6.0]), 0.05))
+    reader = b.AddSystem(Reader())
+    b.Connect(graph.GetOutputPort("graph"), reader.get_input_port())
+    for name in ("tracks", "pose_estimate", "velocity_estimate"):
+        b.ExportInput(graph.GetInputPort(name), name)
+    diagram = b.Build()
+    sim = Simulator(diagram)
+    root = sim.get_mutable_context()
+    rng = np.random.default_rng(4)
+    diagram.GetInputPort("tracks").FixValue(root, random_tracks(rng, 6))
+    diagram.GetInputPort("pose_estimate").FixValue(root, np.array([0.0, 0.0, 0.0]))
+    diagram.GetInputPort("velocity_estimate").FixValue(root, np.array([0.5, 0.0]))
+    sim.Initialize()
+    sim.AdvanceTo(0.12)  # the ticks at 0, 0.05 and 0.1
+    assert len(seen) == 3
+    assert seen[-1] is graph.previous_graph(graph.GetMyContextFromRoot(root))

@@ -14,6 +14,7 @@ from orr_drake.reasoning.pipeline import (
     update_relation_graph,
 )
 from orr_drake.reasoning.relations import RelationParams
+from orr_drake.systems.tracker import held_tick
 from orr_drake.timing import timed
 
 
@@ -25,10 +26,11 @@ class _Held:
     read-only arrays) and each update stores a new holder, so a copy may share it.
     """
 
-    __slots__ = ("graph",)
+    __slots__ = ("graph", "tick")
 
-    def __init__(self, graph: RelationGraphState) -> None:
+    def __init__(self, graph: RelationGraphState, tick: int = -1) -> None:
         self.graph = graph
+        self.tick = tick  # the tick this graph was built at (-1: none yet)
 
     def __deepcopy__(self, memo: dict) -> _Held:
         return self
@@ -60,7 +62,9 @@ class RelationGraph(LeafSystem):
     Latency: none added. The output is computed from the previous tick's graph and the
     current inputs; the periodic update stores exactly that output (it evaluates the
     output port), so the graph a consumer reads during a tick is the one that becomes
-    history at the next tick.
+    history at the next tick. Once the update of a tick is stored, evaluating the output
+    at the same time (a discrete update of another system runs after this unrestricted
+    one) returns the stored graph instead of applying eq 5 a second time.
 
     Robustness: empty tracks give a graph of robot and goal only; track rows with a
     non-finite value, a negative or a repeated id are dropped (``num_dropped``); a
@@ -118,7 +122,12 @@ class RelationGraph(LeafSystem):
 
     @timed("relation_graph")
     def _calc(self, context: Context, output: AbstractValue) -> None:
-        previous = self.previous_graph(context)
+        held: _Held = context.get_abstract_state(self._state).get_value()
+        tick = held_tick(context.get_time(), self._dt)
+        if held.tick >= 0 and tick <= held.tick:
+            output.set_value(held.graph)
+            return
+        previous = held.graph
         tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         velocity = self._velocity.Eval(context) if self._velocity.HasValue(context) else np.full(2, np.nan)
@@ -129,4 +138,5 @@ class RelationGraph(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         # Store exactly what the output computed from the pre-update context.
-        state.get_mutable_abstract_state(self._state).set_value(_Held(self._graph.Eval(context)))
+        state.get_mutable_abstract_state(self._state).set_value(
+            _Held(self._graph.Eval(context), held_tick(context.get_time(), self._dt)))
