@@ -242,3 +242,21 @@ def test_policy_system_trace_matches_eager_network(tmp_path, method):
         np.testing.assert_allclose(a, b, atol=1e-6)
         np.testing.assert_array_equal(a, traced.action(obs))  # the same input, the same action
     assert isinstance(traced._fast, torch.jit.ScriptModule)
+
+
+def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
+    from orr_drake.learning.train import main
+
+    bad = [
+        (["--method", "no_orr", "--lambda-r", "0.1"], "only 'orr' has"),
+        (["--method", "orr", "--lambda-r", "-0.1"], "--lambda-r must be"),
+        (["--method", "orr", "--lambda-r", "nan"], "--lambda-r must be"),
+        (["--init-policy", str(tmp_path / "missing.pt")], "no policy checkpoint"),
+        (["--init-policy", str(tmp_path / "missing.pt"), "--dagger-rounds", "2"], "pass one"),
+    ]
+    for argv, message in bad:
+        with pytest.raises(SystemExit) as exc:
+            main([*argv, "--out", str(tmp_path / "out"), "--steps", "0"])
+        assert exc.value.code == 2
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -450,6 +450,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="DAgger rounds from the classical planner before PPO (learning.imitation; 0: none)")
     ap.add_argument("--dagger-episodes", type=int, default=16, help="episodes collected per DAgger round")
     ap.add_argument("--dagger-grad-steps", type=int, default=300, help="Adam steps per DAgger round")
+    ap.add_argument("--lambda-r", type=float, default=None,
+                    help="λ_r of eq 8's two-layer reward (default: the env's, 0.4; Table 2 ablation)")
+    ap.add_argument("--init-policy", default=None,
+                    help="policy.pt of the same network to start PPO from (e.g. a shipped DAgger policy)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
@@ -472,7 +476,20 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"scenario": args.scenario} if args.scenario else {}
     if args.progress_weight is not None:
         env_kwargs["progress_weight"] = args.progress_weight
+    if args.lambda_r is not None:
+        if args.method != "orr":
+            ap.error(f"--lambda-r weighs eq 8's relation reward, which only 'orr' has "
+                     f"(got --method {args.method})")
+        if not (np.isfinite(args.lambda_r) and args.lambda_r >= 0):
+            ap.error(f"--lambda-r must be a finite number >= 0, got {args.lambda_r}")
+        env_kwargs["lambda_r"] = args.lambda_r
     init_policy, extra = None, None
+    if args.init_policy is not None:
+        if args.dagger_rounds > 0:
+            ap.error("--init-policy and --dagger-rounds both give the starting weights; pass one")
+        if not Path(args.init_policy).is_file():
+            ap.error(f"--init-policy: no policy checkpoint at '{args.init_policy}'")
+        init_policy, extra = Path(args.init_policy), {"init_policy": str(args.init_policy)}
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
