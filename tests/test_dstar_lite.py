@@ -224,6 +224,27 @@ def test_copy_is_independent():
     assert same_cost(c.cost_to_goal(), fresh(np.ones((20, 20)), (19, 19), (0, 0)).cost_to_goal())
 
 
+def test_copy_into_overwrites_a_spare_and_equals_a_fresh_copy():
+    rng = np.random.default_rng(3)
+    cost = np.where(rng.random((30, 40)) < 0.2, np.inf, 1.0 + rng.random((30, 40)))
+    cost[0, 0] = cost[29, 39] = 1.0
+    d = fresh(cost, (29, 39), (0, 0))
+    d.move_start((2, 3))
+    spare = fresh(np.ones((30, 40)), (5, 5), (7, 7))  # unrelated state, same grid
+    a, b = d.copy(), d.copy(into=spare)
+    assert b is spare
+    for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert (a._km, a._last) == (b._km, b._last)
+    for x in (a, b):
+        x.update_cells(np.array([[10, k] for k in range(20)]), np.inf)
+        x.compute_shortest_path()
+    assert a.cost_to_goal() == b.cost_to_goal() and a.path() == b.path()
+    np.testing.assert_array_equal(a.g_grid(), b.g_grid())
+    other = fresh(np.ones((10, 10)), (9, 9), (0, 0))
+    assert d.copy(into=other) is not other  # another grid: a new planner
+
+
 # ----------------------------------------------------------------------------- cost grid
 
 
@@ -365,6 +386,20 @@ def test_planner_system_deterministic_and_pure(layout):
         planner, path, stats = planner_step(planner, static, layout.goal, layout.start, tracks, RES,
                                             layout.scenario.robot.radius)
         np.testing.assert_array_equal(path, a[k][0])
+
+
+def test_planner_system_never_reuses_a_planner_someone_holds(layout):
+    h = Harness(DStarLitePlanner(layout))
+    held, snapshots = [], []
+    for k in range(12):
+        tracks = make_tracks([[1.0 + 0.1 * k, 7.0]], [[1.0, 0.0]])
+        h.step(layout.start, tracks)
+        if k % 4 == 0:  # a caller keeps this tick's planner
+            held.append(h.sys.planner(h.ctx))
+            snapshots.append(held[-1].g_grid().copy())
+    assert len({id(p) for p in held}) == len(held)
+    for planner, g in zip(held, snapshots, strict=True):
+        np.testing.assert_array_equal(planner.g_grid(), g)
 
 
 def test_bench_runs():

@@ -451,21 +451,33 @@ class DStarLite:
         """Copy of the g-values ``(nx, ny)`` in metres (cost to goal where computed)."""
         return self._g.reshape(self.shape) * (self.resolution / _SIDE)
 
-    def copy(self) -> DStarLite:
-        """Independent copy of the search state (a few hundred kB of memcpy; only the live
-        part of the heap is copied)."""
-        new = object.__new__(DStarLite)
-        new.shape = self.shape
-        new.resolution = self.resolution
-        for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
-            setattr(new, name, getattr(self, name).copy())
-        new._mark = np.zeros_like(self._mark)
+    def copy(self, into: DStarLite | None = None) -> DStarLite:
+        """Independent copy of the search state (a few MB of memcpy on a 300 x 400 grid;
+        only the live part of the heap is copied).
+
+        ``into``: a planner of the same grid whose arrays are overwritten instead of
+        allocating new ones (the caller guarantees nothing else reads it). Writing into
+        memory already in use is several times faster than into fresh pages on this
+        project's VMs, where the page faults of a new multi-MB array dominate the copy.
+        """
+        if into is None or into.shape != self.shape or into is self:
+            new = object.__new__(DStarLite)
+            new.shape = self.shape
+            new.resolution = self.resolution
+            for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
+                setattr(new, name, getattr(self, name).copy())
+            new._mark = np.zeros_like(self._mark)
+            for name in ("_hk1", "_hk2", "_hn"):
+                setattr(new, name, np.empty_like(getattr(self, name)))
+        else:
+            new = into
+            new.resolution = self.resolution
+            for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
+                np.copyto(getattr(new, name), getattr(self, name))
+            # _mark is all False between calls (_update_cells clears what it sets).
         size = int(self._meta[_HSIZE])
         for name in ("_hk1", "_hk2", "_hn"):
-            src = getattr(self, name)
-            dst = np.empty_like(src)
-            dst[:size] = src[:size]
-            setattr(new, name, dst)
+            getattr(new, name)[:size] = getattr(self, name)[:size]
         new._km = self._km
         new._last = self._last
         return new

@@ -17,6 +17,7 @@ Cost model (multipliers of the distance travelled, see ``dstar_lite``):
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -110,6 +111,7 @@ def dynamic_cost_update(
     horizon_s: float = 1.0,
     current_cost: np.ndarray | None = None,
     sweep_cost: float = 5.0,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The static grid with the dynamic tracks stamped on, and the cells that changed.
 
@@ -127,12 +129,19 @@ def dynamic_cost_update(
         horizon_s: prediction horizon (s).
         current_cost: the grid the planner holds now (default ``static_cost``).
         sweep_cost: cost multiplier of the predicted sweep (>= 1, inf blocks).
+        out: a C-contiguous float64 array of the grid's shape to write the new grid into
+            (returned as ``new_cost``) instead of allocating one.
 
     Returns:
         ``(new_cost, changed)``: the new grid and the flat indices (``i * ny + j``) where it
         differs from ``current_cost``.
     """
-    new = np.array(static_cost, dtype=np.float64, copy=True, order="C")
+    if out is not None and out.shape == static_cost.shape and out.dtype == np.float64 \
+            and out.flags.c_contiguous and out.flags.writeable:
+        new = out
+        np.copyto(new, static_cost)
+    else:
+        new = np.array(static_cost, dtype=np.float64, copy=True, order="C")
     ok = _valid_dynamic(tracks)
     if ok.any():
         radii = np.ascontiguousarray(tracks.sizes[ok].max(axis=1) + robot_radius, dtype=np.float64)
@@ -194,8 +203,11 @@ def planner_step(
     robot_radius: float,
     horizon_s: float = 1.0,
     sweep_cost: float = 5.0,
+    scratch: np.ndarray | None = None,
 ) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
     """One planning tick; mutates and returns ``planner`` (a new one when None).
+    ``scratch``: a grid-sized float64 buffer for this tick's cost grid (see
+    ``dynamic_cost_update``'s ``out``); nothing returned refers to it.
 
     Returns ``(planner, waypoints (K, 2), stats [path_cost, expansions, found])``. The
     waypoints run from the robot's position to ``goal`` through the simplified cell
@@ -209,7 +221,7 @@ def planner_step(
         return planner, empty, np.array([np.inf, 0.0, 0.0])
     current = None if planner is None else planner.cost_grid
     new_cost, changed = dynamic_cost_update(static_cost, tracks, resolution, robot_radius, horizon_s,
-                                            current, sweep_cost)
+                                            current, sweep_cost, scratch)
     start = nearest_free_cell(new_cost, pose[:2], resolution)
     if planner is None:
         goal_cell = nearest_free_cell(static_cost, goal, resolution)
@@ -321,6 +333,10 @@ class DStarLitePlanner(LeafSystem):
         self._goal = np.asarray(layout.goal, dtype=float)[:2].copy()
         self._static = static_cost_grid(layout, self._res, margin)
         self._static.flags.writeable = False
+        # Memory reused across ticks, not state: planners no Context holds any more (see
+        # _spare_planner) and the scratch cost grid. Results never depend on them.
+        self._pool: list[DStarLite] = []
+        self._scratch = np.empty_like(self._static)
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(_Held(None)))
@@ -358,13 +374,26 @@ class DStarLitePlanner(LeafSystem):
             value.set_value(_TickResult(held, held.path, held.stats))
             return
         prev = held.planner
-        work = None if prev is None else prev.copy()
+        work = None if prev is None else self._copy_planner(prev)
         tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
-                                         self._radius, self._horizon, self._sweep)
+                                         self._radius, self._horizon, self._sweep, self._scratch)
         path.flags.writeable = False
         value.set_value(_TickResult(_Held(work, tick, path, stats), path, stats))
+
+    def _copy_planner(self, prev: DStarLite) -> DStarLite:
+        """``prev.copy()``, written into a pooled planner that nothing else references
+        (its only references are the pool's and this loop's: a planner a Context, a cache
+        entry or a caller still holds is never reused), else into a new one."""
+        for spare in self._pool:
+            # References: the pool's list slot, the loop variable, getrefcount's argument.
+            if spare is not prev and sys.getrefcount(spare) <= 3:
+                return prev.copy(into=spare)
+        work = prev.copy()
+        if len(self._pool) < 3:
+            self._pool.append(work)
+        return work
 
     def _calc_path(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._step.Eval(context).path)

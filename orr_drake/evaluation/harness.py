@@ -76,6 +76,11 @@ def _init_worker() -> None:
     STAGE_CLOCK.enabled = True
 
 
+#: Shortest static path per (scenario, seed) in this process: every method of an episode
+#: has the same layout, and the grid A* behind it costs ~1 s on an outdoor map.
+_OPTIMAL: dict[tuple[str, int], float] = {}
+
+
 def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
     """Run one episode and return its ``episodes.csv`` row."""
     from orr_drake.config import load_scenario
@@ -89,7 +94,12 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[st
     STAGE_CLOCK.reset()
     r = simulate(nav)
     ticks = max(r.steps, 1)
-    optimal = shortest_static_path(nav.layout)
+    key = (str(scenario), int(seed))
+    if key not in _OPTIMAL:
+        if len(_OPTIMAL) >= 512:
+            _OPTIMAL.clear()
+        _OPTIMAL[key] = shortest_static_path(nav.layout)
+    optimal = _OPTIMAL[key]
     # The monitor ends an episode at its first contact, so its count is 0 or 1; the
     # trajectory check confirms the static part of it independently.
     static_hits = count_collisions(r.trajectory, cfg.robot.radius, nav.layout.size, nav.layout.boxes,
