@@ -165,3 +165,18 @@ def test_episode_json_reports_arbiter_switches():
     assert isinstance(with_arbiter.fallback_switches, int) and with_arbiter.fallback_switches >= 0
     assert "fallback_switches" in with_arbiter.to_json_dict()
     assert run_episode(cfg, method="goal_seeker", seed=0).fallback_switches is None
+
+
+def test_points_at_is_point_at_bit_for_bit():
+    from orr_drake.controllers.path_follower import _project, point_at, points_at
+
+    rng = np.random.default_rng(0)
+    for t in range(300):
+        n = int(rng.integers(2, 12))
+        path = rng.uniform(-5, 5, (n, 2))
+        if t % 3 == 0:
+            path[rng.integers(0, n)] = path[0]  # zero-length segments
+        _, cum = _project(np.zeros(2), path)
+        ss = np.concatenate([[0.0, cum[-1], cum[1], -0.5, cum[-1] + 0.5], rng.uniform(0, cum[-1], 20)])
+        expected = np.array([point_at(path, cum, x) for x in ss])
+        np.testing.assert_array_equal(points_at(path, cum, ss), expected)

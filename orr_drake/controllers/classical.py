@@ -16,7 +16,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, LeafSystem
 
 from orr_drake.controllers.global_planner import GlobalPlanner
-from orr_drake.controllers.path_follower import _project, point_at
+from orr_drake.controllers.path_follower import _project, points_at
 from orr_drake.controllers.pid import PidTracker
 from orr_drake.controllers.safety import SpeedGovernor
 from orr_drake.objects import Tracks
@@ -36,7 +36,7 @@ def path_ahead_blocked(
         return False
     s, cum = _project(np.asarray(pose[:2], dtype=float), path)
     ss = np.arange(s, min(s + distance, cum[-1]) + step, step)
-    pts = np.array([point_at(path, cum, x) for x in ss])
+    pts = points_at(path, cum, ss)
     radii = np.max(tracks.sizes[ok], axis=1) + clearance
     for pos in (tracks.positions[ok], tracks.positions[ok] + horizon_s * tracks.velocities[ok]):
         if np.any(_polyline_distance(pos, pts) < radii):

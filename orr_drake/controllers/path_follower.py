@@ -53,6 +53,17 @@ def point_at(path: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
     return path[k] + u * (path[k + 1] - path[k])
 
 
+def points_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``point_at`` for every arc length in ``s`` at once, ``(len(s), 2)``; the same
+    arithmetic element by element, so the points are bit for bit ``point_at``'s."""
+    s = np.clip(np.asarray(s, dtype=float), 0.0, cum[-1])
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
+    seg_len = cum[k + 1] - cum[k]
+    pos = seg_len > 0
+    u = np.where(pos, (s - cum[k]) / np.where(pos, seg_len, 1.0), 0.0)
+    return path[k] + u[:, None] * (path[k + 1] - path[k])
+
+
 def pure_pursuit(
     pose: np.ndarray,
     path: np.ndarray,
