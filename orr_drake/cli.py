@@ -163,12 +163,18 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    """``orr-nav report DIR``: rebuild summary.json / summary.md / plots from DIR/episodes.csv."""
+    """``orr-nav report DIR``: rebuild summary.json / summary.md / plots from DIR/episodes.csv
+    (or, with ``--partial``, from the episodes.partial.csv of a run still going or stopped)."""
     from orr_drake.evaluation.harness import read_episodes
     from orr_drake.evaluation.report import write_report
 
-    rows = read_episodes(Path(args.dir) / "episodes.csv")
-    write_report(args.dir, rows)
+    name = "episodes.partial.csv" if args.partial else "episodes.csv"
+    path = Path(args.dir) / name
+    if not path.is_file():
+        raise OrrError(f"{path}: no such file" + ("" if args.partial else
+                                                  " (a run still going or stopped: --partial)"))
+    rows = read_episodes(path)
+    write_report(args.dir, rows, partial=args.partial)
     print((Path(args.dir) / "summary.md").read_text())
     return 0
 
@@ -212,6 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.set_defaults(func=cmd_evaluate)
     rp = sub.add_parser("report", help="rebuild the tables and plots of an evaluation directory")
     rp.add_argument("dir", help="directory holding episodes.csv")
+    rp.add_argument("--partial", action="store_true",
+                    help="report the episodes.partial.csv of a run still going or stopped")
     rp.set_defaults(func=cmd_report)
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")

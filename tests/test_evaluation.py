@@ -165,7 +165,9 @@ def test_resume_reuses_a_stopped_runs_rows(tmp_path):
     full = (tmp_path / "full" / "episodes.csv").read_text().splitlines()
     out = tmp_path / "resumed"
     out.mkdir()
-    (out / "episodes.partial.csv").write_text("\n".join(full[:2]) + "\n")  # header + episode 0
+    other = "outdoor_semistructured" + full[2][len("indoor_dynamic"):]  # another scenario's row
+    assert other != full[2]
+    (out / "episodes.partial.csv").write_text("\n".join([*full[:2], other]) + "\n")  # + episode 0
     messages = []
     evaluate([scen], methods, episodes=3, seed=2, out_dir=out, workers=1, progress=False, log=messages.append,
              resume=True)
@@ -175,3 +177,24 @@ def test_resume_reuses_a_stopped_runs_rows(tmp_path):
     def cut(line): return [v for c, v in enumerate(line.split(",")) if c not in strip]
     assert [cut(x) for x in resumed] == [cut(x) for x in full]
     assert not (out / "episodes.partial.csv").exists()
+    meta = json.loads((out / "summary.json").read_text())["meta"]
+    assert meta["resumed_episodes"] == 1 and meta["episode_wall_sum_s"] > 0
+
+
+def test_report_partial_run(tmp_path, capsys):
+    from orr_drake.cli import main
+
+    scen = _short_scenario(tmp_path, limit=1.0)
+    evaluate([scen], [MethodSpec.parse("goal_seeker")], episodes=2, seed=0, out_dir=tmp_path / "run",
+             workers=1, progress=False, log=lambda _: None)
+    going = tmp_path / "going"
+    going.mkdir()
+    lines = (tmp_path / "run" / "episodes.csv").read_text().splitlines()
+    (going / "episodes.partial.csv").write_text("\n".join(lines[:2]) + "\n")
+    assert main(["report", str(going)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "--partial" in err
+    assert main(["report", str(going), "--partial"]) == 0
+    md = (going / "summary.md").read_text()
+    assert "**Partial**" in md and "indoor_dynamic / goal_seeker: 1" in md
+    assert json.loads((going / "summary.json").read_text())["meta"]["partial"] is True

@@ -163,18 +163,19 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _resumable_rows(out: Path, tasks: list[tuple]) -> list[dict[str, Any]]:
+def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str]) -> list[dict[str, Any]]:
     """Rows of ``out/episodes.partial.csv`` (a stopped run) that belong to ``tasks``, kept
-    as the text they were written as, so a resumed run writes the same file."""
+    as the text they were written as, so a resumed run writes the same file. ``names``
+    maps each task's scenario argument to the scenario name its rows carry."""
     path = out / "episodes.partial.csv"
     if not path.is_file():
         return []
-    wanted = {(t[1].label, t[2], t[3]) for t in tasks}
+    wanted = {(names[t[0]], t[1].label, str(t[2]), str(t[3])) for t in tasks}
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         if tuple(reader.fieldnames or ()) != COLUMNS:
             return []
-        return [r for r in reader if (r["method"], int(r["episode"]), int(r["seed"])) in wanted]
+        return [r for r in reader if (r["scenario"], r["method"], r["episode"], r["seed"]) in wanted]
 
 
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
@@ -199,8 +200,10 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     out.mkdir(parents=True, exist_ok=True)
     tasks = [(s, m, i, seed + i) for i in range(episodes) for s in scenarios for m in methods]
     rows: list[dict[str, Any]] = []
+    resumed = 0
     if resume:
-        rows = _resumable_rows(out, tasks)
+        rows = _resumable_rows(out, tasks, dict(zip(scenarios, names, strict=True)))
+        resumed = len(rows)
         done = {(r["scenario"], r["method"], int(r["episode"])) for r in rows}
         tasks = [t for t in tasks if (names[scenarios.index(t[0])], t[1].label, t[2]) not in done]
         log(f"resuming: {len(rows)} episodes reused from episodes.partial.csv, {len(tasks)} to run")
@@ -238,7 +241,9 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     (out / "episodes.partial.csv").unlink(missing_ok=True)
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
         "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
-        "workers": workers, "wall_time_s": round(wall, 1)})
+        "workers": workers, "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
+        # Summed over every row, resumed ones included: what the whole table cost.
+        "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
     log(f"evaluated {len(tasks)} episodes on {workers} workers in {wall:.0f} s -> {out}")
     return summary
 

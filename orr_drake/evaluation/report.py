@@ -76,6 +76,11 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         lines += [f"Scenarios: {', '.join(meta.get('scenarios', []))}; methods: {methods}; "
                   f"{meta.get('episodes')} episodes each from seed {meta.get('seed')}; "
                   f"{meta.get('workers')} workers, wall time {meta.get('wall_time_s')} s.", ""]
+    if meta.get("partial"):
+        counts = ", ".join(f"{scen} / {m}: {st['episodes']}" for scen, block in summary.items()
+                           for m, st in block["methods"].items())
+        lines += [f"**Partial**: from `episodes.partial.csv` of a run that has not finished; episodes "
+                  f"so far per scenario / method: {counts}.", ""]
     lines += ["Values are means ± the half-width of the 95% confidence interval (Student t). Navigation "
               "time, path length and path ratio are over successful episodes only. Relation and decision "
               "times are wall-clock milliseconds per tick measured inside the episode.", "",
@@ -169,12 +174,13 @@ def _json_safe(value: Any) -> Any:
     return value
 
 
-def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str, Any] | None = None
-                 ) -> dict[str, Any]:
+def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str, Any] | None = None,
+                 partial: bool = False) -> dict[str, Any]:
     """Write ``summary.json``, ``summary.md`` and ``plot_<scenario>.png`` into ``out_dir``.
 
     ``meta`` (what ran) is stored in ``summary.json``; without it the previous
-    ``summary.json``'s is kept (``orr-nav report`` on an existing directory).
+    ``summary.json``'s is kept (``orr-nav report`` on an existing directory). ``partial``:
+    the rows are a run's ``episodes.partial.csv``; the summary says so.
     """
     out = Path(out_dir)
     if meta is None:
@@ -183,6 +189,7 @@ def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str
         if not meta.get("methods"):
             meta["methods"] = [{"label": m, "method": m, "policy": None}
                                for m in dict.fromkeys(r["method"] for r in rows)]
+    meta = {**meta, "partial": True} if partial else {k: v for k, v in meta.items() if k != "partial"}
     summary = summarize(rows)
     write_json_atomic(out / "summary.json", _json_safe({"meta": meta, "scenarios": summary}))
     atomic_write_text(out / "summary.md", render_markdown(summary, meta))
