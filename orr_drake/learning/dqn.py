@@ -187,6 +187,7 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     torch.set_num_threads(1)
+    commit = _git_commit()  # at the start: the tree may move on while it trains
     t0 = time.perf_counter()
     demo_env = DqnSlamEnv(scenario=scenario, expert=True)
     demos = collect_demonstrations(demo_env, imitation_seeds(seed, 0, demo_episodes)) if demo_episodes else []
@@ -213,7 +214,7 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     meta = {"method": "dqn_slam", "scenario": scenario, "steps": int(steps), "seed": seed,
             "demo_episodes": demo_episodes, "demo_transitions": len(demos), "demo_time_s": round(t_demo, 1),
             "dqn_time_s": round(wall - t_demo, 1), "wall_time_s": round(wall, 1),
-            "git_commit": _git_commit(), "command": command, "torch": torch.__version__}
+            "git_commit": commit, "command": command, "torch": torch.__version__}
     write_json_atomic(out / "metadata.json", meta)
     print("dqn_slam training summary: " + ", ".join(f"{k}={v}" for k, v in meta.items()), flush=True)
     return meta

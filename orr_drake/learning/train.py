@@ -465,6 +465,7 @@ def main(argv: list[str] | None = None) -> int:
 
     given = sys.argv[1:] if argv is None else argv
     command = shlex.join([sys.executable, "-m", "orr_drake.learning.train", *given])
+    commit = _git_commit()  # the code the run starts from (the tree may move on while it runs)
     if args.method == "dqn_slam":
         from orr_drake.learning.dqn import train_dqn
 
@@ -494,7 +495,7 @@ def main(argv: list[str] | None = None) -> int:
         init_policy, extra = _dagger_stage(args, env_kwargs)
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
-          command=command, init_policy=init_policy, extra_metadata=extra)
+          command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})
     return 0
 
 
