@@ -198,3 +198,13 @@ def test_report_partial_run(tmp_path, capsys):
     md = (going / "summary.md").read_text()
     assert "**Partial**" in md and "indoor_dynamic / goal_seeker: 1" in md
     assert json.loads((going / "summary.json").read_text())["meta"]["partial"] is True
+
+
+def test_decision_time_counts_the_relation_graph_only_for_methods_that_read_it():
+    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.evaluation.harness import decision_stages
+
+    classical = decision_stages(build_navigation_diagram("indoor_dynamic", "classical", seed=0))
+    orr = decision_stages(build_navigation_diagram("indoor_dynamic", "orr", seed=0))
+    assert "relation_graph" in orr and "relation_graph" not in classical
+    assert set(orr) - set(classical) == {"relation_graph"}

@@ -81,13 +81,25 @@ def _init_worker() -> None:
 _OPTIMAL: dict[tuple[str, int], float] = {}
 
 
+def decision_stages(nav: Any) -> tuple[str, ...]:
+    """The timed stages between the sensors and the wheel command of ``nav``'s method: every
+    decision stage, less the relation graph where the method does not read it (the
+    diagram builds the graph for every method, but only graph-reading methods wait for it)."""
+    from orr_drake.timing import DECISION_STAGES
+
+    method = nav.diagram.GetSubsystemByName("method")
+    if method.HasInputPort("graph"):
+        return DECISION_STAGES
+    return tuple(s for s in DECISION_STAGES if s != "relation_graph")
+
+
 def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
     """Run one episode and return its ``episodes.csv`` row."""
     from orr_drake.config import load_scenario
     from orr_drake.diagram import build_navigation_diagram
     from orr_drake.evaluation.metrics import count_collisions, path_ratio, shortest_static_path
     from orr_drake.runner import simulate
-    from orr_drake.timing import DECISION_STAGES, STAGE_CLOCK
+    from orr_drake.timing import STAGE_CLOCK
 
     cfg = load_scenario(scenario)
     nav = build_navigation_diagram(cfg, method=spec.method, seed=seed, method_kwargs=spec.method_kwargs())
@@ -115,7 +127,7 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[st
         "fallback_switches": "" if r.fallback_switches is None else r.fallback_switches,
         "trajectory_hash": r.trajectory_hash, "wall_episode_s": r.wall_s,
         "wall_relation_ms": 1e3 * STAGE_CLOCK.total(("relation_graph",)) / ticks,
-        "wall_decision_ms": 1e3 * STAGE_CLOCK.total(DECISION_STAGES) / ticks,
+        "wall_decision_ms": 1e3 * STAGE_CLOCK.total(decision_stages(nav)) / ticks,
     }
 
 
