@@ -179,6 +179,19 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    """``orr-nav compare A B``: do two evaluations agree on the episodes both ran?"""
+    from orr_drake.evaluation.harness import compare_episode_files
+
+    common, diffs = compare_episode_files(args.a, args.b)
+    if common == 0:
+        raise OrrError(f"{args.a} and {args.b} share no (scenario, method, episode, seed) row")
+    for line in diffs[:50]:
+        print(line)
+    print(f"{common} rows in both; {len(diffs)} differing cells (wall_* columns aside)")
+    return 1 if diffs else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``orr-nav``."""
     parser = argparse.ArgumentParser(prog="orr-nav", description=__doc__.splitlines()[0])
@@ -221,6 +234,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--partial", action="store_true",
                     help="report the episodes.partial.csv of a run still going or stopped")
     rp.set_defaults(func=cmd_report)
+    cp = sub.add_parser("compare", help="compare two episodes.csv files on the episodes both ran")
+    cp.add_argument("a", help="an episodes.csv (or episodes.partial.csv)")
+    cp.add_argument("b", help="another one")
+    cp.set_defaults(func=cmd_compare)
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")

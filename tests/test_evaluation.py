@@ -208,3 +208,26 @@ def test_decision_time_counts_the_relation_graph_only_for_methods_that_read_it()
     orr = decision_stages(build_navigation_diagram("indoor_dynamic", "orr", seed=0))
     assert "relation_graph" in orr and "relation_graph" not in classical
     assert set(orr) - set(classical) == {"relation_graph"}
+
+
+def test_compare_reports_equal_and_differing_runs(tmp_path, capsys):
+    from orr_drake.cli import main
+
+    scen = _short_scenario(tmp_path, limit=1.0)
+    for name, episodes in (("a", 2), ("b", 3)):
+        evaluate([scen], [MethodSpec.parse("goal_seeker")], episodes=episodes, seed=0,
+                 out_dir=tmp_path / name, workers=1, progress=False, log=lambda _: None)
+    a, b = tmp_path / "a" / "episodes.csv", tmp_path / "b" / "episodes.csv"
+    assert main(["compare", str(a), str(b)]) == 0
+    assert "2 rows in both; 0 differing cells" in capsys.readouterr().out
+    lines = a.read_text().splitlines()
+    cols = lines[0].split(",")
+    row = lines[1].split(",")
+    row[cols.index("path_length")] = "99.0"
+    row[cols.index("wall_episode_s")] = "123.0"  # wall columns never count
+    (tmp_path / "c.csv").write_text("\n".join([lines[0], ",".join(row), lines[2]]) + "\n")
+    assert main(["compare", str(tmp_path / "c.csv"), str(b)]) == 1
+    out = capsys.readouterr().out
+    assert "path_length 99.0 !=" in out and "1 differing cells" in out and "wall_episode_s" not in out
+    assert main(["compare", str(a), str(tmp_path / "missing.csv")]) == 2
+    assert "no such episodes file" in capsys.readouterr().err

@@ -260,4 +260,29 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     return summary
 
 
-__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "evaluate", "read_episodes", "rows_to_csv", "run_one"]
+def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, list[str]]:
+    """Compare two ``episodes.csv`` files row by row on the rows both hold (same scenario,
+    method, episode and seed), every column but the ``wall_*`` ones, as the text written.
+
+    Returns ``(common_rows, differences)``, one line per differing cell.
+    """
+    def load(path: str | Path) -> dict[tuple[str, ...], dict[str, str]]:
+        path = Path(path)
+        if not path.is_file():
+            raise OrrError(f"{path}: no such episodes file")
+        with path.open(newline="") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in COLUMNS if c not in (reader.fieldnames or ())]
+            if missing:
+                raise OrrError(f"{path}: missing columns {', '.join(missing)}")
+            return {(r["scenario"], r["method"], r["episode"], r["seed"]): r for r in reader}
+
+    a, b = load(path_a), load(path_b)
+    common = [k for k in a if k in b]
+    diffs = [f"{'/'.join(k)}: {c} {a[k][c]} != {b[k][c]}" for k in common for c in COLUMNS
+             if c not in WALL_COLUMNS and a[k][c] != b[k][c]]
+    return len(common), diffs
+
+
+__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "compare_episode_files", "evaluate", "read_episodes",
+           "rows_to_csv", "run_one"]
