@@ -70,13 +70,17 @@ def update_log_odds(grid: np.ndarray, pose: np.ndarray, ranges: np.ndarray, angl
     inside_ray = s[None, :] < (r[:, None] - step)  # strictly before the hit
     ix, iy = np.floor(px / res).astype(np.int64), np.floor(py / res).astype(np.int64)
     on_grid = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
-    free = np.unique((iy * w + ix)[inside_ray & on_grid])
+    # The free set as a mask over the grid: sorted and unique like np.unique, without
+    # sorting the ~10^4 samples of a scan.
+    crossed = np.zeros(h * w, dtype=bool)
+    crossed[(iy * w + ix)[inside_ray & on_grid]] = True
     hit_beams = r < range_max - 1e-9
     hx = np.floor((pose[0] + c * r) / res).astype(np.int64)[hit_beams]
     hy = np.floor((pose[1] + si * r) / res).astype(np.int64)[hit_beams]
     keep = (hx >= 0) & (hx < w) & (hy >= 0) & (hy < h)
     occ = np.unique((hy * w + hx)[keep])
-    free = np.setdiff1d(free, occ, assume_unique=True)
+    crossed[occ] = False  # a cell both crossed and hit counts as hit
+    free = np.flatnonzero(crossed)
     flat = out.reshape(-1)
     flat[free] += params.l_free
     flat[occ] += params.l_occ
