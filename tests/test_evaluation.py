@@ -196,7 +196,7 @@ def test_report_partial_run(tmp_path, capsys):
     assert "\n" not in err and "--partial" in err
     assert main(["report", str(going), "--partial"]) == 0
     md = (going / "summary.md").read_text()
-    assert "**Partial**" in md and "indoor_dynamic / goal_seeker: 1" in md
+    assert "**Partial**" in md and "indoor_dynamic / goal_seeker: 1" in md and "None" not in md
     assert json.loads((going / "summary.json").read_text())["meta"]["partial"] is True
 
 

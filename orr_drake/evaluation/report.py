@@ -71,7 +71,7 @@ def _p(p: float) -> str:
 def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     """``summary.md``: Table 1, the statistical tests and (when its methods ran) Table 2."""
     lines = ["# Evaluation summary", ""]
-    if meta:
+    if meta.get("episodes") is not None:
         methods = ", ".join(m["label"] for m in meta.get("methods", []))
         lines += [f"Scenarios: {', '.join(meta.get('scenarios', []))}; methods: {methods}; "
                   f"{meta.get('episodes')} episodes each from seed {meta.get('seed')}; "
