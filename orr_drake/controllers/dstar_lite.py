@@ -456,9 +456,9 @@ class DStarLite:
         only the live part of the heap is copied).
 
         ``into``: a planner of the same grid whose arrays are overwritten instead of
-        allocating new ones (the caller guarantees nothing else reads it). Writing into
-        memory already in use is several times faster than into fresh pages on this
-        project's VMs, where the page faults of a new multi-MB array dominate the copy.
+        allocating new ones (the caller guarantees nothing else reads it): writing into
+        memory already in use avoids the page faults of a fresh multi-MB array, which
+        dominated the copy on this project's VMs.
         """
         if into is None or into.shape != self.shape or into is self:
             new = object.__new__(DStarLite)
