@@ -303,7 +303,8 @@ def _run_core_benchmarks(ticks: int, printer: Callable[[str], None], pin: str,
         from orr_drake.controllers.local_planner import bench_dstar
 
         planning = {"global_planner": bench_global_planner(range(3)),
-                    "dstar": bench_dstar(max(ticks // 2, 50))}
+                    "dstar": bench_dstar(max(ticks // 2, 50)),
+                    "dstar_outdoor": bench_dstar(max(ticks // 4, 25), scenario="outdoor_semistructured")}
         printer("planning (issue 4):")
         for name, f in planning["global_planner"].items():
             printer(f"  global plan {name:24s} median {1e3 * f['median_s']:7.1f} ms "
@@ -313,6 +314,11 @@ def _run_core_benchmarks(ticks: int, printer: Callable[[str], None], pin: str,
         printer(f"  D* Lite on the indoor grid {d['grid'][0]}x{d['grid'][1]}: "
                 f"full search {d['full_search_ms']:.1f} ms; incremental update median "
                 f"{d['update_median_ms']:.2f} ms, p90 {d['update_p90_ms']:.2f} ms | target <= 2 ms: {met}")
+        for d in (planning["dstar"], planning["dstar_outdoor"]):
+            printer(f"  D* Lite {d['scenario']} {d['grid'][0]}x{d['grid'][1]}: whole step median "
+                    f"{d['tick_median_ms']:.2f} ms, incremental update {d['update_median_ms']:.2f} ms, "
+                    f"state copy {d['copy_median_ms']:.2f} ms "
+                    f"({d['tick_median_ms'] / ref['median_ms']:.0f}x reference tick)")
         result["planning"] = planning
     return result
 

@@ -406,3 +406,10 @@ def test_bench_runs():
     r = bench_dstar(20)
     print(r)
     assert r["grid"] == [100, 150] and r["update_median_ms"] > 0
+
+
+def test_bench_outdoor_grid_and_copy_figure():
+    r = bench_dstar(3, scenario="outdoor_semistructured")
+    assert r["scenario"] == "outdoor_semistructured"
+    assert r["grid"] == [300, 400]
+    assert r["copy_median_ms"] > 0 and r["tick_median_ms"] > 0

@@ -434,18 +434,21 @@ def scripted_pedestrians(layout: Layout, count: int = 6, speed: float = 1.0, see
 
 
 def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolution: float = 0.1,
-                dt: float = 0.05) -> dict:
-    """Time the D* Lite planner per tick on an indoor_dynamic layout (100 x 150 cells).
+                dt: float = 0.05, scenario: str = "indoor_dynamic") -> dict:
+    """Time the D* Lite planner per tick on a layout of ``scenario`` (indoor_dynamic:
+    100 x 150 cells; outdoor_semistructured: 300 x 400).
 
-    ``pedestrians`` scripted tracks walk across the room at 1 m/s; the robot advances
+    ``pedestrians`` scripted tracks walk across the scene at 1 m/s; the robot advances
     0.5 m/s along its planned path. Timed per tick: the incremental update (move_start +
-    update_cells + compute_shortest_path) alone, and the whole ``planner_step`` (cost
-    grid, update, path extraction). The first tick's full search is reported apart.
+    update_cells + compute_shortest_path) alone, the whole ``planner_step`` (cost grid,
+    update, path extraction), and the copy of the search state into a spare planner that
+    ``DStarLitePlanner`` pays each tick to keep every Context's planner intact. The first
+    tick's full search is reported apart.
     """
     from orr_drake.config import load_scenario
     from orr_drake.plants.layout import generate_layout
 
-    layout = generate_layout(load_scenario("indoor_dynamic"), seed)
+    layout = generate_layout(load_scenario(scenario), seed)
     static = static_cost_grid(layout, resolution)
     radius = layout.scenario.robot.radius
     peds = scripted_pedestrians(layout, pedestrians, 1.0, seed)
@@ -459,7 +462,8 @@ def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolutio
     planner.compute_shortest_path()
     full_ms = (time.perf_counter() - t0) * 1e3
     full_exp = planner.expansions
-    update_ms, step_ms, changed_n, exps = [], [], [], []
+    spare = planner.copy()
+    update_ms, step_ms, copy_ms, changed_n, exps = [], [], [], [], []
     for k in range(1, ticks + 1):
         tracks = peds(k, dt)
         t0 = time.perf_counter()
@@ -473,6 +477,8 @@ def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolutio
         t2 = time.perf_counter()
         cells = planner.path_array()
         t3 = time.perf_counter()
+        planner.copy(into=spare)
+        copy_ms.append((time.perf_counter() - t3) * 1e3)
         update_ms.append((t2 - t1) * 1e3)
         step_ms.append((t3 - t0) * 1e3)
         changed_n.append(len(changed))
@@ -485,6 +491,7 @@ def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolutio
                 pose = pose + d / n * min(n, 0.5 * dt)
     u, s = np.asarray(update_ms), np.asarray(step_ms)
     return {
+        "scenario": scenario,
         "grid": list(static.shape),
         "ticks": ticks,
         "pedestrians": pedestrians,
@@ -494,6 +501,7 @@ def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolutio
         "update_p90_ms": float(np.percentile(u, 90)),
         "tick_median_ms": float(np.median(s)),
         "tick_p90_ms": float(np.percentile(s, 90)),
+        "copy_median_ms": float(np.median(copy_ms)),
         "changed_cells_median": float(np.median(changed_n)),
         "changed_cells_max": int(np.max(changed_n)),
         "expansions_median": float(np.median(exps)),
