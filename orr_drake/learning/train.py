@@ -347,6 +347,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
     """
+    commit = _git_commit()  # the code the run starts from (the tree may move on while it runs)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     out = Path(out_dir)
@@ -423,7 +424,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     meta = {**summary, "scenario": str(kwargs.get("scenario", "indoor_dynamic")),
             "env": _env_name(env_id_or_factory), "env_kwargs": kwargs, "seed": seed,
             "n_envs": n_envs, "graph": graph if method != "ppo" else None, "adaptive": adaptive,
-            "exploration": exploration, "lr0": lr0, "eps0": eps0, "git_commit": _git_commit(),
+            "exploration": exploration, "lr0": lr0, "eps0": eps0, "git_commit": commit,
             "command": command, "torch": torch.__version__,
             "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]], **(extra_metadata or {})}
     write_json_atomic(meta_path, meta)
