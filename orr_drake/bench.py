@@ -309,16 +309,17 @@ def _run_core_benchmarks(ticks: int, printer: Callable[[str], None], pin: str,
         for name, f in planning["global_planner"].items():
             printer(f"  global plan {name:24s} median {1e3 * f['median_s']:7.1f} ms "
                     f"(max {1e3 * f['max_s']:.0f} ms), path {f['median_length_m']:.1f} m")
-        d = planning["dstar"]
-        met = "met" if d["update_median_ms"] <= 2.0 else "NOT met"
-        printer(f"  D* Lite on the indoor grid {d['grid'][0]}x{d['grid'][1]}: "
-                f"full search {d['full_search_ms']:.1f} ms; incremental update median "
-                f"{d['update_median_ms']:.2f} ms, p90 {d['update_p90_ms']:.2f} ms | target <= 2 ms: {met}")
-        for d in (planning["dstar"], planning["dstar_outdoor"]):
-            printer(f"  D* Lite {d['scenario']} {d['grid'][0]}x{d['grid'][1]}: whole step median "
-                    f"{d['tick_median_ms']:.2f} ms, incremental update {d['update_median_ms']:.2f} ms, "
-                    f"state copy {d['copy_median_ms']:.2f} ms "
-                    f"({d['tick_median_ms'] / ref['median_ms']:.0f}x reference tick)")
+        for key in ("dstar", "dstar_outdoor"):
+            d = planning[key]
+            # The 2 ms target (issue 4) is the indoor incremental update's.
+            goal = "" if key != "dstar" else (
+                " | target <= 2 ms: " + ("met" if d["update_median_ms"] <= 2.0 else "NOT met"))
+            printer(f"  D* Lite {d['scenario']} {d['grid'][0]}x{d['grid'][1]}: full search "
+                    f"{d['full_search_ms']:.1f} ms; incremental update median "
+                    f"{d['update_median_ms']:.2f} ms, "
+                    f"p90 {d['update_p90_ms']:.2f} ms; whole step {d['tick_median_ms']:.2f} ms "
+                    f"({d['tick_median_ms'] / ref['median_ms']:.0f}x reference tick) "
+                    f"+ state copy {d['copy_median_ms']:.2f} ms{goal}")
         result["planning"] = planning
     return result
 
