@@ -6,24 +6,49 @@ The main entry points::
     from orr_drake import load_scenario, build_navigation_diagram, simulate
     nav = build_navigation_diagram(load_scenario("indoor_dynamic"), method="goal_seeker", seed=0)
     result = simulate(nav)
+
+The names below are loaded on first use (PEP 562), so ``import orr_drake`` itself is cheap
+and a command that never builds a diagram never loads Drake's systems.
 """
 
-from orr_drake.config import ScenarioConfig, builtin_scenario_names, load_scenario
-from orr_drake.diagram import (
-    NavigationDiagram,
-    add_world_and_sensors,
-    build_navigation_diagram,
-    method_names,
-    register_method,
-)
-from orr_drake.errors import LayoutError, OrrError, ScenarioError
-from orr_drake.plants.layout import Layout, generate_layout
-from orr_drake.runner import EpisodeResult, run_episode, simulate
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "EpisodeResult", "Layout", "LayoutError", "NavigationDiagram", "OrrError", "ScenarioConfig",
-    "ScenarioError", "add_world_and_sensors", "build_navigation_diagram", "builtin_scenario_names",
-    "generate_layout", "load_scenario", "method_names", "register_method", "run_episode", "simulate",
-]
+#: Public name -> the module that defines it.
+_EXPORTS = {
+    "ScenarioConfig": "orr_drake.config",
+    "builtin_scenario_names": "orr_drake.config",
+    "load_scenario": "orr_drake.config",
+    "LayoutError": "orr_drake.errors",
+    "OrrError": "orr_drake.errors",
+    "ScenarioError": "orr_drake.errors",
+    "Layout": "orr_drake.plants.layout",
+    "generate_layout": "orr_drake.plants.layout",
+    "method_names": "orr_drake.methods.registry",
+    "register_method": "orr_drake.methods.registry",
+    "NavigationDiagram": "orr_drake.diagram",
+    "add_world_and_sensors": "orr_drake.diagram",
+    "build_navigation_diagram": "orr_drake.diagram",
+    "EpisodeResult": "orr_drake.runner",
+    "run_episode": "orr_drake.runner",
+    "simulate": "orr_drake.runner",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'orr_drake' has no attribute '{name}'")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))

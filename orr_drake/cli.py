@@ -16,9 +16,6 @@ import yaml
 from orr_drake.errors import OrrError
 from orr_drake.fileio import write_json_atomic
 
-#: Methods that run a policy checkpoint (``--policy``).
-LEARNED_METHODS = ("orr", "orr_raw", "no_orr", "ppo", "dqn_slam")
-
 
 def _parse_overrides(items: list[str]) -> dict[str, Any]:
     out: dict[str, Any] = {}
@@ -44,7 +41,7 @@ def _check_writable(option: str, path: str | None) -> None:
 def default_method(scenario: str) -> str:
     """``orr`` where a trained policy ships for ``scenario`` (models/orr_<scenario>/policy.pt),
     else ``classical``."""
-    from orr_drake.controllers.orr_method import MODELS_DIR
+    from orr_drake.paths import MODELS_DIR
 
     return "orr" if (MODELS_DIR / f"orr_{scenario}" / "policy.pt").is_file() else "classical"
 
@@ -52,7 +49,8 @@ def default_method(scenario: str) -> str:
 def cmd_run(args: argparse.Namespace) -> int:
     """``orr-nav run``: one episode, optional replay, metrics as JSON."""
     from orr_drake.config import load_scenario
-    from orr_drake.diagram import build_navigation_diagram, method_names
+    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.methods.registry import learned_method_names, method_names
     from orr_drake.runner import simulate
 
     if args.seed < 0:
@@ -66,9 +64,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         known = ", ".join(method_names())
         raise OrrError(f"--method: unknown method '{args.method}'; expected one of: {known}")
     kwargs = {"policy": args.policy} if args.policy else {}
-    if kwargs and args.method not in LEARNED_METHODS:
-        raise OrrError(f"--policy: only the learned methods ({', '.join(LEARNED_METHODS)}) take a policy, "
-                       f"not '{args.method}'")
+    if kwargs and args.method not in learned_method_names():
+        learned = ", ".join(learned_method_names())
+        raise OrrError(f"--policy: only the learned methods ({learned}) take a policy, not '{args.method}'")
     if args.html:
         from orr_drake.runner import write_html_replay
 
@@ -110,7 +108,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 def cmd_methods(args: argparse.Namespace) -> int:
     """``orr-nav methods``: one line per registered method."""
-    from orr_drake.diagram import method_description, method_names
+    from orr_drake.methods.registry import method_description, method_names
 
     for name in method_names():
         print(f"{name:16s} {method_description(name)}")
@@ -119,13 +117,11 @@ def cmd_methods(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     """``orr-nav bench``: the performance figures of the issues."""
-    from orr_drake.bench import run_benchmarks
+    from orr_drake.bench import SECTIONS, run_benchmarks
 
     if args.ticks < 10:
         raise OrrError(f"--ticks: expected an integer >= 10, got {args.ticks}")
     sections = tuple(x.strip() for x in args.sections.split(",") if x.strip())
-    from orr_drake.bench import SECTIONS
-
     bad = [x for x in sections if x not in SECTIONS]
     if bad or not sections:
         raise OrrError(f"--sections: unknown section(s) {', '.join(bad) or '(none)'}; "

@@ -1,13 +1,14 @@
-"""Factories that wire the navigation diagram: world, robot, sensors, method, monitor.
+"""Factories that wire the navigation diagram: world, robot, sensors, perception, method, monitor.
 
 A *method* is any Drake System whose input ports take names from ``METHOD_INPUTS`` and
 that has an output port ``command`` (``[v, w]``). ``build_navigation_diagram`` connects
-each input it declares; new methods are added with ``register_method``.
+each input it declares. This module knows no concrete method: it asks the registry
+(``orr_drake.methods.registry``) for the factory by name; new methods are added with
+``register_method``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from pydrake.geometry import Meshcat
@@ -16,13 +17,19 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.errors import OrrError
+from orr_drake.methods.registry import method_factory
 from orr_drake.plants.layout import Layout, generate_layout
 from orr_drake.plants.robot import DifferentialDriveRobot
 from orr_drake.plants.world import ObstacleWorld
+from orr_drake.reasoning import params_for_scenario
 from orr_drake.systems.detector import ObjectDetector
+from orr_drake.systems.estimator import RobotStateEstimator
+from orr_drake.systems.fusion import SensorFusion
 from orr_drake.systems.imu import Imu
 from orr_drake.systems.lidar import Lidar
 from orr_drake.systems.monitor import EpisodeMonitor
+from orr_drake.systems.relation_graph import RelationGraph
+from orr_drake.systems.tracker import KalmanTracker
 
 #: Input port names a method may declare, and what feeds each of them.
 METHOD_INPUTS = {
@@ -37,69 +44,6 @@ METHOD_INPUTS = {
     "yaw_rate": "IMU yaw rate [w]",
     "odometry": "wheel odometry [v, w]",
 }
-
-MethodFactory = Callable[..., System]  # factory(layout, **method_kwargs) -> System
-_METHODS: dict[str, MethodFactory] = {}
-_DESCRIPTIONS: dict[str, str] = {}
-
-
-def register_method(name: str, factory: MethodFactory, description: str = "") -> None:
-    """Make ``factory(layout, **method_kwargs) -> System`` selectable as ``--method name``."""
-    _METHODS[name] = factory
-    _DESCRIPTIONS[name] = description
-
-
-def method_names() -> list[str]:
-    """Names of the registered methods."""
-    _register_builtin_methods()
-    return sorted(_METHODS)
-
-
-def method_description(name: str) -> str:
-    """One-line description of a registered method."""
-    _register_builtin_methods()
-    return _DESCRIPTIONS.get(name, "")
-
-
-def _register_builtin_methods() -> None:
-    if "goal_seeker" not in _METHODS:
-        from orr_drake.controllers.goal_seeker import GoalSeeker
-
-        register_method(
-            "goal_seeker",
-            lambda layout: GoalSeeker(layout.goal, dt=layout.scenario.control_period_s),
-            "drive at the goal with a heading PID, ignoring obstacles",
-        )
-    if "classical" not in _METHODS:
-        from orr_drake.controllers.classical import make_classical
-
-        register_method("classical", make_classical,
-                        "OMPL global path + D* Lite avoidance + pure pursuit + PID")
-    if "orr" not in _METHODS:
-        from orr_drake.controllers.orr_method import make_orr
-
-        register_method("orr", make_orr,
-                        "relation-aware policy (--policy FILE) behind a LiDAR speed governor, with the "
-                        "D* Lite fallback when Conf < 0.2")
-        register_method("orr_raw", lambda layout, policy=None: make_orr(layout, policy, shield=False),
-                        "orr without the speed governor on the policy's command (the paper's wiring)")
-    if "orca" not in _METHODS:
-        from orr_drake.controllers.orca import make_orca
-
-        register_method("orca", make_orca, "the robot as an ORCA agent (pyrvo) along the global path + PID")
-    if "dqn_slam" not in _METHODS:
-        from orr_drake.controllers.dqn_method import make_dqn_slam
-
-        register_method("dqn_slam", make_dqn_slam,
-                        "DQN over discrete (v, w) on an online log-odds occupancy map (--policy FILE)")
-    if "no_orr" not in _METHODS:
-        from orr_drake.controllers.orr_method import make_learned
-
-        register_method("no_orr", lambda layout, policy=None: make_learned(layout, policy, "no_orr"),
-                        "RL navigation without ORR: the same network without the relation module")
-        register_method("ppo", lambda layout, policy=None: make_learned(layout, policy, "ppo"),
-                        "traditional PPO: an MLP policy over scan and goal, no relation features")
-
 
 @dataclass
 class NavigationDiagram:
@@ -166,12 +110,6 @@ def add_perception(
     systems by name. Every stage is direct feedthrough (its output at tick k uses the
     inputs of tick k), so sensor readings reach the method in the same tick.
     """
-    from orr_drake.reasoning import params_for_scenario
-    from orr_drake.systems.estimator import RobotStateEstimator
-    from orr_drake.systems.fusion import SensorFusion
-    from orr_drake.systems.relation_graph import RelationGraph
-    from orr_drake.systems.tracker import KalmanTracker
-
     cfg = layout.scenario
     dt = cfg.control_period_s
     estimator = builder.AddNamedSystem("estimator", RobotStateEstimator(layout, dt))
@@ -216,9 +154,7 @@ def build_navigation_diagram(
         OrrError: unknown method, or a method declaring an unknown input port.
     """
     cfg = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    _register_builtin_methods()
-    if method not in _METHODS:
-        raise OrrError(f"--method: unknown method '{method}'; expected one of: {', '.join(method_names())}")
+    factory = method_factory(method)  # an unknown name fails here, before any work
     layout = layout if layout is not None else generate_layout(cfg, seed)
     builder = DiagramBuilder()
     systems = add_world_and_sensors(builder, layout)
@@ -237,7 +173,7 @@ def build_navigation_diagram(
         "yaw_rate": systems["imu"].GetOutputPort("yaw_rate"),
         "odometry": robot.GetOutputPort("odometry"),
     }
-    controller = builder.AddNamedSystem("method", _METHODS[method](layout, **(method_kwargs or {})))
+    controller = builder.AddNamedSystem("method", factory(layout, **(method_kwargs or {})))
     for i in range(controller.num_input_ports()):
         port = controller.get_input_port(i)
         if port.get_name() not in sources:

@@ -1,4 +1,5 @@
-"""Plain vectorised 2D geometry: ray casting, swept collision tests, occupancy grids.
+"""Plain vectorised 2D geometry: ray casting, swept collision tests, occupancy grids,
+frame changes between the world and the robot, and arc-length queries on paths.
 
 Shapes are numpy arrays: boxes ``(M, 4)`` as ``[xmin, ymin, xmax, ymax]``, circles
 ``(K, 3)`` as ``[x, y, r]``. The room is the box ``[0, W] x [0, H]`` seen from inside.
@@ -6,6 +7,8 @@ Everything is float64 and loop-free over shapes.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from scipy import ndimage
@@ -228,3 +231,81 @@ def connected(occ: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
         return False
     labels, _ = ndimage.label(~occ, structure=np.ones((3, 3), dtype=bool))
     return bool(labels[a] == labels[b])
+
+
+# ----------------------------------------------------------------------------- frames
+# The one home of the world <-> robot frame change. ``to_robot_frame`` / ``rotate_to_robot``
+# are the policy observation's form (element by element); ``frame_rotation`` is the matrix
+# form the detector and tracker multiply with. Both are kept because the shipped policies
+# and trajectories are reproducible bit for bit, and the two forms round differently.
+
+
+def frame_rotation(theta: float) -> np.ndarray:
+    """``[[cos θ, sin θ], [-sin θ, cos θ]]``: row vectors ``v @ R.T`` are world vectors in
+    the frame rotated by ``θ``; ``v @ R`` turns robot-frame row vectors back into the world."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, s], [-s, c]])
+
+
+def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """World points ``(..., 2)`` in the frame of ``pose = [x, y, θ]`` (x forward, y left)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    d = np.asarray(points, dtype=float) - pose[:2]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def rotate_to_robot(vectors: np.ndarray, theta: float) -> np.ndarray:
+    """Free vectors ``(..., 2)`` (velocities) expressed in a frame rotated by ``theta``."""
+    c, s = math.cos(theta), math.sin(theta)
+    v = np.asarray(vectors, dtype=float)
+    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+# ----------------------------------------------------------------------------- paths
+
+
+def project_on_path(point: np.ndarray, path: np.ndarray) -> tuple[float, np.ndarray]:
+    """Arc length of the point of ``path`` closest to ``point``, and the cumulative lengths."""
+    seg = np.diff(path, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    rel = point - path[:-1]
+    t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.maximum(lengths**2, 1e-12), 0.0, 1.0)
+    d = np.linalg.norm(rel - t[:, None] * seg, axis=1)
+    k = int(np.argmin(d))
+    return float(cum[k] + t[k] * lengths[k]), cum
+
+
+def point_at(path: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
+    """The point at arc length ``s`` along ``path`` (clamped to its ends)."""
+    s = float(np.clip(s, 0.0, cum[-1]))
+    k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2))
+    seg_len = cum[k + 1] - cum[k]
+    u = 0.0 if seg_len <= 0 else (s - cum[k]) / seg_len
+    return path[k] + u * (path[k + 1] - path[k])
+
+
+def points_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``point_at`` for every arc length in ``s`` at once, ``(len(s), 2)``; the same
+    arithmetic element by element, so the points are bit for bit ``point_at``'s."""
+    s = np.clip(np.asarray(s, dtype=float), 0.0, cum[-1])
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
+    seg_len = cum[k + 1] - cum[k]
+    pos = seg_len > 0
+    u = np.where(pos, (s - cum[k]) / np.where(pos, seg_len, 1.0), 0.0)
+    return path[k] + u[:, None] * (path[k + 1] - path[k])
+
+
+def lookahead_point(path: np.ndarray, point: np.ndarray, ahead: float) -> np.ndarray:
+    """The point ``ahead`` metres along ``path (K, 2)`` beyond the projection of ``point``
+    (clamped to the path's end)."""
+    path = np.asarray(path, dtype=float).reshape(-1, 2)
+    if len(path) == 1:
+        return path[0].copy()
+    s0, cum = project_on_path(point, path)
+    s = min(s0 + ahead, cum[-1])
+    seg = np.diff(path, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)  # recomputed, not cum's differences: same bits as before
+    j = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
+    u = 0.0 if lengths[j] <= 0 else (s - cum[j]) / lengths[j]
+    return path[j] + u * seg[j]

@@ -7,6 +7,8 @@ so results never depend on what ran before in the process or on evaluation order
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 STREAM_LAYOUT = 1
@@ -44,7 +46,7 @@ class CounterRng:
     ``at(*keys)`` repositions one Philox generator at the counter of ``keys`` and returns
     it; its draws equal ``episode_rng(seed, stream, *keys)``'s. Nothing carries over
     between calls, so holding this object on a system keeps results a function of the
-    Context alone (DESIGN.md 2), while saving the ~20 µs of building a generator.
+    Context alone (docs/design.md, determinism), while saving the ~20 µs of building a generator.
     """
 
     def __init__(self, seed: int, stream: int) -> None:
@@ -64,5 +66,10 @@ class CounterRng:
 
 
 def tick_of(time: float, dt: float) -> int:
-    """Index of the control tick at ``time`` for period ``dt``."""
-    return int(round(time / dt))
+    """Index of the latest control tick at or before ``time`` for period ``dt``: the one
+    tick-index rule of the package (noise draws, held state, the tick a system is in).
+
+    A zero-order hold: evaluated between ticks it gives the last tick, never a step ahead;
+    ``1e-6`` of a period absorbs the rounding of ``k · dt`` in the simulator's clock.
+    """
+    return int(math.floor(time / dt + 1e-6))

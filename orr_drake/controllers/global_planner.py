@@ -13,8 +13,6 @@ on machine speed.
 from __future__ import annotations
 
 import heapq
-import statistics
-import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -280,23 +278,3 @@ class GlobalPlanner(LeafSystem):
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
         output.set_value(self._path)
-
-
-def bench_global_planner(seeds: range = range(5), **plan_kwargs) -> dict:
-    """Median planning time (s) and path length (m) per built-in scenario over ``seeds``."""
-    from orr_drake.config import builtin_scenario_names, load_scenario
-    from orr_drake.plants.layout import generate_layout
-
-    out = {}
-    for name in builtin_scenario_names():
-        cfg = load_scenario(name)
-        times, lengths = [], []
-        for seed in seeds:
-            layout = generate_layout(cfg, seed)
-            t0 = time.perf_counter()
-            path = plan_global_path(layout, seed, **plan_kwargs)
-            times.append(time.perf_counter() - t0)
-            lengths.append(float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
-        out[name] = {"median_s": statistics.median(times), "max_s": max(times),
-                     "median_length_m": statistics.median(lengths)}
-    return out

@@ -2,7 +2,8 @@
 
 Plain functions build the cost grid (``static_cost_grid``, ``dynamic_cost_update``) and
 run one planning tick (``planner_step``); ``DStarLitePlanner`` only reads its ports, calls
-them and stores the search state. ``bench_dstar`` times the incremental update per tick.
+them and stores the search state. ``orr_drake.bench.planning.bench_dstar``
+times the incremental update per tick.
 
 Cost model (multipliers of the distance travelled, see ``dstar_lite``):
     * static shapes and walls inflated by robot radius + margin: blocked (inf);
@@ -18,7 +19,6 @@ Cost model (multipliers of the distance travelled, see ``dstar_lite``):
 from __future__ import annotations
 
 import sys
-import time
 
 import numpy as np
 from numba import njit
@@ -30,7 +30,7 @@ from orr_drake.controllers.dstar_lite import DStarLite
 from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
-from orr_drake.systems.tracker import held_tick
+from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
 #: Extra static inflation beyond the robot radius: half a cell diagonal, so that the straight
@@ -255,7 +255,7 @@ def planner_step(
 # ----------------------------------------------------------------------------- system
 
 
-class _Held:
+class HeldPlanner:
     """The search state in the Context's abstract state.
 
     pydrake deep-copies abstract state values on every update; the D* Lite arrays are
@@ -272,17 +272,17 @@ class _Held:
         self.path = np.zeros((0, 2)) if path is None else path
         self.stats = np.array([np.inf, 0.0, 0.0]) if stats is None else stats
 
-    def __deepcopy__(self, memo: dict) -> _Held:
+    def __deepcopy__(self, memo: dict) -> HeldPlanner:
         return self
 
-    def __copy__(self) -> _Held:
+    def __copy__(self) -> HeldPlanner:
         return self
 
 
 class _TickResult:
     __slots__ = ("held", "path", "stats")
 
-    def __init__(self, held: _Held, path: np.ndarray, stats: np.ndarray) -> None:
+    def __init__(self, held: HeldPlanner, path: np.ndarray, stats: np.ndarray) -> None:
         self.held = held
         self.path = path
         self.stats = stats
@@ -339,8 +339,8 @@ class DStarLitePlanner(LeafSystem):
         self._scratch = np.empty_like(self._static)
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
-        self._state = self.DeclareAbstractState(AbstractValue.Make(_Held(None)))
-        empty = _TickResult(_Held(None), np.zeros((0, 2)), np.array([np.inf, 0.0, 0.0]))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(HeldPlanner(None)))
+        empty = _TickResult(HeldPlanner(None), np.zeros((0, 2)), np.array([np.inf, 0.0, 0.0]))
         self._step = self.DeclareCacheEntry(
             "D* Lite tick (search state after this tick's inputs)",
             ValueProducer(allocate=lambda: AbstractValue.Make(empty), calc=self._calc_step),
@@ -366,8 +366,8 @@ class DStarLitePlanner(LeafSystem):
 
     @timed("local_planner")
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
-        held: _Held = context.get_abstract_state(self._state).get_value()
-        tick = held_tick(context.get_time(), self._dt)
+        held: HeldPlanner = context.get_abstract_state(self._state).get_value()
+        tick = tick_of(context.get_time(), self._dt)
         if held.tick >= 0 and tick <= held.tick:
             # Drake applies this update before the discrete updates of the same tick read
             # the path: the tick is already planned, so return it instead of planning again.
@@ -380,7 +380,7 @@ class DStarLitePlanner(LeafSystem):
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
                                          self._radius, self._horizon, self._sweep, self._scratch)
         path.flags.writeable = False
-        value.set_value(_TickResult(_Held(work, tick, path, stats), path, stats))
+        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats), path, stats))
 
     def _copy_planner(self, prev: DStarLite) -> DStarLite:
         """``prev.copy()``, written into a pooled planner that nothing else references
@@ -403,107 +403,3 @@ class DStarLitePlanner(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         state.get_mutable_abstract_state(self._state).set_value(self._step.Eval(context).held)
-
-
-# ----------------------------------------------------------------------------- benchmark
-
-
-def scripted_pedestrians(layout: Layout, count: int = 6, speed: float = 1.0, seed: int = 0):
-    """A function ``tick -> Tracks`` of ``count`` pedestrians (radius 0.25 m) walking back
-    and forth across the room at ``speed`` m/s between the robot's start and goal rows."""
-    rng = np.random.default_rng(seed)
-    w, h = layout.size
-    y = np.linspace(0.3, 0.7, count) * h + rng.uniform(-0.3, 0.3, count)
-    x0 = rng.uniform(0.5, w - 0.5, count)
-    sign = rng.choice([-1.0, 1.0], count)
-    span = w - 1.0
-
-    def at(tick: int, dt: float = 0.05) -> Tracks:
-        s = (x0 - 0.5 + sign * speed * tick * dt) % (2 * span)  # reflect at the walls
-        fwd = s < span
-        x = np.where(fwd, 0.5 + s, 0.5 + 2 * span - s)
-        vx = np.where(fwd, speed, -speed) * sign
-        n = count
-        z2 = np.zeros((n, 2))
-        return Tracks(ids=np.arange(n), types=np.full(n, DYNAMIC), kinds=np.full(n, 11),
-                      positions=np.column_stack([x, y]), velocities=np.column_stack([vx, np.zeros(n)]),
-                      accelerations=z2, sizes=np.full((n, 2), 0.25), covariances=np.zeros((n, 6, 6)),
-                      confidences=np.ones(n), truth_ids=np.arange(n))
-
-    return at
-
-
-def bench_dstar(ticks: int = 200, seed: int = 0, pedestrians: int = 6, resolution: float = 0.1,
-                dt: float = 0.05, scenario: str = "indoor_dynamic") -> dict:
-    """Time the D* Lite planner per tick on a layout of ``scenario`` (indoor_dynamic:
-    100 x 150 cells; outdoor_semistructured: 300 x 400).
-
-    ``pedestrians`` scripted tracks walk across the scene at 1 m/s; the robot advances
-    0.5 m/s along its planned path. Timed per tick: the incremental update (move_start +
-    update_cells + compute_shortest_path) alone, the whole ``planner_step`` (cost grid,
-    update, path extraction), and the copy of the search state into a spare planner that
-    ``DStarLitePlanner`` pays each tick to keep every Context's planner intact. The first
-    tick's full search is reported apart.
-    """
-    from orr_drake.config import load_scenario
-    from orr_drake.plants.layout import generate_layout
-
-    layout = generate_layout(load_scenario(scenario), seed)
-    static = static_cost_grid(layout, resolution)
-    radius = layout.scenario.robot.radius
-    peds = scripted_pedestrians(layout, pedestrians, 1.0, seed)
-    # Warm the numba caches outside the timing.
-    planner_step(None, static, layout.goal, layout.start, peds(0), resolution, radius)
-    pose = layout.start[:2].copy()
-    t0 = time.perf_counter()
-    new_cost, _ = dynamic_cost_update(static, peds(0), resolution, radius)
-    goal_cell = nearest_free_cell(static, layout.goal, resolution)
-    planner = DStarLite(new_cost, goal_cell, nearest_free_cell(new_cost, pose, resolution), resolution)
-    planner.compute_shortest_path()
-    full_ms = (time.perf_counter() - t0) * 1e3
-    full_exp = planner.expansions
-    spare = planner.copy()
-    update_ms, step_ms, copy_ms, changed_n, exps = [], [], [], [], []
-    for k in range(1, ticks + 1):
-        tracks = peds(k, dt)
-        t0 = time.perf_counter()
-        new_cost, changed = dynamic_cost_update(static, tracks, resolution, radius, 1.0, planner.cost_grid)
-        start = nearest_free_cell(new_cost, pose, resolution)
-        t1 = time.perf_counter()
-        planner.reset_expansions()
-        planner.move_start(start)
-        planner.update_cells(changed, new_cost.ravel()[changed])
-        planner.compute_shortest_path()
-        t2 = time.perf_counter()
-        cells = planner.path_array()
-        t3 = time.perf_counter()
-        planner.copy(into=spare)
-        copy_ms.append((time.perf_counter() - t3) * 1e3)
-        update_ms.append((t2 - t1) * 1e3)
-        step_ms.append((t3 - t0) * 1e3)
-        changed_n.append(len(changed))
-        exps.append(planner.expansions)
-        if len(cells) > 1:  # advance the robot 0.5 m/s towards the next cells
-            target = (cells[min(3, len(cells) - 1)] + 0.5) * resolution
-            d = target - pose
-            n = np.linalg.norm(d)
-            if n > 1e-9:
-                pose = pose + d / n * min(n, 0.5 * dt)
-    u, s = np.asarray(update_ms), np.asarray(step_ms)
-    return {
-        "scenario": scenario,
-        "grid": list(static.shape),
-        "ticks": ticks,
-        "pedestrians": pedestrians,
-        "full_search_ms": full_ms,
-        "full_search_expansions": int(full_exp),
-        "update_median_ms": float(np.median(u)),
-        "update_p90_ms": float(np.percentile(u, 90)),
-        "tick_median_ms": float(np.median(s)),
-        "tick_p90_ms": float(np.percentile(s, 90)),
-        "copy_median_ms": float(np.median(copy_ms)),
-        "changed_cells_median": float(np.median(changed_n)),
-        "changed_cells_max": int(np.max(changed_n)),
-        "expansions_median": float(np.median(exps)),
-        "expansions_p90": float(np.percentile(exps, 90)),
-    }

@@ -1,4 +1,4 @@
-"""The ``orca`` reference method: the robot driven as an ORCA agent (pyrvo) along the global path.
+"""The ORCA controller block: the robot driven as an ORCA agent (pyrvo) along the global path.
 
 Each tick, an RVO2 simulator (a scratch pad like the world's, loaded afresh from the
 inputs, so the command is a function of the tick's estimates alone) holds the static map
@@ -17,9 +17,9 @@ import math
 import numpy as np
 import pyrvo
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from orr_drake.learning.env import lookahead_point
+from orr_drake.geometry import lookahead_point
 from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.plants.robot import wrap_angle
@@ -126,29 +126,4 @@ class OrcaController(LeafSystem):
         output.SetFromVector(orca_to_unicycle(np.array([new.x, new.y]), pose[2], self._v_max, self._w_max))
 
 
-def make_orca(layout: Layout) -> Diagram:
-    """The ``orca`` method: global path → OrcaController → PID.
-
-    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``; output ``command``.
-    """
-    from orr_drake.controllers.global_planner import GlobalPlanner
-    from orr_drake.controllers.pid import PidTracker
-
-    cfg = layout.scenario
-    b = DiagramBuilder()
-    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
-    orca = b.AddNamedSystem("orca", OrcaController(layout))
-    pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, cfg.control_period_s))
-    b.Connect(glob.GetOutputPort("waypoints"), orca.GetInputPort("global_path"))
-    b.Connect(orca.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
-    b.ExportInput(orca.GetInputPort("pose_estimate"), "pose_estimate")
-    b.ExportInput(orca.GetInputPort("velocity_estimate"), "velocity_estimate")
-    b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
-    b.ExportInput(orca.GetInputPort("tracks"), "tracks")
-    b.ExportOutput(pid.GetOutputPort("command"), "command")
-    diagram = b.Build()
-    diagram.set_name("orca")
-    return diagram
-
-
-__all__ = ["MAX_NEIGHBOURS", "OrcaController", "make_orca", "orca_to_unicycle"]
+__all__ = ["MAX_NEIGHBOURS", "OrcaController", "orca_to_unicycle"]

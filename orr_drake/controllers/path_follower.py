@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from orr_drake.geometry import point_at, project_on_path
 from orr_drake.plants.layout import Layout
 from orr_drake.plants.robot import wrap_angle
 from orr_drake.timing import timed
@@ -32,38 +33,6 @@ class PursuitParams:
     v_min_approach: float = 0.15
 
 
-def _project(point: np.ndarray, path: np.ndarray) -> tuple[float, np.ndarray]:
-    """Arc length of the point of ``path`` closest to ``point``, and the cumulative lengths."""
-    seg = np.diff(path, axis=0)
-    lengths = np.linalg.norm(seg, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(lengths)])
-    rel = point - path[:-1]
-    t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.maximum(lengths**2, 1e-12), 0.0, 1.0)
-    d = np.linalg.norm(rel - t[:, None] * seg, axis=1)
-    k = int(np.argmin(d))
-    return float(cum[k] + t[k] * lengths[k]), cum
-
-
-def point_at(path: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
-    """The point at arc length ``s`` along ``path`` (clamped to its ends)."""
-    s = float(np.clip(s, 0.0, cum[-1]))
-    k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2))
-    seg_len = cum[k + 1] - cum[k]
-    u = 0.0 if seg_len <= 0 else (s - cum[k]) / seg_len
-    return path[k] + u * (path[k + 1] - path[k])
-
-
-def points_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """``point_at`` for every arc length in ``s`` at once, ``(len(s), 2)``; the same
-    arithmetic element by element, so the points are bit for bit ``point_at``'s."""
-    s = np.clip(np.asarray(s, dtype=float), 0.0, cum[-1])
-    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
-    seg_len = cum[k + 1] - cum[k]
-    pos = seg_len > 0
-    u = np.where(pos, (s - cum[k]) / np.where(pos, seg_len, 1.0), 0.0)
-    return path[k] + u[:, None] * (path[k + 1] - path[k])
-
-
 def pure_pursuit(
     pose: np.ndarray,
     path: np.ndarray,
@@ -86,7 +55,7 @@ def pure_pursuit(
     xy = np.asarray(pose[:2], dtype=float)
     if len(path) == 1:
         path = np.stack([xy, path[0]])
-    s, cum = _project(xy, path)
+    s, cum = project_on_path(xy, path)
     remaining = float(np.linalg.norm(path[-1] - xy)) if cum[-1] - s < lookahead else cum[-1] - s
     if remaining < p.stop_radius:
         return 0.0, 0.0

@@ -50,7 +50,7 @@ class MethodSpec:
     @staticmethod
     def parse(text: str) -> MethodSpec:
         """``METHOD``, ``METHOD:POLICY`` or ``LABEL=METHOD[:POLICY]``."""
-        from orr_drake.diagram import method_names
+        from orr_drake.methods.registry import method_names
 
         text = text.strip()
         label, _, rest = text.partition("=") if "=" in text else (text, "", text)

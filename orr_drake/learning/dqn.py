@@ -21,23 +21,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 from gymnasium import spaces
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
-from orr_drake.errors import OrrError
-from orr_drake.fileio import atomic_torch_save
+from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.learning.env import OrrNavEnv
-
-DQN_FORMAT = "orr_drake.dqn/1"
-MAP_SIZE = 32
-MAP_CELL = 0.2
-#: (v / v_max, ω / ω_max) of each discrete action.
-ACTIONS = np.array([(v, w) for v in (0.0, 0.5, 1.0) for w in (-1.0, -0.5, 0.0, 0.5, 1.0)], dtype=np.float32)
-
-
-def nearest_action(a: np.ndarray) -> int:
-    """Index of the discrete action closest to the normalised command ``a``."""
-    return int(np.argmin(np.sum((ACTIONS - np.asarray(a, dtype=np.float32)) ** 2, axis=1)))
+from orr_drake.policy.dqn import ACTIONS, DQN_FORMAT, MAP_CELL, MAP_SIZE, MapFeatures, nearest_action
+from orr_drake.provenance import git_commit
+from orr_drake.systems.lidar import beam_angles
+from orr_drake.systems.mapping import OccupancyMapper
 
 
 class DqnSlamEnv(gym.Env):
@@ -81,9 +72,6 @@ class _MappingEnv(OrrNavEnv):
     """OrrNavEnv whose diagram also runs the occupancy mapper."""
 
     def _add_systems(self, builder, layout, systems, perception) -> list[str]:
-        from orr_drake.systems.lidar import beam_angles
-        from orr_drake.systems.mapping import OccupancyMapper
-
         lidar = self.cfg.sensors.lidar
         mapper = builder.AddNamedSystem("mapper", OccupancyMapper(
             layout.size, beam_angles(lidar), lidar.range_max, dt=self.dt, crop_size=MAP_SIZE,
@@ -99,62 +87,12 @@ class _MappingEnv(OrrNavEnv):
         return np.asarray(self._ports["local_map"].Eval(self._ctx))
 
 
-class MapFeatures(BaseFeaturesExtractor):
-    """A small CNN over the map crop, concatenated with the robot vector."""
-
-    def __init__(self, observation_space: spaces.Dict, features_dim: int = 128) -> None:
-        robot_dim = int(np.prod(observation_space["robot"].shape))
-        super().__init__(observation_space, features_dim=features_dim + robot_dim)
-        self.cnn = nn.Sequential(
-            nn.Conv2d(1, 16, 5, stride=2, padding=2), nn.ReLU(),
-            nn.Conv2d(16, 32, 3, stride=2, padding=1), nn.ReLU(),
-            nn.Conv2d(32, 32, 3, stride=2, padding=1), nn.ReLU(), nn.Flatten())
-        with torch.no_grad():
-            n = self.cnn(torch.zeros(1, *observation_space["map"].shape)).shape[1]
-        self.head = nn.Sequential(nn.Linear(n, features_dim), nn.ReLU())
-
-    def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return torch.cat([self.head(self.cnn(obs["map"])), obs["robot"].flatten(1)], dim=1)
-
-
 def save_dqn_policy(path: str | Path, q_net: nn.Module, config: dict[str, Any]) -> None:
     """Write the Q-network (``{"format", "config", "state_dict"}``) atomically."""
     path = Path(path)
     payload = {"format": DQN_FORMAT, "config": config,
                "state_dict": {k: v.detach().cpu().clone() for k, v in q_net.state_dict().items()}}
     atomic_torch_save(payload, path)
-
-
-def _build_q_net(config: dict[str, Any]) -> nn.Module:
-    from stable_baselines3.dqn.policies import QNetwork
-
-    obs_space = spaces.Dict({
-        "map": spaces.Box(0.0, 1.0, (1, MAP_SIZE, MAP_SIZE), dtype=np.float32),
-        "robot": spaces.Box(-np.inf, np.inf, (int(config["robot_dim"]),), dtype=np.float32),
-    })
-    feats = MapFeatures(obs_space)
-    return QNetwork(obs_space, spaces.Discrete(int(config["n_actions"])), feats, feats.features_dim,
-                    net_arch=list(config.get("net_arch", [128, 128])))
-
-
-def load_dqn_policy(path: str | Path) -> tuple[nn.Module, dict[str, Any]]:
-    """Load a DQN ``policy.pt`` (``weights_only=True``); one-line OrrError on any mismatch."""
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # any unreadable file is the same user error
-        raise OrrError(f"{path}: cannot read DQN policy checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != DQN_FORMAT:
-        raise OrrError(f"{path}: not a dqn_slam policy checkpoint (expected format {DQN_FORMAT!r})")
-    config = payload["config"]
-    q = _build_q_net(config)
-    try:
-        q.load_state_dict(payload["state_dict"], strict=True)
-    except RuntimeError as e:
-        raise OrrError(f"{path}: field 'state_dict' does not fit the Q-network "
-                       f"({str(e).splitlines()[0]})") from None
-    q.eval()
-    return q, config
 
 
 def collect_demonstrations(env: DqnSlamEnv, episode_seeds: list[int]) -> list[tuple]:
@@ -179,15 +117,13 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     ``policy.pt`` and ``metadata.json`` into ``out_dir`` and returns the metadata."""
     from stable_baselines3 import DQN
 
-    from orr_drake.fileio import write_json_atomic
     from orr_drake.learning.imitation import imitation_seeds
-    from orr_drake.learning.train import _git_commit
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     torch.set_num_threads(1)
-    commit = _git_commit()  # at the start: the tree may move on while it trains
+    commit = git_commit()  # at the start: the tree may move on while it trains
     t0 = time.perf_counter()
     demo_env = DqnSlamEnv(scenario=scenario, expert=True)
     demos = collect_demonstrations(demo_env, imitation_seeds(seed, 0, demo_episodes)) if demo_episodes else []
@@ -220,5 +156,4 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     return meta
 
 
-__all__ = ["ACTIONS", "DqnSlamEnv", "MapFeatures", "collect_demonstrations", "load_dqn_policy",
-           "nearest_action", "save_dqn_policy", "train_dqn"]
+__all__ = ["DqnSlamEnv", "collect_demonstrations", "save_dqn_policy", "train_dqn"]

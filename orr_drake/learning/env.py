@@ -5,7 +5,7 @@ Why our own wrapper around a ``Simulator`` rather than ``pydrake.gym.DrakeGymEnv
 - every episode has a different *diagram* (the layout fixes the number of obstacles,
   agents and port sizes), whereas DrakeGymEnv holds one simulator and only resets its
   context; rebuilding it per reset means fighting its constructor;
-- its traps (DESIGN §4): ``info_handler`` dropped by the constructor, ``Initialize()``
+- its traps (docs/design.md, dependencies): ``info_handler`` dropped by the constructor, ``Initialize()``
   running before the reset handler, and SB3's ``seed=None`` on later resets; here the
   diagram is built with its initial state in place, then initialised, and episode seeds
   come from the env's own sequence;
@@ -22,7 +22,6 @@ and the PID are direct feedthrough, so a scan at ``t_k`` reaches the wheels at `
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -30,204 +29,22 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, Context, Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
 
-from orr_drake.config import RobotConfig, ScenarioConfig, load_scenario
+from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.controllers.global_planner import plan_global_path
+from orr_drake.controllers.pid import PidTracker
 from orr_drake.diagram import add_perception, add_world_and_sensors
 from orr_drake.learning.rewards import REWARD_KINDS, Reward, RewardParams, default_l_max
-from orr_drake.objects import DYNAMIC, STATIC, TARGET, RelationGraphState, Tracks, finite
+from orr_drake.methods.classical import make_classical
+from orr_drake.objects import RelationGraphState
 from orr_drake.plants.layout import Layout, generate_layout
+from orr_drake.policy.blocks import ActionToVelocity
+from orr_drake.policy.observation import ObservationParams, build_observation, observation_space
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
 
-try:  # the PID belongs to another work package; fall back to a pass-through until it lands
-    from orr_drake.controllers.pid import PidTracker
-except ImportError:  # pragma: no cover - only while controllers/pid.py is missing
-    PidTracker = None  # TODO: drop once orr_drake.controllers.pid is always present
-
-#: Observation scales (DESIGN / policy contract): distances / 10 m, node velocities / 2 m/s.
-DIST_SCALE = 10.0
-VEL_SCALE = 2.0
-NODE_FEATURES = 9
-ROBOT_FEATURES = 8
 #: Episode seeds after the first: base_seed + SEED_STRIDE * episode_index.
 SEED_STRIDE = 1000
-
-
-class ActionToVelocity(LeafSystem):
-    """Maps a normalised action ``a ∈ [-1, 1]²`` to a velocity reference
-    ``[clip(a0 v_max, v_min, v_max), a1 w_max]``. Non-finite entries count as 0.
-
-    Input ports:
-        actions: ``[a0, a1]``.
-    Output ports:
-        velocity_reference: ``[v, w]``.
-    """
-
-    def __init__(self, robot: RobotConfig) -> None:
-        super().__init__()
-        self._v = (float(robot.v_min), float(robot.v_max))
-        self._w = float(robot.w_max)
-        self._in = self.DeclareVectorInputPort("actions", 2)
-        self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
-
-    def _calc(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(action_to_velocity(self._in.Eval(context), self._v[0], self._v[1], self._w))
-
-
-def action_to_velocity(action: np.ndarray, v_min: float, v_max: float, w_max: float) -> np.ndarray:
-    """``[clip(a0 · v_max, v_min, v_max), clip(a1, -1, 1) · w_max]`` (non-finite → 0)."""
-    a = np.clip(np.nan_to_num(np.asarray(action, dtype=float).reshape(2), nan=0.0), -1.0, 1.0)
-    return np.array([np.clip(a[0] * v_max, v_min, v_max), a[1] * w_max])
-
-
-class _PassThrough(LeafSystem):
-    """Velocity reference straight to the wheels (used only without the PID module)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self._ref = self.DeclareVectorInputPort("velocity_reference", 2)
-        self.DeclareVectorInputPort("velocity_estimate", 2)
-        self.DeclareVectorOutputPort("command", 2, lambda c, o: o.SetFromVector(self._ref.Eval(c)))
-
-
-def lookahead_point(path: np.ndarray, point: np.ndarray, ahead: float) -> np.ndarray:
-    """The point ``ahead`` metres along ``path (K, 2)`` beyond the projection of ``point``
-    (clamped to the path's end)."""
-    path = np.asarray(path, dtype=float).reshape(-1, 2)
-    if len(path) == 1:
-        return path[0].copy()
-    seg = np.diff(path, axis=0)
-    lengths = np.linalg.norm(seg, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(lengths)])
-    rel = point - path[:-1]
-    t = np.clip(np.einsum("ij,ij->i", rel, seg) / np.maximum(lengths**2, 1e-12), 0.0, 1.0)
-    k = int(np.argmin(np.linalg.norm(rel - t[:, None] * seg, axis=1)))
-    s = min(cum[k] + t[k] * lengths[k] + ahead, cum[-1])
-    j = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1))
-    u = 0.0 if lengths[j] <= 0 else (s - cum[j]) / lengths[j]
-    return path[j] + u * seg[j]
-
-
-def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points ``(..., 2)`` in the frame of ``pose = [x, y, θ]`` (x forward, y left)."""
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    d = np.asarray(points, dtype=float) - pose[:2]
-    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
-
-
-def rotate_to_robot(vectors: np.ndarray, theta: float) -> np.ndarray:
-    """Free vectors ``(..., 2)`` (velocities) expressed in a frame rotated by ``theta``."""
-    c, s = math.cos(theta), math.sin(theta)
-    v = np.asarray(vectors, dtype=float)
-    return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
-def graph_observation(
-    graph: RelationGraphState,
-    tracks: Tracks,
-    pose: np.ndarray,
-    max_nodes: int,
-    robot_size: float,
-    goal_size: float,
-    relation_features: bool = True,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``nodes (max_nodes, 9)``, ``adjacency (max_nodes, max_nodes)``, ``mask (max_nodes,)``.
-
-    Node rows ``[x, y, vx, vy, size, is_robot, is_goal, is_static, is_dynamic]`` in the
-    robot frame of ``pose`` (positions / 10 m, velocities / 2 m/s, size = max half extent
-    / 10 m): row 0 the robot, row 1 the goal, then the graph's track nodes nearest first,
-    cut at ``max_nodes``. ``adjacency`` is the graph's A_ij (eq 2) on the kept nodes. With
-    ``relation_features=False`` only the robot and goal rows are kept and the adjacency is 0.
-    """
-    nodes = np.zeros((max_nodes, NODE_FEATURES), dtype=np.float32)
-    adj = np.zeros((max_nodes, max_nodes), dtype=np.float32)
-    mask = np.zeros(max_nodes, dtype=np.float32)
-    n = len(graph)
-    if n < 2 or max_nodes < 2:
-        return nodes, adj, mask
-    pos = np.asarray(graph.positions, dtype=float)
-    others = np.arange(2, n)
-    if relation_features and len(others):
-        d = np.linalg.norm(pos[others] - pose[:2], axis=1)
-        others = others[np.argsort(d, kind="stable")][: max_nodes - 2]
-    else:
-        others = others[:0]
-    keep = np.concatenate([[0, 1], others])
-    k = len(keep)
-    types = np.asarray(graph.node_types)[keep]
-    sizes = np.zeros(k)
-    sizes[0], sizes[1] = robot_size, goal_size
-    if len(others):
-        tid = np.asarray(tracks.ids)
-        order = np.argsort(tid, kind="stable")
-        ids = np.asarray(graph.node_ids)[others]
-        at = np.clip(np.searchsorted(tid, ids, sorter=order), 0, max(len(tid) - 1, 0))
-        if len(tid):
-            rows = order[at]
-            found = tid[rows] == ids
-            half = np.max(np.asarray(tracks.sizes, dtype=float).reshape(-1, 2)[rows], axis=1)
-            sizes[2:] = np.where(found, half, 0.0)
-    nodes[:k, 0:2] = to_robot_frame(pos[keep], pose) / DIST_SCALE
-    nodes[:k, 2:4] = rotate_to_robot(np.asarray(graph.velocities, dtype=float)[keep], pose[2]) / VEL_SCALE
-    nodes[:k, 4] = sizes / DIST_SCALE
-    nodes[0, 5] = 1.0
-    nodes[1:k, 6] = types[1:] == TARGET
-    nodes[1:k, 7] = types[1:] == STATIC
-    nodes[1:k, 8] = types[1:] == DYNAMIC
-    mask[:k] = 1.0
-    if relation_features:
-        a = np.asarray(graph.adjacency, dtype=float)
-        adj[:k, :k] = a[np.ix_(keep, keep)]
-    nodes, adj = finite(nodes), finite(adj)
-    return nodes, adj, mask
-
-
-@dataclass(frozen=True)
-class ObservationParams:
-    """Everything ``build_observation`` needs besides the tick's signals."""
-
-    goal: np.ndarray
-    time_limit: float
-    beam_index: np.ndarray
-    range_max: float
-    max_nodes: int
-    robot_radius: float
-    goal_tolerance: float
-    relation_features: bool = True
-    waypoint_ahead: float = 1.5
-
-
-def build_observation(
-    params: ObservationParams, pose: np.ndarray, velocity: np.ndarray, scan: np.ndarray,
-    graph: RelationGraphState, tracks: Tracks, global_path: np.ndarray, time_s: float,
-) -> dict[str, np.ndarray]:
-    """The policy's observation (the env's Dict space) from one tick's estimates.
-
-    Shared by ``OrrNavEnv`` and the ``ObservationBuilder`` system, so that a policy sees
-    the same numbers in training and in the navigation diagram.
-    """
-    pose = np.asarray(pose, dtype=float)
-    if not np.all(np.isfinite(pose)):  # a degraded EKF must not crash the policy
-        pose = np.nan_to_num(pose, nan=0.0, posinf=0.0, neginf=0.0)
-    goal_r = to_robot_frame(params.goal, pose)
-    wp_r = to_robot_frame(lookahead_point(global_path, pose[:2], params.waypoint_ahead), pose)
-    robot = np.array([goal_r[0] / DIST_SCALE, goal_r[1] / DIST_SCALE,
-                      np.linalg.norm(goal_r) / DIST_SCALE, wp_r[0] / DIST_SCALE, wp_r[1] / DIST_SCALE,
-                      velocity[0], velocity[1], time_s / params.time_limit])
-    scan_obs = np.asarray(scan, dtype=float)[params.beam_index] / params.range_max
-    nodes, adj, mask = graph_observation(
-        graph, tracks, pose, params.max_nodes, params.robot_radius, params.goal_tolerance,
-        params.relation_features,
-    )
-    return {
-        "robot": finite(robot).astype(np.float32),
-        "scan": np.clip(finite(scan_obs, nan=1.0, posinf=np.finfo(float).max, neginf=-np.finfo(float).max),
-                        0.0, 1.0).astype(np.float32),
-        "nodes": nodes,
-        "adjacency": np.clip(adj, 0.0, 1.0),
-        "mask": mask,
-    }
 
 
 class OrrNavEnv(gym.Env):
@@ -326,15 +143,7 @@ class OrrNavEnv(gym.Env):
         self._base_seed = seed
         self._episode_index = -1
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
-        inf = np.inf
-        n = self.max_nodes
-        self.observation_space = spaces.Dict({
-            "robot": spaces.Box(-inf, inf, (ROBOT_FEATURES,), dtype=np.float32),
-            "scan": spaces.Box(0.0, 1.0, (self.scan_beams,), dtype=np.float32),
-            "nodes": spaces.Box(-inf, inf, (n, NODE_FEATURES), dtype=np.float32),
-            "adjacency": spaces.Box(0.0, 1.0, (n, n), dtype=np.float32),
-            "mask": spaces.Box(0.0, 1.0, (n,), dtype=np.float32),
-        })
+        self.observation_space = observation_space(scan_beams=self.scan_beams, max_nodes=self.max_nodes)
         self._sim: Simulator | None = None
 
     # ----------------------------------------------------------------- episode set-up
@@ -364,9 +173,7 @@ class OrrNavEnv(gym.Env):
         perception = add_perception(builder, layout, systems)
         estimator = perception["estimator"]
         amap = builder.AddNamedSystem("action_map", ActionToVelocity(cfg.robot))
-        pid = builder.AddNamedSystem(
-            "pid", _PassThrough() if PidTracker is None else PidTracker(cfg.robot, layout.friction, self.dt)
-        )
+        pid = builder.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, self.dt))
         reward = builder.AddNamedSystem(
             "reward",
             Reward(layout.goal, self.l_max, self.reward_kind, self.reward_params, layout.start, self.dt),
@@ -379,11 +186,9 @@ class OrrNavEnv(gym.Env):
         c(systems["world"].GetOutputPort("objects"), reward.GetInputPort("objects"))
         c(perception["relation_graph"].GetOutputPort("graph"), reward.GetInputPort("graph"))
         if self.expert or self.guide == "planner":
-            from orr_drake.controllers.classical import make_classical
-
-            teacher = builder.AddNamedSystem("planner", make_classical(layout))
+            # The planner only watches (its path guides, its command labels): no PID of its own.
+            teacher = builder.AddNamedSystem("planner", make_classical(layout, with_pid=False))
             c(estimator.GetOutputPort("pose_estimate"), teacher.GetInputPort("pose_estimate"))
-            c(estimator.GetOutputPort("velocity_estimate"), teacher.GetInputPort("velocity_estimate"))
             c(perception["tracker"].GetOutputPort("tracks"), teacher.GetInputPort("tracks"))
             c(systems["lidar"].GetOutputPort("scan"), teacher.GetInputPort("scan"))
             builder.ExportOutput(teacher.GetOutputPort("velocity_reference"), "expert_velocity")

@@ -36,8 +36,10 @@ import torch
 import torch.nn.functional as F
 
 from orr_drake.fileio import atomic_torch_save
-from orr_drake.learning.env import SEED_STRIDE
-from orr_drake.learning.policy import OBS_KEYS, POLICY_FORMAT, build_policy
+from orr_drake.learning.env import SEED_STRIDE, OrrNavEnv
+from orr_drake.policy.checkpoint import POLICY_FORMAT, load_policy
+from orr_drake.policy.networks import build_policy
+from orr_drake.policy.observation import OBS_KEYS
 from orr_drake.seeding import STREAM_DAGGER, episode_rng
 
 #: Offset of imitation episode seeds inside each block of SEED_STRIDE (see the module docstring).
@@ -101,9 +103,6 @@ def collect_episodes(env_kwargs: dict[str, Any], seeds: list[int], beta: float,
     ``reward (T,)``, ``episode (T,)`` (index into ``seeds``), ``done (T,)`` (last step of its
     episode), plus per-episode ``outcomes`` and ``lengths`` lists.
     """
-    from orr_drake.learning.env import OrrNavEnv
-    from orr_drake.learning.policy import load_policy
-
     torch.set_num_threads(1)
     env = OrrNavEnv(expert=True, **env_kwargs)
     policy = load_policy(policy_file)[0] if policy_file and beta < 1.0 else None
@@ -195,7 +194,7 @@ def fit_policy(policy, data: dict[str, np.ndarray], returns: np.ndarray, cfg: Da
 
 
 def save_policy_state(path: str | Path, config: dict[str, Any], policy) -> None:
-    """Write a ``policy.pt`` (``learning.policy.load_policy``'s format) atomically."""
+    """Write a ``policy.pt`` (``policy.checkpoint.load_policy``'s format) atomically."""
 
     path = Path(path)
     payload = {"format": POLICY_FORMAT, "config": config,

@@ -34,7 +34,6 @@ import math
 import os
 import re
 import shlex
-import subprocess
 import sys
 import tempfile
 import time
@@ -55,7 +54,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from orr_drake.fileio import atomic_torch_save, write_json_atomic
-from orr_drake.learning.policy import POLICY_FORMAT, OrrActorCriticPolicy, OrrFeaturesExtractor, space_sizes
+from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
+from orr_drake.policy.networks import OrrActorCriticPolicy, OrrFeaturesExtractor
+from orr_drake.policy.observation import space_sizes
+from orr_drake.provenance import git_commit
 
 METHODS = ("orr", "no_orr", "ppo")
 
@@ -273,8 +275,6 @@ def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict
 
 def _load_init_policy(model: PPO, path: str | Path) -> None:
     """Copy a ``policy.pt``'s weights into ``model.policy`` (one-line OrrError on a mismatch)."""
-    from orr_drake.learning.policy import check_state_dict, load_policy
-
     state = load_policy(path)[0].state_dict()
     check_state_dict(path, model.policy, state, {"policy": type(model.policy).__name__})
     model.policy.load_state_dict(state, strict=True)
@@ -289,17 +289,6 @@ def _save_model_atomic(model: PPO, path: Path) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-
-
-def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if out.returncode != 0:
-        return None
-    return out.stdout.strip() or None
 
 
 def _env_name(env: str | Callable[..., gym.Env]) -> str:
@@ -347,7 +336,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
     """
-    commit = _git_commit()  # the code the run starts from (the tree may move on while it runs)
+    commit = git_commit()  # the code the run starts from (the tree may move on while it runs)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     out = Path(out_dir)
@@ -466,7 +455,7 @@ def main(argv: list[str] | None = None) -> int:
 
     given = sys.argv[1:] if argv is None else argv
     command = shlex.join([sys.executable, "-m", "orr_drake.learning.train", *given])
-    commit = _git_commit()  # the code the run starts from (the tree may move on while it runs)
+    commit = git_commit()  # the code the run starts from (the tree may move on while it runs)
     if args.method == "dqn_slam":
         from orr_drake.learning.dqn import train_dqn
 

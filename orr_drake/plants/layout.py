@@ -98,7 +98,7 @@ class Layout:
         return bool(lo[0] >= radius and lo[1] >= radius and hi[0] <= w - radius and hi[1] <= h - radius)
 
 
-def _regions_or_room(regions: list[Box], size: tuple[float, float]) -> np.ndarray:
+def regions_or_room(regions: list[Box], size: tuple[float, float]) -> np.ndarray:
     if not regions:
         return np.array([[0.0, 0.0, size[0], size[1]]])
     return np.array(
@@ -119,7 +119,7 @@ def _sample_in(rng: np.random.Generator, regions: np.ndarray, margin: float = 0.
 
 
 def _box_array(boxes: list[Box]) -> np.ndarray:
-    return _regions_or_room(boxes, (0, 0)) if boxes else np.zeros((0, 4))
+    return regions_or_room(boxes, (0, 0)) if boxes else np.zeros((0, 4))
 
 
 def sample_free_point(
@@ -138,7 +138,7 @@ def sample_free_point(
     and reachable in a straight line from ``visible_from``.
     """
     if regions is None:
-        regions = _regions_or_room([], layout.size)
+        regions = regions_or_room([], layout.size)
     for _ in range(tries):
         p = _sample_in(rng, regions, margin=radius)
         if layout.static_clearance(p[None])[0] < radius:
@@ -160,7 +160,7 @@ def _place_furniture(
     keep_out_radius: float,
 ) -> tuple[list[np.ndarray], list[str], list[np.ndarray], list[str]]:
     st = cfg.static
-    regions = _regions_or_room(st.regions, cfg.world.size)
+    regions = regions_or_room(st.regions, cfg.world.size)
     area = float(np.prod(regions[:, 2:] - regions[:, :2], axis=1).sum())
     density = rng.uniform(*st.density)
     n = int(round(density * area))
@@ -240,8 +240,8 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
         if cfg.static.fixed_circles
         else np.zeros((0, 3))
     )
-    start_regions = _regions_or_room(cfg.task.start_regions, size)
-    goal_regions = _regions_or_room(cfg.task.goal_regions, size)
+    start_regions = regions_or_room(cfg.task.start_regions, size)
+    goal_regions = regions_or_room(cfg.task.goal_regions, size)
     # (field to blame, what went wrong, what would fix it) of the last failed attempt.
     failure = ("task.start_regions", "no start clear of the fixed structure was found",
                "start regions with free space")
@@ -325,7 +325,7 @@ def _place_agents(rng: np.random.Generator, layout: Layout) -> None:
     keep_away = np.stack([layout.start[:2], layout.goal])
     for kind, group in (("pedestrian", cfg.pedestrians), ("robot", cfg.robots)):
         n = int(rng.integers(group.count[0], group.count[1] + 1))
-        regions = _regions_or_room(group.regions, layout.size)
+        regions = regions_or_room(group.regions, layout.size)
         for _ in range(n):
             avoid = np.vstack([keep_away, *positions]) if positions else keep_away
             # Keep 1 m of free space around the robot's start and goal, and no overlaps.

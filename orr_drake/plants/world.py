@@ -8,7 +8,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
-from orr_drake.plants.layout import Layout, RouteTable, _regions_or_room, sample_free_point
+from orr_drake.plants.layout import Layout, RouteTable, regions_or_room, sample_free_point
 from orr_drake.seeding import (
     STREAM_AGENT_GOALS,
     STREAM_GOAL_CANDIDATES,
@@ -87,8 +87,8 @@ class ObstacleWorld(LeafSystem):
         self._nv = len(layout.vehicle_s0)
         self._robot_radius = cfg.robot.radius
         self._regions = {
-            "pedestrian": _regions_or_room(cfg.pedestrians.regions, layout.size),
-            "robot": _regions_or_room(cfg.robots.regions, layout.size),
+            "pedestrian": regions_or_room(cfg.pedestrians.regions, layout.size),
+            "robot": regions_or_room(cfg.robots.regions, layout.size),
         }
         self._static = self._static_objects()
         self._route_tables = [RouteTable(route) for route in layout.routes]

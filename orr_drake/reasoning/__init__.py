@@ -4,12 +4,10 @@
   pruning, Conf(t), C(t)) with the paper's values as defaults, and ``RelationParams``;
 - ``pipeline``: one tick of the graph from the estimates (``update_relation_graph``,
   fast; ``reference_relation_graph``, the same from the public formulas);
-- ``bench``: ``bench_relation_graph`` for ``orr-nav bench``.
 
 The Drake system is ``orr_drake.systems.relation_graph.RelationGraph``.
 """
 
-from orr_drake.reasoning.bench import bench_relation_graph
 from orr_drake.reasoning.pipeline import (
     BLOCK_PAIRS,
     GOAL_ID,

@@ -7,7 +7,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
 from orr_drake.config import DetectorConfig
-from orr_drake.geometry import ray_cast
+from orr_drake.geometry import frame_rotation, ray_cast
 from orr_drake.objects import TARGET, Detections, ObjectSet
 from orr_drake.seeding import STREAM_DETECTOR, CounterRng, tick_of
 
@@ -55,8 +55,7 @@ def detect(
     if n == 0:
         return Detections.empty()
     d = dist[cand][seen]
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    rot = np.array([[c, s], [-s, c]])  # world -> robot frame
+    rot = frame_rotation(pose[2])  # world -> robot frame
     sigma_p = cfg.position_sigma * (1.0 + d / cfg.range_max)
     pos = (objects.positions[idx] - pose[:2]) @ rot.T + sigma_p[:, None] * rng.standard_normal((n, 2))
     vel = objects.velocities[idx] @ rot.T + cfg.velocity_sigma * rng.standard_normal((n, 2))

@@ -27,22 +27,18 @@ All of that is plain numpy in ``ekf_predict`` / ``lidar_correct`` / ``ekf_step``
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import (
     BasicVector,
     Context,
-    DiagramBuilder,
     DiscreteValues,
     InputPort,
     LeafSystem,
     ValueProducer,
 )
-from pydrake.systems.primitives import ConstantVectorSource
 
 from orr_drake.config import LidarConfig, ScenarioConfig
 from orr_drake.geometry import ray_cast
@@ -534,56 +530,3 @@ class RobotStateEstimator(LeafSystem):
     def _calc_covariance(self, context: Context, output: BasicVector) -> None:
         cov = self._posterior.Eval(context)[STATE_DIM:].reshape(STATE_DIM, STATE_DIM)
         output.SetFromVector(cov[:3, :3].ravel())
-
-
-def bench_estimator(ticks: int = 400) -> dict[str, float]:
-    """Time per ``RobotStateEstimator`` update (predict + map correction) on
-    ``indoor_dynamic`` (the benchmark layout of ``orr_drake.bench``).
-
-    The robot turns on the spot among walking pedestrians (no collisions, realistic
-    scans); the inputs and priors of each tick are recorded, then each update is timed
-    on a standalone context (fresh cache every time). Returns median / p90 / p99 ms.
-    """
-    # Imported here: the diagram factory and the benchmark module may import this one.
-    from orr_drake.bench import bench_layout
-    from orr_drake.diagram import add_world_and_sensors
-
-    layout = bench_layout()
-    dt = layout.scenario.control_period_s
-    builder = DiagramBuilder()
-    systems = add_world_and_sensors(builder, layout)
-    est = builder.AddNamedSystem("estimator", RobotStateEstimator(layout, dt))
-    cmd = builder.AddSystem(ConstantVectorSource(np.array([0.0, 0.6])))
-    builder.Connect(cmd.get_output_port(), systems["robot"].GetInputPort("command"))
-    builder.Connect(systems["robot"].GetOutputPort("odometry"), est.GetInputPort("odometry"))
-    builder.Connect(systems["imu"].GetOutputPort("yaw_rate"), est.GetInputPort("yaw_rate"))
-    builder.Connect(systems["lidar"].GetOutputPort("scan"), est.GetInputPort("scan"))
-    diagram = builder.Build()
-    sim = Simulator(diagram)
-    sim.Initialize()
-    root = sim.get_context()
-    records = []
-    for k in range(ticks):
-        ectx = est.GetMyContextFromRoot(root)
-        records.append((
-            ectx.get_discrete_state_vector().get_value().copy(),
-            est.GetInputPort("odometry").Eval(ectx).copy(),
-            est.GetInputPort("yaw_rate").Eval(ectx).copy(),
-            est.GetInputPort("scan").Eval(ectx).copy(),
-        ))
-        sim.AdvanceTo((k + 1) * dt)
-    alone = RobotStateEstimator(layout, dt)
-    ctx = alone.CreateDefaultContext()
-    ports = [alone.GetInputPort(n) for n in ("odometry", "yaw_rate", "scan")]
-    alone.EvalUniquePeriodicDiscreteUpdate(ctx)  # warm the ray caster's compilation
-    samples = []
-    for prior, *inputs in records:
-        ctx.SetDiscreteState(prior)
-        for port, value in zip(ports, inputs, strict=True):
-            port.FixValue(ctx, value)
-        t0 = time.perf_counter()
-        alone.EvalUniquePeriodicDiscreteUpdate(ctx)
-        samples.append(time.perf_counter() - t0)
-    ms = np.asarray(samples) * 1e3
-    return {"median_ms": float(np.median(ms)), "p90_ms": float(np.percentile(ms, 90)),
-            "p99_ms": float(np.percentile(ms, 99)), "ticks": len(samples)}

@@ -20,7 +20,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 
-from orr_drake.systems.tracker import held_tick
+from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
 
@@ -171,7 +171,7 @@ class OccupancyMapper(LeafSystem):
     @timed("dqn_map")
     def _calc_grid(self, context: Context, value: AbstractValue) -> None:
         held = context.get_abstract_state(0).get_value()
-        tick = held_tick(context.get_time(), self._dt)
+        tick = tick_of(context.get_time(), self._dt)
         if held.tick >= 0 and tick <= held.tick:
             value.set_value(held)  # this tick's scan is already in the map: do not add it twice
             return

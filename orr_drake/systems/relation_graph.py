@@ -14,11 +14,11 @@ from orr_drake.reasoning.pipeline import (
     update_relation_graph,
 )
 from orr_drake.reasoning.relations import RelationParams
-from orr_drake.systems.tracker import held_tick
+from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
 
-class _Held:
+class HeldGraph:
     """The previous graph, as held in the abstract state.
 
     pydrake deep-copies a Python value in abstract state twice per update (measured);
@@ -32,10 +32,10 @@ class _Held:
         self.graph = graph
         self.tick = tick  # the tick this graph was built at (-1: none yet)
 
-    def __deepcopy__(self, memo: dict) -> _Held:
+    def __deepcopy__(self, memo: dict) -> HeldGraph:
         return self
 
-    def __copy__(self) -> _Held:
+    def __copy__(self) -> HeldGraph:
         return self
 
 
@@ -100,7 +100,7 @@ class RelationGraph(LeafSystem):
         self._attention = self.DeclareAbstractInputPort(
             "attention", AbstractValue.Make(NodeAttention.empty())
         )
-        self._state = self.DeclareAbstractState(AbstractValue.Make(_Held(_freeze(empty_graph()))))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(HeldGraph(_freeze(empty_graph()))))
         self._graph = self.DeclareAbstractOutputPort(
             "graph", lambda: AbstractValue.Make(_freeze(empty_graph())), self._calc
         )
@@ -122,8 +122,8 @@ class RelationGraph(LeafSystem):
 
     @timed("relation_graph")
     def _calc(self, context: Context, output: AbstractValue) -> None:
-        held: _Held = context.get_abstract_state(self._state).get_value()
-        tick = held_tick(context.get_time(), self._dt)
+        held: HeldGraph = context.get_abstract_state(self._state).get_value()
+        tick = tick_of(context.get_time(), self._dt)
         if held.tick >= 0 and tick <= held.tick:
             output.set_value(held.graph)
             return
@@ -139,4 +139,4 @@ class RelationGraph(LeafSystem):
     def _update(self, context: Context, state: State) -> None:
         # Store exactly what the output computed from the pre-update context.
         state.get_mutable_abstract_state(self._state).set_value(
-            _Held(self._graph.Eval(context), held_tick(context.get_time(), self._dt)))
+            HeldGraph(self._graph.Eval(context), tick_of(context.get_time(), self._dt)))

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,7 +31,9 @@ from pydrake.systems.framework import Context, LeafSystem, State, ValueProducer
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from orr_drake.objects import DYNAMIC, STATIC, Observations, Tracks
+from orr_drake.geometry import frame_rotation
+from orr_drake.objects import STATIC, Observations, Tracks
+from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
 #: χ²(2 dof) quantile at 1 - 1e-6: a true pair is gated out once in a million. A 99.9 %
@@ -340,8 +341,7 @@ def observations_to_world(obs: Observations, pose: np.ndarray) -> Observations:
     ok = _finite_rows(obs)
     if not ok.all():
         obs = _rows(obs, ok)
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    rot_t = np.array([[c, s], [-s, c]])  # R(θ)ᵀ, for row vectors
+    rot_t = frame_rotation(pose[2])  # R(θ)ᵀ, for row vectors
     return dataclasses.replace(obs, positions=pose[:2] + obs.positions @ rot_t,
                                velocities=obs.velocities @ rot_t)
 
@@ -488,12 +488,6 @@ def confirmed_tracks(state: TrackState, dt: float, params: TrackerParams | None 
 # ----------------------------------------------------------------------------- system
 
 
-def held_tick(time_s: float, dt: float) -> int:
-    """Index of the latest tick at or before ``time_s`` (a zero-order hold: evaluating the
-    output between ticks shows the last tick's tracks, never a step ahead)."""
-    return int(np.floor(time_s / dt + 1e-6))
-
-
 class KalmanTracker(LeafSystem):
     """Batched constant-acceleration Kalman tracker (paper section 3.2.2) with
     Mahalanobis-gated Hungarian association and track life management.
@@ -549,7 +543,7 @@ class KalmanTracker(LeafSystem):
     @timed("tracking")
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
         prev: TrackState = context.get_abstract_state(self._state_index).get_value()
-        tick = held_tick(context.get_time(), self._dt)
+        tick = tick_of(context.get_time(), self._dt)
         if prev.tick >= 0 and tick <= prev.tick:
             value.set_value(prev)  # this tick is already stored: do not apply it twice
             return
@@ -561,85 +555,3 @@ class KalmanTracker(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         state.get_mutable_abstract_state(self._state_index).set_value(self._step.Eval(context))
-
-
-# ----------------------------------------------------------------------------- benchmark
-
-
-def bench_tracker(num_objects: int, ticks: int = 200, dt: float = 0.05, seed: int = 0) -> dict:
-    """Time one full ``tracker_step`` (predict + associate + update + birth/deletion) at
-    steady state with ``num_objects`` moving objects (section 3.2.2; DESIGN.md §4 asks for
-    60 objects well under 1 ms).
-
-    Objects circle (radius 0.5–0.9 m, 0.8–1.4 rad/s: up to 1.3 m/s and 1.8 m/s²) around the
-    nodes of a 2.5 m grid, so they never overlap, and are seen each tick with the
-    detector's default noise (σ_p 0.05–0.1 m, σ_v 0.1 m/s) and 5 % misses. The first 40
-    ticks (track confirmation) are not timed. Returns the median / p90 ms of the plain
-    step and of the same update through the ``KalmanTracker`` system (output ``Eval`` plus
-    ``CalcUnrestrictedUpdate``), the confirmed track count at the end and the fraction of
-    timed ticks in which every object is held by exactly one confirmed track.
-    """
-    rng = np.random.default_rng(seed)
-    cols = int(np.ceil(np.sqrt(num_objects)))
-    grid = np.column_stack([np.arange(num_objects) % cols, np.arange(num_objects) // cols]) * 2.5
-    radius = rng.uniform(0.5, 0.9, num_objects)
-    omega = rng.uniform(0.8, 1.4, num_objects) * rng.choice([-1.0, 1.0], num_objects)
-    phase = rng.uniform(0.0, 2 * np.pi, num_objects)
-    warm = 40
-    params = TrackerParams()
-    frames = []
-    for k in range(warm + ticks):
-        ang = phase + omega * k * dt
-        pos = grid + radius[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
-        vel = (omega * radius)[:, None] * np.column_stack([-np.sin(ang), np.cos(ang)])
-        seen = rng.random(num_objects) >= 0.05
-        n = int(seen.sum())
-        sig = 0.05 * (1.0 + rng.uniform(1.0, 8.0, n) / 8.0)
-        frames.append(Observations(
-            types=np.full(n, DYNAMIC), kinds=np.zeros(n, dtype=np.int64),
-            positions=pos[seen] + sig[:, None] * rng.standard_normal((n, 2)),
-            velocities=vel[seen] + 0.1 * rng.standard_normal((n, 2)),
-            sizes=np.full((n, 2), 0.3), confidences=np.full(n, 0.9), position_sigmas=sig,
-            lidar_refined=np.zeros(n, dtype=bool), truth_ids=np.flatnonzero(seen),
-        ))
-
-    state = TrackState.empty()
-    samples, held = [], 0
-    for k, obs in enumerate(frames):
-        t0 = time.perf_counter()
-        state = tracker_step(state, obs, k, dt, params)
-        elapsed = time.perf_counter() - t0
-        if k >= warm:
-            samples.append(elapsed)
-            c = state.confirmed
-            held += int(c.sum() == num_objects and len(np.unique(state.truth_ids[c])) == num_objects)
-
-    tracker = KalmanTracker(dt, params)
-    ctx = tracker.CreateDefaultContext()
-    tracker.GetInputPort("pose_estimate").FixValue(ctx, np.zeros(3))
-    obs_port = tracker.GetInputPort("observations")
-    out_port = tracker.GetOutputPort("tracks")
-    scratch_ctx = tracker.CreateDefaultContext()  # owns the State the update writes into
-    scratch = scratch_ctx.get_mutable_state()
-    sys_samples = []
-    for k, obs in enumerate(frames):
-        ctx.SetTime(k * dt)
-        obs_port.FixValue(ctx, obs)
-        t0 = time.perf_counter()
-        out_port.Eval(ctx)
-        tracker.CalcForcedUnrestrictedUpdate(ctx, scratch)
-        ctx.SetAbstractState(0, scratch.get_abstract_state(0).get_value())
-        elapsed = time.perf_counter() - t0
-        if k >= warm:
-            sys_samples.append(elapsed)
-    a = np.asarray(samples) * 1e3
-    b = np.asarray(sys_samples) * 1e3
-    return {
-        "num_objects": num_objects,
-        "median_ms": float(np.median(a)),
-        "p90_ms": float(np.percentile(a, 90)),
-        "system_median_ms": float(np.median(b)),
-        "system_p90_ms": float(np.percentile(b, 90)),
-        "confirmed_tracks": int(state.confirmed.sum()),
-        "fraction_ticks_all_held": held / max(ticks, 1),
-    }

@@ -1,19 +1,19 @@
 """The trained navigation policy (§3.3, eq 9) as a Drake LeafSystem.
 
-Ports (observation entries as ``OrrNavEnv`` builds them, see ``orr_drake.learning.env``):
+Ports (observation entries as ``build_observation`` makes them, see ``orr_drake.policy.observation``):
 
 * ``robot`` (8): ``[goal_x, goal_y, goal_dist, wp_x, wp_y, v, w, time_fraction]``.
 * ``scan`` (scan_beams): normalised LiDAR ranges.
 * ``graph_obs`` (abstract): a dict with ``nodes (max_nodes, 9)``, ``adjacency
   (max_nodes, max_nodes)`` and ``mask (max_nodes,)`` — what
-  ``orr_drake.learning.env.graph_observation`` returns, as a dict. It may stay unconnected
+  ``orr_drake.policy.observation.graph_observation`` returns, as a dict. It may stay unconnected
   for a policy without a graph branch (no-ORR), which then never reads it.
 * output ``policy_command`` (2): ``[v, w]``, the actor's deterministic mean μ_a(S)
   clipped to [-1, 1] and scaled exactly as the env scales actions
   (``v = clip(a0 v_max, v_min, v_max)``, ``w = a1 w_max``).
 
 The output is computed from the current inputs (direct feedthrough, no state), so the
-policy adds no tick of delay to the sensor → wheel chain (DESIGN §2).
+policy adds no tick of delay to the sensor → wheel chain (docs/design.md, timing).
 """
 
 from __future__ import annotations
@@ -27,8 +27,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.errors import OrrError
-from orr_drake.learning.policy import OBS_KEYS, load_policy
 from orr_drake.objects import finite
+from orr_drake.policy.checkpoint import load_policy
+from orr_drake.policy.observation import OBS_KEYS, action_to_velocity
 from orr_drake.timing import timed
 
 
@@ -91,10 +92,7 @@ class PolicySystem(LeafSystem):
         fkw = self.config.get("features_kwargs", {})
         # The stock MLP policy (method "ppo") flattens every entry, so it needs the graph too.
         self.needs_graph = self.config["policy"] == "mlp" or bool(fkw.get("relation", True))
-        # The env's own action map, so the diagram and training scale actions identically;
-        # imported here, not at module level, because the env imports the diagram factory.
-        from orr_drake.learning.env import action_to_velocity
-
+        # The env's own action map, so the diagram and training scale actions identically.
         self._scale = action_to_velocity
         self._limits = (float(v_min), float(v_max), float(w_max))
         self._robot = self.DeclareVectorInputPort("robot", int(sizes["robot_dim"]))

@@ -1,4 +1,4 @@
-"""Decision response time and training throughput (issue 5's benchmark figures).
+"""Decision response time: the sensors' outputs to the wheel command, one tick.
 
 Decision response: wall time from the sensors' outputs to the wheel command for one tick,
 through the systems of the ``orr`` diagram that lie on that path: SensorFusion →
@@ -28,7 +28,18 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
+from orr_drake.bench.core import bench_layout
+from orr_drake.geometry import ray_cast
+from orr_drake.learning.imitation import save_policy_state
+from orr_drake.learning.train import policy_config_for
+from orr_drake.methods.orr import make_orr
 from orr_drake.objects import DYNAMIC, Detections
+from orr_drake.policy.networks import build_policy
+from orr_drake.reasoning import params_for_scenario
+from orr_drake.systems.fusion import SensorFusion
+from orr_drake.systems.lidar import beam_angles
+from orr_drake.systems.relation_graph import RelationGraph
+from orr_drake.systems.tracker import KalmanTracker
 
 STAGES = ("fusion", "tracking", "relation_graph", "planner", "observation", "policy", "shield", "arbiter",
           "pid")
@@ -36,10 +47,6 @@ STAGES = ("fusion", "tracking", "relation_graph", "planner", "observation", "pol
 
 def _random_policy_file(directory: Path, sizes: dict[str, int]) -> Path:
     """A ``policy.pt`` of the ``orr`` network with random weights (timing does not depend on them)."""
-    from orr_drake.learning.imitation import save_policy_state
-    from orr_drake.learning.policy import build_policy
-    from orr_drake.learning.train import policy_config_for
-
     torch.manual_seed(0)
     config = policy_config_for("orr", sizes)
     path = directory / "policy.pt"
@@ -54,15 +61,6 @@ def bench_decision(num_objects: int, ticks: int = 200, policy: str | Path | None
     Returns ``total`` and one entry per stage in ``STAGES``, each ``median_ms``/``p99_ms``,
     and ``tracks`` / ``graph_nodes`` at the end (what the chain carried).
     """
-    from orr_drake.bench import bench_layout
-    from orr_drake.controllers.orr_method import make_orr
-    from orr_drake.geometry import ray_cast
-    from orr_drake.reasoning import params_for_scenario
-    from orr_drake.systems.fusion import SensorFusion
-    from orr_drake.systems.lidar import beam_angles
-    from orr_drake.systems.relation_graph import RelationGraph
-    from orr_drake.systems.tracker import KalmanTracker
-
     layout = bench_layout()
     cfg = layout.scenario
     dt = cfg.control_period_s
@@ -152,20 +150,4 @@ def bench_decision(num_objects: int, ticks: int = 200, policy: str | Path | None
     return out
 
 
-def bench_training_throughput(steps: int = 1024, n_envs: int = 2, scenario: str = "indoor_dynamic",
-                              method: str = "orr") -> dict[str, Any]:
-    """Environment steps per second of PPO training (rollouts and updates) on ``n_envs``
-    processes: a fresh ``train`` run of ``steps`` steps, timed end to end (env start-up
-    excluded, as ``train`` reports ``wall_time_s`` around ``learn`` only)."""
-    from orr_drake.learning.train import train
-
-    with tempfile.TemporaryDirectory() as tmp:
-        res = train("OrrNav-v0", method, steps=steps, seed=123, out_dir=tmp, n_envs=n_envs,
-                    env_kwargs={"scenario": scenario}, n_steps=max(steps // n_envs // 2, 64),
-                    progress=False, resume=False)
-    wall = float(res.summary["wall_time_s"])
-    return {"steps": int(res.summary["steps_this_run"]), "wall_s": wall,
-            "steps_per_s": res.summary["steps_this_run"] / wall if wall > 0 else float("nan")}
-
-
-__all__ = ["STAGES", "bench_decision", "bench_training_throughput"]
+__all__ = ["STAGES", "bench_decision"]

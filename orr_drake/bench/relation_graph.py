@@ -10,6 +10,7 @@ import numpy as np
 from orr_drake.objects import DYNAMIC, STATIC, Tracks
 from orr_drake.reasoning.pipeline import graph_nodes, update_relation_graph
 from orr_drake.reasoning.relations import RelationParams
+from orr_drake.systems.relation_graph import RelationGraph
 
 #: Objects per m² of the benchmark scene (the paper's indoor static density is 0.3-0.6).
 BENCH_DENSITY = 0.4
@@ -71,7 +72,6 @@ def bench_relation_graph(num_objects: int, ticks: int, params: RelationParams | 
     """
     from pydrake.systems.analysis import Simulator
 
-    from orr_drake.systems.relation_graph import RelationGraph
 
     params = params if params is not None else RelationParams()
     omega = params.omega_at(_DT)

@@ -1,180 +1,32 @@
-"""Benchmarks behind ``orr-nav bench``: the speed targets of the issues.
-
-Each figure is printed with its ratio to a reference measured in the same process
-(a minimal one-system Drake diagram stepped the same way), so figures from different
-machines can be compared. The process is pinned to one core.
+"""``orr-nav bench``: run the benchmark sections and print each figure with its ratio to
+the reference tick (a one-system Drake diagram stepped in the same process), so figures
+from different machines compare. The process is pinned to one core (training excepted).
 """
 
 from __future__ import annotations
 
+import json
 import os
-import time
 from collections.abc import Callable
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource
 
-from orr_drake.config import load_scenario
-from orr_drake.diagram import add_world_and_sensors
-from orr_drake.geometry import ray_cast
-from orr_drake.plants.layout import Layout, generate_layout
-from orr_drake.seeding import episode_rng
-from orr_drake.systems.detector import detect
-from orr_drake.systems.lidar import beam_angles
-from orr_drake.systems.monitor import check_step
-
-
-class _Ticker(LeafSystem):
-    """Reference system: one discrete state incremented each period."""
-
-    def __init__(self, dt: float) -> None:
-        super().__init__()
-        self._x = self.DeclareDiscreteState(1)
-        self.DeclarePeriodicDiscreteUpdateEvent(dt, 0.0, self._update)
-        self.DeclareVectorOutputPort("x", 1, self._out)
-
-    def _update(self, context, state) -> None:
-        state.set_value(self._x, context.get_discrete_state(self._x).get_value() + 1.0)
-
-    def _out(self, context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._x).get_value())
-
-
-def _pin_one_core() -> str:
-    try:
-        cpu = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {cpu})
-        return f"pinned to cpu {cpu}"
-    except (AttributeError, OSError):
-        return "not pinned"
-
-
-def _stats(samples_s: list[float]) -> dict[str, float]:
-    a = np.asarray(samples_s) * 1e3
-    return {"median_ms": float(np.median(a)), "p90_ms": float(np.percentile(a, 90)),
-            "p99_ms": float(np.percentile(a, 99))}
-
-
-def _time_calls(fn: Callable[[], object], n: int) -> dict[str, float]:
-    fn()
-    samples = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return _stats(samples)
-
-
-def bench_layout(num_static: int = 60, pedestrians: int = 8) -> Layout:
-    """An ``indoor_dynamic`` layout with about ``num_static`` obstacles and the given
-    number of pedestrians (the first seed whose draw lands within ±2 obstacles)."""
-    cfg = load_scenario("indoor_dynamic", {"pedestrians.count": pedestrians})
-    for seed in range(200):
-        layout = generate_layout(cfg, seed)
-        peds = layout.agent_kinds.count("pedestrian")
-        if abs(layout.num_static - num_static) <= 2 and peds == pedestrians:
-            return layout
-    raise RuntimeError("no benchmark layout found")
-
-
-def bench_reference_tick(ticks: int) -> dict[str, float]:
-    """Per-tick time of a one-system Drake diagram: the machine's reference."""
-    builder = DiagramBuilder()
-    builder.AddSystem(_Ticker(0.05))
-    sim = Simulator(builder.Build())
-    sim.Initialize()
-    samples = []
-    for k in range(ticks):
-        t0 = time.perf_counter()
-        sim.AdvanceTo((k + 1) * 0.05)
-        samples.append(time.perf_counter() - t0)
-    return _stats(samples)
-
-
-def bench_world_tick(layout: Layout, ticks: int) -> dict[str, float]:
-    """Per-tick time of world + robot + LiDAR + detector + IMU + monitor.
-
-    The robot holds still (zero command); every sensor output is evaluated each tick,
-    as a controller reading them would, and the monitor is re-armed if a pedestrian
-    walks into the robot, so that every tick pays for the full collision check.
-    """
-    builder = DiagramBuilder()
-    systems = add_world_and_sensors(builder, layout)
-    zero = builder.AddSystem(ConstantVectorSource(np.zeros(2)))
-    builder.Connect(zero.get_output_port(), systems["robot"].GetInputPort("command"))
-    diagram = builder.Build()
-    sim = Simulator(diagram)
-    sim.Initialize()
-    ctx = sim.get_context()
-    ports = [
-        (systems[name], systems[name].GetOutputPort(port))
-        for name, port in (("lidar", "scan"), ("detector", "detections"), ("imu", "yaw_rate"))
-    ]
-    dt = layout.scenario.control_period_s
-    monitor = systems["monitor"]
-    samples = []
-    for k in range(ticks + 20):
-        mctx = monitor.GetMyMutableContextFromRoot(sim.get_mutable_context())
-        xm = mctx.get_discrete_state_vector().get_value()
-        if xm[0] != 0:  # re-arm a finished monitor so every tick pays its full cost
-            xm = xm.copy()
-            xm[0] = 0
-            mctx.SetDiscreteState(xm)
-        t0 = time.perf_counter()
-        sim.AdvanceTo((k + 1) * dt)
-        for system, port in ports:
-            port.Eval(system.GetMyContextFromRoot(ctx))
-        if k >= 20:
-            samples.append(time.perf_counter() - t0)
-    out = _stats(samples)
-    out["realtime_factor"] = dt * 1e3 / out["median_ms"]
-    return out
-
-
-def bench_stages(layout: Layout, n: int) -> dict[str, dict[str, float]]:
-    """Time of the plain functions behind each sensor and the monitor, alone."""
-    cfg = layout.scenario
-    from orr_drake.plants.world import ObstacleWorld
-
-    world = ObstacleWorld(layout, cfg.control_period_s)
-    wctx = world.CreateDefaultContext()
-    world.GetInputPort("robot_pose").FixValue(wctx, layout.start)
-    world.GetInputPort("robot_velocity").FixValue(wctx, np.zeros(2))
-    objects = world.GetOutputPort("objects").Eval(wctx)
-    circles = np.vstack([layout.circles, objects.dynamic_circles()])
-    angles = layout.start[2] + beam_angles(cfg.sensors.lidar)
-    rng = episode_rng(0, 0)
-    dyn = objects.dynamic_circles()
-    tick = [0]
-
-    def world_update() -> None:
-        # The update result is cached in the Context: store it back so each call recomputes.
-        tick[0] += 1
-        wctx.SetTime(tick[0] * cfg.control_period_s)
-        wctx.SetDiscreteState(world.EvalUniquePeriodicDiscreteUpdate(wctx))
-
-    return {
-        "world_update": _time_calls(world_update, n),
-        "lidar_ray_cast": _time_calls(
-            lambda: ray_cast(layout.start[:2], angles, cfg.sensors.lidar.range_max, layout.size,
-                             layout.boxes, circles), n),
-        "detector": _time_calls(
-            lambda: detect(layout.start, objects, cfg.sensors.detector, 800.0, layout.size,
-                           (layout.boxes, layout.circles), rng), n),
-        "monitor_check": _time_calls(
-            lambda: check_step(layout.start[:2], layout.start[:2] + 0.05, cfg.robot.radius, layout.size,
-                               layout.boxes, layout.circles, dyn[:, :2], dyn[:, :2] + 0.05, dyn[:, 2]), n),
-    }
+from orr_drake.bench.core import (
+    bench_layout,
+    bench_reference_tick,
+    bench_stages,
+    bench_world_tick,
+    cfg_beams,
+    pin_one_core,
+)
+from orr_drake.bench.perception import bench_estimator, bench_tracker
+from orr_drake.bench.planning import bench_dstar, bench_global_planner
+from orr_drake.bench.relation_graph import bench_relation_graph
+from orr_drake.paths import MODELS_DIR
 
 
 def bench_perception(ticks: int, sizes: tuple[int, ...] = (10, 60, 500)) -> dict:
     """Tracker and relation-graph update times at several object counts, and the EKF."""
-    from orr_drake.reasoning import bench_relation_graph
-    from orr_drake.systems.estimator import bench_estimator
-    from orr_drake.systems.tracker import bench_tracker
-
     return {
         "tracker": {n: bench_tracker(n, ticks) for n in sizes},
         "relation_graph": {n: bench_relation_graph(n, ticks) for n in sizes},
@@ -200,7 +52,7 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
     if unknown:
         raise ValueError(f"unknown benchmark sections {unknown}; expected some of {', '.join(SECTIONS)}")
     all_cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    pin = _pin_one_core()
+    pin = pin_one_core()
     out: dict = {"pin": pin}
     if any(s in sections for s in ("world", "perception", "planning")):
         out.update(_run_core_benchmarks(ticks, printer, pin, sections))
@@ -214,8 +66,7 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
 
 
 def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
-    from orr_drake.controllers.orr_method import MODELS_DIR
-    from orr_drake.learning.bench import STAGES, bench_decision
+    from orr_drake.bench.decision import STAGES, bench_decision  # torch: only for this section
 
     shipped = MODELS_DIR / "orr_indoor_dynamic" / "policy.pt"
     policy = shipped if shipped.is_file() else None
@@ -234,10 +85,7 @@ def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
 
 
 def _run_training_benchmark(steps: int, printer: Callable[[str], None]) -> dict:
-    import json
-
-    from orr_drake.controllers.orr_method import MODELS_DIR
-    from orr_drake.learning.bench import bench_training_throughput
+    from orr_drake.bench.training import bench_training_throughput  # torch: only for this section
 
     f = bench_training_throughput(steps, n_envs=2)
     printer(f"training throughput (issue 5): PPO on indoor_dynamic, 2 env processes: "
@@ -299,9 +147,6 @@ def _run_core_benchmarks(ticks: int, printer: Callable[[str], None], pin: str,
         result["perception"] = {k: ({str(n): f for n, f in v.items()} if k != "estimator" else v)
                                 for k, v in perception.items()}
     if "planning" in sections:
-        from orr_drake.controllers.global_planner import bench_global_planner
-        from orr_drake.controllers.local_planner import bench_dstar
-
         planning = {"global_planner": bench_global_planner(range(3)),
                     "dstar": bench_dstar(max(ticks // 2, 50)),
                     "dstar_outdoor": bench_dstar(max(ticks // 4, 25), scenario="outdoor_semistructured")}
@@ -322,8 +167,3 @@ def _run_core_benchmarks(ticks: int, printer: Callable[[str], None], pin: str,
                     f"+ state copy {d['copy_median_ms']:.2f} ms{goal}")
         result["planning"] = planning
     return result
-
-
-def cfg_beams(layout: Layout) -> int:
-    """Number of LiDAR beams of the layout's scenario."""
-    return layout.scenario.sensors.lidar.beams

@@ -24,7 +24,6 @@ ORR" baseline of §4.1 with otherwise the same network.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -37,10 +36,9 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import Tensor, nn
 from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
 
-from orr_drake.errors import OrrError
+from orr_drake.policy.observation import OBS_KEYS, observation_space
 
 GRAPH_KINDS = ("gat", "gcn", "sage")
-OBS_KEYS = ("robot", "scan", "nodes", "adjacency", "mask")
 
 # Bounds on the raw log-std head: keeps exp() finite early in training when the head's
 # outputs can be large, and keeps PPO's log-prob ratios well conditioned.
@@ -313,25 +311,6 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
 # --------------------------------------------------------------------------------------
 
 
-def observation_space(robot_dim: int = 8, scan_beams: int = 90, max_nodes: int = 32,
-                      node_dim: int = 9) -> gym.spaces.Dict:
-    """The env's observation space (OrrNav-v0) rebuilt from its sizes."""
-    inf = np.inf
-    return gym.spaces.Dict({
-        "robot": gym.spaces.Box(-inf, inf, (robot_dim,), np.float32),
-        "scan": gym.spaces.Box(0.0, 1.0, (scan_beams,), np.float32),
-        "nodes": gym.spaces.Box(-inf, inf, (max_nodes, node_dim), np.float32),
-        "adjacency": gym.spaces.Box(0.0, 1.0, (max_nodes, max_nodes), np.float32),
-        "mask": gym.spaces.Box(0.0, 1.0, (max_nodes,), np.float32),
-    })
-
-
-def space_sizes(space: gym.spaces.Dict) -> dict[str, int]:
-    """The sizes ``observation_space`` needs, read from an env's space."""
-    return {"robot_dim": int(space["robot"].shape[0]), "scan_beams": int(space["scan"].shape[0]),
-            "max_nodes": int(space["nodes"].shape[0]), "node_dim": int(space["nodes"].shape[1])}
-
-
 def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
     """Rebuild the (untrained) policy described by a checkpoint's ``config``.
 
@@ -358,57 +337,3 @@ def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
 def count_parameters(module: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
-
-
-POLICY_FORMAT = "orr_drake.policy/1"
-
-
-def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
-    """Load a ``policy.pt`` written by ``train`` into a fresh network, in eval mode.
-
-    Reads with ``torch.load(map_location="cpu", weights_only=True)`` (no code runs from the
-    file). Raises ``OrrError`` with one line naming the file and what did not fit: an
-    unreadable file, a wrong format, missing/unexpected parameters, or a shape mismatch.
-    """
-    path = Path(path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # any unreadable file is the same user error, whatever the cause
-        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
-        raise OrrError(f"{path}: cannot read policy checkpoint ({type(e).__name__}: {first})") from None
-    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
-        fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
-        raise OrrError(f"{path}: not an orr_drake policy checkpoint (format {fmt!r}, "
-                       f"expected {POLICY_FORMAT!r})")
-    config, state = payload.get("config"), payload.get("state_dict")
-    if not isinstance(config, dict) or not isinstance(state, dict):
-        raise OrrError(f"{path}: policy checkpoint lacks 'config' or 'state_dict'")
-    try:
-        policy = build_policy(config)
-    except (KeyError, TypeError, ValueError) as e:
-        raise OrrError(f"{path}: field 'config': cannot build the network ({e})") from None
-    check_state_dict(path, policy, state, config)
-    policy.load_state_dict(state, strict=True)
-    policy.set_training_mode(False)
-    return policy, config
-
-
-def check_state_dict(path: str | Path, module: nn.Module, state: dict[str, Any],
-                     config: dict[str, Any]) -> None:
-    """Raise a one-line ``OrrError`` if ``state`` does not fit ``module`` exactly."""
-    own = module.state_dict()
-    missing = [k for k in own if k not in state]
-    unexpected = [k for k in state if k not in own]
-    shapes = [f"{k} {tuple(state[k].shape)} vs network {tuple(v.shape)}" for k, v in own.items()
-              if k in state and tuple(getattr(state[k], "shape", ())) != tuple(v.shape)]
-    if not (missing or unexpected or shapes):
-        return
-    what = []
-    if missing:
-        what.append(f"missing {len(missing)} parameters (e.g. {', '.join(missing[:3])})")
-    if unexpected:
-        what.append(f"unexpected {len(unexpected)} parameters (e.g. {', '.join(unexpected[:3])})")
-    if shapes:
-        what.append(f"{len(shapes)} shape mismatches (e.g. {shapes[0]})")
-    net = f"policy={config.get('policy')!r}, features={config.get('features_kwargs', {})}"
-    raise OrrError(f"{path}: field 'state_dict' does not fit the network ({net}): " + "; ".join(what))

@@ -1,0 +1,25 @@
+"""Training throughput: environment steps per second of PPO, rollouts and updates."""
+
+from __future__ import annotations
+
+import tempfile
+from typing import Any
+
+from orr_drake.learning.train import train
+
+
+def bench_training_throughput(steps: int = 1024, n_envs: int = 2, scenario: str = "indoor_dynamic",
+                              method: str = "orr") -> dict[str, Any]:
+    """Environment steps per second of PPO training (rollouts and updates) on ``n_envs``
+    processes: a fresh ``train`` run of ``steps`` steps, timed end to end (env start-up
+    excluded, as ``train`` reports ``wall_time_s`` around ``learn`` only)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        res = train("OrrNav-v0", method, steps=steps, seed=123, out_dir=tmp, n_envs=n_envs,
+                    env_kwargs={"scenario": scenario}, n_steps=max(steps // n_envs // 2, 64),
+                    progress=False, resume=False)
+    wall = float(res.summary["wall_time_s"])
+    return {"steps": int(res.summary["steps_this_run"]), "wall_s": wall,
+            "steps_per_s": res.summary["steps_this_run"] / wall if wall > 0 else float("nan")}
+
+
+__all__ = ["bench_training_throughput"]

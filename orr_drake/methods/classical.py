@@ -1,0 +1,84 @@
+"""The ``classical`` reference method: OMPL global path + D* Lite avoidance + pure pursuit + PID.
+
+Wiring (every stage direct feedthrough except D* Lite's own state, so a pose estimate
+reaches the command in the same tick)::
+
+    GlobalPlanner ─ waypoints ─┐
+    DStarLitePlanner ─ local_path ─► PathSelector ─ path ─► PathFollower ─► SpeedGovernor ─► PidTracker
+                                                                                               └► command
+    pose_estimate, tracks ─────┘                                     scan ─┘      velocity_estimate ─┘
+"""
+
+from __future__ import annotations
+
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+
+from orr_drake.controllers.global_planner import GlobalPlanner
+from orr_drake.controllers.local_planner import DStarLitePlanner
+from orr_drake.controllers.path_follower import PathFollower
+from orr_drake.controllers.path_selector import PathSelector
+from orr_drake.controllers.pid import PidTracker
+from orr_drake.controllers.safety import SpeedGovernor
+from orr_drake.plants.layout import Layout
+
+
+def add_dstar_chain(
+    b: DiagramBuilder, layout: Layout, local_planner: LeafSystem | None = None,
+    follower_name: str = "path_follower",
+) -> tuple[LeafSystem, LeafSystem, LeafSystem]:
+    """Add D* Lite's planner, a pure-pursuit follower and the speed governor to ``b``,
+    governor fed by the follower. The follower's ``path`` input is left to the caller.
+
+    Returns ``(local_planner, follower, governor)``.
+    """
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
+    follow = b.AddNamedSystem(follower_name, PathFollower(layout))
+    governor = b.AddNamedSystem("speed_governor",
+                                SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius, dt=dt))
+    b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
+    return local, follow, governor
+
+
+def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
+                   with_pid: bool = True) -> Diagram:
+    """The classical method for ``layout`` as a Diagram.
+
+    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; outputs
+    ``command`` (the PID's), ``velocity_reference`` (the governed ``[v, w]`` before the PID,
+    what a learned policy's action maps to: the imitation label), ``path`` (the path it
+    follows: the global path, or D* Lite's where that is blocked; the learned methods'
+    guide) and ``selection``.
+    ``local_planner`` replaces the D* Lite planner (any system with ``pose_estimate`` and
+    ``tracks`` inputs and a ``local_path`` output). ``with_pid=False`` leaves the PID out
+    (no ``velocity_estimate`` input, no ``command`` output): what the learned methods and
+    the gym env use, which only read its ``path`` and ``velocity_reference``.
+    """
+    cfg = layout.scenario
+    dt = cfg.control_period_s
+    b = DiagramBuilder()
+    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
+    local, follow, governor = add_dstar_chain(b, layout, local_planner)
+    select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3, dt=dt))
+    b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
+    b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
+    b.Connect(select.GetOutputPort("path"), follow.GetInputPort("path"))
+    b.ExportInput(governor.GetInputPort("scan"), "scan")
+    b.Connect(governor.GetOutputPort("blocked_time"), select.GetInputPort("blocked_time"))
+    b.ExportInput(follow.GetInputPort("pose_estimate"), "pose_estimate")
+    b.ConnectInput("pose_estimate", local.GetInputPort("pose_estimate"))
+    b.ConnectInput("pose_estimate", select.GetInputPort("pose_estimate"))
+    b.ExportInput(local.GetInputPort("tracks"), "tracks")
+    b.ConnectInput("tracks", select.GetInputPort("tracks"))
+    if with_pid:
+        pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
+        b.Connect(governor.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
+        b.ExportInput(pid.GetInputPort("velocity_estimate"), "velocity_estimate")
+        b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(governor.GetOutputPort("velocity_reference"), "velocity_reference")
+    b.ExportOutput(select.GetOutputPort("path"), "path")
+    b.ExportOutput(select.GetOutputPort("selection"), "selection")
+    diagram = b.Build()
+    diagram.set_name("classical")
+    return diagram

@@ -1,0 +1,93 @@
+"""Policy checkpoints: where the shipped ones live, how a file is found and read.
+
+``load_policy`` reads with ``torch.load(weights_only=True)`` (no code runs from the file)
+and checks the file against the network its config describes, so a wrong file is one line
+naming the file and what does not fit.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from stable_baselines3.common.policies import ActorCriticPolicy
+from torch import nn
+
+from orr_drake.errors import OrrError
+from orr_drake.paths import MODELS_DIR
+from orr_drake.plants.layout import Layout
+from orr_drake.policy.networks import build_policy
+
+
+def resolve_policy(layout: Layout, policy: str | Path | None = None, method: str = "orr") -> Path:
+    """The checkpoint of ``method`` for ``layout``'s scenario: ``policy`` if given, else
+    ``$ORR_POLICY`` (``orr`` only), else the shipped ``models/<method>_<scenario>/policy.pt``.
+
+    Raises:
+        OrrError: no such file (one line saying how to get one).
+    """
+    chosen = policy or (os.environ.get("ORR_POLICY") if method == "orr" else None)
+    path = Path(chosen) if chosen else MODELS_DIR / f"{method}_{layout.scenario.name}" / "policy.pt"
+    if not path.is_file():
+        raise OrrError(
+            f"--policy: no policy checkpoint at '{path}'; expected a policy.pt from "
+            f"`orr-nav train --method {method} --scenario {layout.scenario.name} --out DIR` "
+            "(pass --policy DIR/policy.pt)"
+        )
+    return path
+
+
+POLICY_FORMAT = "orr_drake.policy/1"
+
+
+def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
+    """Load a ``policy.pt`` written by ``train`` into a fresh network, in eval mode.
+
+    Reads with ``torch.load(map_location="cpu", weights_only=True)`` (no code runs from the
+    file). Raises ``OrrError`` with one line naming the file and what did not fit: an
+    unreadable file, a wrong format, missing/unexpected parameters, or a shape mismatch.
+    """
+    path = Path(path)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error, whatever the cause
+        first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        raise OrrError(f"{path}: cannot read policy checkpoint ({type(e).__name__}: {first})") from None
+    if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
+        fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
+        raise OrrError(f"{path}: not an orr_drake policy checkpoint (format {fmt!r}, "
+                       f"expected {POLICY_FORMAT!r})")
+    config, state = payload.get("config"), payload.get("state_dict")
+    if not isinstance(config, dict) or not isinstance(state, dict):
+        raise OrrError(f"{path}: policy checkpoint lacks 'config' or 'state_dict'")
+    try:
+        policy = build_policy(config)
+    except (KeyError, TypeError, ValueError) as e:
+        raise OrrError(f"{path}: field 'config': cannot build the network ({e})") from None
+    check_state_dict(path, policy, state, config)
+    policy.load_state_dict(state, strict=True)
+    policy.set_training_mode(False)
+    return policy, config
+
+
+def check_state_dict(path: str | Path, module: nn.Module, state: dict[str, Any],
+                     config: dict[str, Any]) -> None:
+    """Raise a one-line ``OrrError`` if ``state`` does not fit ``module`` exactly."""
+    own = module.state_dict()
+    missing = [k for k in own if k not in state]
+    unexpected = [k for k in state if k not in own]
+    shapes = [f"{k} {tuple(state[k].shape)} vs network {tuple(v.shape)}" for k, v in own.items()
+              if k in state and tuple(getattr(state[k], "shape", ())) != tuple(v.shape)]
+    if not (missing or unexpected or shapes):
+        return
+    what = []
+    if missing:
+        what.append(f"missing {len(missing)} parameters (e.g. {', '.join(missing[:3])})")
+    if unexpected:
+        what.append(f"unexpected {len(unexpected)} parameters (e.g. {', '.join(unexpected[:3])})")
+    if shapes:
+        what.append(f"{len(shapes)} shape mismatches (e.g. {shapes[0]})")
+    net = f"policy={config.get('policy')!r}, features={config.get('features_kwargs', {})}"
+    raise OrrError(f"{path}: field 'state_dict' does not fit the network ({net}): " + "; ".join(what))
