@@ -93,8 +93,9 @@ def test_imports_run_from_higher_layers_to_lower_ones() -> None:
         mod = module_name(path)
         for target, line in imports_of(path):
             if layer_of(target) > layer_of(mod):
-                bad.append(f"{path.relative_to(PACKAGE.parent)}:{line}: {mod} (layer {layer_of(mod)}) imports "
-                           f"{target} (layer {layer_of(target)})")
+                where = f"{path.relative_to(PACKAGE.parent)}:{line}"
+                lo, hi = layer_of(mod), layer_of(target)
+                bad.append(f"{where}: {mod} (layer {lo}) imports {target} (layer {hi})")
     assert not bad, "imports that reach up:\n" + "\n".join(bad)
 
 

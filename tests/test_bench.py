@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from orr_drake.learning.bench import STAGES, bench_decision
+from orr_drake.bench.decision import STAGES, bench_decision
 
 
 def test_bench_decision_carries_every_object_through_the_chain():

@@ -7,7 +7,8 @@ import pytest
 import torch
 
 from orr_drake.errors import OrrError
-from orr_drake.learning.dqn import ACTIONS, DqnSlamEnv, load_dqn_policy, nearest_action, train_dqn
+from orr_drake.learning.dqn import DqnSlamEnv, train_dqn
+from orr_drake.policy.dqn import ACTIONS, load_dqn_policy, nearest_action
 
 SHORT = {"task.time_limit_s": 1.0}
 
@@ -34,7 +35,7 @@ def test_env_passes_the_checkers_and_builds_a_map():
 
 
 def test_tiny_training_writes_a_loadable_policy(tmp_path):
-    from orr_drake.controllers.dqn_method import DqnPolicySystem
+    from orr_drake.policy.dqn import DqnPolicySystem
 
     meta = train_dqn("indoor_dynamic", 64, 100_000, tmp_path, demo_episodes=0, progress=False)
     assert meta["steps"] == 64 and meta["demo_transitions"] == 0

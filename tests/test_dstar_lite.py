@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 
+from orr_drake.bench.planning import bench_dstar
 from orr_drake.config import load_scenario
 from orr_drake.controllers.dstar_lite import DStarLite
 from orr_drake.controllers.local_planner import (
     DStarLitePlanner,
-    bench_dstar,
     dynamic_cost_update,
     nearest_free_cell,
     planner_step,

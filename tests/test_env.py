@@ -9,8 +9,9 @@ import gymnasium
 import numpy as np
 import pytest
 
+from orr_drake.geometry import lookahead_point, to_robot_frame
 from orr_drake.learning import ENV_ID
-from orr_drake.learning.env import OrrNavEnv, action_to_velocity, lookahead_point, to_robot_frame
+from orr_drake.learning.env import OrrNavEnv
 from orr_drake.learning.rewards import (
     Reward,
     RewardParams,
@@ -22,6 +23,7 @@ from orr_drake.learning.rewards import (
     two_layer_reward,
 )
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, RelationGraphState
+from orr_drake.policy.observation import action_to_velocity
 from orr_drake.systems.monitor import COLLISION, RUNNING, SUCCESS
 
 SHORT = {"task.time_limit_s": 5}

@@ -8,6 +8,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput
 
+from orr_drake.bench.perception import bench_estimator
 from orr_drake.config import LidarConfig, RobotConfig, load_scenario
 from orr_drake.diagram import add_world_and_sensors
 from orr_drake.plants.layout import Layout, generate_layout
@@ -17,7 +18,6 @@ from orr_drake.systems.estimator import (
     RobotStateEstimator,
     StaticMap,
     beam_subset,
-    bench_estimator,
     ekf_predict,
     ekf_step,
     initial_posterior,

@@ -15,8 +15,10 @@ from orr_drake.learning.imitation import (
     imitation_seeds,
     run_dagger,
 )
-from orr_drake.learning.policy import build_policy, load_policy, space_sizes
 from orr_drake.learning.train import policy_config_for
+from orr_drake.policy.checkpoint import load_policy
+from orr_drake.policy.networks import build_policy
+from orr_drake.policy.observation import space_sizes
 
 SHORT = {"task.time_limit_s": 1.5}
 

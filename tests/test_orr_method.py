@@ -37,7 +37,7 @@ def test_missing_or_misplaced_policy_is_one_clear_line(tmp_path, capsys):
 
 
 def test_run_defaults_to_orr_only_where_a_policy_ships(tmp_path, monkeypatch):
-    import orr_drake.controllers.orr_method as om
+    import orr_drake.paths as om
     from orr_drake.cli import default_method
 
     monkeypatch.setattr(om, "MODELS_DIR", tmp_path)

@@ -144,7 +144,7 @@ def test_episode_json_reports_arbiter_switches():
 
     from orr_drake.controllers.arbiter import Arbiter
     from orr_drake.controllers.goal_seeker import GoalSeeker
-    from orr_drake.diagram import register_method
+    from orr_drake.methods.registry import register_method
     from orr_drake.runner import run_episode
 
     def make(layout):
@@ -168,7 +168,7 @@ def test_episode_json_reports_arbiter_switches():
 
 
 def test_points_at_is_point_at_bit_for_bit():
-    from orr_drake.controllers.path_follower import _project, point_at, points_at
+    from orr_drake.geometry import point_at, points_at, project_on_path
 
     rng = np.random.default_rng(0)
     for t in range(300):
@@ -176,7 +176,7 @@ def test_points_at_is_point_at_bit_for_bit():
         path = rng.uniform(-5, 5, (n, 2))
         if t % 3 == 0:
             path[rng.integers(0, n)] = path[0]  # zero-length segments
-        _, cum = _project(np.zeros(2), path)
+        _, cum = project_on_path(np.zeros(2), path)
         ss = np.concatenate([[0.0, cum[-1], cum[1], -0.5, cum[-1] + 0.5], rng.uniform(0, cum[-1], 20)])
         expected = np.array([point_at(path, cum, x) for x in ss])
         np.testing.assert_array_equal(points_at(path, cum, ss), expected)

@@ -14,17 +14,17 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
 from orr_drake.errors import OrrError
-from orr_drake.learning.policy import (
+from orr_drake.learning.train import EPS0, ETA0, K_EPS, K_ETA, latest_checkpoint, train
+from orr_drake.policy.checkpoint import load_policy
+from orr_drake.policy.networks import (
     GRAPH_KINDS,
     GraphEncoder,
     OrrActorCriticPolicy,
     OrrFeaturesExtractor,
     eq6_readout,
     gat_attention,
-    load_policy,
-    observation_space,
 )
-from orr_drake.learning.train import EPS0, ETA0, K_EPS, K_ETA, latest_checkpoint, train
+from orr_drake.policy.observation import observation_space
 
 N, F, BEAMS = 32, 9, 90
 COMPLEXITY = 0.3
@@ -200,7 +200,7 @@ def test_mismatched_checkpoint_one_line_error(tmp_path):
     with pytest.raises(OrrError, match="cannot read"):
         load_policy(tmp_path / "junk.pt")
 
-    from orr_drake.systems.policy_system import PolicySystem
+    from orr_drake.policy.system import PolicySystem
 
     with pytest.raises(OrrError, match="bad.pt"):
         PolicySystem(bad)
@@ -209,7 +209,7 @@ def test_mismatched_checkpoint_one_line_error(tmp_path):
 def test_policy_system_outputs_scaled_mean(tmp_path):
     from pydrake.common.value import AbstractValue
 
-    from orr_drake.systems.policy_system import PolicySystem
+    from orr_drake.policy.system import PolicySystem
 
     res = train(StubNavEnv, "orr", steps=64, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
                 n_epochs=1, progress=False)
@@ -229,7 +229,7 @@ def test_policy_system_outputs_scaled_mean(tmp_path):
 
 @pytest.mark.parametrize("method", ["orr", "ppo"])
 def test_policy_system_trace_matches_eager_network(tmp_path, method):
-    from orr_drake.systems.policy_system import PolicySystem
+    from orr_drake.policy.system import PolicySystem
 
     res = train(StubNavEnv, method, steps=64, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
                 n_epochs=1, progress=False)

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
+from orr_drake.bench.relation_graph import bench_relation_graph
 from orr_drake.config import load_scenario
 from orr_drake.objects import DYNAMIC, STATIC, TARGET, Tracks
 from orr_drake.reasoning import (
@@ -24,7 +25,6 @@ from orr_drake.reasoning import (
     RelationParams,
     adaptive_rates,
     adjacency,
-    bench_relation_graph,
     complexity,
     confidence,
     functional_coefficients,

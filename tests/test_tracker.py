@@ -13,9 +13,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
+from orr_drake.bench.perception import bench_tracker
 from orr_drake.config import DetectorConfig, LidarConfig
 from orr_drake.objects import CIRCLE, DYNAMIC, STATIC, ObjectSet, Observations, Tracks, kind_code
-from orr_drake.seeding import episode_rng
+from orr_drake.seeding import episode_rng, tick_of
 from orr_drake.systems.detector import detect
 from orr_drake.systems.fusion import fuse
 from orr_drake.systems.lidar import beam_angles, simulate_scan
@@ -25,12 +26,10 @@ from orr_drake.systems.tracker import (
     TrackerParams,
     TrackState,
     associate,
-    bench_tracker,
     ca_process_noise,
     ca_transition,
     confirmed_tracks,
     full_covariance,
-    held_tick,
     kalman_update,
     mahalanobis2,
     observations_to_world,
@@ -334,7 +333,7 @@ class _Script(LeafSystem):
                                        self._calc)
 
     def _calc(self, context: Context, out: AbstractValue) -> None:
-        out.set_value(self._frames[min(held_tick(context.get_time(), DT), len(self._frames) - 1)])
+        out.set_value(self._frames[min(tick_of(context.get_time(), DT), len(self._frames) - 1)])
 
 
 def test_system_in_a_simulator_has_zero_tick_latency():
