@@ -2,7 +2,7 @@
 
 The numpy versions in ``geometry`` are the reference; tests check these against them.
 Loops beat numpy here because the arrays are small (hundreds of rays, tens of shapes)
-and numpy's per-call overhead dominates (DESIGN.md 4: 0.7 ms numpy vs 0.08 ms numba).
+and numpy's per-call overhead dominates (docs/design.md: 0.7 ms numpy vs 0.08 ms numba).
 """
 
 from __future__ import annotations

@@ -204,7 +204,7 @@ class Reward(LeafSystem):
     (``two_layer``, default) or eq 3 (``fusion``), plus the optional progress term.
 
     Ground truth: the robot pose and the dynamic obstacles come from the plants (a reward
-    may read ground truth, DESIGN §2); R_ri and eq 3's node distances come from the graph.
+    may read ground truth, docs/design.md); R_ri and eq 3's node distances come from the graph.
 
     Indicators: I(g) / I(c) are 1 while ``status[0]`` is SUCCESS / COLLISION. The monitor's
     outcome is final, so a consumer that keeps stepping after the end keeps receiving it;

@@ -161,7 +161,7 @@ class GraphEncoder(nn.Module):
     channels; hidden layers concatenate the heads (heads × hidden), the last averages them
     (hidden), as in the GAT paper. ``"gcn"`` / ``"sage"``: DenseGCNConv / DenseSAGEConv
     layers of ``hidden`` channels (§4.2.2's ablation). The dense layers are 5–50× faster
-    than the sparse ones on padded batches (DESIGN §4). GCN uses A_ij's values as edge
+    than the sparse ones on padded batches (docs/design.md, measured facts). GCN uses A_ij's values as edge
     weights; GAT uses A_ij only as the neighbourhood (attention supplies the weights);
     eq 6's readout uses the values in every case.
     """

@@ -77,7 +77,7 @@ def fuse(
 
     Args:
         detections: the detector's output; rows with NaN/inf or a confidence outside
-            (0, 1] are dropped (sensor faults never crash the chain, DESIGN.md §2).
+            (0, 1] are dropped (sensor faults never crash the chain, docs/design.md).
         scan: ``(B,)`` ranges; NaN beams and beams at ``range_max`` (no return) or
             ``range_min`` (clipped) are ignored.
         angles: ``(B,)`` beam angles relative to the heading, sorted increasing
