@@ -1,4 +1,7 @@
-"""Planning and control: methods that turn estimates into wheel commands."""
+"""Controller blocks: planners, path following, safety, arbitration and the PID.
+
+The wiring of blocks into methods lives in ``orr_drake.methods``.
+"""
 
 from orr_drake.controllers.arbiter import Arbiter
 from orr_drake.controllers.global_planner import GlobalPlanner, plan_global_path
