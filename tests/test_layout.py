@@ -3,7 +3,6 @@ independently checked start-to-goal route, and one-line LayoutErrors for infeasi
 
 from __future__ import annotations
 
-import time
 from collections import deque
 from dataclasses import fields
 
@@ -315,18 +314,17 @@ def test_too_dense_furniture_is_a_one_line_layout_error():
     assert find_route(lay, lay.scenario.robot.radius) is not None
 
 
-def test_saturated_furniture_fails_in_reasonable_time(monkeypatch):
+def test_saturated_furniture_is_a_one_line_layout_error(monkeypatch):
     # Far more furniture than fits: placement stops once the room is full instead of burning
-    # 25 tries on each remaining obstacle (2.3 s per attempt before, ~0.2 s now).
+    # 25 tries on each remaining obstacle. (Speed is measured in benchmarks, never asserted
+    # on the wall clock in a test.)
     monkeypatch.setattr(layout_module, "MAX_ATTEMPTS", 2)
     cfg = load_scenario("indoor_dynamic", {
         "world.size": [6.0, 4.0], "static.density": 40.0, "task.min_distance": 3.5,
         "task.start_regions": [{"center": [1.0, 2.0], "size": [2.0, 4.0]}],
         "task.goal_regions": [{"center": [5.0, 2.0], "size": [2.0, 4.0]}]})
-    t0 = time.perf_counter()
     with pytest.raises(LayoutError, match="furniture blocks every route"):
         generate_layout(cfg, 0)
-    assert time.perf_counter() - t0 < 3.0
 
 
 def test_unreachable_goal_distance_is_a_one_line_layout_error():

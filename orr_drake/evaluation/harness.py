@@ -131,7 +131,8 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[st
     }
 
 
-def _fmt(v: Any) -> str:
+def format_cell(v: Any) -> str:
+    """A cell of ``episodes.csv`` as written: floats to 9 decimals (``nan`` spelled out)."""
     if isinstance(v, float):
         return "nan" if math.isnan(v) else repr(round(v, 9))
     return str(v)
@@ -143,7 +144,7 @@ def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(COLUMNS)
     for row in rows:
-        w.writerow([_fmt(row[c]) for c in COLUMNS])
+        w.writerow([format_cell(row[c]) for c in COLUMNS])
     return buf.getvalue()
 
 
@@ -284,5 +285,5 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
     return len(common), diffs
 
 
-__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "compare_episode_files", "evaluate", "read_episodes",
-           "rows_to_csv", "run_one"]
+__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "compare_episode_files", "evaluate", "format_cell",
+           "read_episodes", "rows_to_csv", "run_one"]

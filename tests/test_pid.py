@@ -1,0 +1,61 @@
+"""``pid_command`` on hand-computed cases: the integral term's sign, integral separation,
+anti-windup (frozen while saturating in the error's direction) and the integral clamp.
+
+The closed-loop step responses in test_planning.py would not notice a sign flip of the
+integral term or a missing anti-windup; these cases do.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orr_drake.controllers.pid import PidGains, pid_command
+
+DT = 0.05
+LO, HI = np.array([-0.3, -1.5]), np.array([1.0, 1.5])
+G = PidGains(kp=1.5, bandwidth=4.0, ki=0.5, kd=0.0, integral_limit=0.3, integral_band=0.05)
+
+
+def step(ref, meas, integral, gains=G, prev=None):
+    ref, meas, integral = (np.asarray(x, dtype=float) for x in (ref, meas, integral))
+    prev = meas if prev is None else np.asarray(prev, dtype=float)
+    return pid_command(ref, meas, integral, prev, gains.kp, gains, LO, HI, DT, first=False)
+
+
+def test_small_error_integrates_and_pushes_towards_the_reference() -> None:
+    u, i = step([0.52, 0.0], [0.5, 0.0], [0.0, 0.0])
+    assert i == pytest.approx([0.02 * DT, 0.0])  # ∫e += e·dt inside the band
+    gain = DT * G.bandwidth
+    assert u[0] == pytest.approx(0.5 + gain * (G.kp * 0.02 + G.ki * 0.02 * DT))
+    # The integral adds to the command in the error's direction, on both signs.
+    u_pos, _ = step([0.5, 0.0], [0.5, 0.0], [0.2, -0.2])
+    assert u_pos[0] > 0.5 and u_pos[1] < 0.0
+    assert u_pos[0] == pytest.approx(0.5 + gain * G.ki * 0.2)
+    assert u_pos[1] == pytest.approx(-gain * G.ki * 0.2)
+
+
+def test_large_error_is_not_integrated() -> None:
+    # |e| = 0.3 >= integral_band: a traction-limited ramp, not a bias.
+    _, i = step([0.8, 0.0], [0.5, 0.0], [0.1, 0.0])
+    assert i[0] == pytest.approx(0.1)
+
+
+def test_integral_is_frozen_while_saturating_in_the_errors_direction() -> None:
+    # Measured just under v_max, reference at v_max, integral large: the raw command exceeds
+    # hi with e > 0, so the integral keeps its old value instead of growing.
+    _, i = step([1.0, 0.0], [0.98, 0.0], [0.29, 0.0])
+    assert i[0] == pytest.approx(0.29)
+    # Saturating against the error (raw above hi but e < 0) still integrates.
+    _, i = step([0.99, 0.0], [1.0, 0.0], [0.29, 0.0], gains=PidGains(kp=1.5, ki=50.0, integral_band=0.05))
+    assert i[0] == pytest.approx(0.29 - 0.01 * DT)
+
+
+def test_integral_is_clamped() -> None:
+    _, i = step([0.54, -0.04], [0.5, 0.0], [0.299, -0.299])
+    assert i == pytest.approx([0.3, -0.3])
+
+
+def test_non_finite_inputs_give_a_finite_command() -> None:
+    u, i = step([np.nan, np.inf], [np.nan, 0.0], [0.0, 0.0], prev=[0.0, 0.0])
+    assert np.all(np.isfinite(u)) and np.all(np.isfinite(i))
