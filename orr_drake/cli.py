@@ -52,9 +52,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     from orr_drake.diagram import build_navigation_diagram
     from orr_drake.methods.registry import learned_method_names, method_names
     from orr_drake.runner import simulate
+    from orr_drake.seeding import seed_problem
 
-    if args.seed < 0:
-        raise OrrError(f"--seed: expected an integer >= 0, got {args.seed}")
+    if seed_problem(args.seed):
+        raise OrrError(f"--seed: {seed_problem(args.seed)}")
     _check_writable("--json", args.json)
     _check_writable("--html", args.html)
     cfg = load_scenario(args.scenario, _parse_overrides(args.set))
@@ -148,6 +149,10 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise OrrError("--methods: expected a comma-separated list, e.g. orr,classical")
     if args.workers is not None and args.workers < 1:
         raise OrrError(f"--workers: expected an integer >= 1, got {args.workers}")
+    from orr_drake.seeding import MAX_SEED, seed_problem
+
+    if seed_problem(args.seed) or args.seed + max(args.episodes, 1) > MAX_SEED:
+        raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(args.seed)[:40]}")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise OrrError(f"--out: '{out}' exists and is not a directory")

@@ -23,6 +23,20 @@ STREAM_GOAL_CANDIDATES = 9
 STREAM_DAGGER = 10
 
 _MASK = (1 << 64) - 1
+#: Seeds are integers in [0, MAX_SEED): below 2^63 no two accepted seeds share a generator
+#: key (a key word holds 64 bits), and every seed + episode offset in an evaluation fits.
+MAX_SEED = 1 << 63
+
+
+def seed_problem(seed: object) -> str | None:
+    """Why ``seed`` is not a valid episode seed (an integer in [0, 2^63)), or None if it is.
+
+    Booleans and floats are refused rather than truncated (``1.5`` is not seed 1)."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        return f"expected an integer in [0, 2^63), got {type(seed).__name__} {str(seed)[:40]!s}"
+    if not 0 <= int(seed) < MAX_SEED:
+        return f"expected an integer in [0, 2^63), got {str(int(seed))[:40]}"
+    return None
 
 
 def _counter(keys: tuple[int, ...]) -> list[int]:

@@ -83,3 +83,17 @@ def test_write_json_atomic_keeps_old_file_on_failure(tmp_path):
         write_json_atomic(target, {"a": object()})
     assert json.loads(target.read_text()) == {"a": 1}
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "corridor", "--seed", str(2**64)],
+    ["run", "corridor", "--seed", "-1"],
+    ["evaluate", "corridor", "--methods", "classical", "--episodes", "2", "--seed", str(2**63 - 1)],
+])
+def test_seed_out_of_range_is_one_line_and_status_2(argv, tmp_path, capsys):
+    if argv[0] == "evaluate":
+        argv = [*argv, "--out", str(tmp_path / "ev")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--seed" in err
+    assert not (tmp_path / "ev").exists()

@@ -118,8 +118,19 @@ def test_different_seeds_give_different_layouts(name):
 
 
 def test_negative_seed_is_a_layout_error():
-    with pytest.raises(LayoutError, match="seed must be >= 0"):
+    with pytest.raises(LayoutError, match=r"seed: expected an integer in \[0, 2\^63\)"):
         generate_layout(load_scenario("office"), -1)
+
+
+@pytest.mark.parametrize("seed", [2**63, 2**64, 2**70, 1.5, True, "3", None])
+def test_seeds_that_would_alias_or_truncate_are_layout_errors(seed):
+    # 2**64 used to wrap around to seed 0's trajectory; 1.5 used to be truncated to 1.
+    with pytest.raises(LayoutError, match="seed: expected an integer"):
+        generate_layout(load_scenario("office"), seed)
+
+
+def test_largest_seed_is_accepted():
+    assert generate_layout(load_scenario("office"), 2**63 - 1).seed == 2**63 - 1
 
 
 # ---------------------------------------------------------------- validity

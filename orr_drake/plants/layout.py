@@ -21,7 +21,7 @@ from orr_drake.geometry import (
     occupancy_grid,
     point_box_distance,
 )
-from orr_drake.seeding import STREAM_LAYOUT, episode_rng
+from orr_drake.seeding import STREAM_LAYOUT, episode_rng, seed_problem
 
 #: Occupancy-grid resolution for the route check (m). The grid is inflated by an extra
 #: half cell diagonal so that a chain of free cell centres is free in continuous space.
@@ -229,9 +229,10 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
         LayoutError: no layout with a collision-free start→goal route for the robot's
             radius was found in ``MAX_ATTEMPTS`` draws.
     """
+    problem = seed_problem(seed)
+    if problem:
+        raise LayoutError(f"{cfg.source or cfg.name}: seed: {problem}")
     seed = int(seed)
-    if seed < 0:
-        raise LayoutError(f"{cfg.source or cfg.name}: seed must be >= 0, got {seed}")
     size = (float(cfg.world.size[0]), float(cfg.world.size[1]))
     radius = cfg.robot.radius
     fixed_boxes = _box_array(cfg.static.fixed_boxes)
