@@ -44,7 +44,11 @@ __all__ = sorted(_EXPORTS)
 def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
-        raise AttributeError(f"module 'orr_drake' has no attribute '{name}'")
+        # ``orr_drake.diagram`` and the like, as attributes, as an eager package would give them.
+        try:
+            return importlib.import_module(f"orr_drake.{name}")
+        except ModuleNotFoundError:
+            raise AttributeError(f"module 'orr_drake' has no attribute '{name}'") from None
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value  # later lookups skip this function
     return value

@@ -234,10 +234,12 @@ def connected(occ: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
 
 
 # ----------------------------------------------------------------------------- frames
-# The one home of the world <-> robot frame change. ``to_robot_frame`` / ``rotate_to_robot``
-# are the policy observation's form (element by element); ``frame_rotation`` is the matrix
-# form the detector and tracker multiply with. Both are kept because the shipped policies
-# and trajectories are reproducible bit for bit, and the two forms round differently.
+# The home of the world <-> robot frame change for points and vectors (the occupancy
+# mapper's crop, ``systems.mapping.local_crop``, samples a grid instead).
+# ``to_robot_frame`` / ``rotate_to_robot`` are the policy observation's form (element by
+# element); ``frame_rotation`` is the matrix form the detector and tracker multiply with.
+# Both are kept because the shipped policies and trajectories are reproducible bit for
+# bit, and the two forms round differently.
 
 
 def frame_rotation(theta: float) -> np.ndarray:

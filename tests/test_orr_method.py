@@ -37,10 +37,10 @@ def test_missing_or_misplaced_policy_is_one_clear_line(tmp_path, capsys):
 
 
 def test_run_defaults_to_orr_only_where_a_policy_ships(tmp_path, monkeypatch):
-    import orr_drake.paths as om
+    import orr_drake.paths as paths
     from orr_drake.cli import default_method
 
-    monkeypatch.setattr(om, "MODELS_DIR", tmp_path)
+    monkeypatch.setattr(paths, "MODELS_DIR", tmp_path)
     assert default_method("corridor") == "classical"
     (tmp_path / "orr_corridor").mkdir()
     (tmp_path / "orr_corridor" / "policy.pt").write_bytes(b"")

@@ -1,8 +1,8 @@
-"""The reference tick, the benchmark scene, and the world + sensors figures of ``orr-nav bench``.
+"""The reference tick, the benchmark scene, and the world + sensors figures of ``orr-nav bench``
+(printed, with their ratio to the reference tick, by ``bench.report``).
 
-Each figure is printed with its ratio to a reference measured in the same process
-(a minimal one-system Drake diagram stepped the same way), so figures from different
-machines can be compared. The process is pinned to one core.
+The reference is a minimal one-system Drake diagram stepped the same way in the same
+process, so figures from different machines can be compared.
 """
 
 from __future__ import annotations

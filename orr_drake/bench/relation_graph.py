@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from pydrake.systems.analysis import Simulator
 
 from orr_drake.objects import DYNAMIC, STATIC, Tracks
 from orr_drake.reasoning.pipeline import graph_nodes, update_relation_graph
@@ -70,9 +71,6 @@ def bench_relation_graph(num_objects: int, ticks: int, params: RelationParams | 
         (node building from the ports + the update + Drake's event handling);
         ``num_nodes``, ``edges_per_node``, ``confidence``: what the graph looked like.
     """
-    from pydrake.systems.analysis import Simulator
-
-
     params = params if params is not None else RelationParams()
     omega = params.omega_at(_DT)
     scene = _BenchScene(num_objects)

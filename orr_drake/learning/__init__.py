@@ -1,5 +1,7 @@
 """Reinforcement learning on the navigation diagram: rewards (eqs 3, 7, 8), the gymnasium
-environment ``OrrNav-v0`` and (elsewhere in this package) the policy network.
+environment ``OrrNav-v0``, PPO training with eq 10 (``train``), the DAgger warm start
+(``imitation``) and DQN training (``dqn``). The networks they train live in
+``orr_drake.policy``.
 
 Importing this package registers ``OrrNav-v0``; the environment module itself (Drake,
 the whole diagram) is imported only when the environment is made.

@@ -4,7 +4,7 @@
   the EKF pose (odometry + IMU + LiDAR); the agent sees a 32 × 32 crop at 0.2 m around
   itself (6.4 m square, heading-aligned) and the robot vector of the other methods
   (goal and next global waypoint in its frame, its velocity, elapsed time).
-* Actions: ``ACTIONS``, 3 speeds × 5 turn rates in the normalised units of OrrNav.
+* Actions: ``orr_drake.policy.dqn.ACTIONS``, 3 speeds × 5 turn rates in the normalised units of OrrNav.
 * Reward: eq 7 only (no relation term: the baseline has no relation module).
 * Training: stable-baselines3 DQN. Like ``orr``'s DAgger warm start, the replay buffer is
   first filled with demonstrations of the ``classical`` planner (its command snapped to

@@ -61,7 +61,7 @@ class OrrNavEnv(gym.Env):
     Action: ``Box(-1, 1, (2,))`` → ``v = clip(a0 v_max, v_min, v_max)``, ``w = a1 w_max``.
     Observation (float32 ``Dict``): ``robot (8,)``, ``scan (scan_beams,)``,
     ``nodes (max_nodes, 9)``, ``adjacency (max_nodes, max_nodes)``, ``mask (max_nodes,)``
-    (see ``_observe`` and ``graph_observation``). ``terminated`` on success or collision,
+    (see ``orr_drake.policy.observation.build_observation``). ``terminated`` on success or collision,
     ``truncated`` on timeout (the scenario's ``task.time_limit_s``).
 
     Args:

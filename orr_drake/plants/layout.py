@@ -99,6 +99,7 @@ class Layout:
 
 
 def regions_or_room(regions: list[Box], size: tuple[float, float]) -> np.ndarray:
+    """``regions`` as ``(M, 4)`` boxes ``[xmin, ymin, xmax, ymax]``; the whole room when empty."""
     if not regions:
         return np.array([[0.0, 0.0, size[0], size[1]]])
     return np.array(

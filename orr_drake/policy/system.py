@@ -92,7 +92,7 @@ class PolicySystem(LeafSystem):
         fkw = self.config.get("features_kwargs", {})
         # The stock MLP policy (method "ppo") flattens every entry, so it needs the graph too.
         self.needs_graph = self.config["policy"] == "mlp" or bool(fkw.get("relation", True))
-        # The env's own action map, so the diagram and training scale actions identically.
+        # The shared action map (policy.observation), so the diagram and training scale actions alike.
         self._scale = action_to_velocity
         self._limits = (float(v_min), float(v_max), float(w_max))
         self._robot = self.DeclareVectorInputPort("robot", int(sizes["robot_dim"]))
