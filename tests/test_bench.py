@@ -18,3 +18,17 @@ def test_bench_cli_rejects_unknown_sections(capsys):
     assert main(["bench", "--sections", "world,nope"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "nope" in err
+
+
+def test_bench_episode_reports_a_whole_episode():
+    from orr_drake.bench.loop import bench_episode
+
+    out = bench_episode("classical", scenario="corridor", seed=0)
+    assert out["steps"] > 10 and out["tick_ms"] > 0 and out["first_tick_ms"] > 0 and out["build_s"] > 0
+
+
+def test_bench_env_reports_resets_and_steps():
+    from orr_drake.bench.loop import bench_env
+
+    out = bench_env(steps=5, resets=1, scenario="corridor")
+    assert out["steps"] == 5 and out["steps_per_s"] > 0 and out["reset_median_ms"] > 0

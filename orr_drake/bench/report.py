@@ -42,7 +42,7 @@ def _growth(figures: dict, key: str = "median_ms") -> str:
     return f"x{ratio:.1f} from {lo} to {hi} objects (~N^{exponent:.2f})"
 
 
-SECTIONS = ("world", "perception", "planning", "decision", "training")
+SECTIONS = ("world", "perception", "planning", "decision", "loop", "training")
 
 
 def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
@@ -58,6 +58,8 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
         out.update(_run_core_benchmarks(ticks, printer, pin, sections))
     if "decision" in sections:
         out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer)
+    if "loop" in sections:
+        out["loop"] = _run_loop_benchmark(printer, out.get("reference_tick"))
     if "training" in sections and training_steps > 0:
         if all_cpus is not None:
             os.sched_setaffinity(0, all_cpus)  # PPO's env workers need every core
@@ -81,6 +83,29 @@ def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
         printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms, "
                 f"p99 {tot['p99_ms']:.3f} ms{goal}")
         printer("      " + ", ".join(f"{s} {f[s]['median_ms']:.3f}" for s in STAGES) + " (stage medians, ms)")
+    return figures
+
+
+def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None) -> dict:
+    from orr_drake.bench.loop import bench_env, bench_episode  # torch: only for this section
+
+    ref = ref or bench_reference_tick(200)
+    r = ref["median_ms"]
+    printer(f"fast loop: whole episodes on indoor_dynamic seed 92 (reference tick {r:.4f} ms)")
+    figures: dict = {"reference_tick": ref, "episodes": {}}
+    for method in ("classical", "orr"):
+        f = bench_episode(method)
+        figures["episodes"][method] = f
+        met = "met" if f["tick_ms"] <= 4.0 else "NOT met"
+        goal = "" if method != "orr" else f" | target <= 4 ms: {met}"
+        printer(f"  {method:9s} {f['steps']} ticks: {f['tick_ms']:.2f} ms a tick ({f['tick_ms'] / r:.0f}x "
+                f"reference), first tick {f['first_tick_ms']:.0f} ms, build {f['build_s']:.2f} s{goal}")
+    env = bench_env()
+    figures["env"] = env
+    printer(f"  gym env: reset median {env['reset_median_ms']:.0f} ms (target <= 100 ms: "
+            f"{'met' if env['reset_median_ms'] <= 100 else 'NOT met'}); step {env['step_ms']:.2f} ms = "
+            f"{env['steps_per_s']:.0f} env steps/s (target >= 800: "
+            f"{'met' if env['steps_per_s'] >= 800 else 'NOT met'})")
     return figures
 
 
