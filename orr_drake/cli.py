@@ -13,7 +13,7 @@ from typing import Any
 
 import yaml
 
-from orr_drake.errors import OrrError
+from orr_drake.errors import OrrError, Stopped
 from orr_drake.fileio import write_json_atomic
 
 
@@ -258,6 +258,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     try:
         return args.func(args, rest) if args.func is cmd_train else args.func(args)
+    except Stopped as exc:  # a long run stopped by a signal, its finished work saved
+        print(f"orr-nav: {exc}", file=sys.stderr)
+        return exc.exit_status
     except OrrError as exc:
         print(f"orr-nav: error: {exc}", file=sys.stderr)
         return 2

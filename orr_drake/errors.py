@@ -30,3 +30,15 @@ class ScenarioError(OrrError):
 
 class LayoutError(OrrError):
     """The generator could not make a layout with a collision-free start-to-goal route."""
+
+
+class Stopped(OrrError):
+    """A long run was stopped by a signal after saving what it had finished.
+
+    ``exit_status`` is the shell's convention, 128 + the signal number (130 for SIGINT,
+    143 for SIGTERM), which the command line exits with instead of 2.
+    """
+
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.exit_status = 128 + int(signum)

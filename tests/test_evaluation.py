@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -231,3 +233,99 @@ def test_compare_reports_equal_and_differing_runs(tmp_path, capsys):
     assert "path_length 99.0 !=" in out and "1 differing cells" in out and "wall_episode_s" not in out
     assert main(["compare", str(a), str(tmp_path / "missing.csv")]) == 2
     assert "no such episodes file" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- durability
+
+
+def _short_corridor(tmp_path):
+    """The corridor with a 2 s time limit: 41-tick episodes, so a real run is quick."""
+    from importlib import resources
+
+    text = resources.files("orr_drake").joinpath("scenarios/corridor.yaml").read_text()
+    path = tmp_path / "short_corridor.yaml"
+    path.write_text(text.replace("time_limit_s: 60.0", "time_limit_s: 2.0"))
+    return path
+
+
+def test_partial_log_keeps_every_finished_row_and_drops_a_cut_one(tmp_path):
+    from orr_drake.evaluation.harness import COLUMNS, PartialLog, read_partial_rows
+
+    def row(i):
+        r = {c: "0" for c in COLUMNS}
+        r.update(scenario="corridor", method="classical", episode=i, seed=i, trajectory_hash="a" * 64,
+                 outcome="success", fallback_switches="")
+        return r
+
+    path = tmp_path / "episodes.partial.csv"
+    log = PartialLog(path, [])
+    log.append(row(0))
+    log.append(row(1))  # on disk now, before close: a killed process keeps it
+    assert [r["episode"] for r in read_partial_rows(path)] == ["0", "1"]
+    log.close()
+    warnings = []
+    with path.open("a") as f:
+        f.write("corridor,classical,2,2,succ")  # a row cut short by a kill
+    assert [r["episode"] for r in read_partial_rows(path, warnings.append)] == ["0", "1"]
+    assert len(warnings) == 1 and "unfinished" in warnings[0]
+    with path.open("a") as f:
+        # The cut row is now ended but still short, and a second short row follows.
+        f.write("\ncorridor,classical,3,3,success\n")
+    warnings.clear()
+    assert [r["episode"] for r in read_partial_rows(path, warnings.append)] == ["0", "1"]
+    assert len(warnings) == 2 and all("malformed" in w for w in warnings)
+    # Resuming from it starts from a clean copy of the kept rows.
+    PartialLog(path, read_partial_rows(path, warnings.append)).close()
+    assert path.read_text().count("\n") == 3
+
+
+def test_partial_file_stays_until_the_final_files_are_written(tmp_path, monkeypatch):
+    import orr_drake.evaluation.report as report
+    from orr_drake.evaluation.harness import MethodSpec, evaluate
+
+    def broken(*a, **k):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(report, "write_report", broken)
+    with pytest.raises(OSError):
+        evaluate([str(_short_corridor(tmp_path))], [MethodSpec.parse("goal_seeker")], 2, 0, tmp_path / "o",
+                 workers=1, progress=False, log=lambda *_: None)
+    assert len((tmp_path / "o" / "episodes.partial.csv").read_text().splitlines()) == 3
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_sigterm_loses_no_finished_episode_and_resume_matches_an_uninterrupted_run(tmp_path, workers):
+    import signal
+    import time
+
+    from orr_drake.evaluation.harness import compare_episode_files
+
+    scen = str(_short_corridor(tmp_path))
+    base = [sys.executable, "-m", "orr_drake", "evaluate", scen, "--methods", "goal_seeker,classical",
+            "--episodes", "4", "--seed", "0", "--workers", str(workers), "--no-progress"]
+    stopped = tmp_path / "stopped"
+    proc = subprocess.Popen([*base, "--out", str(stopped)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    partial = stopped / "episodes.partial.csv"
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and proc.poll() is None:
+        if partial.is_file() and len(partial.read_text().splitlines()) >= 3:  # header + 2 rows
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be stopped"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "--resume" in err.strip().splitlines()[-1] and "Traceback" not in err
+    kept = len(partial.read_text().splitlines()) - 1
+    assert 2 <= kept < 8 and not (stopped / "episodes.csv").exists()
+    resumed = subprocess.run([*base, "--out", str(stopped), "--resume"], capture_output=True, text=True,
+                             timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"{kept} episodes reused" in resumed.stdout
+    whole = tmp_path / "whole"
+    done = subprocess.run([*base, "--out", str(whole)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    common, diffs = compare_episode_files(stopped / "episodes.csv", whole / "episodes.csv")
+    assert common == 8 and diffs == []
+    assert not partial.exists()

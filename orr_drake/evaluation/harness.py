@@ -23,6 +23,7 @@ import csv
 import io
 import math
 import os
+import signal
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from orr_drake.errors import OrrError
+from orr_drake.errors import OrrError, Stopped
 from orr_drake.fileio import atomic_write_text
 
 COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "collision", "timeout",
@@ -67,11 +68,15 @@ class MethodSpec:
         return {"policy": self.policy} if self.policy else {}
 
 
-def _init_worker() -> None:
+def _init_worker(in_worker: bool = True) -> None:
     import torch
 
     from orr_drake.timing import STAGE_CLOCK
 
+    if in_worker:
+        # The parent decides how a Ctrl-C ends the run; a worker must not die mid-episode
+        # with a traceback of its own (a terminal sends SIGINT to the whole process group).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
     STAGE_CLOCK.enabled = True
 
@@ -176,19 +181,86 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
     return rows
 
 
-def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str]) -> list[dict[str, Any]]:
+class PartialLog:
+    """``episodes.partial.csv``: every finished row appended, flushed and synced to disk
+    before the next one is reported, so a run stopped at any point (a signal, a crash, a
+    power cut) keeps every episode it finished. At most the row being written can be cut
+    short; ``read_partial_rows`` drops such a row."""
+
+    def __init__(self, path: Path, rows: list[dict[str, Any]]) -> None:
+        self.path = path
+        # Start from a clean file holding exactly the kept rows (atomic: an old partial file
+        # survives a failure here untouched).
+        atomic_write_text(path, rows_to_csv(rows))
+        self._f = path.open("a", encoding="utf-8", newline="")
+        self._w = csv.writer(self._f, lineterminator="\n")
+
+    def append(self, row: dict[str, Any]) -> None:
+        self._w.writerow([format_cell(row[c]) for c in COLUMNS])
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def close(self) -> None:
+        self._f.close()
+
+
+def read_partial_rows(path: Path, log: Any = print) -> list[dict[str, str]]:
+    """The complete rows of a stopped run's ``episodes.partial.csv``, as the text written.
+
+    A row that is cut short or malformed (a stop while it was being written) is dropped
+    with a warning through ``log``; a file with another header gives no rows."""
+    if not path.is_file():
+        return []
+    text = path.read_text(encoding="utf-8", errors="replace")
+    lines = text.split("\n")
+    if lines and lines[-1] == "":
+        lines.pop()
+    elif lines:  # no newline at the end: the last row was still being written
+        log(f"warning: {path}: dropped an unfinished last row")
+        lines.pop()
+    if not lines:
+        return []
+    reader = csv.reader(lines)
+    header = next(reader)
+    if tuple(header) != COLUMNS:
+        log(f"warning: {path}: not written by this version (other columns); not reused")
+        return []
+    rows = []
+    for k, fields in enumerate(reader, start=2):
+        if len(fields) != len(COLUMNS) or not _well_formed(fields):
+            log(f"warning: {path}: dropped malformed row {k}")
+            continue
+        rows.append(dict(zip(COLUMNS, fields, strict=True)))
+    return rows
+
+
+def _well_formed(fields: list[str]) -> bool:
+    row = dict(zip(COLUMNS, fields, strict=True))
+    if not row["scenario"] or not row["method"] or len(row["trajectory_hash"]) != 64:
+        return False
+    try:
+        int(row["episode"]), int(row["seed"]), int(row["steps"])
+        for c in ("success", "collision", "timeout", "path_length", "nav_time", *WALL_COLUMNS):
+            float(row[c])
+    except ValueError:
+        return False
+    return True
+
+
+def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str], log: Any = print
+                    ) -> list[dict[str, Any]]:
     """Rows of ``out/episodes.partial.csv`` (a stopped run) that belong to ``tasks``, kept
     as the text they were written as, so a resumed run writes the same file. ``names``
     maps each task's scenario argument to the scenario name its rows carry."""
-    path = out / "episodes.partial.csv"
-    if not path.is_file():
-        return []
     wanted = {(names[t[0]], t[1].label, str(t[2]), str(t[3])) for t in tasks}
-    with path.open(newline="") as f:
-        reader = csv.DictReader(f)
-        if tuple(reader.fieldnames or ()) != COLUMNS:
-            return []
-        return [r for r in reader if (r["scenario"], r["method"], r["episode"], r["seed"]) in wanted]
+    seen: set[tuple[str, ...]] = set()
+    rows = []
+    for r in read_partial_rows(out / "episodes.partial.csv", log):
+        key = (r["scenario"], r["method"], r["episode"], r["seed"])
+        if key in wanted and key not in seen:
+            seen.add(key)
+            rows.append(r)
+    return rows
 
 
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
@@ -215,50 +287,81 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     rows: list[dict[str, Any]] = []
     resumed = 0
     if resume:
-        rows = _resumable_rows(out, tasks, dict(zip(scenarios, names, strict=True)))
+        rows = _resumable_rows(out, tasks, dict(zip(scenarios, names, strict=True)), log)
         resumed = len(rows)
         done = {(r["scenario"], r["method"], int(r["episode"])) for r in rows}
         tasks = [t for t in tasks if (names[scenarios.index(t[0])], t[1].label, t[2]) not in done]
         log(f"resuming: {len(rows)} episodes reused from episodes.partial.csv, {len(tasks)} to run")
     workers = max(1, min(workers or os.cpu_count() or 1, max(len(tasks), 1)))
+    partial = PartialLog(out / "episodes.partial.csv", rows)
     t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=len(tasks), unit="episode", dynamic_ncols=True)
-    if workers == 1:
-        _init_worker()
-        for t in tasks:
-            rows.append(run_one(*t))
-            if bar is not None:
-                bar.update(1)
-            if len(rows) % 20 == 0:
-                atomic_write_text(out / "episodes.partial.csv", rows_to_csv(rows))
-    else:
-        with ProcessPoolExecutor(workers, mp_context=get_context("forkserver"),
-                                 initializer=_init_worker) as pool:
-            futures = [pool.submit(run_one, *t) for t in tasks]
-            for f in as_completed(futures):
-                rows.append(f.result())
-                if bar is not None:
-                    bar.update(1)
-                if len(rows) % 20 == 0:  # progress on disk: a stopped run keeps what it did
-                    atomic_write_text(out / "episodes.partial.csv", rows_to_csv(rows))
-    if bar is not None:
-        bar.close()
+
+    def finished(row: dict[str, Any]) -> None:
+        partial.append(row)  # on disk before it counts
+        rows.append(row)
+        if bar is not None:
+            bar.update(1)
+
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        stop.append(signum)
+        raise _Stop()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if workers == 1:
+            _init_worker(in_worker=False)
+            for t in tasks:
+                finished(run_one(*t))
+        else:
+            pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"),
+                                       initializer=_init_worker)
+            try:
+                futures = [pool.submit(run_one, *t) for t in tasks]
+                for f in as_completed(futures):
+                    finished(f.result())
+            except _Stop:
+                # Episodes still running are lost (they are not finished); the rest never start.
+                for proc in list(getattr(pool, "_processes", {}).values()):
+                    proc.terminate()
+                raise
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+    except _Stop:
+        pass
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        partial.close()
+        if bar is not None:
+            bar.close()
+    if stop:
+        raise Stopped(f"stopped by {signal.Signals(stop[0]).name}: {len(rows)} finished episodes are in "
+                      f"{partial.path}; rerun the same command with --resume to go on", stop[0])
     wall = time.perf_counter() - t0
     order = {m.label: k for k, m in enumerate(methods)}
     rows.sort(key=lambda r: (names.index(r["scenario"]), order[r["method"]], int(r["episode"])))
     atomic_write_text(out / "episodes.csv", rows_to_csv(rows))
-    (out / "episodes.partial.csv").unlink(missing_ok=True)
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
         "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
         "workers": workers, "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
         # Summed over every row, resumed ones included: what the whole table cost.
         "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
+    # Only now that every final file is written may the record of finished episodes go.
+    (out / "episodes.partial.csv").unlink(missing_ok=True)
     log(f"evaluated {len(tasks)} episodes on {workers} workers in {wall:.0f} s -> {out}")
     return summary
+
+
+class _Stop(Exception):
+    """Raised by the signal handler inside ``evaluate`` to leave the episode loop."""
+
 
 
 def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, list[str]]:
@@ -285,5 +388,5 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
     return len(common), diffs
 
 
-__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "compare_episode_files", "evaluate", "format_cell",
-           "read_episodes", "rows_to_csv", "run_one"]
+__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "compare_episode_files", "evaluate",
+           "format_cell", "read_episodes", "read_partial_rows", "rows_to_csv", "run_one"]
