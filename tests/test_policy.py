@@ -166,13 +166,51 @@ def test_tiny_training_changes_weights_and_round_trips(tmp_path):
     assert c == pytest.approx(COMPLEXITY)
     assert eta == pytest.approx(ETA0 * math.exp(-K_ETA * COMPLEXITY))
     assert eps == pytest.approx(EPS0 * math.exp(K_EPS * COMPLEXITY))
-    assert latest_checkpoint(tmp_path / "checkpoints").name == "ppo_256_steps.zip"
+    ckpt = latest_checkpoint(tmp_path / "checkpoints")
+    assert ckpt.name == "ppo_256_steps.pt"
+    saved = torch.load(ckpt, map_location="cpu", weights_only=True)  # tensors and plain values only
+    assert saved["num_timesteps"] == 256 and saved["config"]["features_kwargs"]["graph"] == "gat"
+    for k, v in trained.items():
+        assert torch.equal(v, saved["policy"][k]), k
 
-    # Resume from the latest checkpoint and continue to 384 steps.
-    res2 = train(StubNavEnv, "orr", steps=384, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
-                 n_epochs=1, checkpoint_every=128, progress=False)
-    assert res2.summary["resumed_from"].endswith("ppo_256_steps.zip")
+    # Resume from the latest checkpoint and continue to 384 steps, never through a loader
+    # that unpickles.
+    import stable_baselines3
+
+    def refuse(*a, **k):
+        raise AssertionError("resume must not call an unpickling loader")
+
+    loads = []
+    real_load = torch.load
+
+    def watched(*a, **k):
+        loads.append(k.get("weights_only"))
+        return real_load(*a, **k)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(stable_baselines3.PPO, "load", refuse)
+        mp.setattr(torch, "load", watched)
+        res2 = train(StubNavEnv, "orr", steps=384, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128,
+                     batch_size=64, n_epochs=1, checkpoint_every=128, progress=False)
+    assert loads and all(w is True for w in loads)
+    assert res2.summary["resumed_from"].endswith("ppo_256_steps.pt")
     assert res2.summary["steps"] == 384
+
+
+def test_resume_refuses_a_checkpoint_of_another_network(tmp_path):
+    train(StubNavEnv, "orr", steps=128, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
+          n_epochs=1, checkpoint_every=64, progress=False)
+    with pytest.raises(OrrError, match="field 'config'") as err:
+        train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
+              n_epochs=1, checkpoint_every=64, progress=False, graph="gcn")
+    assert "\n" not in str(err.value) and "ppo_128_steps.pt" in str(err.value)
+
+
+def test_pickled_sb3_checkpoints_are_never_resumed(tmp_path):
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "ppo_999_steps.zip").write_bytes(b"PK not ours")
+    with pytest.warns(UserWarning, match="never loaded"):
+        assert latest_checkpoint(tmp_path / "checkpoints") is None
 
 
 @pytest.mark.parametrize("method", ["no_orr", "ppo"])

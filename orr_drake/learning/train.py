@@ -49,10 +49,11 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+from orr_drake.errors import OrrError
 from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
 from orr_drake.policy.networks import OrrActorCriticPolicy, OrrFeaturesExtractor
@@ -229,14 +230,96 @@ class TrainResult:
     summary: dict[str, Any] = field(default_factory=dict)
 
 
+#: Training checkpoints: tensors and plain values only, read with ``weights_only=True``.
+CHECKPOINT_FORMAT = "orr_drake.ppo_checkpoint/1"
+
+
 def latest_checkpoint(ckpt_dir: str | Path, prefix: str = "ppo") -> Path | None:
-    """The checkpoint with the most steps in ``ckpt_dir`` (CheckpointCallback's names)."""
+    """The training checkpoint (``PREFIX_<steps>_steps.pt``) with the most steps in ``ckpt_dir``.
+
+    SB3 ``.zip`` checkpoints of older runs are never loaded (SB3's loader unpickles, so a
+    checkpoint directory from someone else could run their code); a directory holding only
+    those starts afresh, with a warning."""
     best, best_steps = None, -1
-    for p in glob.glob(os.path.join(str(ckpt_dir), f"{prefix}_*_steps.zip")):
-        m = re.search(r"_(\d+)_steps\.zip$", p)
+    for p in glob.glob(os.path.join(str(ckpt_dir), f"{prefix}_*_steps.pt")):
+        m = re.search(r"_(\d+)_steps\.pt$", p)
         if m and int(m.group(1)) > best_steps:
             best, best_steps = Path(p), int(m.group(1))
+    if best is None and glob.glob(os.path.join(str(ckpt_dir), f"{prefix}_*_steps.zip")):
+        warnings.warn(f"{ckpt_dir}: only SB3 .zip checkpoints (pickled, never loaded); starting afresh",
+                      stacklevel=2)
     return best
+
+
+class WeightsCheckpoint(BaseCallback):
+    """Write ``DIR/PREFIX_<steps>_steps.pt`` atomically once at least ``every`` env steps
+    have passed since the last one, and at the end of training: the policy's and the
+    optimizer's state, the step and update counters and the network's description, no
+    pickled objects.
+
+    A checkpoint is written between rollouts, after the PPO update of the rollout just
+    collected, so resuming from ``<steps>`` continues exactly where that update left the
+    network (a checkpoint taken mid-rollout would hold the weights from before it).
+    """
+
+    def __init__(self, every: int, directory: str | Path, config: dict[str, Any],
+                 prefix: str = "ppo") -> None:
+        super().__init__()
+        self.every = max(int(every), 1)
+        self.directory = Path(directory)
+        self.config = config
+        self.prefix = prefix
+        self._last = -1
+
+    def _save(self) -> None:
+        if self.num_timesteps != self._last:
+            save_training_checkpoint(self.directory / f"{self.prefix}_{self.num_timesteps}_steps.pt",
+                                     self.model, self.config)
+            self._last = self.num_timesteps
+
+    def _on_training_start(self) -> None:
+        self._last = self.num_timesteps  # a resumed run already has this one
+
+    def _on_rollout_start(self) -> None:
+        if self.num_timesteps - self._last >= self.every:
+            self._save()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_training_end(self) -> None:
+        self._save()
+
+
+def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any]) -> None:
+    """``model``'s resumable state as tensors and plain values (see ``WeightsCheckpoint``)."""
+    payload = {"format": CHECKPOINT_FORMAT, "config": config, "num_timesteps": int(model.num_timesteps),
+               "n_updates": int(model._n_updates),  # SB3 keeps the update count under this name
+               "policy": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()},
+               "optimizer": model.policy.optimizer.state_dict()}
+    atomic_torch_save(payload, path)
+
+
+def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any]) -> None:
+    """Restore a ``save_training_checkpoint`` file into a freshly built ``model``.
+
+    Reads with ``weights_only=True``; one-line ``OrrError`` when the file is unreadable, of
+    another format, or written for another network than ``config`` describes."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error
+        raise OrrError(f"{path}: cannot read training checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise OrrError(f"{path}: not an orr_drake training checkpoint "
+                       f"(expected format {CHECKPOINT_FORMAT!r})")
+    if payload.get("config") != config:
+        raise OrrError(f"{path}: field 'config': written for network {payload.get('config')!r}, "
+                       f"this run builds {config!r}")
+    check_state_dict(path, model.policy, payload["policy"], config)
+    model.policy.load_state_dict(payload["policy"], strict=True)
+    model.policy.optimizer.load_state_dict(payload["optimizer"])
+    model.num_timesteps = int(payload["num_timesteps"])
+    model._n_updates = int(payload["n_updates"])
 
 
 def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -316,7 +399,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         steps: total environment steps (summed over the vectorised envs).
         seed: env i is seeded ``seed + i`` on its first reset; PPO/torch are seeded ``seed``.
         out_dir: receives ``tb/`` (TensorBoard), ``monitor/``, ``checkpoints/``,
-            ``model.zip``, ``policy.pt`` and ``metadata.json``.
+            ``model.zip`` (SB3's own format, for SB3 users; never loaded here), ``policy.pt``
+            and ``metadata.json``. Checkpoints are weights-only ``ppo_<steps>_steps.pt``.
         n_envs: parallel envs; > 1 uses SubprocVecEnv (one process per env/core).
         graph: "gat", "gcn" or "sage" for the "orr" graph encoder.
         env_kwargs: overrides of ``METHOD_ENV_KWARGS[method]``; pass ``{}``-compatible ones
@@ -363,22 +447,21 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                          "net_arch": arch}
 
     ckpt = latest_checkpoint(out / "checkpoints") if resume else None
+    model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
+                n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
+                tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
+    net_config = policy_config(model, method, fkw)
     if ckpt is not None:
-        model = PPO.load(ckpt, env=venv, device="cpu", tensorboard_log=str(out / "tb"))
+        load_training_checkpoint(ckpt, model, net_config)
         print(f"resuming from {ckpt} at {model.num_timesteps} steps")
-    else:
-        model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
-                    n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
-                    tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
-        if init_policy is not None:
-            _load_init_policy(model, init_policy)
-            print(f"starting from the weights of {init_policy}")
+    elif init_policy is not None:
+        _load_init_policy(model, init_policy)
+        print(f"starting from the weights of {init_policy}")
     start_steps = model.num_timesteps
 
     adaptive_cb = AdaptiveCallback(lr0, eps0, exploration=exploration, ent_k=ent_k, adaptive=adaptive)
     stats_cb = EpisodeStatsCallback()
-    ckpt_cb = CheckpointCallback(max(checkpoint_every // n_envs, 1), str(out / "checkpoints"),
-                                 name_prefix="ppo")
+    ckpt_cb = WeightsCheckpoint(checkpoint_every, out / "checkpoints", net_config)
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
     if progress:
         cbs.append(TqdmCallback(steps, start_steps))
