@@ -7,7 +7,9 @@ Errors in user input (scenario names, files, fields, options) print one line
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -30,12 +32,30 @@ def _parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def _check_writable(option: str, path: str | None) -> None:
+def _check_writable(option: str, path: str | None, directory: bool = False) -> None:
+    """Refuse, before any work, an output path the run could not write at its end: empty,
+    a directory where a file is meant (or a file where a directory is), a missing parent
+    directory, or one where no file can be created (tried, not guessed from permission
+    bits: root passes those everywhere). Results are written by temp file and rename, so
+    a writable directory is what a file needs."""
     if path is None:
         return
-    parent = Path(path).parent
-    if not parent.is_dir():
-        raise OrrError(f"{option}: directory '{parent}' does not exist")
+    if not str(path).strip():
+        raise OrrError(f"{option}: expected a file path, got an empty string")
+    target = Path(path)
+    if not directory and target.is_dir():
+        raise OrrError(f"{option}: '{target}' is a directory; expected a file path")
+    if directory and target.exists() and not target.is_dir():
+        raise OrrError(f"{option}: '{target}' exists and is not a directory")
+    where = target if directory and target.is_dir() else target.parent
+    if not where.is_dir():
+        raise OrrError(f"{option}: directory '{where}' does not exist")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".orr-nav-write-check.", dir=where)
+    except OSError as exc:
+        raise OrrError(f"{option}: cannot write in directory '{where}' ({exc.strerror})") from None
+    os.close(fd)
+    os.unlink(probe)
 
 
 def default_method(scenario: str) -> str:
@@ -127,6 +147,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if bad or not sections:
         raise OrrError(f"--sections: unknown section(s) {', '.join(bad) or '(none)'}; "
                        f"expected a comma-separated subset of {','.join(SECTIONS)}")
+    _check_writable("--json", args.json)
     results = run_benchmarks(ticks=args.ticks, sections=sections, training_steps=args.training_steps)
     if args.json:
         write_json_atomic(args.json, results)
@@ -154,9 +175,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     if seed_problem(args.seed) or args.seed + max(args.episodes, 1) > MAX_SEED:
         raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(args.seed)[:40]}")
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise OrrError(f"--out: '{out}' exists and is not a directory")
-    _check_writable("--out", str(out))
+    _check_writable("--out", str(out), directory=True)
     evaluate(args.scenarios, specs, args.episodes, args.seed, out, args.workers,
              progress=not args.no_progress, resume=args.resume)
     print((out / "summary.md").read_text())
@@ -193,9 +212,17 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 1 if diffs else 0
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line (``orr-nav: error: ...``), exit status 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        print(f"{self.prog}: error: {message.splitlines()[0]} (see {self.prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``orr-nav``."""
-    parser = argparse.ArgumentParser(prog="orr-nav", description=__doc__.splitlines()[0])
+    parser = _OneLineParser(prog="orr-nav", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="run one episode")
     run.add_argument("scenario", help="built-in scenario name or path to a scenario YAML file")

@@ -11,6 +11,7 @@ messages describe YAML nodes, not our fields, and cannot say what range was expe
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -240,7 +241,7 @@ def _parse(value: Any, tp: Any, path: str, source: str) -> Any:
     origin = typing.get_origin(tp)
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, dict):
-            raise ScenarioError(source, path, f"expected a mapping, got {value!r}")
+            raise ScenarioError(source, path, f"expected a mapping, got {brief(value)}")
         hints = typing.get_type_hints(tp)
         names = {f.name for f in dataclasses.fields(tp)} - {"source"}
         kwargs = {}
@@ -254,39 +255,41 @@ def _parse(value: Any, tp: Any, path: str, source: str) -> Any:
         return tp(**kwargs)
     if tp is bool:
         if not isinstance(value, bool):
-            raise ScenarioError(source, path, f"expected true or false, got {value!r}")
+            raise ScenarioError(source, path, f"expected true or false, got {brief(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ScenarioError(source, path, f"expected a number, got {value!r}")
+            raise ScenarioError(source, path, f"expected a number, got {brief(value)}")
+        if not math.isfinite(value):
+            raise ScenarioError(source, path, f"expected a finite number, got {brief(value)}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(source, path, f"expected an integer, got {value!r}")
+            raise ScenarioError(source, path, f"expected an integer, got {brief(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ScenarioError(source, path, f"expected a string, got {value!r}")
+            raise ScenarioError(source, path, f"expected a string, got {brief(value)}")
         return value
     if origin is tuple:
         args = typing.get_args(tp)
         if not isinstance(value, list) and _is_range_field(path):
             if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ScenarioError(source, path, f"expected a number or [lo, hi], got {value!r}")
+                raise ScenarioError(source, path, f"expected a number or [lo, hi], got {brief(value)}")
             value = [value, value]
         if not isinstance(value, list) or len(value) != len(args):
-            raise ScenarioError(source, path, f"expected {_type_name(tp)}, got {value!r}")
+            raise ScenarioError(source, path, f"expected {_type_name(tp)}, got {brief(value)}")
         out = tuple(
             _parse(v, a, f"{path}[{i}]", source)
             for i, (v, a) in enumerate(zip(value, args, strict=True))
         )
         if _is_range_field(path) and out[0] > out[1]:
-            raise ScenarioError(source, path, f"expected [lo, hi] with lo <= hi, got {value!r}")
+            raise ScenarioError(source, path, f"expected [lo, hi] with lo <= hi, got {brief(value)}")
         return out
     if origin is list:
         (arg,) = typing.get_args(tp)
         if not isinstance(value, list):
-            raise ScenarioError(source, path, f"expected a list, got {value!r}")
+            raise ScenarioError(source, path, f"expected a list, got {brief(value)}")
         return [_parse(v, arg, f"{path}[{i}]", source) for i, v in enumerate(value)]
     if isinstance(tp, types.UnionType):  # pragma: no cover - not used in the schema
         raise TypeError(tp)
@@ -327,7 +330,60 @@ def _check_values(obj: Any, path: str, source: str) -> None:
 
 
 def _show(obj: Any) -> str:
-    return str(list(obj)) if isinstance(obj, tuple) else repr(obj)
+    return brief(list(obj) if isinstance(obj, tuple) else obj)
+
+
+def brief(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, so no message echoes a huge value."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+#: Upper limits (inclusive) of numeric fields, by dotted path: what one layout may allocate
+#: and what one episode may cost stays bounded (a 100 km room would ask for ~1 TB of
+#: occupancy grid, ten million beams or a nanosecond period would never finish).
+LIMITS: dict[str, float] = {
+    "control_period_s": 1.0,
+    "world.size": 200.0, "world.friction": 2.0, "world.illumination_lux": 200_000.0,
+    "world.illumination_period_s": 86_400.0,
+    "static.density": 100.0, "static.min_gap": 10.0,
+    "pedestrians.count": 500, "pedestrians.speed": 10.0, "pedestrians.radius": 5.0,
+    "robots.count": 100, "robots.speed": 10.0, "robots.radius": 5.0,
+    "vehicles.count": 100, "vehicles.speed": 40.0, "vehicles.radius": 10.0,
+    "robot.radius": 5.0, "robot.track_width": 5.0, "robot.v_max": 10.0, "robot.w_max": 20.0,
+    "robot.a_motor": 50.0, "robot.alpha_motor": 200.0, "robot.odometry_sigma": 10.0,
+    "sensors.lidar.beams": 4096, "sensors.lidar.range_max": 200.0, "sensors.lidar.sigma": 10.0,
+    "sensors.detector.range_max": 200.0, "sensors.detector.fov_deg": 360.0,
+    "sensors.detector.position_sigma": 10.0, "sensors.detector.velocity_sigma": 10.0,
+    "sensors.detector.glare_lux": 200_000.0, "sensors.detector.glare_miss_per_klux": 1000.0,
+    "sensors.imu.drift_deg_s": 100.0, "sensors.imu.noise_deg_s": 100.0,
+    "task.min_distance": 1000.0, "task.goal_tolerance": 10.0, "task.time_limit_s": 3600.0,
+    "task.clearance": 10.0,
+}
+#: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
+MINIMA: dict[str, float] = {"control_period_s": 0.005}
+#: Most control ticks one episode may take (time limit / control period).
+MAX_TICKS = 200_000
+#: Most pieces of furniture one layout may be asked to place (density x area).
+MAX_FURNITURE = 10_000
+
+
+def _check_limits(cfg: Any, source: str) -> None:
+    for key, hi in LIMITS.items():
+        obj = cfg
+        for part in key.split("."):
+            obj = getattr(obj, part)
+        values = obj if isinstance(obj, tuple) else (obj,)
+        if any(v > hi for v in values):
+            raise ScenarioError(source, key, f"expected a value <= {hi:g}, got {_show(obj)}")
+    for key, lo in MINIMA.items():
+        obj = getattr(cfg, key)
+        if obj < lo:
+            raise ScenarioError(source, key, f"expected a value >= {lo:g}, got {_show(obj)}")
+    ticks = cfg.task.time_limit_s / cfg.control_period_s
+    if ticks > MAX_TICKS:
+        raise ScenarioError(source, "task.time_limit_s", f"expected at most {MAX_TICKS} control ticks "
+                            f"(time_limit_s / control_period_s), got {ticks:.0f}")
 
 
 def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
@@ -343,8 +399,16 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
     for i, route in enumerate(cfg.vehicles.routes):
         if len(route) < 2:
             raise ScenarioError(source, f"vehicles.routes[{i}]", "expected at least 2 points")
-    if cfg.robot.v_min > 0:
-        raise ScenarioError(source, "robot.v_min", f"expected a value <= 0, got {cfg.robot.v_min}")
+    if not -cfg.robot.v_max <= cfg.robot.v_min <= 0:
+        raise ScenarioError(source, "robot.v_min", f"expected a value in [-v_max, 0], got {cfg.robot.v_min}")
+    regions = cfg.static.regions
+    area = sum(b.size[0] * b.size[1] for b in regions) if regions else cfg.world.size[0] * cfg.world.size[1]
+    if cfg.static.density[1] * area > MAX_FURNITURE:
+        raise ScenarioError(source, "static.density", f"expected at most {MAX_FURNITURE} obstacles "
+                            f"(density x area of the regions), got {cfg.static.density[1] * area:.0f}")
+    if cfg.static.density[1] > 0 and not any(k.weight > 0 for k in cfg.static.kinds):
+        raise ScenarioError(source, "static.kinds", "expected at least one kind with weight > 0 when "
+                            "density > 0 (all weights 0 would place no furniture)")
     if not 0 < cfg.sensors.lidar.fov_deg <= 360:
         raise ScenarioError(source, "sensors.lidar.fov_deg", "expected a value in (0, 360]")
     if cfg.sensors.lidar.range_min >= cfg.sensors.lidar.range_max:
@@ -358,6 +422,7 @@ def scenario_from_dict(data: Any, source: str = "<dict>") -> ScenarioConfig:
     cfg = _parse(data, ScenarioConfig, "", source)
     cfg.source = source
     _check_values(cfg, "", source)
+    _check_limits(cfg, source)
     _check_semantics(cfg, source)
     return cfg
 
@@ -378,6 +443,70 @@ def _apply_override(data: dict, key: str, value: Any, source: str) -> None:
     node[parts[-1]] = value
 
 
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (plain YAML keeps
+    the last one silently)."""
+
+
+def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    loader.flatten_mapping(node)
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            hash(key)
+        except TypeError:
+            raise yaml.constructor.ConstructorError(None, None, "a mapping key is not a plain value",
+                                                    key_node.start_mark) from None
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {brief(key, 40)} given twice (first on line {seen[key] + 1})",
+                key_node.start_mark)
+        seen[key] = key_node.start_mark.line
+    return loader.construct_mapping(node, deep=deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+#: Most values a scenario file may hold once its aliases are expanded (a "billion laughs"
+#: file of a few hundred bytes would otherwise expand to 10^9 values while it is checked).
+MAX_YAML_VALUES = 100_000
+
+
+def _count_values(data: Any, limit: int) -> int:
+    count, stack = 0, [data]
+    while stack and count <= limit:
+        item = stack.pop()
+        count += 1
+        if isinstance(item, dict):
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        elif isinstance(item, list):
+            stack.extend(item)
+    return count
+
+
+def parse_scenario_yaml(text: str, source: str) -> dict:
+    """The mapping of a scenario file's text; one-line ``ScenarioError`` for invalid YAML,
+    a key given twice, a file too large once aliases are expanded, or a non-mapping."""
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at line {mark.line + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or ""
+        detail = f": {problem}" if "given twice" in problem or "not a plain value" in problem else ""
+        raise ScenarioError(source, "", f"invalid YAML{at}{detail}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ScenarioError(source, "", f"expected a mapping at the top level, got {type(data).__name__}")
+    if _count_values(data, MAX_YAML_VALUES) > MAX_YAML_VALUES:
+        raise ScenarioError(source, "", f"too large: more than {MAX_YAML_VALUES} values once its aliases "
+                            "are expanded")
+    return data
+
+
 def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = None) -> ScenarioConfig:
     """Load a built-in scenario by name, or a user's YAML file by path.
 
@@ -389,6 +518,17 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
     Raises:
         ScenarioError: unknown name, unreadable file, unknown key, wrong type or value.
     """
+    if not isinstance(name_or_path, str | Path) or not str(name_or_path):
+        raise ScenarioError(brief(name_or_path, 40), "", "expected a built-in scenario name or a path to a "
+                            f".yaml file, got {type(name_or_path).__name__}")
+    if overrides is not None:
+        if not isinstance(overrides, dict):
+            raise ScenarioError(str(name_or_path), "", "overrides: expected a mapping of dotted field names "
+                                f"to values, got {type(overrides).__name__}")
+        bad = [k for k in overrides if not isinstance(k, str) or not k]
+        if bad:
+            raise ScenarioError(str(name_or_path), "", f"overrides: expected dotted field names (strings), "
+                                f"got {brief(bad[0], 40)}")
     text_source = str(name_or_path)
     path = Path(name_or_path)
     if text_source in builtin_scenario_names():
@@ -397,9 +537,14 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
     elif path.suffix in (".yaml", ".yml") or path.exists():
         source = str(path)
         try:
-            text = path.read_text()
+            raw = path.read_bytes()
         except OSError as exc:
             raise ScenarioError(source, "", f"cannot read file ({exc.strerror})") from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise ScenarioError(source, "", f"not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset "
+                                f"{exc.start})") from None
     else:
         raise ScenarioError(
             text_source,
@@ -408,16 +553,7 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
             + ", ".join(builtin_scenario_names())
             + ") or a path to a .yaml file",
         )
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" at line {mark.line + 1}" if mark else ""
-        raise ScenarioError(source, "", f"invalid YAML{at}") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ScenarioError(source, "", "expected a mapping at the top level")
+    data = parse_scenario_yaml(text, source)
     for key, value in (overrides or {}).items():
         _apply_override(data, key, value, source)
     return scenario_from_dict(data, source)

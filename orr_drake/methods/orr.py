@@ -24,6 +24,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from orr_drake.controllers.arbiter import Arbiter, StallGate
 from orr_drake.controllers.pid import PidTracker
 from orr_drake.controllers.safety import SpeedGovernor
+from orr_drake.errors import OrrError
 from orr_drake.methods.classical import make_classical
 from orr_drake.plants.layout import Layout
 from orr_drake.policy.blocks import ObservationBuilder
@@ -38,6 +39,10 @@ def _add_planner_and_policy(b: DiagramBuilder, layout: Layout, policy: str | Pat
     robot = layout.scenario.robot
     pol = b.AddNamedSystem("policy", PolicySystem(resolve_policy(layout, policy, method), robot.v_min,
                                                   robot.v_max, robot.w_max))
+    trained = pol.config.get("method")
+    if trained is not None and trained != method:
+        raise OrrError(f"--policy: {pol.path} was trained as '{trained}', not '{method}'; pass "
+                       f"--method {trained} or a {method} checkpoint")
     sizes = pol.config["sizes"]
     obs = b.AddNamedSystem("observation", ObservationBuilder(
         layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))

@@ -15,10 +15,12 @@ import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 from torch import nn
 
+from orr_drake.config import brief
 from orr_drake.errors import OrrError
 from orr_drake.paths import MODELS_DIR
 from orr_drake.plants.layout import Layout
 from orr_drake.policy.networks import build_policy
+from orr_drake.policy.observation import NODE_FEATURES, ROBOT_FEATURES
 
 
 def resolve_policy(layout: Layout, policy: str | Path | None = None, method: str = "orr") -> Path:
@@ -54,6 +56,7 @@ def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # any unreadable file is the same user error, whatever the cause
         first = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        first = first if len(first) <= 100 else first[:97] + "..."  # torch's own lines run long
         raise OrrError(f"{path}: cannot read policy checkpoint ({type(e).__name__}: {first})") from None
     if not isinstance(payload, dict) or payload.get("format") != POLICY_FORMAT:
         fmt = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
@@ -62,6 +65,7 @@ def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
     config, state = payload.get("config"), payload.get("state_dict")
     if not isinstance(config, dict) or not isinstance(state, dict):
         raise OrrError(f"{path}: policy checkpoint lacks 'config' or 'state_dict'")
+    check_config(path, config)  # before anything is allocated from the file's sizes
     try:
         policy = build_policy(config)
     except (KeyError, TypeError, ValueError) as e:
@@ -70,6 +74,44 @@ def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
     policy.load_state_dict(state, strict=True)
     policy.set_training_mode(False)
     return policy, config
+
+
+#: What a checkpoint's config may ask for: sizes beyond these are refused before building.
+MAX_SCAN_BEAMS, MAX_NODES, MAX_WIDTH, MAX_LAYERS = 4096, 1024, 4096, 16
+
+
+def check_config(path: str | Path, config: dict[str, Any]) -> None:
+    """Raise a one-line ``OrrError`` unless ``config`` describes a network of this package
+    with sane sizes (a config asking for a million nodes would allocate gigabytes)."""
+    def bad(field: str, expected: str, got: Any) -> OrrError:
+        return OrrError(f"{path}: field 'config.{field}': expected {expected}, got {brief(got, 40)}")
+
+    if config.get("policy") not in ("orr", "mlp"):
+        raise bad("policy", "'orr' or 'mlp'", config.get("policy"))
+    sizes = config.get("sizes")
+    if not isinstance(sizes, dict):
+        raise bad("sizes", "a mapping", sizes)
+    fixed = {"robot_dim": ROBOT_FEATURES, "node_dim": NODE_FEATURES}
+    ranges = {"scan_beams": (1, MAX_SCAN_BEAMS), "max_nodes": (2, MAX_NODES)}
+    for key, want in fixed.items():
+        if sizes.get(key) != want:
+            raise bad(f"sizes.{key}", str(want), sizes.get(key))
+    for key, (lo, hi) in ranges.items():
+        v = sizes.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+            raise bad(f"sizes.{key}", f"an integer in [{lo}, {hi}]", v)
+    arch = config.get("net_arch")
+    layers = list(arch.values()) if isinstance(arch, dict) else [arch] if arch is not None else []
+    for widths in layers:
+        if not isinstance(widths, list) or len(widths) > MAX_LAYERS or not all(
+                isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_WIDTH for w in widths):
+            raise bad("net_arch", f"lists of at most {MAX_LAYERS} widths in [1, {MAX_WIDTH}]", arch)
+    fkw = config.get("features_kwargs", {})
+    if not isinstance(fkw, dict):
+        raise bad("features_kwargs", "a mapping", fkw)
+    for key, v in fkw.items():
+        if isinstance(v, int) and not isinstance(v, bool) and not 1 <= v <= MAX_WIDTH:
+            raise bad(f"features_kwargs.{key}", f"an integer in [1, {MAX_WIDTH}]", v)
 
 
 def check_state_dict(path: str | Path, module: nn.Module, state: dict[str, Any],

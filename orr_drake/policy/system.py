@@ -100,6 +100,11 @@ class PolicySystem(LeafSystem):
         self._graph = self.DeclareAbstractInputPort("graph_obs", AbstractValue.Make(self.empty_graph_obs()))
         self.DeclareVectorOutputPort("policy_command", 2, self._calc)
 
+    @property
+    def path(self) -> Path:
+        """The checkpoint file this system runs."""
+        return self._path
+
     def empty_graph_obs(self) -> dict[str, np.ndarray]:
         """An all-padding graph observation (the model value of ``graph_obs``)."""
         n, f = self._n, self._f
