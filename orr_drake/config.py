@@ -185,6 +185,35 @@ class TaskConfig:
 
 
 @dataclass
+class FaultConfig:
+    """Sensor faults injected into an episode, drawn from the episode seed (so a faulty
+    episode is as reproducible as any other). Windows are ``[t0, t1]`` in seconds of
+    simulated time, the fault active for ``t0 <= t < t1``. Invalid readings are NaN (the
+    detector's are simply absent); docs/scenarios.md says how each consumer treats them.
+
+    ``lidar_dropout``: probability that a beam returns nothing at a tick.
+    ``detector_false_positive_rate``: mean number of phantom detections per tick (Poisson).
+    """
+
+    lidar_dropout: float = 0.0
+    lidar_blackout: list[Vec2] = field(default_factory=list)
+    detector_false_positive_rate: float = 0.0
+    detector_blackout: list[Vec2] = field(default_factory=list)
+    imu_blackout: list[Vec2] = field(default_factory=list)
+    odometry_blackout: list[Vec2] = field(default_factory=list)
+
+    def active(self, window_field: str, time_s: float) -> bool:
+        """Whether ``time_s`` lies in one of the ``[t0, t1)`` windows of ``window_field``
+        (``lidar_blackout``, ``detector_blackout``, ``imu_blackout``, ``odometry_blackout``)."""
+        return any(t0 <= time_s < t1 for t0, t1 in getattr(self, window_field))
+
+    def any(self) -> bool:
+        """Whether any fault is configured."""
+        return bool(self.lidar_dropout > 0 or self.detector_false_positive_rate > 0 or self.lidar_blackout
+                    or self.detector_blackout or self.imu_blackout or self.odometry_blackout)
+
+
+@dataclass
 class ScenarioConfig:
     """A complete scenario: world, obstacles, agents, robot, sensors and task."""
 
@@ -199,6 +228,7 @@ class ScenarioConfig:
     robot: RobotConfig = field(default_factory=RobotConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
+    faults: FaultConfig = field(default_factory=FaultConfig)
     #: Where this scenario came from (file path or built-in name); not a YAML key.
     source: str = ""
 
@@ -213,9 +243,10 @@ _NON_NEGATIVE = {
     "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
     "sigma", "position_sigma", "velocity_sigma", "miss_rate", "drift_deg_s", "noise_deg_s",
     "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min",
-    "glare_miss_per_klux",
+    "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
+    "detector_blackout", "imu_blackout", "odometry_blackout",
 }
-_UNIT_INTERVAL = {"miss_rate"}
+_UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
 
 def _type_name(tp: Any) -> str:
@@ -359,6 +390,7 @@ LIMITS: dict[str, float] = {
     "sensors.imu.drift_deg_s": 100.0, "sensors.imu.noise_deg_s": 100.0,
     "task.min_distance": 1000.0, "task.goal_tolerance": 10.0, "task.time_limit_s": 3600.0,
     "task.clearance": 10.0,
+    "faults.detector_false_positive_rate": 50.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005}
@@ -409,6 +441,11 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
     if cfg.static.density[1] > 0 and not any(k.weight > 0 for k in cfg.static.kinds):
         raise ScenarioError(source, "static.kinds", "expected at least one kind with weight > 0 when "
                             "density > 0 (all weights 0 would place no furniture)")
+    for name in ("lidar_blackout", "detector_blackout", "imu_blackout", "odometry_blackout"):
+        for i, (t0, t1) in enumerate(getattr(cfg.faults, name)):
+            if not 0 <= t0 <= t1:
+                raise ScenarioError(source, f"faults.{name}[{i}]", f"expected [t0, t1] with 0 <= t0 <= t1, "
+                                    f"got [{t0:g}, {t1:g}]")
     if not 0 < cfg.sensors.lidar.fov_deg <= 360:
         raise ScenarioError(source, "sensors.lidar.fov_deg", "expected a value in (0, 360]")
     if cfg.sensors.lidar.range_min >= cfg.sensors.lidar.range_max:

@@ -71,17 +71,17 @@ def add_world_and_sensors(builder: DiagramBuilder, layout: Layout) -> dict[str, 
     room = layout.size
     world = builder.AddNamedSystem("world", ObstacleWorld(layout, dt))
     robot = builder.AddNamedSystem(
-        "robot", DifferentialDriveRobot(cfg.robot, layout.friction, layout.start, dt, seed)
+        "robot", DifferentialDriveRobot(cfg.robot, layout.friction, layout.start, dt, seed, cfg.faults)
     )
     lidar = builder.AddNamedSystem(
-        "lidar", Lidar(cfg.sensors.lidar, room, layout.boxes, layout.circles, dt, seed)
+        "lidar", Lidar(cfg.sensors.lidar, room, layout.boxes, layout.circles, dt, seed, cfg.faults)
     )
     detector = builder.AddNamedSystem(
         "detector",
         ObjectDetector(cfg.sensors.detector, room, layout.boxes, layout.circles,
-                       layout.illumination, dt, seed),
+                       layout.illumination, dt, seed, cfg.faults),
     )
-    imu = builder.AddNamedSystem("imu", Imu(cfg.sensors.imu, dt, seed))
+    imu = builder.AddNamedSystem("imu", Imu(cfg.sensors.imu, dt, seed, cfg.faults))
     monitor = builder.AddNamedSystem(
         "monitor",
         EpisodeMonitor(room, layout.boxes, layout.circles, layout.goal, cfg.robot.radius,

@@ -16,6 +16,7 @@ from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.diagram import NavigationDiagram, build_navigation_diagram
 from orr_drake.fileio import atomic_write_text
 from orr_drake.plants.layout import Layout
+from orr_drake.systems.faults import fault_counts
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT, EpisodeMonitor
 
 
@@ -41,6 +42,10 @@ class EpisodeResult:
     trajectory_hash: str
     wall_s: float
     trajectory: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 3)))
+    #: Faults the episode met, per kind (``systems.faults.fault_counts``); empty without faults.
+    faults: dict[str, int] = field(default_factory=dict)
+    #: Times a speed governor of the method cut a moving reference to a hold.
+    safety_stops: int = 0
 
     def to_json_dict(self) -> dict:
         """The JSON-ready metrics (trajectory itself left out; its hash is kept)."""
@@ -55,6 +60,25 @@ class EpisodeResult:
 def trajectory_hash(traj: np.ndarray) -> str:
     """SHA-256 of the exact float64 bytes of a trajectory (bit-identical ⇔ same hash)."""
     return hashlib.sha256(np.ascontiguousarray(traj, dtype=np.float64).tobytes()).hexdigest()
+
+
+def _method_systems(nav: NavigationDiagram) -> list:
+    method = nav.system("method")
+    out, stack = [], [method]
+    while stack:  # the method and every system inside it, sub-diagrams included
+        system = stack.pop()
+        out.append(system)
+        if hasattr(system, "GetSystems"):
+            stack.extend(system.GetSystems())
+    return out
+
+
+def _safety_stops(nav: NavigationDiagram, root_context) -> int:
+    """Holds summed over the method's speed governors (classical's and the policy shield)."""
+    from orr_drake.controllers.safety import SpeedGovernor
+
+    return sum(s.holds(s.GetMyContextFromRoot(root_context)) for s in _method_systems(nav)
+               if isinstance(s, SpeedGovernor))
 
 
 def _arbiter_switches(nav: NavigationDiagram, root_context) -> int | None:
@@ -114,6 +138,9 @@ def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResul
         trajectory_hash=trajectory_hash(traj),
         wall_s=round(time.perf_counter() - t0, 3),
         trajectory=traj,
+        faults=(fault_counts(cfg.faults, nav.layout.seed, steps, dt, cfg.sensors.lidar.beams)
+                if cfg.faults.any() else {}),
+        safety_stops=_safety_stops(nav, context),
     )
 
 

@@ -44,8 +44,10 @@ def test_rotation_in_place_and_bad_values():
     scan = _scan(boxes=[[0.3, -5, 0.4, 5]])
     assert safe_velocity(0.0, 1.0, scan, ANGLES, R, CFG.range_max) == (0.0, 1.0)
     assert safe_velocity(float("nan"), 1.0, scan, ANGLES, R, CFG.range_max) == (0.0, 0.0)
+    # A scan with no valid beam is a blackout: what the robot cannot see it does not drive
+    # into (it used to read as free space).
     nan_scan = np.full(360, np.nan)
-    assert safe_velocity(0.5, 0.0, nan_scan, ANGLES, R, CFG.range_max) == (0.5, 0.0)
+    assert safe_velocity(0.5, 0.0, nan_scan, ANGLES, R, CFG.range_max) == (0.0, 0.0)
 
 
 def test_system_times_how_long_it_holds_the_robot():
@@ -55,9 +57,11 @@ def test_system_times_how_long_it_holds_the_robot():
     gov.GetInputPort("scan").FixValue(ctx, _scan(boxes=[[0.3, -5, 0.4, 5]]))
     assert gov.GetOutputPort("velocity_reference").Eval(ctx)[0] == 0.0
     for k in range(3):
-        ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx).value())
+        ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx))
         ctx.SetTime((k + 1) * 0.05)
     assert np.isclose(gov.GetOutputPort("blocked_time").Eval(ctx)[0], 0.15)
+    assert gov.holds(ctx) == 1  # one hold, three ticks long
     gov.GetInputPort("scan").FixValue(ctx, _scan())  # the way clears: the timer resets
-    ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx).value())
+    ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx))
     assert gov.GetOutputPort("blocked_time").Eval(ctx)[0] == 0.0
+    assert gov.holds(ctx) == 1

@@ -34,6 +34,34 @@ def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon
     return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
 
 
+def fill_invalid_beams(scan: np.ndarray, beam_step_deg: float, min_sector_deg: float = 5.0) -> np.ndarray:
+    """``scan`` with its invalid (non-finite) beams made safe to plan on.
+
+    A run of invalid beams narrower than ``min_sector_deg`` (a stray dropout) takes the
+    nearer of its two neighbouring valid ranges; a wider run is an invalid *sector*, which
+    reads as blocked at the robot (range 0): what the robot cannot see, it does not drive
+    into. A scan with no invalid beam is returned as it is.
+    """
+    scan = np.asarray(scan, dtype=float)
+    bad = ~np.isfinite(scan)
+    if not bad.any():
+        return scan
+    out = scan.copy()
+    if bad.all():
+        out[:] = 0.0
+        return out
+    n = len(scan)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        width_deg = (stop - start) * beam_step_deg
+        if width_deg >= min_sector_deg:
+            out[start:stop] = 0.0
+            continue
+        neighbours = [scan[i] for i in (start - 1, stop) if 0 <= i < n and np.isfinite(scan[i])]
+        out[start:stop] = min(neighbours) if neighbours else 0.0
+    return out
+
+
 def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
     margin: float = 0.03, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
@@ -51,12 +79,15 @@ def safe_velocity(
         scan: LiDAR ranges; ``angles`` their beam angles in the robot frame.
         radius: the robot's footprint radius; ``margin`` extra clearance kept.
     Returns:
-        ``(v_safe, w_safe)``; non-finite scan values are ignored.
+        ``(v_safe, w_safe)``. Invalid beams go through ``fill_invalid_beams``: stray ones take
+        a neighbour's range, a sector of them blocks (a LiDAR blackout stops forward motion).
     """
     if not (np.isfinite(v) and np.isfinite(w)):
         return 0.0, 0.0
     if v <= 0.0:
         return float(v), float(w)
+    if len(angles) > 1 and not np.isfinite(scan).all():
+        scan = fill_invalid_beams(scan, float(np.rad2deg(abs(angles[1] - angles[0]))))
     ok = np.isfinite(scan) & (scan < range_max - 1e-6)
     if not np.any(ok):
         return float(v), float(w)
@@ -103,6 +134,7 @@ class SpeedGovernor(LeafSystem):
         super().__init__()
         self._dt = float(dt)
         self._blocked = self.DeclareDiscreteState(1)
+        self._holds = self.DeclareDiscreteState(1)  # times it brought the robot to a hold
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "blocked_time", 1,
@@ -133,3 +165,10 @@ class SpeedGovernor(LeafSystem):
         held = v_ref > 0.1 and self._out.Eval(context)[0] < 0.05
         previous = float(context.get_discrete_state(self._blocked).get_value()[0])
         state.set_value(self._blocked, [previous + self._dt if held else 0.0])
+        if held and previous == 0.0:
+            holds = float(context.get_discrete_state(self._holds).get_value()[0])
+            state.set_value(self._holds, [holds + 1.0])
+
+    def holds(self, context: Context) -> int:
+        """How many times this governor has cut a moving reference to a hold (a safety stop)."""
+        return int(context.get_discrete_state(self._holds).get_value()[0])

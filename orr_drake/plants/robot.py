@@ -7,7 +7,7 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
-from orr_drake.config import RobotConfig
+from orr_drake.config import FaultConfig, RobotConfig
 from orr_drake.seeding import STREAM_ODOMETRY, CounterRng, tick_of
 
 GRAVITY = 9.81
@@ -99,7 +99,8 @@ class DifferentialDriveRobot(LeafSystem):
         pose: ``[x, y, theta]`` (ground truth).
         velocity: ``[v, w]`` of the body (ground truth).
         odometry: ``[v, w]`` from the wheel encoders (slip included, plus Gaussian noise
-            of relative size ``odometry_sigma``, drawn from the episode seed).
+            of relative size ``odometry_sigma``, drawn from the episode seed); NaN during an
+            ``odometry_blackout`` window of ``faults``.
         state: the full state ``[x, y, theta, v, w, v_wheel, w_wheel]``.
     """
 
@@ -110,9 +111,11 @@ class DifferentialDriveRobot(LeafSystem):
         initial_pose: np.ndarray,
         dt: float = 0.05,
         seed: int = 0,
+        faults: FaultConfig | None = None,
     ) -> None:
         super().__init__()
         self._cfg = cfg
+        self._faults = faults or FaultConfig()
         self._friction = float(friction)
         self._dt = float(dt)
         self._rng = CounterRng(seed, STREAM_ODOMETRY)
@@ -147,6 +150,9 @@ class DifferentialDriveRobot(LeafSystem):
         output.SetFromVector(context.get_discrete_state(self._state_index).get_value()[3:5])
 
     def _calc_odometry(self, context: Context, output: BasicVector) -> None:
+        if self._faults.active("odometry_blackout", context.get_time()):
+            output.SetFromVector([np.nan, np.nan])  # no reading, not "standing still"
+            return
         x = context.get_discrete_state(self._state_index).get_value()
         rng = self._rng.at(tick_of(context.get_time(), self._dt))
         noise = 1.0 + self._cfg.odometry_sigma * rng.standard_normal(2)

@@ -133,7 +133,9 @@ def build_observation(
     )
     return {
         "robot": finite(robot).astype(np.float32),
-        "scan": np.clip(finite(scan_obs, nan=1.0, posinf=np.finfo(float).max, neginf=-np.finfo(float).max),
+        # An invalid beam (NaN: dropout, blackout) reads 0, an obstacle at the robot, never
+        # free space; +inf (nothing within range) reads 1.
+        "scan": np.clip(finite(scan_obs, nan=0.0, posinf=np.finfo(float).max, neginf=-np.finfo(float).max),
                         0.0, 1.0).astype(np.float32),
         "nodes": nodes,
         "adjacency": np.clip(adj, 0.0, 1.0),

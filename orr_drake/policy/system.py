@@ -134,4 +134,10 @@ class PolicySystem(LeafSystem):
 
     @timed("policy")
     def _calc(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(self._scale(self.action(self.observation(context)), *self._limits))
+        action = self.action(self.observation(context))
+        if not np.all(np.isfinite(action)):
+            # A broken network output stays invalid, so the arbiter hands over (the action
+            # map alone would turn NaN into a plausible "stand still").
+            output.SetFromVector([np.nan, np.nan])
+            return
+        output.SetFromVector(self._scale(action, *self._limits))

@@ -6,10 +6,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
-from orr_drake.config import DetectorConfig
+from orr_drake.config import DetectorConfig, FaultConfig
 from orr_drake.geometry import frame_rotation, ray_cast
 from orr_drake.objects import TARGET, Detections, ObjectSet
-from orr_drake.seeding import STREAM_DETECTOR, CounterRng, tick_of
+from orr_drake.seeding import STREAM_DETECTOR, STREAM_DETECTOR_FAULT, CounterRng, tick_of
+from orr_drake.systems.faults import merge_detections, phantom_detections
 
 
 def miss_probability(cfg: DetectorConfig, lux: float) -> float:
@@ -79,7 +80,8 @@ class ObjectDetector(LeafSystem):
         pose: ``[x, y, theta]`` of the robot (ground truth: this is a sensor).
         objects: ``ObjectSet`` from the world.
     Output ports:
-        detections: ``Detections`` in the robot frame.
+        detections: ``Detections`` in the robot frame (none during a ``detector_blackout``
+            window of ``faults``; phantoms added at ``detector_false_positive_rate``).
     """
 
     def __init__(
@@ -91,9 +93,12 @@ class ObjectDetector(LeafSystem):
         illumination=lambda t: 800.0,
         dt: float = 0.05,
         seed: int = 0,
+        faults: FaultConfig | None = None,
     ) -> None:
         super().__init__()
         self._cfg = cfg
+        self._faults = faults or FaultConfig()
+        self._fault_rng = CounterRng(seed, STREAM_DETECTOR_FAULT)
         self._room = room
         self._occluders = (
             np.asarray(boxes, dtype=float).reshape(-1, 4),
@@ -110,10 +115,13 @@ class ObjectDetector(LeafSystem):
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
         t = context.get_time()
-        rng = self._rng.at(tick_of(t, self._dt))
-        output.set_value(
-            detect(
-                self._pose.Eval(context), self._objects.Eval(context), self._cfg,
-                float(self._illumination(t)), self._room, self._occluders, rng,
-            )
-        )
+        if self._faults.active("detector_blackout", t):
+            output.set_value(Detections.empty())
+            return
+        tick = tick_of(t, self._dt)
+        found = detect(self._pose.Eval(context), self._objects.Eval(context), self._cfg,
+                       float(self._illumination(t)), self._room, self._occluders, self._rng.at(tick))
+        if self._faults.detector_false_positive_rate > 0:
+            phantoms = phantom_detections(self._faults, self._cfg, self._fault_rng.at(tick))
+            found = merge_detections(found, phantoms)
+        output.set_value(found)

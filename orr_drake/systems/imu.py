@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from orr_drake.config import ImuConfig
+from orr_drake.config import FaultConfig, ImuConfig
 from orr_drake.seeding import STREAM_IMU, STREAM_IMU_BIAS, CounterRng, episode_rng, tick_of
 
 
@@ -16,12 +16,14 @@ class Imu(LeafSystem):
     Input ports:
         velocity: ``[v, w]`` of the robot body (ground truth: this is a sensor).
     Output ports:
-        yaw_rate: ``[w_measured]`` in rad/s.
+        yaw_rate: ``[w_measured]`` in rad/s; NaN during an ``imu_blackout`` window.
     """
 
-    def __init__(self, cfg: ImuConfig, dt: float = 0.05, seed: int = 0) -> None:
+    def __init__(self, cfg: ImuConfig, dt: float = 0.05, seed: int = 0,
+                 faults: FaultConfig | None = None) -> None:
         super().__init__()
         self._cfg = cfg
+        self._faults = faults or FaultConfig()
         self._dt = float(dt)
         self._rng = CounterRng(seed, STREAM_IMU)
         sign = 1.0 if episode_rng(seed, STREAM_IMU_BIAS).random() < 0.5 else -1.0
@@ -35,6 +37,9 @@ class Imu(LeafSystem):
         return self._bias
 
     def _calc(self, context: Context, output: BasicVector) -> None:
+        if self._faults.active("imu_blackout", context.get_time()):
+            output.SetFromVector([np.nan])
+            return
         w = self._velocity.Eval(context)[1]
         rng = self._rng.at(tick_of(context.get_time(), self._dt))
         noise = np.deg2rad(self._cfg.noise_deg_s) * rng.standard_normal()

@@ -6,10 +6,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from orr_drake.config import LidarConfig
+from orr_drake.config import FaultConfig, LidarConfig
 from orr_drake.geometry import ray_cast
 from orr_drake.objects import ObjectSet
-from orr_drake.seeding import STREAM_LIDAR, CounterRng, tick_of
+from orr_drake.seeding import STREAM_LIDAR, STREAM_LIDAR_FAULT, CounterRng, tick_of
+from orr_drake.systems.faults import apply_lidar_faults
 
 
 def beam_angles(cfg: LidarConfig) -> np.ndarray:
@@ -43,7 +44,8 @@ class Lidar(LeafSystem):
         pose: ``[x, y, theta]`` of the robot (ground truth: this is a sensor).
         objects: ``ObjectSet`` from the world (its dynamic obstacles are scanned).
     Output ports:
-        scan: ``(beams,)`` ranges in metres, beam k at angle ``beam_angles(cfg)[k]``.
+        scan: ``(beams,)`` ranges in metres, beam k at angle ``beam_angles(cfg)[k]``; NaN for
+            a beam that returned nothing (``faults``: dropout, blackout windows).
     """
 
     def __init__(
@@ -54,9 +56,12 @@ class Lidar(LeafSystem):
         circles: np.ndarray,
         dt: float = 0.05,
         seed: int = 0,
+        faults: FaultConfig | None = None,
     ) -> None:
         super().__init__()
         self._cfg = cfg
+        self._faults = faults or FaultConfig()
+        self._fault_rng = CounterRng(seed, STREAM_LIDAR_FAULT)
         self._room = room
         self._boxes = np.asarray(boxes, dtype=float).reshape(-1, 4)
         self._circles = np.asarray(circles, dtype=float).reshape(-1, 3)
@@ -75,5 +80,8 @@ class Lidar(LeafSystem):
         pose = self._pose.Eval(context)
         objects: ObjectSet = self._objects.Eval(context)
         circles = np.vstack([self._circles, objects.dynamic_circles()])
-        rng = self._rng.at(tick_of(context.get_time(), self._dt))
-        output.SetFromVector(simulate_scan(pose, self._cfg, self._room, self._boxes, circles, rng))
+        tick = tick_of(context.get_time(), self._dt)
+        scan = simulate_scan(pose, self._cfg, self._room, self._boxes, circles, self._rng.at(tick))
+        if self._faults.lidar_dropout > 0 or self._faults.lidar_blackout:
+            scan = apply_lidar_faults(scan, self._faults, context.get_time(), self._fault_rng.at(tick))
+        output.SetFromVector(scan)
