@@ -176,8 +176,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(args.seed)[:40]}")
     out = Path(args.out)
     _check_writable("--out", str(out), directory=True)
+    overrides = _parse_overrides(args.set)
     evaluate(args.scenarios, specs, args.episodes, args.seed, out, args.workers,
-             progress=not args.no_progress, resume=args.resume)
+             progress=not args.no_progress, resume=args.resume, overrides=overrides)
     print((out / "summary.md").read_text())
     return 0
 
@@ -251,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated methods, each METHOD, METHOD:POLICY or LABEL=METHOD[:POLICY]")
     ev.add_argument("--episodes", type=int, default=100, help="episodes per scenario and method")
     ev.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i for every method")
+    ev.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a scenario field in every scenario, e.g. faults.lidar_dropout=0.05 "
+                         "(repeatable; give the same ones again with --resume)")
     ev.add_argument("--out", default="results", help="output directory")
     ev.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -122,6 +122,11 @@ CASES: dict[str, list[str]] = {
     "unknown method in list": ["evaluate", "office", "--methods", "classical,teleport", "--out", "{d}/ev"],
     "duplicate labels": ["evaluate", "office", "--methods", "classical,classical", "--out", "{d}/ev"],
     "missing policy in list": ["evaluate", "office", "--methods", "orr:{d}/none.pt", "--out", "{d}/ev"],
+    "evaluate bad --set value": ["evaluate", "office", "--methods", "classical", SET,
+                                 "faults.lidar_dropout=2", "--out", "{d}/ev"],
+    "evaluate --set without =": ["evaluate", "office", "--methods", "classical", SET, "faults", "--out",
+                                 "{d}/ev"],
+    "fault window reversed": ["run", "office", SET, "faults.lidar_blackout=[[5, 2]]"],
     # bench, report, compare
     "bench few ticks": ["bench", "--ticks", "5"],
     "bench unknown section": ["bench", "--sections", "world,nope"],

@@ -329,3 +329,21 @@ def test_sigterm_loses_no_finished_episode_and_resume_matches_an_uninterrupted_r
     common, diffs = compare_episode_files(stopped / "episodes.csv", whole / "episodes.csv")
     assert common == 8 and diffs == []
     assert not partial.exists()
+
+
+def test_evaluate_applies_overrides_to_every_scenario(tmp_path):
+    scen = str(_short_corridor(tmp_path))
+    spec = [MethodSpec.parse("goal_seeker")]
+    quiet = {"workers": 1, "progress": False, "log": lambda *_: None}
+    blind = {"faults.imu_blackout": [[0.0, 2.0]], "faults.odometry_blackout": [[0.0, 2.0]]}
+    evaluate([scen], spec, 1, 0, tmp_path / "clean", **quiet)
+    evaluate([scen], spec, 1, 0, tmp_path / "faulty", overrides=blind, **quiet)
+
+    def meta(name):
+        return json.loads((tmp_path / name / "summary.json").read_text())["meta"]
+
+    assert meta("faulty")["overrides"]["faults.imu_blackout"] == [[0.0, 2.0]]
+    assert meta("clean")["overrides"] == {}
+    a = read_episodes(tmp_path / "clean" / "episodes.csv")[0]
+    b = read_episodes(tmp_path / "faulty" / "episodes.csv")[0]
+    assert a["trajectory_hash"] != b["trajectory_hash"]  # dead reckoning without odometry and IMU differs

@@ -98,20 +98,22 @@ def decision_stages(nav: Any) -> tuple[str, ...]:
     return tuple(s for s in DECISION_STAGES if s != "relation_graph")
 
 
-def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
-    """Run one episode and return its ``episodes.csv`` row."""
+def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
+            overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run one episode (of ``scenario`` with the dotted ``overrides``) and return its
+    ``episodes.csv`` row."""
     from orr_drake.config import load_scenario
     from orr_drake.diagram import build_navigation_diagram
     from orr_drake.evaluation.metrics import count_collisions, path_ratio, shortest_static_path
     from orr_drake.runner import simulate
     from orr_drake.timing import STAGE_CLOCK
 
-    cfg = load_scenario(scenario)
+    cfg = load_scenario(scenario, overrides)
     nav = build_navigation_diagram(cfg, method=spec.method, seed=seed, method_kwargs=spec.method_kwargs())
     STAGE_CLOCK.reset()
     r = simulate(nav)
     ticks = max(r.steps, 1)
-    key = (str(scenario), int(seed))
+    key = (str(scenario), int(seed), repr(sorted((overrides or {}).items())))
     if key not in _OPTIMAL:
         if len(_OPTIMAL) >= 512:
             _OPTIMAL.clear()
@@ -265,7 +267,7 @@ def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str], log: A
 
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
              workers: int | None = None, progress: bool = True, log: Any = print,
-             resume: bool = False) -> dict[str, Any]:
+             resume: bool = False, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run every (scenario, method, episode), write ``episodes.csv``, ``summary.json``,
     ``summary.md`` and the plots into ``out_dir``; return the summary. ``resume`` reuses
     the rows of a stopped run's ``episodes.partial.csv`` instead of running them again
@@ -277,7 +279,8 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
         raise OrrError(f"--episodes must be >= 1, got {episodes}")
     if seed < 0:
         raise OrrError(f"--seed must be >= 0, got {seed}")
-    names = [load_scenario(s).name for s in scenarios]  # bad names fail here, before any worker starts
+    # Bad names and overrides fail here, before any worker starts.
+    names = [load_scenario(s, overrides).name for s in scenarios]
     labels = [m.label for m in methods]
     if len(set(labels)) != len(labels):
         raise OrrError(f"--methods: labels must be unique, got {', '.join(labels)}")
@@ -318,12 +321,12 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
         if workers == 1:
             _init_worker(in_worker=False)
             for t in tasks:
-                finished(run_one(*t))
+                finished(run_one(*t, overrides))
         else:
             pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"),
                                        initializer=_init_worker)
             try:
-                futures = [pool.submit(run_one, *t) for t in tasks]
+                futures = [pool.submit(run_one, *t, overrides) for t in tasks]
                 for f in as_completed(futures):
                     finished(f.result())
             except _Stop:
@@ -351,6 +354,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
         "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
         "workers": workers, "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
+        "overrides": dict(overrides or {}),
         # Summed over every row, resumed ones included: what the whole table cost.
         "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
     # Only now that every final file is written may the record of finished episodes go.
