@@ -24,7 +24,8 @@ class ScenarioError(OrrError):
         self.source = source
         self.field = field
         self.message = message
-        where = f"{source}: field '{field}'" if field else f"{source}"
+        shown = field if len(field) <= 80 else field[:77] + "..."  # a YAML key can be any length
+        where = f"{source}: field '{shown}'" if field else f"{source}"
         super().__init__(f"{where}: {message}")
 
 
