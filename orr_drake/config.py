@@ -291,9 +291,13 @@ def _parse(value: Any, tp: Any, path: str, source: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ScenarioError(source, path, f"expected a number, got {brief(value)}")
-        if not math.isfinite(value):
+        try:
+            number = float(value)
+        except OverflowError:  # an integer of hundreds of digits
+            raise ScenarioError(source, path, f"expected a finite number, got {brief(value)}") from None
+        if not math.isfinite(number):
             raise ScenarioError(source, path, f"expected a finite number, got {brief(value)}")
-        return float(value)
+        return number
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ScenarioError(source, path, f"expected an integer, got {brief(value)}")
@@ -433,6 +437,10 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
             raise ScenarioError(source, f"vehicles.routes[{i}]", "expected at least 2 points")
     if not -cfg.robot.v_max <= cfg.robot.v_min <= 0:
         raise ScenarioError(source, "robot.v_min", f"expected a value in [-v_max, 0], got {cfg.robot.v_min}")
+    for i, kind in enumerate(cfg.static.kinds):
+        if kind.weight > 1e6:
+            raise ScenarioError(source, f"static.kinds[{i}].weight", f"expected a value <= 1e+06, got "
+                                f"{brief(kind.weight)}")
     regions = cfg.static.regions
     area = sum(b.size[0] * b.size[1] for b in regions) if regions else cfg.world.size[0] * cfg.world.size[1]
     if cfg.static.density[1] * area > MAX_FURNITURE:
@@ -486,9 +494,12 @@ class _StrictLoader(yaml.SafeLoader):
 
 
 def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    loader.flatten_mapping(node)
+    # Duplicates among the mapping's own keys only: keys a merge (``<<: *base``) brings in
+    # may be overridden, as YAML intends.
     seen: dict[Any, int] = {}
     for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
         key = loader.construct_object(key_node, deep=deep)
         try:
             hash(key)
@@ -500,6 +511,7 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode, deep: bool
                 None, None, f"key {brief(key, 40)} given twice (first on line {seen[key] + 1})",
                 key_node.start_mark)
         seen[key] = key_node.start_mark.line
+    loader.flatten_mapping(node)
     return loader.construct_mapping(node, deep=deep)
 
 
@@ -528,6 +540,8 @@ def parse_scenario_yaml(text: str, source: str) -> dict:
     a key given twice, a file too large once aliases are expanded, or a non-mapping."""
     try:
         data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except ValueError:  # e.g. an integer beyond Python's 4300-digit conversion limit
+        raise ScenarioError(source, "", "invalid YAML: a value is too large to read") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         at = f" at line {mark.line + 1}" if mark else ""
@@ -567,11 +581,18 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
             raise ScenarioError(str(name_or_path), "", f"overrides: expected dotted field names (strings), "
                                 f"got {brief(bad[0], 40)}")
     text_source = str(name_or_path)
+    if len(text_source) > 1024:
+        raise ScenarioError(brief(text_source, 60), "", "expected a scenario name or a path of at most 1024 "
+                            f"characters, got {len(text_source)}")
     path = Path(name_or_path)
+    try:
+        exists = path.exists()
+    except OSError:  # a name the file system cannot even look up
+        exists = False
     if text_source in builtin_scenario_names():
         text = resources.files("orr_drake").joinpath("scenarios", f"{text_source}.yaml").read_text()
         source = text_source
-    elif path.suffix in (".yaml", ".yml") or path.exists():
+    elif path.suffix in (".yaml", ".yml") or exists:
         source = str(path)
         try:
             raw = path.read_bytes()

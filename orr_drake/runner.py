@@ -74,11 +74,15 @@ def _method_systems(nav: NavigationDiagram) -> list:
 
 
 def _safety_stops(nav: NavigationDiagram, root_context) -> int:
-    """Holds summed over the method's speed governors (classical's and the policy shield)."""
+    """Holds of the speed governor on the command path: ``orr``'s policy shield where there
+    is one (the planner's own governor runs every tick as the fallback, in command or not),
+    else the method's governor (``classical``). 0 for a method without one."""
     from orr_drake.controllers.safety import SpeedGovernor
 
-    return sum(s.holds(s.GetMyContextFromRoot(root_context)) for s in _method_systems(nav)
-               if isinstance(s, SpeedGovernor))
+    governors = [s for s in _method_systems(nav) if isinstance(s, SpeedGovernor)]
+    shield = [s for s in governors if s.get_name() == "policy_shield"]
+    chosen = shield or governors[:1]
+    return sum(s.holds(s.GetMyContextFromRoot(root_context)) for s in chosen)
 
 
 def _arbiter_switches(nav: NavigationDiagram, root_context) -> int | None:

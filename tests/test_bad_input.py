@@ -2,7 +2,7 @@
 nothing written, and no hang.
 
 Every case runs ``orr-nav`` in-process on a command line (and the files it names, made in
-a fresh directory). A 10 s alarm guards each case against a hang: the inputs here used to
+a fresh directory). A 60 s alarm guards each case against a hang: the inputs here used to
 allocate hundreds of GB, loop for hours or run whole episodes before failing. The classes
 of input covered are listed in README's "Bad input" table.
 """
@@ -157,7 +157,7 @@ def _make_files(d: Path) -> None:
 
 
 def _hang(signum, frame):
-    raise TimeoutError("the input was not refused within 10 s")
+    raise TimeoutError("the input was not refused within 60 s")
 
 
 def test_the_corpus_is_large_enough():
@@ -170,7 +170,7 @@ def test_bad_input_is_one_line_exit_2_and_writes_nothing(argv, tmp_path, capsys)
     before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
     argv = [a.replace("{d}", str(tmp_path)) for a in argv]
     previous = signal.signal(signal.SIGALRM, _hang)
-    signal.alarm(10)
+    signal.alarm(60)  # a hang guard, generous for a loaded 2-core machine, not a speed test
     try:
         try:
             code = main(argv)

@@ -169,11 +169,17 @@ def test_resume_reuses_a_stopped_runs_rows(tmp_path):
     out.mkdir()
     other = "outdoor_semistructured" + full[2][len("indoor_dynamic"):]  # another scenario's row
     assert other != full[2]
-    (out / "episodes.partial.csv").write_text("\n".join([*full[:2], other]) + "\n")  # + episode 0
+    # A row of another command is finished work: resuming over it would drop it, so it is refused.
+    (out / "episodes.partial.csv").write_text("\n".join([*full[:2], other]) + "\n")
+    with pytest.raises(OrrError, match="does not ask for"):
+        evaluate([scen], methods, episodes=3, seed=2, out_dir=out, workers=1, progress=False,
+                 log=lambda _: None, resume=True)
+    assert len((out / "episodes.partial.csv").read_text().splitlines()) == 3  # untouched
+    (out / "episodes.partial.csv").write_text("\n".join(full[:2]) + "\n")  # + episode 0
     messages = []
     evaluate([scen], methods, episodes=3, seed=2, out_dir=out, workers=1, progress=False, log=messages.append,
              resume=True)
-    assert "1 episodes reused" in messages[0] and "2 to run" in messages[0]
+    assert any("1 episodes reused" in m and "2 to run" in m for m in messages)
     resumed = (out / "episodes.csv").read_text().splitlines()
     strip = [c for c, name in enumerate(full[0].split(",")) if name.startswith("wall_")]
     def cut(line): return [v for c, v in enumerate(line.split(",")) if c not in strip]
@@ -302,7 +308,7 @@ def test_sigterm_loses_no_finished_episode_and_resume_matches_an_uninterrupted_r
 
     scen = str(_short_corridor(tmp_path))
     base = [sys.executable, "-m", "orr_drake", "evaluate", scen, "--methods", "goal_seeker,classical",
-            "--episodes", "4", "--seed", "0", "--workers", str(workers), "--no-progress"]
+            "--episodes", "12", "--seed", "0", "--workers", str(workers), "--no-progress"]
     stopped = tmp_path / "stopped"
     proc = subprocess.Popen([*base, "--out", str(stopped)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -318,7 +324,7 @@ def test_sigterm_loses_no_finished_episode_and_resume_matches_an_uninterrupted_r
     assert proc.returncode == 143, err
     assert "--resume" in err.strip().splitlines()[-1] and "Traceback" not in err
     kept = len(partial.read_text().splitlines()) - 1
-    assert 2 <= kept < 8 and not (stopped / "episodes.csv").exists()
+    assert 2 <= kept < 24 and not (stopped / "episodes.csv").exists()
     resumed = subprocess.run([*base, "--out", str(stopped), "--resume"], capture_output=True, text=True,
                              timeout=300)
     assert resumed.returncode == 0, resumed.stderr
@@ -327,7 +333,7 @@ def test_sigterm_loses_no_finished_episode_and_resume_matches_an_uninterrupted_r
     done = subprocess.run([*base, "--out", str(whole)], capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     common, diffs = compare_episode_files(stopped / "episodes.csv", whole / "episodes.csv")
-    assert common == 8 and diffs == []
+    assert common == 24 and diffs == []
     assert not partial.exists()
 
 
@@ -347,3 +353,12 @@ def test_evaluate_applies_overrides_to_every_scenario(tmp_path):
     a = read_episodes(tmp_path / "clean" / "episodes.csv")[0]
     b = read_episodes(tmp_path / "faulty" / "episodes.csv")[0]
     assert a["trajectory_hash"] != b["trajectory_hash"]  # dead reckoning without odometry and IMU differs
+    # Resuming a stopped faulty run without its --set is refused (its rows would be mixed in).
+    (tmp_path / "faulty" / "episodes.partial.csv").write_text(
+        (tmp_path / "faulty" / "episodes.csv").read_text())
+    from orr_drake.fileio import write_json_atomic
+
+    write_json_atomic(tmp_path / "faulty" / "episodes.partial.json",
+                      {"overrides": blind, "methods": {"goal_seeker": ["goal_seeker", None]}})
+    with pytest.raises(OrrError, match="other --set overrides"):
+        evaluate([scen], spec, 1, 0, tmp_path / "faulty", resume=True, **quiet)

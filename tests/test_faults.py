@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from orr_drake.config import DetectorConfig, FaultConfig, ImuConfig, LidarConfig, RobotConfig, load_scenario
-from orr_drake.controllers.safety import fill_invalid_beams, safe_velocity
+from orr_drake.controllers.safety import safe_velocity
 from orr_drake.errors import ScenarioError
 from orr_drake.objects import ObjectSet
 from orr_drake.plants.robot import DifferentialDriveRobot
@@ -18,7 +18,7 @@ from orr_drake.seeding import STREAM_LIDAR_FAULT, CounterRng
 from orr_drake.systems.detector import ObjectDetector
 from orr_drake.systems.faults import PHANTOM_KIND, apply_lidar_faults, fault_counts
 from orr_drake.systems.imu import Imu
-from orr_drake.systems.lidar import Lidar, beam_angles
+from orr_drake.systems.lidar import Lidar, beam_angles, fill_invalid_beams
 
 ROOM = (10.0, 10.0)
 BOX = np.array([[6.0, 4.0, 7.0, 6.0]])
@@ -33,12 +33,17 @@ def _scan(lidar: Lidar, t: float) -> np.ndarray:
 
 
 def test_no_fault_leaves_the_scan_bit_for_bit():
+    # The system's scan equals the plain function's with the LiDAR's own noise draw, whatever
+    # the (empty) fault settings: no fault draw is made and nothing is changed.
+    from orr_drake.seeding import STREAM_LIDAR
+    from orr_drake.systems.lidar import simulate_scan
+
     cfg = LidarConfig()
-    plain = Lidar(cfg, ROOM, BOX, np.zeros((0, 3)), seed=3)
-    none = Lidar(cfg, ROOM, BOX, np.zeros((0, 3)), seed=3, faults=FaultConfig())
-    for t in (0.0, 0.05, 1.0):
-        assert np.array_equal(_scan(plain, t), _scan(none, t))
-        assert np.isfinite(_scan(plain, t)).all()
+    none = Lidar(cfg, ROOM, BOX, np.zeros((0, 3)), seed=3, faults=FaultConfig(lidar_blackout=[(5.0, 5.0)]))
+    for k in (0, 1, 20):
+        expected = simulate_scan(np.array([5.0, 5.0, 0.0]), cfg, ROOM, BOX, np.zeros((0, 3)),
+                                 CounterRng(3, STREAM_LIDAR).at(k))
+        assert np.array_equal(_scan(none, k * 0.05), expected)
 
 
 def test_lidar_blackout_and_dropout_are_nan_and_deterministic():
@@ -99,12 +104,24 @@ def test_imu_and_odometry_blackouts_read_nan_not_zero():
 
 
 def test_fill_invalid_beams():
+    deg = np.deg2rad(np.arange(8.0))  # 1° apart, not a full circle
     scan = np.array([3.0, np.nan, 2.0, 5.0, 5.0, 5.0, 5.0, 5.0])
-    np.testing.assert_array_equal(fill_invalid_beams(scan, 1.0), [3.0, 2.0, 2.0, 5, 5, 5, 5, 5])
+    np.testing.assert_array_equal(fill_invalid_beams(scan, deg), [3.0, 2.0, 2.0, 5, 5, 5, 5, 5])
     wide = np.array([3.0] + [np.nan] * 6 + [4.0])
-    assert np.array_equal(fill_invalid_beams(wide, 1.0)[1:7], np.zeros(6))  # a 6° sector blocks
+    assert np.array_equal(fill_invalid_beams(wide, deg, blocked_range=0.3)[1:7], np.full(6, 0.3))
     clean = np.array([1.0, 2.0])
-    assert fill_invalid_beams(clean, 1.0) is clean
+    assert fill_invalid_beams(clean, deg[:2]) is clean
+    assert fill_invalid_beams(np.zeros(0), np.zeros(0)).size == 0
+    np.testing.assert_array_equal(fill_invalid_beams(np.array([np.nan]), np.zeros(1), 0.4), [0.4])
+    # A full circle is circular: a 6-beam run across beam 0 is one sector, not two strays.
+    circle = np.deg2rad(np.arange(360.0))
+    ring = np.full(360, 5.0)
+    ring[[357, 358, 359, 0, 1, 2]] = np.nan
+    filled = fill_invalid_beams(ring, circle, blocked_range=0.3)
+    assert np.array_equal(filled[[357, 358, 359, 0, 1, 2]], np.full(6, 0.3))
+    ring[[357, 358, 359, 0, 1, 2]] = 5.0
+    ring[[359, 0]] = np.nan  # a 2° stray across beam 0 takes its neighbours' range
+    assert np.array_equal(fill_invalid_beams(ring, circle)[[359, 0]], [5.0, 5.0])
 
 
 def test_governor_stops_forward_motion_in_a_blackout_but_not_for_a_stray_dropout():
@@ -115,6 +132,38 @@ def test_governor_stops_forward_motion_in_a_blackout_but_not_for_a_stray_dropout
     open_scan = np.full(cfg.beams, cfg.range_max)
     open_scan[[10, 200]] = np.nan
     assert safe_velocity(0.8, 0.0, open_scan, angles, 0.25, cfg.range_max) == (0.8, 0.0)
+    # An invalid sector behind the robot (beams at ±180°) does not stop it driving forward...
+    behind = np.full(cfg.beams, cfg.range_max)
+    behind[:20] = np.nan
+    assert safe_velocity(0.8, 0.0, behind, angles, 0.25, cfg.range_max) == (0.8, 0.0)
+    # ...one straight ahead does.
+    ahead = np.full(cfg.beams, cfg.range_max)
+    ahead[170:190] = np.nan
+    assert safe_velocity(0.8, 0.0, ahead, angles, 0.25, cfg.range_max)[0] < 0.05
+
+
+def test_a_nan_policy_command_passes_the_shield_as_invalid_and_the_arbiter_hands_over():
+    from pydrake.common.value import AbstractValue
+
+    from orr_drake.controllers.arbiter import Arbiter
+    from orr_drake.controllers.safety import SpeedGovernor
+    from orr_drake.reasoning.pipeline import empty_graph
+
+    cfg = LidarConfig()
+    shield = SpeedGovernor(cfg, 0.25)
+    sctx = shield.CreateDefaultContext()
+    shield.GetInputPort("velocity_reference").FixValue(sctx, [np.nan, np.nan])
+    shield.GetInputPort("scan").FixValue(sctx, np.full(cfg.beams, cfg.range_max))
+    out = np.array(shield.GetOutputPort("velocity_reference").Eval(sctx))
+    assert np.isnan(out).all()
+    arbiter = Arbiter()
+    actx = arbiter.CreateDefaultContext()
+    arbiter.GetInputPort("policy_command").FixValue(actx, out)
+    arbiter.GetInputPort("fallback_command").FixValue(actx, [0.4, 0.1])
+    graph = empty_graph()
+    arbiter.GetInputPort("graph").FixValue(actx, AbstractValue.Make(graph))
+    arbiter.GetInputPort("policy_available").FixValue(actx, [1.0])
+    np.testing.assert_allclose(arbiter.GetOutputPort("command").Eval(actx), [0.4, 0.1])
 
 
 def test_policy_sees_invalid_beams_as_blocked():
@@ -124,9 +173,18 @@ def test_policy_sees_invalid_beams_as_blocked():
 
     params = ObservationParams(goal=np.array([5.0, 0.0]), time_limit=60.0, beam_index=np.arange(4),
                                range_max=10.0, max_nodes=4, robot_radius=0.25, goal_tolerance=0.3)
+    path = np.array([[0.0, 0.0], [5.0, 0.0]])
+    # Four beams 90° apart: one invalid beam is a 90° sector, read as an obstacle at the robot.
     obs = build_observation(params, np.zeros(3), np.zeros(2), np.array([5.0, np.nan, np.inf, 10.0]),
-                            empty_graph(), Tracks.empty(), np.array([[0.0, 0.0], [5.0, 0.0]]), 0.0)
+                            empty_graph(), Tracks.empty(), path, 0.0)
     np.testing.assert_array_equal(obs["scan"], np.array([0.5, 0.0, 1.0, 1.0], dtype=np.float32))
+    # 360 beams 1° apart: a stray invalid beam takes its nearer neighbour's range.
+    fine = ObservationParams(goal=np.array([5.0, 0.0]), time_limit=60.0, beam_index=np.arange(360),
+                             range_max=10.0, max_nodes=4, robot_radius=0.25, goal_tolerance=0.3)
+    scan = np.full(360, 8.0)
+    scan[10], scan[9], scan[11] = np.nan, 4.0, 6.0
+    obs = build_observation(fine, np.zeros(3), np.zeros(2), scan, empty_graph(), Tracks.empty(), path, 0.0)
+    assert obs["scan"][10] == np.float32(0.4)
 
 
 def test_a_policy_that_outputs_nan_is_invalid_for_the_arbiter(tmp_path):
@@ -153,7 +211,7 @@ def test_a_policy_that_outputs_nan_is_invalid_for_the_arbiter(tmp_path):
 @pytest.mark.parametrize("bad", [
     {"faults.lidar_dropout": 1.5}, {"faults.lidar_dropout": -0.1}, {"faults.lidar_blackout": [[5, 2]]},
     {"faults.imu_blackout": [[-1, 2]]}, {"faults.detector_false_positive_rate": 1e6},
-    {"faults.odometry_blackout": [[0, ".nan"]]}, {"faults.colour": 1},
+    {"faults.odometry_blackout": [[0, float("nan")]]}, {"faults.colour": 1},
 ])
 def test_bad_fault_settings_are_one_line_errors(bad):
     with pytest.raises(ScenarioError) as err:

@@ -142,6 +142,21 @@ class _Snapshot(BaseCallback):
         return True
 
 
+class _FloorAtStart(BaseCallback):
+    """The policy's σ floor when the first rollout of a (resumed) run starts."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.at_start = None
+
+    def _on_rollout_start(self) -> None:
+        if self.at_start is None:
+            self.at_start = float(self.model.policy.std_floor)
+
+    def _on_step(self) -> bool:
+        return True
+
+
 def test_tiny_training_changes_weights_and_round_trips(tmp_path):
     snap = _Snapshot()
     res = train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
@@ -170,6 +185,11 @@ def test_tiny_training_changes_weights_and_round_trips(tmp_path):
     assert ckpt.name == "ppo_256_steps.pt"
     saved = torch.load(ckpt, map_location="cpu", weights_only=True)  # tensors and plain values only
     assert saved["num_timesteps"] == 256 and saved["config"]["features_kwargs"]["graph"] == "gat"
+    # Eq 10's state goes with it: the resumed run starts from this (η, ε), not from (η0, ε0).
+    lr_saved, eps_saved = saved["adaptive"]
+    assert eps_saved == pytest.approx(EPS0 * math.exp(K_EPS * COMPLEXITY))
+    assert lr_saved == pytest.approx(ETA0 * math.exp(-K_ETA * COMPLEXITY))
+    floor = _FloorAtStart()
     for k, v in trained.items():
         assert torch.equal(v, saved["policy"][k]), k
 
@@ -191,8 +211,13 @@ def test_tiny_training_changes_weights_and_round_trips(tmp_path):
         mp.setattr(stable_baselines3.PPO, "load", refuse)
         mp.setattr(torch, "load", watched)
         res2 = train(StubNavEnv, "orr", steps=384, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128,
-                     batch_size=64, n_epochs=1, checkpoint_every=128, progress=False)
+                     batch_size=64, n_epochs=2, checkpoint_every=128, progress=False, callbacks=[floor])
     assert loads and all(w is True for w in loads)
+    assert floor.at_start == pytest.approx(eps_saved)
+    with pytest.raises(OrrError, match="other n_epochs") as err:  # a resume continues the same run
+        train(StubNavEnv, "orr", steps=512, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+              n_epochs=1, checkpoint_every=128, progress=False)
+    assert "\n" not in str(err.value)
     assert res2.summary["resumed_from"].endswith("ppo_256_steps.pt")
     assert res2.summary["steps"] == 384
 

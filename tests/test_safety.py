@@ -43,7 +43,8 @@ def test_blocked_arc_turns_away_from_the_obstacle():
 def test_rotation_in_place_and_bad_values():
     scan = _scan(boxes=[[0.3, -5, 0.4, 5]])
     assert safe_velocity(0.0, 1.0, scan, ANGLES, R, CFG.range_max) == (0.0, 1.0)
-    assert safe_velocity(float("nan"), 1.0, scan, ANGLES, R, CFG.range_max) == (0.0, 0.0)
+    # A non-finite reference stays invalid (an arbiter downstream then hands over).
+    assert np.isnan(safe_velocity(float("nan"), 1.0, scan, ANGLES, R, CFG.range_max)).all()
     # A scan with no valid beam is a blackout: what the robot cannot see it does not drive
     # into (it used to read as free space).
     nan_scan = np.full(360, np.nan)

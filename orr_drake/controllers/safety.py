@@ -13,7 +13,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.config import LidarConfig
-from orr_drake.systems.lidar import beam_angles
+from orr_drake.systems.lidar import beam_angles, fill_invalid_beams
 from orr_drake.timing import timed
 
 
@@ -34,34 +34,6 @@ def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon
     return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
 
 
-def fill_invalid_beams(scan: np.ndarray, beam_step_deg: float, min_sector_deg: float = 5.0) -> np.ndarray:
-    """``scan`` with its invalid (non-finite) beams made safe to plan on.
-
-    A run of invalid beams narrower than ``min_sector_deg`` (a stray dropout) takes the
-    nearer of its two neighbouring valid ranges; a wider run is an invalid *sector*, which
-    reads as blocked at the robot (range 0): what the robot cannot see, it does not drive
-    into. A scan with no invalid beam is returned as it is.
-    """
-    scan = np.asarray(scan, dtype=float)
-    bad = ~np.isfinite(scan)
-    if not bad.any():
-        return scan
-    out = scan.copy()
-    if bad.all():
-        out[:] = 0.0
-        return out
-    n = len(scan)
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
-    for start, stop in zip(edges[::2], edges[1::2], strict=True):
-        width_deg = (stop - start) * beam_step_deg
-        if width_deg >= min_sector_deg:
-            out[start:stop] = 0.0
-            continue
-        neighbours = [scan[i] for i in (start - 1, stop) if 0 <= i < n and np.isfinite(scan[i])]
-        out[start:stop] = min(neighbours) if neighbours else 0.0
-    return out
-
-
 def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
     margin: float = 0.03, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
@@ -79,15 +51,20 @@ def safe_velocity(
         scan: LiDAR ranges; ``angles`` their beam angles in the robot frame.
         radius: the robot's footprint radius; ``margin`` extra clearance kept.
     Returns:
-        ``(v_safe, w_safe)``. Invalid beams go through ``fill_invalid_beams``: stray ones take
-        a neighbour's range, a sector of them blocks (a LiDAR blackout stops forward motion).
+        ``(v_safe, w_safe)``; ``(nan, nan)`` for a non-finite reference. Invalid beams go
+        through ``fill_invalid_beams``: stray ones take a neighbour's range, a sector of them
+        blocks the arcs that head into it (a LiDAR blackout stops all forward motion).
     """
     if not (np.isfinite(v) and np.isfinite(w)):
-        return 0.0, 0.0
+        # Stays invalid, so an arbiter downstream hands over instead of taking "stop".
+        return float("nan"), float("nan")
     if v <= 0.0:
         return float(v), float(w)
-    if len(angles) > 1 and not np.isfinite(scan).all():
-        scan = fill_invalid_beams(scan, float(np.rad2deg(abs(angles[1] - angles[0]))))
+    if np.isnan(scan).any():
+        # Invalid sectors become returns just outside the footprint, at their own bearings:
+        # arcs into them are cut, arcs away from them are not (the 1 µm keeps a return exactly
+        # at the footprint's edge from counting as already touched, by rounding).
+        scan = fill_invalid_beams(scan, angles, blocked_range=radius + margin + 1e-6)
     ok = np.isfinite(scan) & (scan < range_max - 1e-6)
     if not np.any(ok):
         return float(v), float(w)

@@ -21,18 +21,21 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import os
 import signal
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from orr_drake.config import brief
 from orr_drake.errors import OrrError, Stopped
-from orr_drake.fileio import atomic_write_text
+from orr_drake.fileio import atomic_write_text, write_json_atomic
 
 COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "collision", "timeout",
            "collisions", "path_length", "optimal_length", "path_ratio", "nav_time", "steps", "min_clearance",
@@ -69,14 +72,14 @@ class MethodSpec:
 
 
 def _init_worker(in_worker: bool = True) -> None:
+    if in_worker:
+        # First, before the slow imports: the parent decides how a Ctrl-C ends the run, and a
+        # worker must not die with a traceback of its own (a terminal signals the whole group).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     import torch
 
     from orr_drake.timing import STAGE_CLOCK
 
-    if in_worker:
-        # The parent decides how a Ctrl-C ends the run; a worker must not die mid-episode
-        # with a traceback of its own (a terminal sends SIGINT to the whole process group).
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
     STAGE_CLOCK.enabled = True
 
@@ -249,6 +252,26 @@ def _well_formed(fields: list[str]) -> bool:
     return True
 
 
+def _check_resume_identity(out: Path, identity: dict[str, Any], log: Any) -> None:
+    """Refuse to resume rows run with other ``--set`` overrides or other method specs."""
+    path = out / "episodes.partial.json"
+    if not (out / "episodes.partial.csv").is_file():
+        return
+    if not path.is_file():
+        log(f"warning: {path} is missing: cannot check that the rows were run with the same --set "
+            "and methods")
+        return
+    try:
+        before = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        raise OrrError(f"{path}: unreadable; move it away to resume without the check") from None
+    for key, what in (("overrides", "--set overrides"), ("methods", "method specs")):
+        if json.loads(json.dumps(identity[key])) != before.get(key):
+            raise OrrError(f"--resume: the stopped run in {out} used other {what} "
+                           f"({brief(before.get(key))}); rerun it with the same options, or use "
+                           "another --out")
+
+
 def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str], log: Any = print
                     ) -> list[dict[str, Any]]:
     """Rows of ``out/episodes.partial.csv`` (a stopped run) that belong to ``tasks``, kept
@@ -256,12 +279,19 @@ def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str], log: A
     maps each task's scenario argument to the scenario name its rows carry."""
     wanted = {(names[t[0]], t[1].label, str(t[2]), str(t[3])) for t in tasks}
     seen: set[tuple[str, ...]] = set()
-    rows = []
+    rows, foreign = [], 0
     for r in read_partial_rows(out / "episodes.partial.csv", log):
         key = (r["scenario"], r["method"], r["episode"], r["seed"])
-        if key in wanted and key not in seen:
+        if key not in wanted:
+            foreign += 1
+        elif key not in seen:
             seen.add(key)
             rows.append(r)
+    if foreign:
+        # Dropping them would lose finished work of a different command.
+        raise OrrError(f"--resume: {out / 'episodes.partial.csv'} holds {foreign} finished episodes this "
+                       "command does not ask for (other scenarios, methods, --episodes or --seed); resume "
+                       "with the command that wrote it, or use another --out")
     return rows
 
 
@@ -274,11 +304,12 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     (every row is a function of its scenario, method and seed, so the result is the same)."""
     from orr_drake.config import load_scenario
     from orr_drake.evaluation.report import write_report
+    from orr_drake.seeding import MAX_SEED, seed_problem
 
-    if episodes < 1:
-        raise OrrError(f"--episodes must be >= 1, got {episodes}")
-    if seed < 0:
-        raise OrrError(f"--seed must be >= 0, got {seed}")
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise OrrError(f"--episodes: expected an integer >= 1, got {episodes!r}")
+    if seed_problem(seed) or seed + episodes > MAX_SEED:
+        raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(seed)[:40]}")
     # Bad names and overrides fail here, before any worker starts.
     names = [load_scenario(s, overrides).name for s in scenarios]
     labels = [m.label for m in methods]
@@ -289,13 +320,17 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     tasks = [(s, m, i, seed + i) for i in range(episodes) for s in scenarios for m in methods]
     rows: list[dict[str, Any]] = []
     resumed = 0
+    identity = {"overrides": dict(overrides or {}),
+                "methods": {m.label: [m.method, m.policy] for m in methods}}
     if resume:
+        _check_resume_identity(out, identity, log)
         rows = _resumable_rows(out, tasks, dict(zip(scenarios, names, strict=True)), log)
         resumed = len(rows)
         done = {(r["scenario"], r["method"], int(r["episode"])) for r in rows}
         tasks = [t for t in tasks if (names[scenarios.index(t[0])], t[1].label, t[2]) not in done]
         log(f"resuming: {len(rows)} episodes reused from episodes.partial.csv, {len(tasks)} to run")
     workers = max(1, min(workers or os.cpu_count() or 1, max(len(tasks), 1)))
+    write_json_atomic(out / "episodes.partial.json", identity)  # what the rows were run with
     partial = PartialLog(out / "episodes.partial.csv", rows)
     t0 = time.perf_counter()
     bar = None
@@ -313,31 +348,37 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     stop: list[int] = []
 
     def on_signal(signum: int, _frame: Any) -> None:
-        stop.append(signum)
-        raise _Stop()
+        # Only note it: the loops below stop between episodes, keep every finished one and
+        # clean up; a second signal changes nothing (it must not break the clean-up).
+        if not stop:
+            stop.append(signum)
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    on_main = threading.current_thread() is threading.main_thread()  # signals: main thread only
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if on_main else {}
     try:
         if workers == 1:
             _init_worker(in_worker=False)
             for t in tasks:
+                if stop:
+                    break
                 finished(run_one(*t, overrides))
         else:
             pool = ProcessPoolExecutor(workers, mp_context=get_context("forkserver"),
                                        initializer=_init_worker)
             try:
-                futures = [pool.submit(run_one, *t, overrides) for t in tasks]
-                for f in as_completed(futures):
+                pending = {pool.submit(run_one, *t, overrides) for t in tasks}
+                while pending and not stop:
+                    done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                    for f in done:
+                        finished(f.result())
+                # Stopped: keep what finished meanwhile; the episodes still running are lost.
+                for f in [f for f in pending if f.done() and not f.cancelled() and f.exception() is None]:
                     finished(f.result())
-            except _Stop:
-                # Episodes still running are lost (they are not finished); the rest never start.
-                for proc in list(getattr(pool, "_processes", {}).values()):
-                    proc.terminate()
-                raise
             finally:
+                if stop:
+                    for proc in list(getattr(pool, "_processes", {}).values()):
+                        proc.terminate()
                 pool.shutdown(wait=True, cancel_futures=True)
-    except _Stop:
-        pass
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -359,12 +400,9 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
         "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
     # Only now that every final file is written may the record of finished episodes go.
     (out / "episodes.partial.csv").unlink(missing_ok=True)
+    (out / "episodes.partial.json").unlink(missing_ok=True)
     log(f"evaluated {len(tasks)} episodes on {workers} workers in {wall:.0f} s -> {out}")
     return summary
-
-
-class _Stop(Exception):
-    """Raised by the signal handler inside ``evaluate`` to leave the episode loop."""
 
 
 

@@ -41,6 +41,7 @@ from orr_drake.objects import RelationGraphState
 from orr_drake.plants.layout import Layout, generate_layout
 from orr_drake.policy.blocks import ActionToVelocity
 from orr_drake.policy.observation import ObservationParams, build_observation, observation_space
+from orr_drake.systems.lidar import beam_angles
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT
 
 #: Episode seeds after the first: base_seed + SEED_STRIDE * episode_index.
@@ -140,6 +141,7 @@ class OrrNavEnv(gym.Env):
         self.reward_params = RewardParams(lambda_r=lambda_r, progress_weight=progress_weight)
         self._beam_index = (np.arange(self.scan_beams) * beams) // self.scan_beams
         self._range_max = self.cfg.sensors.lidar.range_max
+        self._beam_angles = beam_angles(self.cfg.sensors.lidar)
         self._base_seed = seed
         self._episode_index = -1
         self.action_space = spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
@@ -304,7 +306,7 @@ class OrrNavEnv(gym.Env):
             goal=self._layout.goal, time_limit=self.time_limit, beam_index=self._beam_index,
             range_max=self._range_max, max_nodes=self.max_nodes, robot_radius=self.cfg.robot.radius,
             goal_tolerance=self.cfg.task.goal_tolerance, relation_features=self.relation_features,
-            waypoint_ahead=self.waypoint_ahead,
+            waypoint_ahead=self.waypoint_ahead, beam_angles=self._beam_angles,
         )
 
     def _info(self, status: np.ndarray) -> dict[str, Any]:

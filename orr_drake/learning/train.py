@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import json
 import math
 import os
 import re
@@ -53,6 +54,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+from orr_drake.config import brief
 from orr_drake.errors import OrrError
 from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
@@ -110,7 +112,8 @@ class AdaptiveCallback(BaseCallback):
     """
 
     def __init__(self, lr0: float = ETA0, eps0: float = EPS0, k_eta: float = K_ETA, k_eps: float = K_EPS,
-                 exploration: str = "std_floor", ent_k: float = 0.1, adaptive: bool = True) -> None:
+                 exploration: str = "std_floor", ent_k: float = 0.1, adaptive: bool = True,
+                 start: tuple[float, float] | None = None) -> None:
         super().__init__()
         if exploration not in ("std_floor", "ent_coef"):
             raise ValueError(f"exploration must be 'std_floor' or 'ent_coef', got {exploration!r}")
@@ -119,12 +122,14 @@ class AdaptiveCallback(BaseCallback):
         self._sum = 0.0
         self._n = 0
         self._warned = False
-        self.pending_eps = eps0
+        # ``start``: the (η, ε) a resumed run had reached (its checkpoint's), else (η0, ε0).
+        self.start = (lr0, eps0) if start is None else (float(start[0]), float(start[1]))
+        self.pending_eps = self.start[1]
         self.history: list[tuple[int, float, float, float]] = []  # (steps, C, η, ε)
 
     def _init_callback(self) -> None:
-        self._apply_lr(self.lr0)
-        self._apply_eps(self.eps0)
+        self._apply_lr(self.start[0])
+        self._apply_eps(self.start[1])
 
     def _apply_lr(self, lr: float) -> None:
         self.model.lr_schedule = ConstantSchedule(lr)
@@ -232,6 +237,13 @@ class TrainResult:
 
 #: Training checkpoints: tensors and plain values only, read with ``weights_only=True``.
 CHECKPOINT_FORMAT = "orr_drake.ppo_checkpoint/1"
+#: Added to the env seed of a resumed run (plus the steps done), so it meets new episodes.
+RESUME_SEED_OFFSET = 10**8
+
+
+def _checkpoint_steps(path: Path) -> int:
+    m = re.search(r"_(\d+)_steps\.pt$", str(path))
+    return int(m.group(1)) if m else 0
 
 
 def latest_checkpoint(ckpt_dir: str | Path, prefix: str = "ppo") -> Path | None:
@@ -263,18 +275,25 @@ class WeightsCheckpoint(BaseCallback):
     """
 
     def __init__(self, every: int, directory: str | Path, config: dict[str, Any],
-                 prefix: str = "ppo") -> None:
+                 prefix: str = "ppo", settings: dict[str, Any] | None = None,
+                 adaptive: AdaptiveCallback | None = None) -> None:
         super().__init__()
         self.every = max(int(every), 1)
         self.directory = Path(directory)
         self.config = config
+        self.settings = settings or {}
+        self.adaptive = adaptive
         self.prefix = prefix
         self._last = -1
 
     def _save(self) -> None:
         if self.num_timesteps != self._last:
+            state = None
+            if self.adaptive is not None:
+                lr = float(self.model.policy.optimizer.param_groups[0]["lr"])
+                state = [lr, float(self.adaptive.pending_eps)]
             save_training_checkpoint(self.directory / f"{self.prefix}_{self.num_timesteps}_steps.pt",
-                                     self.model, self.config)
+                                     self.model, self.config, self.settings, state)
             self._last = self.num_timesteps
 
     def _on_training_start(self) -> None:
@@ -291,20 +310,27 @@ class WeightsCheckpoint(BaseCallback):
         self._save()
 
 
-def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any]) -> None:
-    """``model``'s resumable state as tensors and plain values (see ``WeightsCheckpoint``)."""
-    payload = {"format": CHECKPOINT_FORMAT, "config": config, "num_timesteps": int(model.num_timesteps),
+def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
+                             settings: dict[str, Any] | None = None,
+                             adaptive: list[float] | None = None) -> None:
+    """``model``'s resumable state as tensors and plain values (see ``WeightsCheckpoint``):
+    the network's description, the run's PPO and eq 10 settings, eq 10's current (η, ε)."""
+    payload = {"format": CHECKPOINT_FORMAT, "config": config, "settings": settings or {},
+               "adaptive": adaptive, "num_timesteps": int(model.num_timesteps),
                "n_updates": int(model._n_updates),  # SB3 keeps the update count under this name
                "policy": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()},
                "optimizer": model.policy.optimizer.state_dict()}
     atomic_torch_save(payload, path)
 
 
-def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any]) -> None:
-    """Restore a ``save_training_checkpoint`` file into a freshly built ``model``.
+def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
+                             settings: dict[str, Any] | None = None) -> list[float] | None:
+    """Restore a ``save_training_checkpoint`` file into a freshly built ``model``; return
+    eq 10's (η, ε) at that point (None if the file has none).
 
-    Reads with ``weights_only=True``; one-line ``OrrError`` when the file is unreadable, of
-    another format, or written for another network than ``config`` describes."""
+    Reads with ``weights_only=True``; one-line ``OrrError`` when the file is unreadable or
+    malformed, of another format, written for another network than ``config`` describes,
+    or by a run with other PPO / eq 10 ``settings`` (a resume must continue the same run)."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # any unreadable file is the same user error
@@ -313,13 +339,24 @@ def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any]) -> 
         raise OrrError(f"{path}: not an orr_drake training checkpoint "
                        f"(expected format {CHECKPOINT_FORMAT!r})")
     if payload.get("config") != config:
-        raise OrrError(f"{path}: field 'config': written for network {payload.get('config')!r}, "
-                       f"this run builds {config!r}")
-    check_state_dict(path, model.policy, payload["policy"], config)
-    model.policy.load_state_dict(payload["policy"], strict=True)
-    model.policy.optimizer.load_state_dict(payload["optimizer"])
-    model.num_timesteps = int(payload["num_timesteps"])
-    model._n_updates = int(payload["n_updates"])
+        raise OrrError(f"{path}: field 'config': written for network {brief(payload.get('config'))}, "
+                       f"this run builds {brief(config)}")
+    if settings is not None and payload.get("settings", {}) != json.loads(json.dumps(settings)):
+        theirs, ours = payload.get("settings", {}), json.loads(json.dumps(settings))
+        changed = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        raise OrrError(f"{path}: field 'settings': written by a run with other {', '.join(changed)} "
+                       f"({brief({k: theirs.get(k) for k in changed})}); resume with the same options")
+    try:
+        check_state_dict(path, model.policy, payload["policy"], config)
+        model.policy.load_state_dict(payload["policy"], strict=True)
+        model.policy.optimizer.load_state_dict(payload["optimizer"])
+        model.num_timesteps = int(payload["num_timesteps"])
+        model._n_updates = int(payload["n_updates"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise OrrError(f"{path}: malformed training checkpoint ({type(e).__name__}: "
+                       f"{brief(str(e).splitlines()[0] if str(e) else '')})") from None
+    adaptive = payload.get("adaptive")
+    return [float(x) for x in adaptive] if isinstance(adaptive, list) and len(adaptive) == 2 else None
 
 
 def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any]) -> dict[str, Any]:
@@ -434,7 +471,11 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     factory = env_id_or_factory
     if isinstance(factory, str):
         factory = MakeRegisteredEnv(factory)
-    venv = make_vec_env(factory, n_envs=n_envs, seed=seed, env_kwargs=kwargs,
+    ckpt = latest_checkpoint(out / "checkpoints") if resume else None
+    # A resumed run draws new episodes: its envs start from another base seed than the first
+    # run's (which were seed, seed + 1000, ...), far beyond what that run could have reached.
+    env_seed = seed if ckpt is None else seed + RESUME_SEED_OFFSET + _checkpoint_steps(ckpt)
+    venv = make_vec_env(factory, n_envs=n_envs, seed=env_seed, env_kwargs=kwargs,
                         monitor_dir=str(out / "monitor"), vec_env_cls=vec_cls)
 
     fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
@@ -446,22 +487,27 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         policy_kwargs = {"features_extractor_class": OrrFeaturesExtractor, "features_extractor_kwargs": fkw,
                          "net_arch": arch}
 
-    ckpt = latest_checkpoint(out / "checkpoints") if resume else None
+    settings = {"n_steps": n_steps, "batch_size": batch_size, "n_epochs": n_epochs, "gamma": gamma,
+                "lr0": lr0, "eps0": eps0, "adaptive": adaptive, "exploration": exploration, "ent_k": ent_k,
+                "n_envs": n_envs, "seed": seed, "ppo_kwargs": repr(sorted((ppo_kwargs or {}).items()))}
     model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
     net_config = policy_config(model, method, fkw)
+    adaptive_start = None
     if ckpt is not None:
-        load_training_checkpoint(ckpt, model, net_config)
+        adaptive_start = load_training_checkpoint(ckpt, model, net_config, settings)
         print(f"resuming from {ckpt} at {model.num_timesteps} steps")
     elif init_policy is not None:
         _load_init_policy(model, init_policy)
         print(f"starting from the weights of {init_policy}")
     start_steps = model.num_timesteps
 
-    adaptive_cb = AdaptiveCallback(lr0, eps0, exploration=exploration, ent_k=ent_k, adaptive=adaptive)
+    adaptive_cb = AdaptiveCallback(lr0, eps0, exploration=exploration, ent_k=ent_k, adaptive=adaptive,
+                                   start=adaptive_start)
     stats_cb = EpisodeStatsCallback()
-    ckpt_cb = WeightsCheckpoint(checkpoint_every, out / "checkpoints", net_config)
+    ckpt_cb = WeightsCheckpoint(checkpoint_every, out / "checkpoints", net_config, settings=settings,
+                                adaptive=adaptive_cb)
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
     if progress:
         cbs.append(TqdmCallback(steps, start_steps))
@@ -492,6 +538,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         "mean_episode_reward": float(np.mean(stats_cb.returns)) if stats_cb.returns else None,
         "success_rate": float(np.mean(stats_cb.successes)) if stats_cb.successes else None,
         "resumed_from": str(ckpt) if ckpt else None,
+        "env_seed": env_seed,
     }
     meta = {**summary, "scenario": str(kwargs.get("scenario", "indoor_dynamic")),
             "env": _env_name(env_id_or_factory), "env_kwargs": kwargs, "seed": seed,

@@ -16,6 +16,7 @@ from orr_drake.objects import Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.policy.observation import ObservationParams, action_to_velocity, build_observation
 from orr_drake.reasoning.pipeline import empty_graph
+from orr_drake.systems.lidar import beam_angles
 from orr_drake.timing import timed
 
 
@@ -37,7 +38,7 @@ class ObservationBuilder(LeafSystem):
             goal=np.asarray(layout.goal, dtype=float), time_limit=cfg.task.time_limit_s,
             beam_index=(np.arange(scan_beams) * beams) // scan_beams, range_max=cfg.sensors.lidar.range_max,
             max_nodes=max_nodes, robot_radius=cfg.robot.radius, goal_tolerance=cfg.task.goal_tolerance,
-            relation_features=relation_features,
+            relation_features=relation_features, beam_angles=beam_angles(cfg.sensors.lidar),
         )
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._vel = self.DeclareVectorInputPort("velocity_estimate", 2)

@@ -18,6 +18,7 @@ from gymnasium import spaces
 
 from orr_drake.geometry import lookahead_point, rotate_to_robot, to_robot_frame
 from orr_drake.objects import DYNAMIC, STATIC, TARGET, RelationGraphState, Tracks, finite
+from orr_drake.systems.lidar import fill_invalid_beams
 
 #: Observation scales: distances / 10 m, node velocities / 2 m/s.
 DIST_SCALE = 10.0
@@ -107,6 +108,8 @@ class ObservationParams:
     goal_tolerance: float
     relation_features: bool = True
     waypoint_ahead: float = 1.5
+    #: The LiDAR's beam angles (for filling invalid beams; None: a full circle).
+    beam_angles: np.ndarray | None = None
 
 
 def build_observation(
@@ -126,15 +129,19 @@ def build_observation(
     robot = np.array([goal_r[0] / DIST_SCALE, goal_r[1] / DIST_SCALE,
                       np.linalg.norm(goal_r) / DIST_SCALE, wp_r[0] / DIST_SCALE, wp_r[1] / DIST_SCALE,
                       velocity[0], velocity[1], time_s / params.time_limit])
-    scan_obs = np.asarray(scan, dtype=float)[params.beam_index] / params.range_max
+    scan = np.asarray(scan, dtype=float)
+    if np.isnan(scan).any():  # the governor's rule: strays from a neighbour, sectors blocked
+        scan = fill_invalid_beams(scan, np.linspace(0.0, 2 * np.pi, len(scan), endpoint=False)
+                                  if params.beam_angles is None else params.beam_angles)
+    scan_obs = scan[params.beam_index] / params.range_max
     nodes, adj, mask = graph_observation(
         graph, tracks, pose, params.max_nodes, params.robot_radius, params.goal_tolerance,
         params.relation_features,
     )
     return {
         "robot": finite(robot).astype(np.float32),
-        # An invalid beam (NaN: dropout, blackout) reads 0, an obstacle at the robot, never
-        # free space; +inf (nothing within range) reads 1.
+        # A beam of an invalid sector (NaN: dropout, blackout) reads 0, an obstacle at the
+        # robot, never free space; a stray one its neighbour's range; +inf reads 1.
         "scan": np.clip(finite(scan_obs, nan=0.0, posinf=np.finfo(float).max, neginf=-np.finfo(float).max),
                         0.0, 1.0).astype(np.float32),
         "nodes": nodes,

@@ -50,7 +50,7 @@ def phantom_detections(faults: FaultConfig, cfg: DetectorConfig, rng: np.random.
         return Detections.empty()
     half = math.radians(cfg.fov_deg) / 2
     bearing = rng.uniform(-half, half, n)
-    dist = rng.uniform(0.5, cfg.range_max, n)
+    dist = rng.uniform(min(0.5, cfg.range_max / 2), cfg.range_max, n)
     pos = np.column_stack([dist * np.cos(bearing), dist * np.sin(bearing)])
     return Detections(types=np.full(n, STATIC), kinds=np.full(n, PHANTOM_KIND), positions=pos,
                       velocities=np.zeros((n, 2)), sizes=np.full((n, 2), 0.2),

@@ -20,6 +20,45 @@ def beam_angles(cfg: LidarConfig) -> np.ndarray:
     return -fov / 2 + np.arange(cfg.beams) * (fov / cfg.beams if full else fov / max(cfg.beams - 1, 1))
 
 
+def fill_invalid_beams(scan: np.ndarray, angles: np.ndarray, blocked_range: float = 0.0,
+                       min_sector_deg: float = 5.0) -> np.ndarray:
+    """``scan`` with its invalid (NaN) beams made safe to plan on (+inf, "nothing within
+    range", is a valid reading and stays).
+
+    A run of invalid beams narrower than ``min_sector_deg`` (a stray dropout) takes the
+    nearer of its two neighbouring valid ranges; a wider run is an invalid *sector*, which
+    reads ``blocked_range`` (what the robot cannot see, it does not drive into). A scan that
+    spans the full circle is treated as circular (a sector may wrap past beam 0). A scan
+    with no invalid beam is returned as it is.
+    """
+    scan = np.asarray(scan, dtype=float)
+    bad = np.isnan(scan)
+    if not bad.any():
+        return scan
+    n = len(scan)
+    out = np.where(bad, blocked_range, scan)
+    if bad.all() or n < 2:
+        return out
+    angles = np.asarray(angles, dtype=float)
+    step_deg = float(np.rad2deg(abs(angles[1] - angles[0])))
+    circular = step_deg * n >= 360.0 - 1e-6
+    # Start the walk at a valid beam, so that a run wrapping past beam 0 stays one run.
+    first = int(np.flatnonzero(~bad)[0]) if circular else 0
+    order = np.roll(np.arange(n), -first)
+    b = bad[order]
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], b.astype(np.int8), [0]])))
+    for start, stop in zip(edges[::2], edges[1::2], strict=True):
+        if (stop - start) * step_deg >= min_sector_deg:
+            continue  # a sector: stays blocked
+        ends = [start - 1, stop]
+        if circular:
+            ends = [k % n for k in ends]
+        neighbours = [scan[order[k]] for k in ends if 0 <= k < n and not b[k]]
+        if neighbours:
+            out[order[start:stop]] = min(neighbours)
+    return out
+
+
 def simulate_scan(
     pose: np.ndarray,
     cfg: LidarConfig,

@@ -266,7 +266,8 @@ class NavigationVisualizer(LeafSystem):
         mc.SetTransform(f"{ROOT}/robot", self._pose_transform(pose), t)
         scan = np.asarray(self._scan.Eval(context))[self._ray_idx]
         for k, r in enumerate(scan):
-            mc.SetProperty(f"{ROOT}/robot/rays/ray_{k}/length", "scale", [max(float(r), 1e-3), 1.0, 1.0], t)
+            r = float(r) if np.isfinite(r) else 1e-3  # an invalid beam (a fault) draws no ray
+            mc.SetProperty(f"{ROOT}/robot/rays/ray_{k}/length", "scale", [max(r, 1e-3), 1.0, 1.0], t)
         self._update_dynamic(self._objects.Eval(context), t)
         self._update_trail(pose, t)
         if self._graph.HasValue(context):
