@@ -155,7 +155,7 @@ def test_cli_evaluate_bad_input_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "unknown method 'nope'" in err
     assert main(["evaluate", "indoor_dynamic", "--episodes", "0", "--out", str(tmp_path / "y")]) == 2
-    assert "--episodes must be >= 1" in capsys.readouterr().err
+    assert "--episodes: expected an integer >= 1" in capsys.readouterr().err
     assert not (tmp_path / "y" / "episodes.csv").exists()
 
 
