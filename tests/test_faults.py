@@ -228,3 +228,21 @@ def test_classical_survives_a_lidar_blackout_deterministically():
     assert a.faults["lidar_blackout"] == 200
     assert a.trajectory_hash == b.trajectory_hash and a.faults == b.faults
     assert "faults" in a.to_json_dict() and "safety_stops" in a.to_json_dict()
+
+
+def test_reversing_is_guarded_while_the_scan_is_blind():
+    # In a blackout the robot must not back blindly into what it cannot see (it did: an
+    # `orr` policy reversed into furniture 1.75 s into a LiDAR blackout).
+    cfg = LidarConfig()
+    angles = beam_angles(cfg)
+    assert safe_velocity(-0.2, 0.1, np.full(cfg.beams, np.nan), angles, 0.25, cfg.range_max) == (0.0, 0.1)
+    # A blind sector ahead, an obstacle 0.33 m straight behind: reversing slows to what can stop.
+    scan = np.full(cfg.beams, cfg.range_max)
+    scan[175:185] = np.nan
+    scan[[0, 1, 2, 357, 358, 359]] = 0.33
+    v, w = safe_velocity(-0.3, 0.0, scan, angles, 0.25, cfg.range_max)
+    assert -0.3 < v < 0.0 and w == 0.0
+    # With a clean scan reversing is left as it was (as the published results were measured).
+    clean = np.full(cfg.beams, cfg.range_max)
+    clean[[0, 1, 2, 357, 358, 359]] = 0.3
+    assert safe_velocity(-0.3, 0.0, clean, angles, 0.25, cfg.range_max) == (-0.3, 0.0)

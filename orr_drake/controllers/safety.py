@@ -58,13 +58,21 @@ def safe_velocity(
     if not (np.isfinite(v) and np.isfinite(w)):
         # Stays invalid, so an arbiter downstream hands over instead of taking "stop".
         return float("nan"), float("nan")
-    if v <= 0.0:
-        return float(v), float(w)
-    if np.isnan(scan).any():
+    blind = bool(np.isnan(scan).any())
+    if blind:
         # Invalid sectors become returns just outside the footprint, at their own bearings:
         # arcs into them are cut, arcs away from them are not (the 1 µm keeps a return exactly
         # at the footprint's edge from counting as already touched, by rounding).
         scan = fill_invalid_beams(scan, angles, blocked_range=radius + margin + 1e-6)
+    if v < 0.0 and blind:
+        # With part of the scan blind, reversing is guarded too: backwards along (v, w) is
+        # forwards along (-v, -w) in the frame mirrored front to back. (With a clean scan,
+        # reversing stays unguarded, as the shipped results were measured; see issue 19.)
+        back, w_back = safe_velocity(-v, -w, scan, np.pi - angles, radius, range_max, margin, horizon,
+                                     a_brake, steps, w_max, ())
+        return -back, -w_back
+    if v <= 0.0:
+        return float(v), float(w)
     ok = np.isfinite(scan) & (scan < range_max - 1e-6)
     if not np.any(ok):
         return float(v), float(w)
