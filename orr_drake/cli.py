@@ -183,12 +183,44 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``orr-nav sweep``: one scenario field over several values, every method on the same seeds."""
+    from orr_drake.evaluation.harness import MethodSpec
+    from orr_drake.evaluation.sweep import sweep
+
+    specs = [MethodSpec.parse(m) for m in args.methods.split(",") if m.strip()]
+    if not specs:
+        raise OrrError("--methods: expected a comma-separated list, e.g. orr,classical")
+    if args.workers is not None and args.workers < 1:
+        raise OrrError(f"--workers: expected an integer >= 1, got {args.workers}")
+    values = []
+    for text in (v for v in args.values.split(",") if v.strip()):
+        try:
+            values.append(yaml.safe_load(text))
+        except yaml.YAMLError:
+            raise OrrError(f"--values: '{text[:40]}' is not valid YAML") from None
+    if not values:
+        raise OrrError("--values: expected a comma-separated list, e.g. 0.3,0.4,0.5")
+    out = Path(args.out)
+    _check_writable("--out", str(out), directory=True)
+    sweep(args.scenario, args.param, values, specs, args.episodes, args.seed, out, args.workers,
+          progress=not args.no_progress, resume=args.resume, overrides=_parse_overrides(args.set))
+    print((out / "summary.md").read_text())
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """``orr-nav report DIR``: rebuild summary.json / summary.md / plots from DIR/episodes.csv
     (or, with ``--partial``, from the episodes.partial.csv of a run still going or stopped)."""
     from orr_drake.evaluation.harness import read_episodes
     from orr_drake.evaluation.report import write_report
 
+    if (Path(args.dir) / "sweep.json").is_file() and not args.partial:
+        from orr_drake.evaluation.sweep import write_sweep_report
+
+        write_sweep_report(args.dir)
+        print((Path(args.dir) / "summary.md").read_text())
+        return 0
     name = "episodes.partial.csv" if args.partial else "episodes.csv"
     path = Path(args.dir) / name
     if not path.is_file():
@@ -261,6 +293,20 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--resume", action="store_true",
                     help="reuse the episodes of a stopped run in OUT/episodes.partial.csv")
     ev.set_defaults(func=cmd_evaluate)
+    sw = sub.add_parser("sweep", help="sweep one scenario field over values (the paper's figures)")
+    sw.add_argument("scenario", help="scenario name or YAML path")
+    sw.add_argument("--param", required=True, help="dotted scenario field, e.g. static.density")
+    sw.add_argument("--values", required=True, help="comma-separated values (each read as YAML)")
+    sw.add_argument("--methods", default="classical", help="comma-separated METHOD[:POLICY] or LABEL=...")
+    sw.add_argument("--episodes", type=int, default=20, help="episodes per value and method")
+    sw.add_argument("--seed", type=int, default=0, help="episode i uses seed SEED + i at every value")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a further scenario override at every value (repeatable)")
+    sw.add_argument("--out", default="sweep", help="output directory")
+    sw.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    sw.add_argument("--no-progress", action="store_true", help="no progress bar")
+    sw.add_argument("--resume", action="store_true", help="reuse the finished episodes of a stopped sweep")
+    sw.set_defaults(func=cmd_sweep)
     rp = sub.add_parser("report", help="rebuild the tables and plots of an evaluation directory")
     rp.add_argument("dir", help="directory holding episodes.csv")
     rp.add_argument("--partial", action="store_true",

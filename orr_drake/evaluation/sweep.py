@@ -1,0 +1,179 @@
+"""``orr-nav sweep``: one scenario field over a list of values, every method on the same seeds
+at every value (the paper's density, noise, λ_r-style and control-frequency figures).
+
+Each value runs as an ordinary evaluation in ``DIR/values/<k>/`` (``evaluate`` with the field
+as an override, so ``--resume`` and durability come with it); the sweep then writes
+``sweep.csv`` (every episode row with its ``value`` first), ``summary.json``, ``summary.md``
+and ``sweep.png``: success and collision rates against the value, a line per method with its
+95% confidence band for numeric values, grouped bars for categorical ones.
+``orr-nav report DIR`` rebuilds the sweep files from the per-value results.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from orr_drake.config import brief, load_scenario
+from orr_drake.errors import OrrError
+from orr_drake.evaluation.harness import COLUMNS, MethodSpec, evaluate, read_episodes
+from orr_drake.evaluation.report import summarize
+from orr_drake.fileio import atomic_write_text, write_json_atomic
+
+#: The metrics the sweep tables and plots (key in ``summarize``'s output, axis label).
+SWEEP_METRICS = (("success_pct", "success %"), ("collision_pct", "collision %"),
+                 ("nav_time_s", "nav time (s)"))
+
+
+def sweep(scenario: str, field: str, values: list[Any], methods: list[MethodSpec], episodes: int, seed: int,
+          out_dir: str | Path, workers: int | None = None, progress: bool = True, log: Any = print,
+          resume: bool = False, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Evaluate ``methods`` on ``scenario`` at each of ``values`` of the dotted ``field``
+    (episodes ``seed .. seed + episodes - 1`` at every value) and write the sweep files."""
+    if not values:
+        raise OrrError("--values: expected a comma-separated list of at least one value")
+    if not isinstance(field, str) or not field or field in (overrides or {}):
+        raise OrrError("--param: expected a dotted scenario field not also given with --set, "
+                       f"got {brief(field)}")
+    for v in values:  # every value must make a valid scenario before anything runs
+        load_scenario(scenario, {**(overrides or {}), field: v})
+    out = Path(out_dir)
+    meta = {"scenario": scenario, "param": field, "values": values, "episodes": episodes, "seed": seed,
+            "methods": [m.__dict__ for m in methods], "overrides": dict(overrides or {})}
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "sweep.json", meta)
+    for k, v in enumerate(values):
+        where = out / "values" / str(k)
+        wanted = {**(overrides or {}), field: v}
+        if resume and _finished(where, wanted, episodes, seed):
+            log(f"sweep {field} = {brief(v)} ({k + 1} of {len(values)}): finished before, reused")
+            continue
+        log(f"sweep {field} = {brief(v)} ({k + 1} of {len(values)})")
+        evaluate([scenario], methods, episodes, seed, where, workers, progress, log, resume, overrides=wanted)
+    return write_sweep_report(out)
+
+
+def _finished(where: Path, overrides: dict[str, Any], episodes: int, seed: int) -> bool:
+    """Whether the value in ``where`` completed with these overrides, episodes and seed."""
+    summary = where / "summary.json"
+    if not (where / "episodes.csv").is_file() or not summary.is_file():
+        return False
+    meta = json.loads(summary.read_text(encoding="utf-8")).get("meta", {})
+    return (meta.get("overrides") == json.loads(json.dumps(overrides)) and meta.get("episodes") == episodes
+            and meta.get("seed") == seed)
+
+
+def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
+    """(Re)build ``sweep.csv``, ``summary.json``, ``summary.md`` and ``sweep.png`` of a sweep
+    directory from ``sweep.json`` and each value's ``episodes.csv``."""
+    out = Path(out_dir)
+    meta_path = out / "sweep.json"
+    if not meta_path.is_file():
+        raise OrrError(f"{meta_path}: no such file (not an orr-nav sweep directory)")
+    meta = json.loads(meta_path.read_text(encoding="utf-8"))
+    values = meta["values"]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("value", *COLUMNS))
+    per_value = []
+    for k, v in enumerate(values):
+        path = out / "values" / str(k) / "episodes.csv"
+        if not path.is_file():
+            raise OrrError(f"{path}: missing (the sweep stopped before value {brief(v)}; "
+                           "rerun it with --resume)")
+        with path.open(newline="") as f:
+            for row in csv.DictReader(f):
+                w.writerow((json.dumps(v), *(row[c] for c in COLUMNS)))
+        per_value.append(summarize(read_episodes(path)))
+    atomic_write_text(out / "sweep.csv", buf.getvalue())
+    name = next(iter(per_value[0])) if per_value and per_value[0] else meta["scenario"]
+    labels = [m["label"] for m in meta["methods"]]
+    table = {label: {key: [pv.get(name, {}).get("methods", {}).get(label, {}).get(key) for pv in per_value]
+                     for key, _ in SWEEP_METRICS} for label in labels}
+    summary = {"meta": meta, "scenario": name, "values": values, "methods": table}
+    write_json_atomic(out / "summary.json", _finite(summary))
+    atomic_write_text(out / "summary.md", _markdown(summary))
+    _plot(summary, out / "sweep.png")
+    return summary
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+def _cell(s: dict[str, float] | None) -> str:
+    if not s or s.get("n", 0) == 0 or not math.isfinite(s["mean"]):
+        return "–"
+    if not math.isfinite(s["lo"]):
+        return f"{s['mean']:.1f}"
+    return f"{s['mean']:.1f} ± {(s['hi'] - s['lo']) / 2:.1f}"
+
+
+def _markdown(summary: dict[str, Any]) -> str:
+    meta = summary["meta"]
+    lines = ["# Sweep summary", "",
+             f"Scenario {meta['scenario']}; `{meta['param']}` over "
+             f"{', '.join(json.dumps(v) for v in meta['values'])}; {meta['episodes']} episodes per value "
+             f"and method from seed {meta['seed']} (the same seeds at every value); ± is the 95% "
+             "confidence half-width.", ""]
+    for key, label in SWEEP_METRICS:
+        header = " | ".join(json.dumps(v) for v in summary["values"])
+        lines += [f"## {label}", "", f"| method | {header} |", "|---|" + "---|" * len(summary["values"])]
+        for method, metrics in summary["methods"].items():
+            lines.append(f"| {method} | " + " | ".join(_cell(s) for s in metrics[key]) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _plot(summary: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    values = summary["values"]
+    numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+    fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(5 * len(SWEEP_METRICS), 3.8))
+    methods = list(summary["methods"])
+    for ax, (key, label) in zip(axes, SWEEP_METRICS, strict=True):
+        for j, method in enumerate(methods):
+            stats = summary["methods"][method][key]
+            mean = np.array([s["mean"] if s else np.nan for s in stats], dtype=float)
+            lo = np.array([s["lo"] if s else np.nan for s in stats], dtype=float)
+            hi = np.array([s["hi"] if s else np.nan for s in stats], dtype=float)
+            if numeric:
+                x = np.asarray(values, dtype=float)
+                ax.plot(x, mean, marker="o", label=method)
+                ax.fill_between(x, lo, hi, alpha=0.2)
+            else:
+                width = 0.8 / max(len(methods), 1)
+                x = np.arange(len(values)) + j * width
+                ax.bar(x, mean, width, yerr=np.nan_to_num(np.vstack([mean - lo, hi - mean])), label=method,
+                       capsize=3)
+                ax.set_xticks(np.arange(len(values)) + 0.4 - width / 2, [json.dumps(v) for v in values])
+        if key.endswith("_pct"):
+            ax.set_ylim(-5, 105)
+        ax.set_xlabel(summary["meta"]["param"])
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.suptitle(f"{summary['scenario']}: {summary['meta']['param']} sweep")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+__all__ = ["SWEEP_METRICS", "sweep", "write_sweep_report"]

@@ -1,0 +1,62 @@
+"""``orr-nav sweep``: one field over values, the same seeds at every value, files rebuilt by
+``orr-nav report``."""
+
+from __future__ import annotations
+
+import csv
+import json
+from importlib import resources
+
+from orr_drake.cli import main
+
+
+def _short_corridor(tmp_path):
+    text = resources.files("orr_drake").joinpath("scenarios/corridor.yaml").read_text()
+    path = tmp_path / "short_corridor.yaml"
+    path.write_text(text.replace("time_limit_s: 60.0", "time_limit_s: 2.0"))
+    return str(path)
+
+
+def test_sweep_runs_every_value_on_the_same_seeds_and_report_rebuilds_it(tmp_path, capsys):
+    out = tmp_path / "sw"
+    argv = ["sweep", _short_corridor(tmp_path), "--param", "pedestrians.see_robot", "--values", "true,false",
+            "--methods", "goal_seeker,classical", "--episodes", "2", "--seed", "5", "--workers", "1",
+            "--no-progress", "--out", str(out)]
+    assert main(argv) == 0
+    assert "# Sweep summary" in capsys.readouterr().out
+    with (out / "sweep.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * 2 * 2 and {r["value"] for r in rows} == {"true", "false"}
+    for value in ("true", "false"):
+        seeds = sorted(r["seed"] for r in rows if r["value"] == value and r["method"] == "classical")
+        assert seeds == ["5", "6"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["values"] == [True, False] and set(summary["methods"]) == {"goal_seeker", "classical"}
+    assert len(summary["methods"]["classical"]["success_pct"]) == 2
+    assert (out / "sweep.png").stat().st_size > 1000
+    assert "pedestrians.see_robot" in (out / "summary.md").read_text()
+    (out / "sweep.csv").unlink()
+    assert main(["report", str(out)]) == 0
+    assert (out / "sweep.csv").is_file()
+    # --resume reuses every finished value.
+    capsys.readouterr()
+    assert main([*argv, "--resume"]) == 0
+    assert capsys.readouterr().out.count("finished before, reused") == 2
+
+
+def test_numeric_sweep_plots_lines(tmp_path):
+    out = tmp_path / "sw"
+    assert main(["sweep", _short_corridor(tmp_path), "--param", "faults.lidar_dropout", "--values", "0,0.3",
+                 "--methods", "classical", "--episodes", "1", "--workers", "1", "--no-progress",
+                 "--out", str(out)]) == 0
+    assert json.loads((out / "summary.json").read_text())["values"] == [0, 0.3]
+
+
+def test_sweep_bad_input_is_one_line(tmp_path, capsys):
+    base = ["sweep", "corridor", "--methods", "classical", "--out", str(tmp_path / "sw")]
+    for extra in (["--param", "faults.lidar_dropout", "--values", "0,2"],
+                  ["--param", "nope.x", "--values", "1"], ["--param", "static.density", "--values", ","]):
+        assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1
+    assert not (tmp_path / "sw").exists()
