@@ -161,19 +161,25 @@ def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
     return train_main(rest)
 
 
-def cmd_evaluate(args: argparse.Namespace) -> int:
-    """``orr-nav evaluate``: methods × scenarios × seeded episodes → tables and plots."""
-    from orr_drake.evaluation.harness import MethodSpec, evaluate
+def _run_options(args: argparse.Namespace) -> list:
+    """The method specs of ``--methods``, with ``--workers``, ``--episodes`` and ``--seed``
+    checked: what ``evaluate`` and ``sweep`` share, refused before anything is written."""
+    from orr_drake.evaluation.harness import MethodSpec, check_episodes_and_seed
 
     specs = [MethodSpec.parse(m) for m in args.methods.split(",") if m.strip()]
     if not specs:
         raise OrrError("--methods: expected a comma-separated list, e.g. orr,classical")
     if args.workers is not None and args.workers < 1:
         raise OrrError(f"--workers: expected an integer >= 1, got {args.workers}")
-    from orr_drake.seeding import MAX_SEED, seed_problem
+    check_episodes_and_seed(args.episodes, args.seed)
+    return specs
 
-    if seed_problem(args.seed) or args.seed + max(args.episodes, 1) > MAX_SEED:
-        raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(args.seed)[:40]}")
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    """``orr-nav evaluate``: methods × scenarios × seeded episodes → tables and plots."""
+    from orr_drake.evaluation.harness import evaluate
+
+    specs = _run_options(args)
     out = Path(args.out)
     _check_writable("--out", str(out), directory=True)
     overrides = _parse_overrides(args.set)
@@ -185,14 +191,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``orr-nav sweep``: one scenario field over several values, every method on the same seeds."""
-    from orr_drake.evaluation.harness import MethodSpec
     from orr_drake.evaluation.sweep import sweep
 
-    specs = [MethodSpec.parse(m) for m in args.methods.split(",") if m.strip()]
-    if not specs:
-        raise OrrError("--methods: expected a comma-separated list, e.g. orr,classical")
-    if args.workers is not None and args.workers < 1:
-        raise OrrError(f"--workers: expected an integer >= 1, got {args.workers}")
+    specs = _run_options(args)
     values = []
     for text in (v for v in args.values.split(",") if v.strip()):
         try:

@@ -295,6 +295,17 @@ def _resumable_rows(out: Path, tasks: list[tuple], names: dict[str, str], log: A
     return rows
 
 
+def check_episodes_and_seed(episodes: Any, seed: Any) -> None:
+    """One-line ``OrrError`` unless ``episodes >= 1`` and seeds ``seed .. seed + episodes - 1``
+    are all valid episode seeds (integers in [0, 2^63))."""
+    from orr_drake.seeding import MAX_SEED, seed_problem
+
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise OrrError(f"--episodes: expected an integer >= 1, got {episodes!r}")
+    if seed_problem(seed) or seed + episodes > MAX_SEED:
+        raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(seed)[:40]}")
+
+
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
              workers: int | None = None, progress: bool = True, log: Any = print,
              resume: bool = False, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -304,12 +315,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     (every row is a function of its scenario, method and seed, so the result is the same)."""
     from orr_drake.config import load_scenario
     from orr_drake.evaluation.report import write_report
-    from orr_drake.seeding import MAX_SEED, seed_problem
-
-    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-        raise OrrError(f"--episodes: expected an integer >= 1, got {episodes!r}")
-    if seed_problem(seed) or seed + episodes > MAX_SEED:
-        raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(seed)[:40]}")
+    check_episodes_and_seed(episodes, seed)
     # Bad names and overrides fail here, before any worker starts.
     names = [load_scenario(s, overrides).name for s in scenarios]
     labels = [m.label for m in methods]
@@ -430,5 +436,6 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
     return len(common), diffs
 
 
-__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "compare_episode_files", "evaluate",
+__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "check_episodes_and_seed",
+           "compare_episode_files", "evaluate",
            "format_cell", "read_episodes", "read_partial_rows", "rows_to_csv", "run_one"]

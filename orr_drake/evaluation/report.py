@@ -54,7 +54,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _cell(s: dict[str, float], digits: int = 1) -> str:
+def ci_cell(s: dict[str, float], digits: int = 1) -> str:
+    """``mean ± half-width`` of a ``mean_ci`` result (``–`` without values)."""
     if s["n"] == 0 or math.isnan(s["mean"]):
         return "–"
     if math.isnan(s["lo"]):
@@ -90,10 +91,10 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
               "|---|---|---|---|---|---|---|---|---|---|"]
     for scen, block in summary.items():
         for m, s in block["methods"].items():
-            lines.append(f"| {scen} | {m} | {_cell(s['success_pct'])} | {_cell(s['nav_time_s'])} | "
-                         f"{_cell(s['path_length_m'])} | {_cell(s['path_ratio'], 3)} | "
-                         f"{_cell(s['collision_pct'])} | {_cell(s['fallback_switches'])} | "
-                         f"{_cell(s['relation_ms'], 2)} | {_cell(s['decision_ms'], 2)} |")
+            lines.append(f"| {scen} | {m} | {ci_cell(s['success_pct'])} | {ci_cell(s['nav_time_s'])} | "
+                         f"{ci_cell(s['path_length_m'])} | {ci_cell(s['path_ratio'], 3)} | "
+                         f"{ci_cell(s['collision_pct'])} | {ci_cell(s['fallback_switches'])} | "
+                         f"{ci_cell(s['relation_ms'], 2)} | {ci_cell(s['decision_ms'], 2)} |")
     lines += ["", "## Statistical tests (one-way ANOVA, Tukey's HSD)", ""]
     for scen, block in summary.items():
         names = list(block["methods"])
@@ -124,9 +125,9 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                 s = block["methods"].get(label)
                 if s is None:
                     continue
-                lines.append(f"| {scen} | {label} | {_cell(s['success_pct'])} | "
-                             f"{_cell(s['collision_pct'])} | "
-                             f"{_cell(s['path_length_m'])} | {_cell(s['decision_ms'], 2)} |")
+                lines.append(f"| {scen} | {label} | {ci_cell(s['success_pct'])} | "
+                             f"{ci_cell(s['collision_pct'])} | "
+                             f"{ci_cell(s['path_length_m'])} | {ci_cell(s['decision_ms'], 2)} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -163,14 +164,14 @@ def plot_summary(summary: dict[str, Any], out_dir: Path) -> list[Path]:
     return paths
 
 
-def _json_safe(value: Any) -> Any:
+def json_safe(value: Any) -> Any:
     """NaN / inf → None, recursively (strict JSON has no NaN)."""
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
+        return {k: json_safe(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
+        return [json_safe(v) for v in value]
     return value
 
 
@@ -191,10 +192,10 @@ def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str
                                for m in dict.fromkeys(r["method"] for r in rows)]
     meta = {**meta, "partial": True} if partial else {k: v for k, v in meta.items() if k != "partial"}
     summary = summarize(rows)
-    write_json_atomic(out / "summary.json", _json_safe({"meta": meta, "scenarios": summary}))
+    write_json_atomic(out / "summary.json", json_safe({"meta": meta, "scenarios": summary}))
     atomic_write_text(out / "summary.md", render_markdown(summary, meta))
     plot_summary(summary, out)
     return summary
 
 
-__all__ = ["METRICS", "plot_summary", "render_markdown", "summarize", "write_report"]
+__all__ = ["METRICS", "ci_cell", "json_safe", "plot_summary", "render_markdown", "summarize", "write_report"]

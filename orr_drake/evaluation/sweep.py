@@ -14,14 +14,13 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 from pathlib import Path
 from typing import Any
 
 from orr_drake.config import brief, load_scenario
 from orr_drake.errors import OrrError
-from orr_drake.evaluation.harness import COLUMNS, MethodSpec, evaluate, read_episodes
-from orr_drake.evaluation.report import summarize
+from orr_drake.evaluation.harness import COLUMNS, MethodSpec, check_episodes_and_seed, evaluate, read_episodes
+from orr_drake.evaluation.report import ci_cell, json_safe, summarize
 from orr_drake.fileio import atomic_write_text, write_json_atomic
 
 #: The metrics the sweep tables and plots (key in ``summarize``'s output, axis label).
@@ -36,6 +35,7 @@ def sweep(scenario: str, field: str, values: list[Any], methods: list[MethodSpec
     (episodes ``seed .. seed + episodes - 1`` at every value) and write the sweep files."""
     if not values:
         raise OrrError("--values: expected a comma-separated list of at least one value")
+    check_episodes_and_seed(episodes, seed)
     if not isinstance(field, str) or not field or field in (overrides or {}):
         raise OrrError("--param: expected a dotted scenario field not also given with --set, "
                        f"got {brief(field)}")
@@ -95,28 +95,10 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
     table = {label: {key: [pv.get(name, {}).get("methods", {}).get(label, {}).get(key) for pv in per_value]
                      for key, _ in SWEEP_METRICS} for label in labels}
     summary = {"meta": meta, "scenario": name, "values": values, "methods": table}
-    write_json_atomic(out / "summary.json", _finite(summary))
+    write_json_atomic(out / "summary.json", json_safe(summary))
     atomic_write_text(out / "summary.md", _markdown(summary))
     _plot(summary, out / "sweep.png")
     return summary
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj
-
-
-def _cell(s: dict[str, float] | None) -> str:
-    if not s or s.get("n", 0) == 0 or not math.isfinite(s["mean"]):
-        return "–"
-    if not math.isfinite(s["lo"]):
-        return f"{s['mean']:.1f}"
-    return f"{s['mean']:.1f} ± {(s['hi'] - s['lo']) / 2:.1f}"
 
 
 def _markdown(summary: dict[str, Any]) -> str:
@@ -130,7 +112,7 @@ def _markdown(summary: dict[str, Any]) -> str:
         header = " | ".join(json.dumps(v) for v in summary["values"])
         lines += [f"## {label}", "", f"| method | {header} |", "|---|" + "---|" * len(summary["values"])]
         for method, metrics in summary["methods"].items():
-            lines.append(f"| {method} | " + " | ".join(_cell(s) for s in metrics[key]) + " |")
+            lines.append(f"| {method} | " + " | ".join(ci_cell(s) if s else "–" for s in metrics[key]) + " |")
         lines.append("")
     return "\n".join(lines)
 
