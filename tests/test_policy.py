@@ -23,6 +23,7 @@ from orr_drake.policy.networks import (
     OrrFeaturesExtractor,
     eq6_readout,
     gat_attention,
+    trim_padding,
 )
 from orr_drake.policy.observation import observation_space
 
@@ -114,6 +115,26 @@ def test_gat_attention_reproduces_layer():
     with pytest.raises(ValueError, match="no attention"):
         GraphEncoder(F, "gcn").attention(obs["nodes"], obs["adjacency"], obs["mask"])
     assert gat_attention(conv, obs["nodes"][0], a[0]).shape == (1, N, N, 4)
+
+
+@pytest.mark.parametrize("kind", GRAPH_KINDS)
+def test_trimmed_padding_gives_the_padded_output(kind):
+    torch.manual_seed(0)
+    enc = GraphEncoder(F, kind)
+    obs = _batch(3)  # 4 real nodes of 32
+    nodes, adj, mask = obs["nodes"].clone(), obs["adjacency"].clone(), obs["mask"].clone()
+    mask[1, 6] = 1.0  # one graph with a real node at slot 6 keeps slots 0..6 for all
+    nodes[1, 6] = 0.3
+    n, a, m = trim_padding(nodes, adj, mask)
+    assert n.shape == (3, 7, F) and a.shape == (3, 7, 7) and m.shape == (3, 7)
+    with torch.no_grad():
+        trimmed = enc(nodes, adj, mask)
+        h = enc.node_embeddings(nodes, adj, mask)  # every slot: node_embeddings does not trim
+        padded_out = eq6_readout(h, adj, mask, enc.readout.weight, enc.readout.bias)
+    torch.testing.assert_close(trimmed, padded_out, atol=1e-6, rtol=1e-6)
+    empty = torch.zeros(2, N)
+    assert trim_padding(nodes[:2], adj[:2], empty)[2].shape == (2, 1)
+    assert trim_padding(nodes, adj, torch.ones(3, N))[0] is nodes  # nothing to trim: no copy
 
 
 def test_extractor_in_sb3_ppo_state_dependent_std():

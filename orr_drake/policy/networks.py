@@ -79,6 +79,22 @@ def eq6_readout(h: Tensor, adj: Tensor, mask: Tensor, weight: Tensor, bias: Tens
     return torch.einsum("bn,bnd->bd", row, z) / n_v
 
 
+def trim_padding(nodes: Tensor, adj: Tensor, mask: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Drop the trailing node slots that are padding in every graph of the batch.
+
+    Padded nodes neither send nor receive (``masked_adjacency``) and eq 6 ignores them, so
+    the GNN's output is the same up to float rounding (~1e-8: the sums run over fewer
+    zeros) while its cost follows the real node count: a PPO minibatch of 64 graphs with
+    3–5 real nodes of 32 slots costs a third of the padded one (docs/design.md, measured
+    facts). Keeps at least one slot, so an all-padding batch still has a shape.
+    """
+    used = torch.nonzero(mask.reshape(-1, mask.shape[-1]).ne(0).any(dim=0))
+    n = int(used[-1]) + 1 if len(used) else 1
+    if n == mask.shape[-1]:
+        return nodes, adj, mask
+    return nodes[..., :n, :], adj[..., :n, :n], mask[..., :n]
+
+
 def gat_attention(conv: DenseGATConv, x: Tensor, adj: Tensor, add_loop: bool = True) -> Tensor:
     """The attention coefficients α_ij of a ``DenseGATConv`` layer, ``(B, N, N, H)``.
 
@@ -199,6 +215,10 @@ class GraphEncoder(nn.Module):
         return h
 
     def forward(self, nodes: Tensor, adj: Tensor, mask: Tensor) -> Tensor:
+        if not torch.jit.is_tracing():
+            # A trace would freeze the trimmed size into the graph: the deployed trace
+            # (PolicySystem) keeps every slot, and so its bits.
+            nodes, adj, mask = trim_padding(nodes, adj, mask)
         h = self.node_embeddings(nodes, adj, mask)
         return eq6_readout(h, adj, mask, self.readout.weight, self.readout.bias)
 
