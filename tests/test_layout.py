@@ -344,3 +344,27 @@ def test_unreachable_goal_distance_is_a_one_line_layout_error():
         generate_layout(cfg, 0)
     msg = str(info.value)
     assert "\n" not in msg and "min_distance" in msg
+
+
+@pytest.mark.parametrize("name", ["indoor_dynamic", "outdoor_semistructured", "campus"])
+def test_one_point_clearance_is_the_vector_formula_bit_for_bit(name):
+    lay = generate_layout(load_scenario(name), 3)
+    rng = np.random.default_rng(0)
+    w, h = lay.size
+    pts = np.vstack([rng.uniform([-1, -1], [w + 1, h + 1], (400, 2)),
+                     lay.boxes[:, :2], lay.circles[:, :2], [[0.0, 0.0], [w, h]]])
+    many = lay.static_clearance(pts)  # the vectorised reference
+    one = np.array([lay.static_clearance(p[None])[0] for p in pts])
+    assert one.tobytes() == many.tobytes()
+
+
+def test_one_region_sample_keeps_the_generator_stream():
+    # _sample_in skips rng.choice for a single region but must draw what it draws.
+    regions = np.array([[0.0, 0.0, 4.0, 3.0]])
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    for _ in range(50):
+        p = layout_module._sample_in(a, regions, margin=0.2)
+        k = b.choice(1, p=np.array([1.0]))
+        q = b.uniform(regions[k, :2] + 0.2, np.maximum(regions[k, 2:] - 0.2, regions[k, :2] + 0.2))
+        assert p.tobytes() == q.tobytes()
+    assert a.random() == b.random()

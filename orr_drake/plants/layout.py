@@ -8,9 +8,11 @@ scenario and seed always give the same layout, whatever ran before in the proces
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from orr_drake._kernels import seg_box_min_nb, seg_circle_min_nb
 from orr_drake.config import Box, ScenarioConfig
@@ -29,6 +31,24 @@ GRID_RESOLUTION = 0.1
 MAX_ATTEMPTS = 40
 #: Furniture placement stops after this many obstacles in a row found no free spot.
 SATURATED = 20
+
+@njit(cache=True)
+def point_clearance_nb(x: float, y: float, w: float, h: float, boxes: np.ndarray, circles: np.ndarray
+                       ) -> float:
+    """``Layout.static_clearance`` of one point, in the reference's arithmetic: the walls,
+    ``point_box_distance`` (hypot of the gaps outside each box) and the circles' centre
+    distance sqrt(dx² + dy²) less the radius."""
+    d = min(min(min(x, w - x), y), h - y)
+    for k in range(boxes.shape[0]):
+        dx = max(max(boxes[k, 0] - x, x - boxes[k, 2]), 0.0)
+        dy = max(max(boxes[k, 1] - y, y - boxes[k, 3]), 0.0)
+        d = min(d, math.hypot(dx, dy))
+    for k in range(circles.shape[0]):
+        dx = x - circles[k, 0]
+        dy = y - circles[k, 1]
+        d = min(d, math.sqrt(dx * dx + dy * dy) - circles[k, 2])
+    return d
+
 
 @dataclass(eq=False)
 class Layout:
@@ -77,6 +97,10 @@ class Layout:
     def static_clearance(self, points: np.ndarray) -> np.ndarray:
         """Distance from points ``(P, 2)`` to the nearest static obstacle or wall."""
         w, h = self.size
+        if len(points) == 1:
+            # One point (sampling at reset, thousands of calls): the same arithmetic in scalars.
+            x, y = float(points[0, 0]), float(points[0, 1])
+            return np.array([point_clearance_nb(x, y, w, h, self.boxes, self.circles)])
         d = np.minimum.reduce(
             [points[:, 0], w - points[:, 0], points[:, 1], h - points[:, 1]]
         )
@@ -112,8 +136,14 @@ def regions_or_room(regions: list[Box], size: tuple[float, float]) -> np.ndarray
 
 
 def _sample_in(rng: np.random.Generator, regions: np.ndarray, margin: float = 0.0) -> np.ndarray:
-    areas = np.prod(np.maximum(regions[:, 2:] - regions[:, :2] - 2 * margin, 1e-9), axis=1)
-    k = rng.choice(len(regions), p=areas / areas.sum())
+    if len(regions) == 1:
+        # What rng.choice(1, p=[1.0]) does, without its checks (~40 us a call at reset):
+        # it draws one uniform double and returns 0. Drawing it keeps the stream as it was.
+        rng.random()
+        k = 0
+    else:
+        areas = np.prod(np.maximum(regions[:, 2:] - regions[:, :2] - 2 * margin, 1e-9), axis=1)
+        k = rng.choice(len(regions), p=areas / areas.sum())
     lo = regions[k, :2] + margin
     hi = np.maximum(regions[k, 2:] - margin, lo)
     return rng.uniform(lo, hi)
