@@ -1,12 +1,14 @@
 """Compiled (numba) loops for the per-tick geometry on the hot path.
 
-The numpy versions in ``geometry`` are the reference; tests check these against them.
+The numpy versions in ``geometry`` are the reference; tests check these against them
+(``grid_astar_nb``'s reference is the Python search in ``controllers.global_planner``).
 Loops beat numpy here because the arrays are small (hundreds of rays, tens of shapes)
 and numpy's per-call overhead dominates (docs/design.md: 0.7 ms numpy vs 0.08 ms numba).
 """
 
 from __future__ import annotations
 
+import heapq
 import math
 
 import numpy as np
@@ -242,3 +244,75 @@ def relation_core_nb(pos, vel, cls, table, alpha, beta, d_max, v_max, d_th, v_st
             norm = weights[i, j] / rowmax if rowmax > 0.0 else 0.0
             value = min(max(norm * corr * (1.0 - omega) + omega * hist, 0.0), 1.0)
             raw[i, j] = 0.0 if j == i else value
+
+
+@njit(cache=True, fastmath=False)
+def grid_astar_nb(occ, penalty, si, sj, gi, gj):  # pragma: no cover
+    """8-connected A* from cell ``(si, sj)`` to ``(gi, gj)`` on the boolean grid ``occ``
+    (True: blocked; the start cell itself is never checked).
+
+    A move into cell n costs ``w`` (1 or √2), or ``w * penalty[n]`` when ``penalty`` is a
+    grid of ``occ``'s shape; a ``(0, 0)`` ``penalty`` means none. Returns the cells
+    ``(K, 2)`` from start to goal, or ``(0, 2)`` when the goal cannot be reached.
+
+    Mirrors ``controllers.global_planner._grid_astar_cells_py`` bit for bit (tested): the
+    same move order and weights, heuristic ``hypot`` (numba's ``math.hypot`` calls the C
+    ``hypot`` that ``np.hypot`` calls; CPython's own ``math.hypot`` rounds differently),
+    heap entries ``(f, d, i, j)`` ordered as Python orders ``(f, d, (i, j))``, skipping
+    closed cells on pop, the strict ``nd < dist`` test, and stopping when the goal pops.
+    Every entry is distinct (a cell is pushed again only with a strictly smaller ``d``),
+    so the pop order is fixed by the ordering alone.
+    """
+    nx, ny = occ.shape
+    use_penalty = penalty.size > 0
+    diag = 2.0 ** 0.5
+    mi = (1, -1, 0, 0, 1, 1, -1, -1)
+    mj = (0, 0, 1, -1, 1, -1, 1, -1)
+    mw = (1.0, 1.0, 1.0, 1.0, diag, diag, diag, diag)
+    dist = np.full((nx, ny), np.inf)
+    parent = np.full((nx, ny), -1, dtype=np.int64)
+    closed = np.zeros((nx, ny), dtype=np.bool_)
+    dist[si, sj] = 0.0
+    heap = [(0.0, 0.0, si, sj)]
+    found = False
+    while len(heap) > 0:
+        _, d, ci, cj = heapq.heappop(heap)
+        if closed[ci, cj]:
+            continue
+        closed[ci, cj] = True
+        if ci == gi and cj == gj:
+            found = True
+            break
+        for k in range(8):
+            ni = ci + mi[k]
+            nj = cj + mj[k]
+            if ni < 0 or ni >= nx or nj < 0 or nj >= ny or occ[ni, nj]:
+                continue
+            if use_penalty:
+                nd = d + mw[k] * penalty[ni, nj]
+            else:
+                nd = d + mw[k]
+            if nd < dist[ni, nj]:
+                dist[ni, nj] = nd
+                parent[ni, nj] = ci * ny + cj
+                h = math.hypot(ni - gi, nj - gj)
+                heapq.heappush(heap, (nd + h, nd, ni, nj))
+    if not found:
+        return np.empty((0, 2), dtype=np.int64)
+    count = 1
+    ci, cj = gi, gj
+    while ci != si or cj != sj:
+        p = parent[ci, cj]
+        ci = p // ny
+        cj = p % ny
+        count += 1
+    cells = np.empty((count, 2), dtype=np.int64)
+    ci, cj = gi, gj
+    for k in range(count - 1, -1, -1):
+        cells[k, 0] = ci
+        cells[k, 1] = cj
+        if k > 0:
+            p = parent[ci, cj]
+            ci = p // ny
+            cj = p % ny
+    return cells

@@ -18,11 +18,14 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
+from orr_drake._kernels import grid_astar_nb
 from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.plants.layout import Layout
 
 #: Extra clearance (m) beyond the robot radius demanded of planned states.
 DEFAULT_MARGIN = 0.3
+#: ``grid_astar_nb``'s "no clearance penalty".
+_NO_PENALTY = np.zeros((0, 0))
 
 
 def _ompl_seed(seed: int) -> int:
@@ -55,33 +58,34 @@ def path_is_clear(layout: Layout, path: np.ndarray, radius: float) -> bool:
     return all(layout.line_clear(path[k], path[k + 1], radius) for k in range(len(path) - 1))
 
 
-def grid_astar_path(
-    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, resolution: float = 0.1,
-    clearance_band: float = 0.0, clearance_cost: float = 0.0, shortcut_radius: float | None = None,
-) -> np.ndarray | None:
-    """8-connected A* on the occupancy grid inflated by ``radius`` (+ half a cell diagonal,
-    so that every move between free neighbouring cell centres, diagonals included, stays
-    clear: each point of it lies within half a diagonal of one of its ends), then shortcut.
-
-    With ``clearance_cost > 0`` a move into a cell within ``clearance_band`` of the blocked
-    cells costs up to ``1 + clearance_cost`` times more, so the route keeps to the middle of
-    narrow gaps; shortcuts then must clear ``shortcut_radius`` (default ``radius``).
-
-    Returns ``(K, 2)`` world points from ``start`` to ``goal``, or None when no route exists.
-    """
+def _astar_grids(
+    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, resolution: float,
+    clearance_band: float, clearance_cost: float,
+) -> tuple[np.ndarray, np.ndarray | None, tuple[int, int], tuple[int, int]]:
+    """``grid_astar_path``'s search input: the inflated occupancy grid (start and goal cells
+    cleared), the per-cell move-cost factor (None: none) and the start and goal cells."""
     inflate = radius + resolution * np.sqrt(0.5)
     occ = occupancy_grid(layout.size, layout.boxes, layout.circles, inflate, resolution)
     if clearance_cost > 0 and clearance_band > 0 and occ.any():
         from scipy import ndimage
 
         dist_to_occ = ndimage.distance_transform_edt(~occ) * resolution
-        penalty = (1.0 + clearance_cost * np.clip(1.0 - (dist_to_occ - resolution) / clearance_band,
-                                                   0.0, 1.0)).tolist()
+        penalty = 1.0 + clearance_cost * np.clip(1.0 - (dist_to_occ - resolution) / clearance_band,
+                                                 0.0, 1.0)
     else:
         penalty = None
     s = grid_cell(start, resolution, occ.shape)
     g = grid_cell(goal, resolution, occ.shape)
     occ[s] = occ[g] = False  # start and goal are known clear in continuous space
+    return occ, penalty, s, g
+
+
+def _grid_astar_cells_py(
+    occ: np.ndarray, penalty: np.ndarray | None, s: tuple[int, int], g: tuple[int, int],
+) -> np.ndarray | None:
+    """The pure-Python A* that ``_kernels.grid_astar_nb`` compiles (its reference, tested
+    bit for bit): cells ``(K, 2)`` from ``s`` to ``g``, or None when ``g`` is unreachable."""
+    penalty = None if penalty is None else penalty.tolist()
     nx, ny = occ.shape
     moves = [(1, 0, 1.0), (-1, 0, 1.0), (0, 1, 1.0), (0, -1, 1.0),
              (1, 1, 2**0.5), (1, -1, 2**0.5), (-1, 1, 2**0.5), (-1, -1, 2**0.5)]
@@ -114,9 +118,51 @@ def grid_astar_path(
     cells = [g]
     while cells[-1] != s:
         cells.append(parent[cells[-1]])
-    pts = (np.array(cells[::-1], dtype=float) + 0.5) * resolution
+    return np.array(cells[::-1], dtype=np.int64)
+
+
+def _grid_astar_cells(
+    occ: np.ndarray, penalty: np.ndarray | None, s: tuple[int, int], g: tuple[int, int],
+) -> np.ndarray | None:
+    """``_grid_astar_cells_py`` compiled: the same cells, or None."""
+    cells = grid_astar_nb(occ, _NO_PENALTY if penalty is None else penalty, s[0], s[1], g[0], g[1])
+    return None if len(cells) == 0 else cells
+
+
+def _cells_to_path(
+    layout: Layout, cells: np.ndarray, start: np.ndarray, goal: np.ndarray, resolution: float,
+    shortcut_radius: float,
+) -> np.ndarray:
+    """Cell centres, with the exact start and goal at the ends, then shortcut."""
+    pts = (np.asarray(cells, dtype=float) + 0.5) * resolution
     pts[0], pts[-1] = start, goal
-    return shortcut_path(layout, pts, radius if shortcut_radius is None else shortcut_radius)
+    return shortcut_path(layout, pts, shortcut_radius)
+
+
+def grid_astar_path(
+    layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, resolution: float = 0.1,
+    clearance_band: float = 0.0, clearance_cost: float = 0.0, shortcut_radius: float | None = None,
+) -> np.ndarray | None:
+    """8-connected A* on the occupancy grid inflated by ``radius`` (+ half a cell diagonal,
+    so that every move between free neighbouring cell centres, diagonals included, stays
+    clear: each point of it lies within half a diagonal of one of its ends), then shortcut.
+
+    With ``clearance_cost > 0`` a move into a cell within ``clearance_band`` of the blocked
+    cells costs up to ``1 + clearance_cost`` times more, so the route keeps to the middle of
+    narrow gaps; shortcuts then must clear ``shortcut_radius`` (default ``radius``).
+
+    The search runs compiled (``_kernels.grid_astar_nb``, bit for bit the Python
+    ``_grid_astar_cells_py``).
+
+    Returns ``(K, 2)`` world points from ``start`` to ``goal``, or None when no route exists.
+    """
+    occ, penalty, s, g = _astar_grids(layout, start, goal, radius, resolution, clearance_band,
+                                      clearance_cost)
+    cells = _grid_astar_cells(occ, penalty, s, g)
+    if cells is None:
+        return None
+    return _cells_to_path(layout, cells, start, goal, resolution,
+                          radius if shortcut_radius is None else shortcut_radius)
 
 
 def _ompl_path(
@@ -262,9 +308,17 @@ class GlobalPlanner(LeafSystem):
         waypoints: abstract ``np.ndarray (K, 2)`` world points, start to goal.
     """
 
-    def __init__(self, layout: Layout, seed: int | None = None, **plan_kwargs) -> None:
+    def __init__(self, layout: Layout, seed: int | None = None, path: np.ndarray | None = None,
+                 **plan_kwargs) -> None:
+        """Plan for ``layout`` (with ``seed``, default the layout's), or take ``path``: the
+        one ``plan_global_path(layout, seed)`` already returned (the gym env plans it at
+        reset and would otherwise plan it twice)."""
         super().__init__()
-        self._path = plan_global_path(layout, layout.seed if seed is None else seed, **plan_kwargs)
+        if path is not None and plan_kwargs:
+            raise ValueError("GlobalPlanner: pass a planned path or planning options, not both")
+        if path is None:
+            path = plan_global_path(layout, layout.seed if seed is None else seed, **plan_kwargs)
+        self._path = np.array(path, dtype=float).reshape(-1, 2)
         self._path.setflags(write=False)
         self.DeclareAbstractOutputPort(
             "waypoints", lambda: AbstractValue.Make(np.zeros((0, 2))), self._calc,

@@ -189,7 +189,8 @@ class OrrNavEnv(gym.Env):
         c(perception["relation_graph"].GetOutputPort("graph"), reward.GetInputPort("graph"))
         if self.expert or self.guide == "planner":
             # The planner only watches (its path guides, its command labels): no PID of its own.
-            teacher = builder.AddNamedSystem("planner", make_classical(layout, with_pid=False))
+            teacher = builder.AddNamedSystem("planner", make_classical(layout, with_pid=False,
+                                                                 global_path=self._path))
             c(estimator.GetOutputPort("pose_estimate"), teacher.GetInputPort("pose_estimate"))
             c(perception["tracker"].GetOutputPort("tracks"), teacher.GetInputPort("tracks"))
             c(systems["lidar"].GetOutputPort("scan"), teacher.GetInputPort("scan"))

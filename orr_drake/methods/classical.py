@@ -11,6 +11,7 @@ reaches the command in the same tick)::
 
 from __future__ import annotations
 
+import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from orr_drake.controllers.global_planner import GlobalPlanner
@@ -42,7 +43,7 @@ def add_dstar_chain(
 
 
 def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
-                   with_pid: bool = True) -> Diagram:
+                   with_pid: bool = True, global_path: np.ndarray | None = None) -> Diagram:
     """The classical method for ``layout`` as a Diagram.
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; outputs
@@ -54,11 +55,13 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
     ``tracks`` inputs and a ``local_path`` output). ``with_pid=False`` leaves the PID out
     (no ``velocity_estimate`` input, no ``command`` output): what the learned methods and
     the gym env use, which only read its ``path`` and ``velocity_reference``.
+    ``global_path`` is the layout's global path when the caller has already planned it
+    (``plan_global_path(layout, layout.seed)``, as the gym env does at reset).
     """
     cfg = layout.scenario
     dt = cfg.control_period_s
     b = DiagramBuilder()
-    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed))
+    glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed, path=global_path))
     local, follow, governor = add_dstar_chain(b, layout, local_planner)
     select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3, dt=dt))
     b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
