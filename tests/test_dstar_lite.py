@@ -413,3 +413,41 @@ def test_bench_outdoor_grid_and_copy_figure():
     assert r["scenario"] == "outdoor_semistructured"
     assert r["grid"] == [300, 400]
     assert r["copy_median_ms"] > 0 and r["tick_median_ms"] > 0
+
+
+def _search_state(d: DStarLite) -> list[bytes]:
+    size = int(d._meta[0])
+    return [getattr(d, n).tobytes() for n in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta")] + [
+        getattr(d, n)[:size].tobytes() for n in ("_hk1", "_hk2", "_hn")] + [repr((d._km, d._last))]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_double_buffered_copy_equals_a_full_copy(seed):
+    # DStarLitePlanner's pattern: each tick copies the stored state into the planner two
+    # ticks old, which then takes only the changed cells; a full copy must agree bit for bit.
+    rng = np.random.default_rng(seed)
+    cost = random_grid(rng, (30, 40), p_block=0.1)
+    cost[0, 0] = cost[29, 39] = 1.0
+    prev = fresh(cost, (29, 39), (0, 0))
+    spare = prev.copy()
+    ref = prev.copy()
+    partial_syncs = 0
+    for tick in range(40):
+        partial_syncs += prev.derives_from(spare)
+        work = prev.copy(into=spare)
+        ref = ref.copy()
+        assert _search_state(work) == _search_state(ref)
+        cells = rng.integers(0, 30 * 40, size=rng.integers(1, 25))
+        cells = cells[(cells != 29 * 40 + 39)]
+        new_costs = rng.choice([1.0, 2.0, np.inf], size=len(cells))
+        start = (min(tick // 2, 29), min(tick, 39))
+        for d in (work, ref):
+            d.move_start(start)
+            d.update_cells(cells, new_costs)
+            d.compute_shortest_path()
+        assert _search_state(work) == _search_state(ref)
+        spare, prev = prev, work
+    assert partial_syncs >= 39  # every copy after the first took the partial path
+    stale = prev.copy()
+    prev.update_cells(np.array([5]), np.array([np.inf]))  # the base changed: no partial copy
+    assert not stale.derives_from(prev) and not prev.derives_from(stale)

@@ -24,6 +24,7 @@ Ties are broken by cell index, so results are deterministic.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -41,6 +42,11 @@ _DI = np.array([1, -1, 0, 0, 1, 1, -1, -1], dtype=np.int64)
 _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], dtype=np.int64)
 # meta slots: heap size, expansions, start, goal
 _HSIZE, _EXP, _START, _GOAL = 0, 1, 2, 3
+# The per-cell search arrays; what DStarLite.copy syncs.
+_CELL_ARRAYS = ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen")
+# Versions of planner states, for DStarLite.copy's lineage check (they only choose between
+# a full and a partial copy of the same state, never change a result).
+_VERSIONS = itertools.count(1)
 
 
 # ----------------------------------------------------------------------------- kernels
@@ -120,6 +126,15 @@ def _drop_stale(hk1, hk2, hn, meta, kk1, kk2, inopen):  # pragma: no cover - com
 
 
 @njit(cache=True, inline="always")
+def _touch(u, dirty, dl):  # pragma: no cover - compiled
+    # Note cell u as changed since this planner was last synced (see DStarLite.copy).
+    if not dirty[u]:
+        dirty[u] = True
+        dl[0] += 1
+        dl[dl[0]] = u
+
+
+@njit(cache=True, inline="always")
 def _h(a, b, ny, res):  # pragma: no cover - compiled
     # Octile distance in integer units (``res`` is unused: everything is in units of a cell).
     dx = abs(a // ny - b // ny)
@@ -163,7 +178,9 @@ def _best_rhs(cost, g, nx, ny, u, res):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res):  # pragma: no cover
+def _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl
+                   ):  # pragma: no cover - compiled
+    _touch(u, dirty, dl)
     if g[u] != rhs[u]:
         m = min(g[u], rhs[u])
         k1 = m + _h(meta[_START], u, ny, res) + km
@@ -179,7 +196,8 @@ def _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
 
 
 @njit(cache=True)
-def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res):  # pragma: no cover
+def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res, dirty, dl
+             ):  # pragma: no cover - compiled
     start = meta[_START]
     goal = meta[_GOAL]
     while True:
@@ -195,6 +213,7 @@ def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res
             break
         u = hn[0]
         _heap_pop(hk1, hk2, hn, meta)
+        _touch(u, dirty, dl)
         inopen[u] = False
         mu = min(g[u], rhs[u])
         n1 = mu + _h(start, u, ny, res) + km
@@ -214,7 +233,7 @@ def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res
                     continue
                 if c + g[u] < rhs[s]:
                     rhs[s] = c + g[u]
-                    _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+                    _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
         else:
             g_old = g[u]
             g[u] = np.inf
@@ -224,15 +243,15 @@ def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res
                     continue
                 if rhs[s] == c + g_old:
                     rhs[s] = _best_rhs(cost, g, nx, ny, s, res)
-                _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+                _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
             if u != goal:
                 rhs[u] = _best_rhs(cost, g, nx, ny, u, res)
-            _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+            _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
 
 
 @njit(cache=True)
 def _update_cells(cells, new_costs, cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny,
-                  res, mark):  # pragma: no cover - compiled
+                  res, mark, dirty, dl):  # pragma: no cover - compiled
     """Set cell costs and repair rhs of every vertex with a changed incident edge.
 
     A cell's cost enters the edges to its 8 neighbours and, as a corner, the diagonals
@@ -247,6 +266,7 @@ def _update_cells(cells, new_costs, cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn
         if cost[u] == new_costs[idx]:
             continue
         cost[u] = new_costs[idx]
+        _touch(u, dirty, dl)
         ui = u // ny
         uj = u % ny
         for di in range(-1, 2):
@@ -266,7 +286,7 @@ def _update_cells(cells, new_costs, cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn
         mark[v] = False
         if v != goal:
             rhs[v] = _best_rhs(cost, g, nx, ny, v, res)
-        _update_vertex(v, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res)
+        _update_vertex(v, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
     return nt
 
 
@@ -334,6 +354,10 @@ class DStarLite:
         self._kk2 = np.zeros(n)
         self._inopen = np.zeros(n, dtype=np.bool_)
         self._mark = np.zeros(n, dtype=np.bool_)
+        self._dirty = np.zeros(n, dtype=np.bool_)  # cells changed since the last sync (copy)
+        self._dl = np.zeros(n + 1, dtype=np.int64)  # [count, cells...] of the same
+        self._version = next(_VERSIONS)
+        self._base_version = 0  # a new planner derives from no other state
         cap = 2 * n + 16  # compaction keeps at most n live entries, so this never overflows
         self._hk1 = np.zeros(cap)
         self._hk2 = np.zeros(cap)
@@ -359,8 +383,10 @@ class DStarLite:
         return int(n // self.shape[1]), int(n % self.shape[1])
 
     def _update_vertex(self, u: int) -> None:
+        self._version = next(_VERSIONS)
         _update_vertex(u, self._g, self._rhs, self._kk1, self._kk2, self._inopen, self._hk1, self._hk2,
-                       self._hn, self._meta, self._km, self.shape[1], self.resolution)
+                       self._hn, self._meta, self._km, self.shape[1], self.resolution, self._dirty,
+                       self._dl)
 
     # -- API
     @property
@@ -370,6 +396,7 @@ class DStarLite:
 
     def reset_expansions(self) -> None:
         """Set the expansion counter to 0."""
+        self._version = next(_VERSIONS)
         self._meta[_EXP] = 0
 
     @property
@@ -391,8 +418,10 @@ class DStarLite:
 
     def compute_shortest_path(self) -> None:
         """Expand vertices until the start is consistent and no open key is below its key."""
+        self._version = next(_VERSIONS)
         _compute(self._cost, self._g, self._rhs, self._kk1, self._kk2, self._inopen, self._hk1, self._hk2,
-                 self._hn, self._meta, self._km, self.shape[0], self.shape[1], self.resolution)
+                 self._hn, self._meta, self._km, self.shape[0], self.shape[1], self.resolution,
+                 self._dirty, self._dl)
 
     def update_cells(self, cells: np.ndarray, new_costs: np.ndarray | float) -> int:
         """Change the cost of ``cells`` (``(K, 2)`` cell indices, or ``(K,)`` flat indices)
@@ -414,9 +443,11 @@ class DStarLite:
         _check_costs(costs, "new_costs")
         if len(flat) == 0:
             return 0
+        self._version = next(_VERSIONS)
         return int(_update_cells(flat, costs, self._cost, self._g, self._rhs, self._kk1, self._kk2,
                                  self._inopen, self._hk1, self._hk2, self._hn, self._meta, self._km,
-                                 self.shape[0], self.shape[1], self.resolution, self._mark))
+                                 self.shape[0], self.shape[1], self.resolution, self._mark,
+                                 self._dirty, self._dl))
 
     def move_start(self, new_start_cell: tuple[int, int]) -> None:
         """Move the start (the robot) to ``new_start_cell``; raises k_m by the heuristic
@@ -424,6 +455,7 @@ class DStarLite:
         s = self._flat(new_start_cell)
         if s == self._meta[_START]:
             return
+        self._version = next(_VERSIONS)
         self._km += _h(self._last, s, self.shape[1], self.resolution)
         self._last = s
         self._meta[_START] = s
@@ -451,33 +483,52 @@ class DStarLite:
         """Copy of the g-values ``(nx, ny)`` in metres (cost to goal where computed)."""
         return self._g.reshape(self.shape) * (self.resolution / _SIDE)
 
+    def derives_from(self, other: DStarLite) -> bool:
+        """True when this planner was copied from ``other`` and ``other`` has not changed
+        since: ``self.copy(into=other)`` then only writes the cells this one changed."""
+        return other._version == self._base_version and other.shape == self.shape
+
     def copy(self, into: DStarLite | None = None) -> DStarLite:
-        """Independent copy of the search state (a few MB of memcpy on a 300 x 400 grid;
-        only the live part of the heap is copied).
+        """Independent copy of the search state.
 
         ``into``: a planner of the same grid whose arrays are overwritten instead of
         allocating new ones (the caller guarantees nothing else reads it): writing into
-        memory already in use avoids the page faults of a fresh multi-MB array, which
-        dominated the copy on this project's VMs.
+        memory already in use avoids the page faults of a fresh multi-MB array. When this
+        planner ``derives_from(into)`` (the double buffering of ``DStarLitePlanner``: the
+        previous tick's state is the spare), only the cells changed since are written, a
+        few hundred instead of the whole grid (a 300 x 400 grid is ~5 MB of arrays);
+        otherwise every array is copied (only the live part of the heap, always).
         """
         if into is None or into.shape != self.shape or into is self:
             new = object.__new__(DStarLite)
             new.shape = self.shape
             new.resolution = self.resolution
-            for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
+            for name in (*_CELL_ARRAYS, "_meta"):
                 setattr(new, name, getattr(self, name).copy())
             new._mark = np.zeros_like(self._mark)
+            new._dirty = np.zeros_like(self._dirty)
+            new._dl = np.zeros_like(self._dl)
             for name in ("_hk1", "_hk2", "_hn"):
                 setattr(new, name, np.empty_like(getattr(self, name)))
         else:
             new = into
             new.resolution = self.resolution
-            for name in ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen", "_meta"):
-                np.copyto(getattr(new, name), getattr(self, name))
+            if self.derives_from(into):
+                cells = self._dl[1:self._dl[0] + 1]
+                for name in _CELL_ARRAYS:
+                    getattr(new, name)[cells] = getattr(self, name)[cells]
+            else:
+                for name in _CELL_ARRAYS:
+                    np.copyto(getattr(new, name), getattr(self, name))
+            np.copyto(new._meta, self._meta)
             # _mark is all False between calls (_update_cells clears what it sets).
+            new._dirty[new._dl[1:new._dl[0] + 1]] = False
+            new._dl[0] = 0
         size = int(self._meta[_HSIZE])
         for name in ("_hk1", "_hk2", "_hn"):
             getattr(new, name)[:size] = getattr(self, name)[:size]
         new._km = self._km
         new._last = self._last
+        new._base_version = self._version
+        new._version = next(_VERSIONS)
         return new

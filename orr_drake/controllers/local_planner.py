@@ -386,10 +386,16 @@ class DStarLitePlanner(LeafSystem):
         """``prev.copy()``, written into a pooled planner that nothing else references
         (its only references are the pool's and this loop's: a planner a Context, a cache
         entry or a caller still holds is never reused), else into a new one."""
-        for spare in self._pool:
+        free = -1
+        for k, spare in enumerate(self._pool):
             # References: the pool's list slot, the loop variable, getrefcount's argument.
             if spare is not prev and sys.getrefcount(spare) <= 3:
-                return prev.copy(into=spare)
+                if prev.derives_from(spare):
+                    # The state prev was copied from takes only prev's changed cells.
+                    return prev.copy(into=spare)
+                free = k if free < 0 else free
+        if free >= 0:
+            return prev.copy(into=self._pool[free])
         work = prev.copy()
         if len(self._pool) < 3:
             self._pool.append(work)
