@@ -241,6 +241,10 @@ def test_tiny_training_changes_weights_and_round_trips(tmp_path):
     assert "\n" not in str(err.value)
     assert res2.summary["resumed_from"].endswith("ppo_256_steps.pt")
     assert res2.summary["steps"] == 384
+    # Training wall time adds up over the resumed runs (what a shipped policy's metadata reports).
+    first = torch.load(tmp_path / "checkpoints" / "ppo_256_steps.pt", weights_only=True)["wall_time_s"]
+    assert first > 0
+    assert res2.summary["wall_time_total_s"] == pytest.approx(first + res2.summary["wall_time_s"], abs=0.02)
 
 
 def test_resume_refuses_a_checkpoint_of_another_network(tmp_path):

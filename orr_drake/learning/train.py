@@ -285,6 +285,9 @@ class WeightsCheckpoint(BaseCallback):
         self.adaptive = adaptive
         self.prefix = prefix
         self._last = -1
+        #: Training wall seconds before this run (a resumed run's checkpoint carries them).
+        self.wall_prior = 0.0
+        self._t0 = time.perf_counter()
 
     def _save(self) -> None:
         if self.num_timesteps != self._last:
@@ -293,11 +296,13 @@ class WeightsCheckpoint(BaseCallback):
                 lr = float(self.model.policy.optimizer.param_groups[0]["lr"])
                 state = [lr, float(self.adaptive.pending_eps)]
             save_training_checkpoint(self.directory / f"{self.prefix}_{self.num_timesteps}_steps.pt",
-                                     self.model, self.config, self.settings, state)
+                                     self.model, self.config, self.settings, state,
+                                     wall_time_s=self.wall_prior + time.perf_counter() - self._t0)
             self._last = self.num_timesteps
 
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps  # a resumed run already has this one
+        self._t0 = time.perf_counter()
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps - self._last >= self.every:
@@ -312,10 +317,12 @@ class WeightsCheckpoint(BaseCallback):
 
 def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
                              settings: dict[str, Any] | None = None,
-                             adaptive: list[float] | None = None) -> None:
+                             adaptive: list[float] | None = None, wall_time_s: float = 0.0) -> None:
     """``model``'s resumable state as tensors and plain values (see ``WeightsCheckpoint``):
-    the network's description, the run's PPO and eq 10 settings, eq 10's current (η, ε)."""
+    the network's description, the run's PPO and eq 10 settings, eq 10's current (η, ε),
+    and the training wall time so far (summed over resumed runs)."""
     payload = {"format": CHECKPOINT_FORMAT, "config": config, "settings": settings or {},
+               "wall_time_s": float(wall_time_s),
                "adaptive": adaptive, "num_timesteps": int(model.num_timesteps),
                "n_updates": int(model._n_updates),  # SB3 keeps the update count under this name
                "policy": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()},
@@ -352,6 +359,7 @@ def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
         model.policy.optimizer.load_state_dict(payload["optimizer"])
         model.num_timesteps = int(payload["num_timesteps"])
         model._n_updates = int(payload["n_updates"])
+        model.orr_wall_prior_s = float(payload.get("wall_time_s", 0.0))
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise OrrError(f"{path}: malformed training checkpoint ({type(e).__name__}: "
                        f"{brief(str(e).splitlines()[0] if str(e) else '')})") from None
@@ -508,6 +516,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     stats_cb = EpisodeStatsCallback()
     ckpt_cb = WeightsCheckpoint(checkpoint_every, out / "checkpoints", net_config, settings=settings,
                                 adaptive=adaptive_cb)
+    ckpt_cb.wall_prior = float(getattr(model, "orr_wall_prior_s", 0.0))
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
     if progress:
         cbs.append(TqdmCallback(steps, start_steps))
@@ -534,7 +543,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     summary = {
         "method": method, "steps": int(model.num_timesteps),
         "steps_this_run": int(model.num_timesteps - start_steps),
-        "wall_time_s": round(wall, 2), "episodes": stats_cb.episodes,
+        "wall_time_s": round(wall, 2), "wall_time_total_s": round(ckpt_cb.wall_prior + wall, 2),
+        "episodes": stats_cb.episodes,
         "mean_episode_reward": float(np.mean(stats_cb.returns)) if stats_cb.returns else None,
         "success_rate": float(np.mean(stats_cb.successes)) if stats_cb.successes else None,
         "resumed_from": str(ckpt) if ckpt else None,
@@ -574,11 +584,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="λ_r of eq 8's two-layer reward (default: the env's, 0.4; Table 2 ablation)")
     ap.add_argument("--init-policy", default=None,
                     help="policy.pt of the same network to start PPO from (e.g. a shipped DAgger policy)")
+    ap.add_argument("--n-steps", type=int, default=512, help="PPO rollout steps per env between updates")
+    ap.add_argument("--batch-size", type=int, default=64, help="PPO minibatch size")
+    ap.add_argument("--n-epochs", type=int, default=10, help="PPO epochs over each rollout")
+    ap.add_argument("--checkpoint-every", type=int, default=10_000,
+                    help="env steps between training checkpoints (OUT/checkpoints/ppo_<steps>_steps.pt)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
-    for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps"):
-        low = 1 if name == "n_envs" else 0
+    for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps", "n_steps",
+                 "batch_size", "n_epochs", "checkpoint_every"):
+        low = 0 if name in ("steps", "dagger_rounds", "dagger_episodes", "dagger_grad_steps") else 1
         if getattr(args, name) < low:
             ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
@@ -613,7 +629,12 @@ def main(argv: list[str] | None = None) -> int:
         init_policy, extra = Path(args.init_policy), {"init_policy": str(args.init_policy)}
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
+    if (args.n_steps * args.n_envs) % args.batch_size:
+        ap.error(f"--batch-size {args.batch_size} must divide --n-steps x --n-envs "
+                 f"({args.n_steps} x {args.n_envs} = {args.n_steps * args.n_envs}), or PPO drops samples")
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
+          n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
+          checkpoint_every=args.checkpoint_every,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})
     return 0
