@@ -362,3 +362,24 @@ def test_evaluate_applies_overrides_to_every_scenario(tmp_path):
                       {"overrides": blind, "methods": {"goal_seeker": ["goal_seeker", None]}})
     with pytest.raises(OrrError, match="other --set overrides"):
         evaluate([scen], spec, 1, 0, tmp_path / "faulty", resume=True, **quiet)
+
+
+def test_rows_of_another_machines_kernels_are_not_resumed(tmp_path):
+    # A stopped run records the float-kernel fingerprint; resuming where it differs would mix
+    # two machines' rows, which agree only to ~1e-8 (provenance.numerics_fingerprint).
+    from orr_drake.fileio import write_json_atomic
+    from orr_drake.provenance import numerics_fingerprint
+
+    here = numerics_fingerprint()
+    assert here == numerics_fingerprint() and len(here) == 16
+    scen = str(_short_corridor(tmp_path))
+    spec = [MethodSpec.parse("goal_seeker")]
+    quiet = {"workers": 1, "progress": False, "log": lambda *_: None}
+    evaluate([scen], spec, 1, 0, tmp_path / "run", **quiet)
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["meta"]["numerics"] == here
+    (tmp_path / "run" / "episodes.partial.csv").write_text((tmp_path / "run" / "episodes.csv").read_text())
+    write_json_atomic(tmp_path / "run" / "episodes.partial.json",
+                      {"overrides": {}, "methods": {"goal_seeker": ["goal_seeker", None]},
+                       "numerics": "0123456789abcdef"})
+    with pytest.raises(OrrError, match="floating-point kernels"):
+        evaluate([scen], spec, 1, 0, tmp_path / "run", resume=True, **quiet)

@@ -36,6 +36,7 @@ from typing import Any
 from orr_drake.config import brief
 from orr_drake.errors import OrrError, Stopped
 from orr_drake.fileio import atomic_write_text, write_json_atomic
+from orr_drake.provenance import numerics_fingerprint
 
 COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "collision", "timeout",
            "collisions", "path_length", "optimal_length", "path_ratio", "nav_time", "steps", "min_clearance",
@@ -265,7 +266,11 @@ def _check_resume_identity(out: Path, identity: dict[str, Any], log: Any) -> Non
         before = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         raise OrrError(f"{path}: unreadable; move it away to resume without the check") from None
-    for key, what in (("overrides", "--set overrides"), ("methods", "method specs")):
+    checks = [("overrides", "--set overrides"), ("methods", "method specs")]
+    if "numerics" in before:  # runs stopped before fingerprints were recorded lack it
+        checks.append(("numerics", "floating-point kernels (another machine: "
+                                   "provenance.numerics_fingerprint)"))
+    for key, what in checks:
         if json.loads(json.dumps(identity[key])) != before.get(key):
             raise OrrError(f"--resume: the stopped run in {out} used other {what} "
                            f"({brief(before.get(key))}); rerun it with the same options, or use "
@@ -326,8 +331,11 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     tasks = [(s, m, i, seed + i) for i in range(episodes) for s in scenarios for m in methods]
     rows: list[dict[str, Any]] = []
     resumed = 0
+    # Rows are bit-identical only between machines whose float kernels agree
+    # (provenance.numerics_fingerprint): a resume elsewhere would mix two machines' rows.
     identity = {"overrides": dict(overrides or {}),
-                "methods": {m.label: [m.method, m.policy] for m in methods}}
+                "methods": {m.label: [m.method, m.policy] for m in methods},
+                "numerics": numerics_fingerprint()}
     if resume:
         _check_resume_identity(out, identity, log)
         rows = _resumable_rows(out, tasks, dict(zip(scenarios, names, strict=True)), log)
@@ -401,7 +409,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
         "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
         "workers": workers, "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
-        "overrides": dict(overrides or {}),
+        "overrides": dict(overrides or {}), "numerics": identity["numerics"],
         # Summed over every row, resumed ones included: what the whole table cost.
         "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
     # Only now that every final file is written may the record of finished episodes go.
