@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
@@ -18,14 +20,23 @@ def use_fallback(
     or out-of-range policy command, or no graph / ``Conf(t) < tau_c``."""
     if policy is None or not available:
         return True
-    policy = np.asarray(policy, dtype=float)
-    if policy.shape != (2,) or not np.all(np.isfinite(policy)):
-        return True
+    if type(policy) is np.ndarray and policy.shape == (2,) and policy.dtype == np.float64:
+        v, w = policy.tolist()  # Python floats: the same comparisons without numpy's overhead
+        if not (math.isfinite(v) and math.isfinite(w)):
+            return True
+    else:
+        policy = np.asarray(policy, dtype=float)
+        if policy.shape != (2,) or not np.all(np.isfinite(policy)):
+            return True
+        v, w = policy[0], policy[1]
     tol = 1e-9
-    if not (v_limits[0] - tol <= policy[0] <= v_limits[1] + tol
-            and w_limits[0] - tol <= policy[1] <= w_limits[1] + tol):
+    if not (v_limits[0] - tol <= v <= v_limits[1] + tol
+            and w_limits[0] - tol <= w <= w_limits[1] + tol):
         return True
-    return confidence is None or not np.isfinite(confidence) or confidence < tau_c
+    if confidence is None:
+        return True
+    finite = math.isfinite(confidence) if isinstance(confidence, float) else np.isfinite(confidence)
+    return not finite or confidence < tau_c
 
 
 class Arbiter(LeafSystem):
@@ -65,7 +76,7 @@ class Arbiter(LeafSystem):
         conf = self._graph.Eval(context).confidence if self._graph.HasValue(context) else None
         available = (not self._available.HasValue(context)) or self._available.Eval(context)[0] >= 0.5
         fallback = use_fallback(policy, conf, self._tau_c, self._v_limits, self._w_limits, bool(available))
-        prev, switches, started = context.get_discrete_state(self._state).get_value()
+        prev, switches, started = context.get_discrete_state(self._state).get_value().tolist()
         if started > 0.5 and fallback and prev < 0.5:
             switches += 1
         return fallback, switches
@@ -74,8 +85,12 @@ class Arbiter(LeafSystem):
     def _calc_command(self, context: Context, output: BasicVector) -> None:
         fallback, _ = self._decide(context)
         if fallback:
-            cmd = self._fallback.Eval(context) if self._fallback.HasValue(context) else np.zeros(2)
-            cmd = np.where(np.isfinite(cmd), cmd, 0.0)  # a broken fallback stops the robot
+            if self._fallback.HasValue(context):
+                v, w = np.asarray(self._fallback.Eval(context), dtype=float).tolist()
+                # A broken fallback stops the robot.
+                cmd = [v if math.isfinite(v) else 0.0, w if math.isfinite(w) else 0.0]
+            else:
+                cmd = [0.0, 0.0]
         else:
             cmd = self._policy.Eval(context)
         output.SetFromVector(cmd)
@@ -112,17 +127,27 @@ class StallGate(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._update)
         self.DeclareVectorOutputPort("policy_available", 1, self._calc)
 
-    def _next(self, context: Context) -> np.ndarray:
-        ax, ay, t0, until = context.get_discrete_state(self._state).get_value()
+    def _next(self, context: Context) -> list[float]:
+        """The next state ``[anchor x, anchor y, anchor time, hold-until time]``."""
+        ax, ay, t0, until = context.get_discrete_state(self._state).get_value().tolist()
         t = context.get_time()
-        p = np.asarray(self._pose.Eval(context), dtype=float)
-        if not np.all(np.isfinite(p[:2])):
-            return np.array([ax, ay, t0, until])
-        if t0 < 0 or np.hypot(p[0] - ax, p[1] - ay) > self._motion:
-            return np.array([p[0], p[1], t, until])  # moving: restart the clock here
+        x, y = np.asarray(self._pose.Eval(context), dtype=float)[:2].tolist()
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return [ax, ay, t0, until]
+        if t0 < 0 or self._moved(x - ax, y - ay):
+            return [x, y, t, until]  # moving: restart the clock here
         if t - t0 >= self._stuck:
-            return np.array([p[0], p[1], t + self._hold, t + self._hold])  # stalled: hold
-        return np.array([ax, ay, t0, until])
+            return [x, y, t + self._hold, t + self._hold]  # stalled: hold
+        return [ax, ay, t0, until]
+
+    def _moved(self, dx: float, dy: float) -> bool:
+        """``np.hypot(dx, dy) > min_motion``. ``math.hypot`` is cheaper but not numpy's (C)
+        hypot: the two can differ in the last bit, so within a hair of the threshold (or
+        for a non-finite distance) numpy's decides, as before."""
+        dist = math.hypot(dx, dy)
+        if not abs(dist - self._motion) > 1e-9 * max(dist, self._motion) + 1e-300:
+            return bool(np.hypot(dx, dy) > self._motion)
+        return dist > self._motion
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         until = self._next(context)[3]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,62 @@ class PidGains:
     integral_band: float = 0.05
 
 
+def _clip_scalar_bounds(x: float, lo: float, hi: float) -> float:
+    """``np.clip(x, lo, hi)`` with scalar bounds, bit for bit (numpy's loop for constant
+    bounds: a NaN bound wins, then a NaN ``x``; ties keep ``x``)."""
+    if lo != lo:
+        return lo
+    if hi != hi:
+        return hi
+    if x != x:
+        return x
+    m = x if x >= lo else lo
+    return m if m <= hi else hi
+
+
+def _clip_array_bounds(x: float, lo: float, hi: float) -> float:
+    """One element of ``np.clip(x, lo, hi)`` with array bounds, bit for bit (numpy's
+    element loop: a NaN ``x`` wins, then a NaN bound; ties take the bound)."""
+    m = x if (x != x or x > lo) else lo
+    return m if (m != m or m < hi) else hi
+
+
+def _pid_channel(r: float, m: float, integral: float, prev: float, kp: float, gain: float,
+                 ki: float, kd: float, band: float, i_lo: float, i_hi: float, lo: float, hi: float,
+                 dt: float, first: bool) -> tuple[float, float]:
+    """``pid_command`` for one channel on Python floats: the same operations in the same
+    order as the array formula, so the same bits (no numpy call overhead on 2 elements)."""
+    ref = _clip_array_bounds(r if math.isfinite(r) else 0.0, lo, hi)
+    y = m if math.isfinite(m) else ref
+    e = ref - y
+    if first:
+        dy = 0.0
+    elif dt != 0.0:
+        dy = (y - prev) / dt
+    else:
+        dy = float(np.float64(y - prev) / dt)  # numpy's inf / nan (and warning), not an exception
+    near = 1.0 if abs(e) < band else 0.0
+    new_integral = _clip_scalar_bounds(integral + near * e * dt, i_lo, i_hi)
+    raw = y + gain * (kp * e + ki * new_integral) - kd * dy
+    if (raw > hi and e > 0) or (raw < lo and e < 0):
+        new_integral = integral
+    u = _clip_array_bounds(y + gain * (kp * e + ki * new_integral) - kd * dy, lo, hi)
+    return u, new_integral
+
+
+def _float_scalars(kp: float, gains: PidGains, dt: float) -> tuple[float, ...]:
+    """``kp``, ``gain = dt·bandwidth``, ``ki``, ``kd``, ``integral_band``, and the integral's
+    bounds ``-integral_limit``, ``integral_limit`` as float64, as numpy promotes them against
+    the float64 arrays (an integer limit 0 gives bounds +0.0, +0.0)."""
+    return (float(kp), float(dt * gains.bandwidth), float(gains.ki), float(gains.kd),
+            float(gains.integral_band), float(-gains.integral_limit), float(gains.integral_limit))
+
+
+def _is_pair(x) -> bool:
+    """A float64 array of shape (2,): what the float path takes."""
+    return type(x) is np.ndarray and x.shape == (2,) and x.dtype == np.float64
+
+
 def pid_command(
     reference: np.ndarray, measured: np.ndarray, integral: np.ndarray, prev_measured: np.ndarray,
     kp: float, gains: PidGains, lo: np.ndarray, hi: np.ndarray, dt: float, first: bool,
@@ -62,6 +119,26 @@ def pid_command(
     reference, frozen while the output saturates in the error's direction, and clamped at
     ``integral_limit``.
     """
+    if not (_is_pair(reference) and _is_pair(measured) and _is_pair(integral)
+            and _is_pair(prev_measured) and _is_pair(lo) and _is_pair(hi)):
+        return _pid_command_arrays(reference, measured, integral, prev_measured, kp, gains, lo, hi,
+                                   dt, first)
+    (r0, r1), (m0, m1) = reference.tolist(), measured.tolist()
+    (i0, i1), (p0, p1) = integral.tolist(), prev_measured.tolist()
+    (lo0, lo1), (hi0, hi1) = lo.tolist(), hi.tolist()
+    scalars = _float_scalars(kp, gains, dt)
+    dt, first = float(dt), bool(first)
+    u0, n0 = _pid_channel(r0, m0, i0, p0, *scalars, lo0, hi0, dt, first)
+    u1, n1 = _pid_channel(r1, m1, i1, p1, *scalars, lo1, hi1, dt, first)
+    return np.array([u0, u1], dtype=np.float64), np.array([n0, n1], dtype=np.float64)
+
+
+def _pid_command_arrays(
+    reference: np.ndarray, measured: np.ndarray, integral: np.ndarray, prev_measured: np.ndarray,
+    kp: float, gains: PidGains, lo: np.ndarray, hi: np.ndarray, dt: float, first: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``pid_command`` on numpy arrays: the inputs that are not float64 ``[v, w]`` arrays
+    (other dtypes, lists, other shapes keep numpy's casting and broadcasting)."""
     ref = np.clip(np.where(np.isfinite(reference), reference, 0.0), lo, hi)
     y = np.where(np.isfinite(measured), measured, ref)
     e = ref - y
@@ -100,6 +177,7 @@ class PidTracker(LeafSystem):
         self._dt = float(dt)
         self._lo = np.array([robot_cfg.v_min, -robot_cfg.w_max])
         self._hi = np.array([robot_cfg.v_max, robot_cfg.w_max])
+        (self._lo0, self._lo1), (self._hi0, self._hi1) = self._lo.tolist(), self._hi.tolist()
         self._state = self.DeclareDiscreteState(5)  # integral v, w; previous v, w; started
         self._ref = self.DeclareVectorInputPort("velocity_reference", 2)
         self._meas = self.DeclareVectorInputPort("velocity_estimate", 2)
@@ -111,17 +189,22 @@ class PidTracker(LeafSystem):
         """The proportional gain in use."""
         return self._kp
 
-    def _step(self, context: Context) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = context.get_discrete_state(self._state).get_value()
-        y = np.asarray(self._meas.Eval(context), dtype=float)
-        u, integral = pid_command(np.asarray(self._ref.Eval(context), dtype=float), y, x[:2], x[2:4],
-                                  self._kp, self._gains, self._lo, self._hi, self._dt, x[4] < 0.5)
-        return u, integral, np.where(np.isfinite(y), y, 0.0)
+    def _step(self, context: Context) -> tuple[list[float], list[float]]:
+        """The command ``[v, w]`` and the next state (``pid_command`` on this tick's inputs)."""
+        i0, i1, p0, p1, started = context.get_discrete_state(self._state).get_value().tolist()
+        m0, m1 = np.asarray(self._meas.Eval(context), dtype=float).tolist()
+        r0, r1 = np.asarray(self._ref.Eval(context), dtype=float).tolist()
+        scalars = _float_scalars(self._kp, self._gains, self._dt)
+        dt, first = self._dt, started < 0.5
+        u0, n0 = _pid_channel(r0, m0, i0, p0, *scalars, self._lo0, self._hi0, dt, first)
+        u1, n1 = _pid_channel(r1, m1, i1, p1, *scalars, self._lo1, self._hi1, dt, first)
+        y0 = m0 if math.isfinite(m0) else 0.0
+        y1 = m1 if math.isfinite(m1) else 0.0
+        return [u0, u1], [n0, n1, y0, y1, 1.0]
 
     @timed("pid")
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._step(context)[0])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        _, integral, y = self._step(context)
-        discrete_state.set_value(self._state, np.concatenate([integral, y, [1.0]]))
+        discrete_state.set_value(self._state, self._step(context)[1])

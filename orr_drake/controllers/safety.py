@@ -9,7 +9,10 @@ deceleration ``a_brake``. Rotation in place is always allowed.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
 from orr_drake.config import LidarConfig
@@ -17,9 +20,10 @@ from orr_drake.systems.lidar import beam_angles, fill_invalid_beams
 from orr_drake.timing import timed
 
 
-def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
-                     steps: int) -> float:
-    """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``."""
+def _arc_free_length_reference(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
+                               steps: int) -> float:
+    """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``: the
+    numpy reference of ``_arc_free_length_nb`` (and the path for inputs it does not take)."""
     s = np.linspace(0.0, v * horizon, steps)
     if abs(w) > 1e-6:
         r = v / w
@@ -32,6 +36,134 @@ def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon
     if len(hit) == 0:
         return float(s[-1])
     return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
+
+
+@njit(cache=True, error_model="numpy")
+def _arc_free_length_nb(v, w, pts, radius, horizon, steps):  # pragma: no cover
+    """``_arc_free_length_reference`` as one loop (``steps`` >= 2, ``pts`` (n >= 1, 2)): the
+    same samples as ``np.linspace``, the same arc and squared distances, stopping at the
+    first sample whose nearest point is inside ``radius`` (a NaN distance makes a sample's
+    minimum NaN, as numpy's ``min`` does: no hit)."""
+    stop = v * horizon
+    delta = stop - 0.0
+    div = steps - 1
+    step = delta / div
+    s = np.empty(steps)
+    for i in range(steps):  # np.linspace(0.0, stop, steps)
+        s[i] = (i / div) * delta + 0.0 if step == 0.0 else i * step + 0.0
+    s[steps - 1] = stop
+    curved = abs(w) > 1e-6
+    r = v / w if curved else 0.0
+    rr = radius * radius
+    n = pts.shape[0]
+    finite = True  # all points finite: no distance can be NaN, the first one inside decides
+    for j in range(n):
+        if not (np.isfinite(pts[j, 0]) and np.isfinite(pts[j, 1])):
+            finite = False
+    for i in range(steps):
+        if curved:
+            th = s[i] / r
+            ax = r * math.sin(th)
+            ay = r * (1.0 - math.cos(th))
+        else:
+            ax = s[i]
+            ay = 0.0
+        safe = finite and np.isfinite(ax) and np.isfinite(ay)
+        inside = False
+        for j in range(n):
+            dx = ax - pts[j, 0]
+            dy = ay - pts[j, 1]
+            d = dx * dx + dy * dy
+            if d != d:
+                inside = False
+                break
+            if d < rr:
+                inside = True
+                if safe:
+                    break
+        if inside:
+            return s[i] - (s[1] - s[0] if i > 0 else 0.0)
+    return s[steps - 1]
+
+
+def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
+                     steps: int) -> float:
+    """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``."""
+    if (type(v) is float and type(w) is float and type(radius) is float and type(horizon) is float
+            and type(steps) is int and steps >= 2 and type(pts) is np.ndarray
+            and pts.dtype == np.float64 and pts.ndim == 2 and pts.shape[1] == 2 and len(pts) > 0):
+        return _arc_free_length_nb(v, w, pts, radius, horizon, steps)
+    return _arc_free_length_reference(v, w, pts, radius, horizon, steps)
+
+
+def _returns_within_reference(scan: np.ndarray, angles: np.ndarray, range_max: float,
+                              reach: float) -> np.ndarray:
+    """The scan's valid returns (finite, short of ``range_max``) as robot-frame points, those
+    closer than ``reach``: the numpy reference of ``_returns_within_nb``."""
+    ok = np.isfinite(scan) & (scan < range_max - 1e-6)
+    if not np.any(ok):
+        return np.zeros((0, 2))
+    pts = np.column_stack([scan[ok] * np.cos(angles[ok]), scan[ok] * np.sin(angles[ok])])
+    return pts[np.einsum("ij,ij->i", pts, pts) < reach * reach]
+
+
+@njit(cache=True)
+def _returns_within_nb(scan, angles, limit, reach2):  # pragma: no cover
+    """``_returns_within_reference`` as one loop (``limit = range_max - 1e-6``,
+    ``reach2 = reach²``). A return whose range is clearly beyond ``reach`` is skipped before
+    its point is computed: ``x² + y²`` is ``r²`` to a few ulps, far inside the 1e-9 margin
+    (ranges whose square is not a normal number are always computed)."""
+    n = scan.shape[0]
+    out = np.empty((n, 2))
+    k = 0
+    for i in range(n):
+        r = scan[i]
+        if np.isfinite(r) and r < limit:
+            r2 = r * r
+            if r2 > 1e-300 and r2 * (1.0 - 1e-9) >= reach2:
+                continue
+            x = r * math.cos(angles[i])
+            y = r * math.sin(angles[i])
+            if x * x + y * y < reach2:
+                out[k, 0] = x
+                out[k, 1] = y
+                k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def _any_nan_nb(scan):  # pragma: no cover
+    """``np.isnan(scan).any()``."""
+    for i in range(scan.shape[0]):
+        if scan[i] != scan[i]:
+            return True
+    return False
+
+
+def _is_vector(x) -> bool:
+    """A 1-D float64 array: what the kernels take (anything else keeps the numpy path)."""
+    return type(x) is np.ndarray and x.dtype == np.float64 and x.ndim == 1
+
+
+def _returns_within(scan: np.ndarray, angles: np.ndarray, range_max: float, reach: float) -> np.ndarray:
+    """The returns closer than ``reach`` as ``(n, 2)`` points (``_returns_within_reference``)."""
+    if (_is_vector(scan) and _is_vector(angles) and len(scan) == len(angles)
+            and type(range_max) is float and type(reach) is float):
+        return _returns_within_nb(scan, angles, range_max - 1e-6, reach * reach)
+    return _returns_within_reference(scan, angles, range_max, reach)
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip(x, lo, hi)`` on scalars, bit for bit (a NaN bound wins, then a NaN ``x``;
+    ties keep ``x``)."""
+    if lo != lo:
+        return lo
+    if hi != hi:
+        return hi
+    if x != x:
+        return x
+    m = x if x >= lo else lo
+    return m if m <= hi else hi
 
 
 def safe_velocity(
@@ -55,10 +187,14 @@ def safe_velocity(
         through ``fill_invalid_beams``: stray ones take a neighbour's range, a sector of them
         blocks the arcs that head into it (a LiDAR blackout stops all forward motion).
     """
-    if not (np.isfinite(v) and np.isfinite(w)):
+    if type(v) is float and type(w) is float:
+        finite = math.isfinite(v) and math.isfinite(w)
+    else:
+        finite = np.isfinite(v) and np.isfinite(w)
+    if not finite:
         # Stays invalid, so an arbiter downstream hands over instead of taking "stop".
         return float("nan"), float("nan")
-    blind = bool(np.isnan(scan).any())
+    blind = bool(_any_nan_nb(scan)) if _is_vector(scan) else bool(np.isnan(scan).any())
     if blind:
         # Invalid sectors become returns just outside the footprint, at their own bearings:
         # arcs into them are cut, arcs away from them are not (the 1 µm keeps a return exactly
@@ -73,19 +209,15 @@ def safe_velocity(
         return -back, -w_back
     if v <= 0.0:
         return float(v), float(w)
-    ok = np.isfinite(scan) & (scan < range_max - 1e-6)
-    if not np.any(ok):
-        return float(v), float(w)
-    pts = np.column_stack([scan[ok] * np.cos(angles[ok]), scan[ok] * np.sin(angles[ok])])
     foot = radius + margin
-    reach = v * horizon + foot
-    pts = pts[np.einsum("ij,ij->i", pts, pts) < reach * reach]
+    pts = _returns_within(scan, angles, range_max, v * horizon + foot)
     if len(pts) == 0:
         return float(v), float(w)
 
     def speed_on(wc: float) -> float:
         free = _arc_free_length(v, wc, pts, foot, horizon, steps)
-        return min(v, float(np.sqrt(2.0 * a_brake * max(free, 0.0))))
+        x = 2.0 * a_brake * max(free, 0.0)
+        return min(v, math.sqrt(x) if type(x) is float and x >= 0.0 else float(np.sqrt(x)))
 
     best_v, best_w = speed_on(w), float(w)
     if best_v >= 0.9 * v:
@@ -93,7 +225,10 @@ def safe_velocity(
     best_score = best_v
     for off in turn_offsets:
         for wc in (w + off, w - off):
-            wc = float(np.clip(wc, -w_max, w_max))
+            if type(wc) is float and type(w_max) is float:
+                wc = _clip(wc, -w_max, w_max)
+            else:
+                wc = float(np.clip(wc, -w_max, w_max))
             vc = speed_on(wc)
             score = vc - 0.3 * v * off
             if score > best_score + 1e-9:
@@ -135,9 +270,9 @@ class SpeedGovernor(LeafSystem):
         self._out = self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
 
     def _safe(self, context: Context) -> tuple[float, float]:
-        v, w = self._ref.Eval(context)
+        v, w = np.asarray(self._ref.Eval(context), dtype=float).tolist()
         return safe_velocity(
-            float(v), float(w), np.asarray(self._scan.Eval(context)), self._angles, self._radius,
+            v, w, np.asarray(self._scan.Eval(context)), self._angles, self._radius,
             self._range_max, self._margin, self._horizon, self._a_brake)
 
     @timed("speed_governor")
