@@ -11,10 +11,23 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
+
+from orr_drake._kernels import ray_cast_nb
 
 _EMPTY4 = np.zeros((0, 4))
 _EMPTY3 = np.zeros((0, 3))
+_F64 = np.dtype(np.float64)
+
+
+def _rows_f64(a: np.ndarray, width: int) -> np.ndarray:
+    """``np.ascontiguousarray(a, dtype=np.float64).reshape(-1, width)``, without the copies
+    and views when ``a`` already is such an array (the same array, so the same results)."""
+    if type(a) is np.ndarray and a.dtype == _F64 and a.ndim == 2 and a.shape[1] == width \
+            and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=np.float64).reshape(-1, width)
 
 
 def ray_cast(
@@ -29,15 +42,12 @@ def ray_cast(
 
     Compiled version of ``ray_cast_reference`` (same arguments and results).
     """
-    from orr_drake._kernels import ray_cast_nb
-
     w, h = room if room is not None else (-1.0, -1.0)
-    return ray_cast_nb(
-        float(origin[0]), float(origin[1]), np.ascontiguousarray(angles, dtype=np.float64),
-        float(range_max), float(w), float(h),
-        np.ascontiguousarray(boxes, dtype=np.float64).reshape(-1, 4),
-        np.ascontiguousarray(circles, dtype=np.float64).reshape(-1, 3),
-    )
+    if not (type(angles) is np.ndarray and angles.dtype == _F64 and angles.ndim == 1
+            and angles.flags.c_contiguous):
+        angles = np.ascontiguousarray(angles, dtype=np.float64)
+    return ray_cast_nb(float(origin[0]), float(origin[1]), angles, float(range_max), float(w), float(h),
+                       _rows_f64(boxes, 4), _rows_f64(circles, 3))
 
 
 def ray_cast_reference(
@@ -249,9 +259,29 @@ def frame_rotation(theta: float) -> np.ndarray:
     return np.array([[c, s], [-s, c]])
 
 
+@njit(cache=True, error_model="numpy")
+def _rotate_rows_nb(points, px, py, c, s):  # pragma: no cover - compiled
+    """``to_robot_frame``'s arithmetic row by row for float64 ``(N, 2)`` points."""
+    out = np.empty((points.shape[0], 2))
+    for i in range(points.shape[0]):
+        dx = points[i, 0] - px
+        dy = points[i, 1] - py
+        out[i, 0] = c * dx + s * dy
+        out[i, 1] = -s * dx + c * dy
+    return out
+
+
 def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
     """World points ``(..., 2)`` in the frame of ``pose = [x, y, θ]`` (x forward, y left)."""
     c, s = math.cos(pose[2]), math.sin(pose[2])
+    if type(points) is np.ndarray and points.dtype == _F64:
+        # The same element-wise arithmetic as below, minus numpy's per-call overhead.
+        if points.shape == (2,):
+            dx = float(points[0]) - float(pose[0])
+            dy = float(points[1]) - float(pose[1])
+            return np.array([c * dx + s * dy, -s * dx + c * dy])
+        if points.ndim == 2 and points.shape[1] == 2:
+            return _rotate_rows_nb(points, float(pose[0]), float(pose[1]), c, s)
     d = np.asarray(points, dtype=float) - pose[:2]
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
 
@@ -259,15 +289,163 @@ def to_robot_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
 def rotate_to_robot(vectors: np.ndarray, theta: float) -> np.ndarray:
     """Free vectors ``(..., 2)`` (velocities) expressed in a frame rotated by ``theta``."""
     c, s = math.cos(theta), math.sin(theta)
+    if type(vectors) is np.ndarray and vectors.dtype == _F64 and vectors.ndim == 2 and vectors.shape[1] == 2:
+        return _rotate_rows_nb(vectors, 0.0, 0.0, c, s)  # v - 0.0 is v, bit for bit
     v = np.asarray(vectors, dtype=float)
     return np.stack([c * v[..., 0] + s * v[..., 1], -s * v[..., 0] + c * v[..., 1]], axis=-1)
 
 
 # ----------------------------------------------------------------------------- paths
+# ``project_on_path``, ``point_at``, ``points_at`` and ``lookahead_point`` run compiled. Each
+# ``*_reference`` is the numpy original they reproduce bit for bit (NaN payloads aside; see
+# tests/test_fast_paths.py), and it runs wherever an input is outside the kernels' domain
+# (fewer than two points, other dtypes or shapes). The kernels repeat numpy's float semantics
+# step by step: ``np.clip`` (see ``_clip_nb``), ``np.maximum`` (NaN wins), ``np.argmin`` (the
+# first NaN, else the first minimum) and ``np.searchsorted``'s bisection with NaN last.
+# ``project_on_path_nb``, ``point_at_nb`` and ``points_at_nb`` are also the building blocks
+# of the controllers' kernels (``path_selector``, ``path_follower``).
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _clip_nb(x, lo, hi):  # pragma: no cover - compiled
+    """``np.clip`` of one float between scalar bounds, as numpy 2 computes it: a NaN ``x``
+    passes, then a NaN bound wins, and a tie (``-0.0`` against ``0.0``) keeps ``x``."""
+    if x != x:
+        return x
+    t = lo if (lo != lo or x < lo) else x
+    if t != t:
+        return t
+    return hi if (hi != hi or hi < t) else t
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _search_right_nb(arr, key, lo, hi):  # pragma: no cover - compiled
+    """``np.searchsorted(arr, key, side="right")``'s bisection of ``arr[lo:hi]``, NaN last."""
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        v = arr[mid]
+        if not (key < v or (v != v and key == key)):  # v <= key, NaN last
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def project_on_path_nb(px, py, path, cum):  # pragma: no cover - compiled
+    """Compiled ``project_on_path`` for a float64 ``path (K >= 2, 2)``: writes the cumulative
+    lengths into ``cum (K,)`` and returns the arc length of the projection of ``(px, py)``."""
+    cum[0] = 0.0
+    k, best, best_t, best_len, nan = 0, 0.0, 0.0, 0.0, False
+    for i in range(path.shape[0] - 1):
+        x0, y0 = path[i, 0], path[i, 1]
+        sx = path[i + 1, 0] - x0
+        sy = path[i + 1, 1] - y0
+        length = math.sqrt(sx * sx + sy * sy)
+        cum[i + 1] = length if i == 0 else cum[i] + length
+        rx = px - x0
+        ry = py - y0
+        l2 = length * length
+        den = l2 if (l2 >= 1e-12 or l2 != l2) else 1e-12
+        t = _clip_nb((rx * sx + ry * sy) / den, 0.0, 1.0)
+        gx = rx - t * sx
+        gy = ry - t * sy
+        d = math.sqrt(gx * gx + gy * gy)
+        if i == 0 or (not nan and (d != d or d < best)):
+            k, best, best_t, best_len, nan = i, d, t, length, d != d
+    return cum[k] + best_t * best_len
+
+
+@njit(cache=True, error_model="numpy")
+def _project_nb(px, py, path):  # pragma: no cover - compiled
+    cum = np.empty(path.shape[0])
+    s = project_on_path_nb(px, py, path, cum)
+    return s, cum
+
+
+@njit(cache=True, error_model="numpy")
+def point_at_nb(path, cum, s):  # pragma: no cover - compiled
+    """Compiled ``point_at`` (``len(cum) == len(path) >= 2``): the point as ``(x, y)``."""
+    m = cum.shape[0]
+    s = _clip_nb(s, 0.0, cum[m - 1])
+    k = min(max(_search_right_nb(cum, s, 0, m) - 1, 0), path.shape[0] - 2)
+    seg_len = cum[k + 1] - cum[k]
+    u = 0.0 if seg_len <= 0 else (s - cum[k]) / seg_len
+    return (path[k, 0] + u * (path[k + 1, 0] - path[k, 0]),
+            path[k, 1] + u * (path[k + 1, 1] - path[k, 1]))
+
+
+@njit(cache=True, error_model="numpy")
+def _point_at_arr_nb(path, cum, s):  # pragma: no cover - compiled
+    out = np.empty(2)
+    out[0], out[1] = point_at_nb(path, cum, s)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def points_at_nb(path, cum, s):  # pragma: no cover - compiled
+    """Compiled ``points_at`` (``len(cum) == len(path) >= 2``, float64 ``s (N,)``), with
+    ``np.searchsorted``'s bounds carried from one key to the next as numpy does."""
+    n, m = s.shape[0], cum.shape[0]
+    out = np.empty((n, 2))
+    hi_s = cum[m - 1]
+    lo, hi = 0, m
+    last = 0.0
+    for i in range(n):
+        x = _clip_nb(s[i], 0.0, hi_s)
+        if i == 0 or not (x < last or (last != last and x == x)):  # last <= x, NaN last
+            hi = m
+        else:
+            lo = 0
+            hi = hi + 1 if hi < m else m
+        last = x
+        lo = _search_right_nb(cum, x, lo, hi)
+        hi = lo
+        k = min(max(lo - 1, 0), path.shape[0] - 2)
+        seg_len = cum[k + 1] - cum[k]
+        u = (x - cum[k]) / seg_len if seg_len > 0 else 0.0
+        out[i, 0] = path[k, 0] + u * (path[k + 1, 0] - path[k, 0])
+        out[i, 1] = path[k, 1] + u * (path[k + 1, 1] - path[k, 1])
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _lookahead_nb(px, py, path, ahead):  # pragma: no cover - compiled
+    m = path.shape[0]
+    cum = np.empty(m)
+    a = project_on_path_nb(px, py, path, cum) + ahead
+    s = cum[m - 1] if cum[m - 1] < a else a  # Python's min(a, cum[-1])
+    j = min(max(_search_right_nb(cum, s, 0, m) - 1, 0), m - 2)
+    sx = path[j + 1, 0] - path[j, 0]
+    sy = path[j + 1, 1] - path[j, 1]
+    length = math.sqrt(sx * sx + sy * sy)
+    u = 0.0 if length <= 0 else (s - cum[j]) / length
+    out = np.empty(2)
+    out[0] = path[j, 0] + u * sx
+    out[1] = path[j, 1] + u * sy
+    return out
+
+
+def _is_path(path) -> bool:
+    """A float64 ``(K >= 2, 2)`` array: the compiled kernels' domain."""
+    return type(path) is np.ndarray and path.dtype == _F64 and path.ndim == 2 and path.shape[1] == 2 \
+        and path.shape[0] >= 2
+
+
+def _is_xy(point) -> bool:
+    """A float64 ``(2,)`` array."""
+    return type(point) is np.ndarray and point.dtype == _F64 and point.shape == (2,)
 
 
 def project_on_path(point: np.ndarray, path: np.ndarray) -> tuple[float, np.ndarray]:
     """Arc length of the point of ``path`` closest to ``point``, and the cumulative lengths."""
+    if _is_path(path) and _is_xy(point):
+        return _project_nb(float(point[0]), float(point[1]), path)
+    return project_on_path_reference(point, path)
+
+
+def project_on_path_reference(point: np.ndarray, path: np.ndarray) -> tuple[float, np.ndarray]:
+    """The numpy ``project_on_path`` (its plain reference)."""
     seg = np.diff(path, axis=0)
     lengths = np.linalg.norm(seg, axis=1)
     cum = np.concatenate([[0.0], np.cumsum(lengths)])
@@ -278,8 +456,19 @@ def project_on_path(point: np.ndarray, path: np.ndarray) -> tuple[float, np.ndar
     return float(cum[k] + t[k] * lengths[k]), cum
 
 
+def _is_cum(path, cum) -> bool:
+    return _is_path(path) and type(cum) is np.ndarray and cum.dtype == _F64 and cum.shape == (len(path),)
+
+
 def point_at(path: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
     """The point at arc length ``s`` along ``path`` (clamped to its ends)."""
+    if _is_cum(path, cum):
+        return _point_at_arr_nb(path, cum, float(s))
+    return point_at_reference(path, cum, s)
+
+
+def point_at_reference(path: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
+    """The numpy ``point_at`` (its plain reference)."""
     s = float(np.clip(s, 0.0, cum[-1]))
     k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2))
     seg_len = cum[k + 1] - cum[k]
@@ -290,6 +479,15 @@ def point_at(path: np.ndarray, cum: np.ndarray, s: float) -> np.ndarray:
 def points_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
     """``point_at`` for every arc length in ``s`` at once, ``(len(s), 2)``; the same
     arithmetic element by element, so the points are bit for bit ``point_at``'s."""
+    if _is_cum(path, cum):
+        s_arr = np.asarray(s, dtype=float)
+        if s_arr.ndim == 1:
+            return points_at_nb(path, cum, s_arr)
+    return points_at_reference(path, cum, s)
+
+
+def points_at_reference(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """The numpy ``points_at`` (its plain reference)."""
     s = np.clip(np.asarray(s, dtype=float), 0.0, cum[-1])
     k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(path) - 2)
     seg_len = cum[k + 1] - cum[k]
@@ -301,10 +499,21 @@ def points_at(path: np.ndarray, cum: np.ndarray, s: np.ndarray) -> np.ndarray:
 def lookahead_point(path: np.ndarray, point: np.ndarray, ahead: float) -> np.ndarray:
     """The point ``ahead`` metres along ``path (K, 2)`` beyond the projection of ``point``
     (clamped to the path's end)."""
+    if not _is_path(path):
+        path = np.asarray(path, dtype=float).reshape(-1, 2)
+        if len(path) == 1:
+            return path[0].copy()
+    if _is_path(path) and _is_xy(point) and isinstance(ahead, (float, int)):
+        return _lookahead_nb(float(point[0]), float(point[1]), path, float(ahead))
+    return lookahead_point_reference(path, point, ahead)
+
+
+def lookahead_point_reference(path: np.ndarray, point: np.ndarray, ahead: float) -> np.ndarray:
+    """The numpy ``lookahead_point`` (its plain reference)."""
     path = np.asarray(path, dtype=float).reshape(-1, 2)
     if len(path) == 1:
         return path[0].copy()
-    s0, cum = project_on_path(point, path)
+    s0, cum = project_on_path_reference(point, path)
     s = min(s0 + ahead, cum[-1])
     seg = np.diff(path, axis=0)
     lengths = np.linalg.norm(seg, axis=1)  # recomputed, not cum's differences: same bits as before

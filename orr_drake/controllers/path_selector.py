@@ -6,12 +6,23 @@ path, now or one horizon ahead); ``PathSelector`` is the block that applies it e
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
-from orr_drake.geometry import points_at, project_on_path
+from orr_drake.geometry import (
+    points_at_nb,
+    points_at_reference,
+    project_on_path_nb,
+    project_on_path_reference,
+)
 from orr_drake.objects import Tracks
+
+_F64 = np.dtype(np.float64)
+_REAL = (float, int)
 
 
 def path_ahead_blocked(
@@ -19,25 +30,145 @@ def path_ahead_blocked(
     distance: float = 3.0, horizon_s: float = 1.0, step: float = 0.2,
 ) -> bool:
     """True when a tracked object (now, or ``horizon_s`` ahead at constant velocity) comes
-    within its size + ``clearance`` of the next ``distance`` metres of ``path``."""
+    within its size + ``clearance`` of the next ``distance`` metres of ``path``.
+
+    Runs compiled (``_path_ahead_blocked_nb``); inputs outside the kernel's domain (other
+    dtypes or shapes, a non-finite projection) go to ``path_ahead_blocked_reference``.
+    """
+    if len(tracks) == 0 or len(path) < 2:
+        return False
+    pos, vel, sizes = tracks.positions, tracks.velocities, tracks.sizes
+    if (_is_rows(path, 2) and _is_rows(pos, 2) and _is_rows(vel, 2) and _is_rows(sizes, -1)
+            and len(pos) == len(vel) == len(sizes) and sizes.shape[1] > 0 and len(pose) >= 2
+            and isinstance(clearance, _REAL) and isinstance(distance, _REAL)
+            and isinstance(horizon_s, _REAL) and isinstance(step, _REAL)):
+        found = _path_ahead_blocked_nb(float(pose[0]), float(pose[1]), path, pos, vel, sizes,
+                                       float(clearance), float(distance), float(horizon_s), float(step))
+        if found >= 0:
+            return bool(found)
+    return path_ahead_blocked_reference(pose, path, tracks, clearance, distance, horizon_s, step)
+
+
+def _is_rows(a, width: int) -> bool:
+    """A float64 ``(N, width)`` array (any width for ``width < 0``)."""
+    return type(a) is np.ndarray and a.dtype == _F64 and a.ndim == 2 and (width < 0 or a.shape[1] == width)
+
+
+def path_ahead_blocked_reference(
+    pose: np.ndarray, path: np.ndarray, tracks: Tracks, clearance: float,
+    distance: float = 3.0, horizon_s: float = 1.0, step: float = 0.2,
+) -> bool:
+    """The numpy ``path_ahead_blocked`` (its plain reference)."""
     if len(tracks) == 0 or len(path) < 2:
         return False
     ok = np.all(np.isfinite(tracks.positions), axis=1) & np.all(np.isfinite(tracks.velocities), axis=1)
     if not np.any(ok):
         return False
-    s, cum = project_on_path(np.asarray(pose[:2], dtype=float), path)
+    s, cum = project_on_path_reference(np.asarray(pose[:2], dtype=float), path)
     ss = np.arange(s, min(s + distance, cum[-1]) + step, step)
-    pts = points_at(path, cum, ss)
+    pts = points_at_reference(path, cum, ss)
     radii = np.max(tracks.sizes[ok], axis=1) + clearance
     for pos in (tracks.positions[ok], tracks.positions[ok] + horizon_s * tracks.velocities[ok]):
-        if np.any(_polyline_distance(pos, pts) < radii):
+        if np.any(_polyline_distance_reference(pos, pts) < radii):
             return True
     return False
 
 
+@njit(cache=True, error_model="numpy")
+def _path_ahead_blocked_nb(px, py, path, pos, vel, sizes, clearance, distance, horizon,
+                           step):  # pragma: no cover - compiled
+    """``path_ahead_blocked_reference`` compiled: 1 or 0, or -1 where ``np.arange`` would
+    not give a finite, non-empty, modest sample of the path (the reference decides then)."""
+    n = pos.shape[0]
+    ok = np.empty(n, dtype=np.bool_)
+    any_ok = False
+    for i in range(n):
+        ok[i] = (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1])
+                 and math.isfinite(vel[i, 0]) and math.isfinite(vel[i, 1]))
+        any_ok = any_ok or ok[i]
+    if not any_ok:
+        return 0
+    cum = np.empty(path.shape[0])
+    s = project_on_path_nb(px, py, path, cum)
+    # np.arange(s, min(s + distance, cum[-1]) + step, step): its length, then its values
+    # start, start + step, and start + i * delta beyond (delta = (start + step) - start).
+    a = s + distance
+    stop = (cum[-1] if cum[-1] < a else a) + step
+    if not (math.isfinite(s) and math.isfinite(stop) and math.isfinite(step) and step > 0.0):
+        return -1
+    q = (stop - s) / step
+    if not (q > 0.0 and q < 1e6):
+        return -1
+    count = int(math.ceil(q))
+    ss = np.empty(count)
+    ss[0] = s
+    if count > 1:
+        ss[1] = s + step
+        delta = ss[1] - s
+        for i in range(2, count):
+            ss[i] = s + i * delta
+    pts = points_at_nb(path, cum, ss)
+    for i in range(n):
+        if not ok[i]:
+            continue
+        r = sizes[i, 0]
+        for j in range(1, sizes.shape[1]):  # np.max: a NaN wins
+            if r == r and (sizes[i, j] != sizes[i, j] or sizes[i, j] > r):
+                r = sizes[i, j]
+        r = r + clearance
+        if _point_polyline_nb(pos[i, 0], pos[i, 1], pts) < r:
+            return 1
+        if _point_polyline_nb(pos[i, 0] + horizon * vel[i, 0], pos[i, 1] + horizon * vel[i, 1], pts) < r:
+            return 1
+    return 0
+
+
+@njit(cache=True, error_model="numpy")
+def _point_polyline_nb(qx, qy, poly):  # pragma: no cover - compiled
+    """``_polyline_distance`` of one point: the smallest segment distance, NaN if any is."""
+    if poly.shape[0] == 1:
+        dx = qx - poly[0, 0]
+        dy = qy - poly[0, 1]
+        return math.sqrt(dx * dx + dy * dy)
+    best = 0.0
+    for j in range(poly.shape[0] - 1):
+        ax, ay = poly[j, 0], poly[j, 1]
+        abx = poly[j + 1, 0] - ax
+        aby = poly[j + 1, 1] - ay
+        den = abx * abx + aby * aby
+        rx = qx - ax
+        ry = qy - ay
+        t = (rx * abx + ry * aby) / (den if den > 0 else 1.0)
+        # np.clip(t, 0.0, 1.0) (see geometry._clip_nb)
+        if t == t:
+            t = 0.0 if t < 0.0 else t
+            t = 1.0 if 1.0 < t else t
+        gx = rx - t * abx
+        gy = ry - t * aby
+        d = math.sqrt(gx * gx + gy * gy)
+        if j == 0 or (best == best and (d != d or d < best)):
+            best = d
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def _polyline_distance_nb(points, poly):  # pragma: no cover - compiled
+    out = np.empty(points.shape[0])
+    for i in range(points.shape[0]):
+        out[i] = _point_polyline_nb(points[i, 0], points[i, 1], poly)
+    return out
+
+
 def _polyline_distance(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Distance from each of ``points (P, 2)`` to the polyline ``poly (K, 2)``, all segments
-    at once."""
+    at once (compiled; ``_polyline_distance_reference`` is the numpy original)."""
+    if _is_rows(points, 2) and _is_rows(poly, 2) and len(poly) >= 1:
+        return _polyline_distance_nb(points, poly)
+    return _polyline_distance_reference(points, poly)
+
+
+def _polyline_distance_reference(points: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """The numpy ``_polyline_distance`` (its plain reference)."""
     if len(poly) == 1:
         return np.linalg.norm(points - poly[0], axis=1)
     a, ab = poly[:-1], np.diff(poly, axis=0)  # (S, 2)
