@@ -17,15 +17,22 @@ tick k; a new object shows up at its second hit (one tick after it is first seen
 
 Every formula is one numpy operation over all tracks / all track-observation pairs; the
 ``KalmanTracker`` system only converts frames, calls ``tracker_step`` and stores its result.
+On the hot path those element-wise operations run as compiled loops (numba), held bit for bit
+to the numpy references kept here (``tracker_step_reference``, ``confirmed_tracks_reference``,
+...); the small matrix products stay numpy (BLAS), whose rounding the trajectories carry.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
+import math
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem, State, ValueProducer
 from scipy.optimize import linear_sum_assignment
@@ -178,6 +185,34 @@ def predict(
     return x_new, P_new
 
 
+@functools.lru_cache(maxsize=32)
+def _ca_cached(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    f, q = ca_transition(dt), ca_process_noise(dt)
+    f.setflags(write=False)
+    q.setflags(write=False)
+    return f, q
+
+
+def _ca_matrices(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``ca_transition(dt)``, ``ca_process_noise(dt)`` (read-only, cached per ``dt``; a zero
+    is not cached, since ``-0.0 == 0.0`` would share an entry)."""
+    if type(dt) is float and dt != 0.0:
+        return _ca_cached(dt)
+    return ca_transition(dt), ca_process_noise(dt)
+
+
+@njit(cache=True, error_model="numpy")
+def _add_process_noise_nb(P, static, q_dynamic, q_static, qj, dt):  # pragma: no cover - compiled
+    """``predict``'s ``P += q Q_jerk``, then ``P[:, 0, 0] += q_position dt`` in place, with
+    ``q = where(static, 0, q_dynamic)`` and ``q_position = where(static, q_static, 0)``."""
+    for t in range(P.shape[0]):
+        q = 0.0 if static[t] else q_dynamic
+        for i in range(3):
+            for j in range(3):
+                P[t, i, j] = P[t, i, j] + q * qj[i, j]
+        P[t, 0, 0] += (q_static if static[t] else 0.0) * dt
+
+
 def _innovation(
     x: np.ndarray, P: np.ndarray, z: np.ndarray, r: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -259,6 +294,45 @@ def _candidate_pairs_kdtree(
     return ti[ok], oj[ok]
 
 
+def _is(a: object, dtype: type, ndim: int) -> bool:
+    """``a`` is an ndarray of ``dtype`` with ``ndim`` dimensions (what the kernels take)."""
+    return type(a) is np.ndarray and a.dtype == dtype and a.ndim == ndim
+
+
+@njit(cache=True, error_model="numpy")
+def _dense_pairs_nb(x, P, track_types, z, r, obs_types, threshold):  # pragma: no cover - compiled
+    """``associate``'s dense candidates: ``np.nonzero`` of equal types & ``position_gate``
+    (track-major order), and which pairs are the only candidate of both their rows."""
+    T, M = x.shape[0], z.shape[0]
+    cand = np.zeros((T, M), dtype=np.bool_)
+    per_track = np.zeros(T, dtype=np.int64)
+    per_obs = np.zeros(M, dtype=np.int64)
+    n = 0
+    for t in range(T):
+        for o in range(M):
+            if track_types[t] != obs_types[o]:
+                continue
+            dx = z[o, 0] - x[t, 0]
+            dy = z[o, 1] - x[t, 1]
+            if dx * dx + dy * dy <= threshold * (P[t, 0, 0] + r[o, 0]):
+                cand[t, o] = True
+                per_track[t] += 1
+                per_obs[o] += 1
+                n += 1
+    ti = np.empty(n, dtype=np.int64)
+    oj = np.empty(n, dtype=np.int64)
+    lone = np.empty(n, dtype=np.bool_)
+    k = 0
+    for t in range(T):
+        for o in range(M):
+            if cand[t, o]:
+                ti[k] = t
+                oj[k] = o
+                lone[k] = per_track[t] == 1 and per_obs[o] == 1
+                k += 1
+    return ti, oj, lone
+
+
 def associate(
     x: np.ndarray,
     P: np.ndarray,
@@ -282,7 +356,13 @@ def associate(
     e = np.zeros(0, dtype=np.int64)
     if T == 0 or M == 0:
         return e, e
-    if T * M <= _DENSE_PAIRS:
+    lone = None
+    if T * M <= _DENSE_PAIRS and _is(x, np.float64, 2) and _is(P, np.float64, 3) and _is(z, np.float64, 2) \
+            and _is(r, np.float64, 2) and _is(track_types, np.int64, 1) and _is(obs_types, np.int64, 1) \
+            and x.shape[1] >= 2 and P.shape[1:] == (3, 3) and len(P) == T and z.shape[1] >= 2 \
+            and r.shape[0] == M and r.shape[1] >= 1 and len(track_types) == T and len(obs_types) == M:
+        ti, oj, lone = _dense_pairs_nb(x, P, track_types, z, r, obs_types, float(params.gate))
+    elif T * M <= _DENSE_PAIRS:
         cand = (track_types[:, None] == obs_types[None, :]) & position_gate(
             x, P, z[:, :2], r[:, 0], params.gate
         )
@@ -291,7 +371,8 @@ def associate(
         ti, oj = _candidate_pairs_kdtree(x, P, track_types, z, r, obs_types, params.gate)
     if len(ti) == 0:
         return e, e
-    lone = (np.bincount(ti, minlength=T)[ti] == 1) & (np.bincount(oj, minlength=M)[oj] == 1)
+    if lone is None:
+        lone = (np.bincount(ti, minlength=T)[ti] == 1) & (np.bincount(oj, minlength=M)[oj] == 1)
     if lone.all():
         return ti, oj  # np.nonzero order: already sorted by track row
     rest = ~lone
@@ -313,10 +394,32 @@ def associate(
 
 def _finite_rows(obs: Observations) -> np.ndarray:
     """Rows of ``obs`` whose numbers are all finite, with a non-negative σ."""
+    pos, vel, siz, sig, conf = obs.positions, obs.velocities, obs.sizes, obs.position_sigmas, obs.confidences
+    if _is(pos, np.float64, 2) and _is(vel, np.float64, 2) and _is(siz, np.float64, 2) \
+            and _is(sig, np.float64, 1) and _is(conf, np.float64, 1) \
+            and pos.shape == vel.shape == siz.shape == (len(sig), 2) and conf.shape == sig.shape:
+        return _finite_rows_nb(pos, vel, siz, sig, conf)
+    return _finite_rows_reference(obs)
+
+
+def _finite_rows_reference(obs: Observations) -> np.ndarray:
+    """Plain reference of ``_finite_rows_nb`` (and the path for other dtypes and shapes)."""
     # A sum is finite only if every term is (inf - inf is NaN): one test per row.
     total = (obs.positions.sum(axis=1) + obs.velocities.sum(axis=1) + obs.sizes.sum(axis=1)
              + obs.position_sigmas + obs.confidences)
     return np.isfinite(total) & (obs.position_sigmas >= 0)
+
+
+@njit(cache=True, error_model="numpy")
+def _finite_rows_nb(pos, vel, siz, sig, conf):  # pragma: no cover - compiled
+    """``_finite_rows_reference`` row by row, summing in numpy's order (so that a sum of
+    finite numbers overflows exactly where numpy's does)."""
+    n = sig.size
+    ok = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        total = (pos[i, 0] + pos[i, 1]) + (vel[i, 0] + vel[i, 1]) + (siz[i, 0] + siz[i, 1]) + sig[i] + conf[i]
+        ok[i] = np.isfinite(total) & (sig[i] >= 0)
+    return ok
 
 
 def _rows(obs: Observations, ok: np.ndarray) -> Observations:
@@ -336,14 +439,23 @@ def observations_to_world(obs: Observations, pose: np.ndarray) -> Observations:
     tracker then only predicts). Isotropic σ is unchanged by the rotation.
     """
     pose = np.asarray(pose, dtype=float).reshape(-1)
-    if len(obs) == 0 or pose.size != 3 or not np.isfinite(pose).all():
+    if len(obs) == 0 or pose.size != 3 or not _all_finite3(pose):
         return Observations.empty()
     ok = _finite_rows(obs)
     if not ok.all():
         obs = _rows(obs, ok)
     rot_t = frame_rotation(pose[2])  # R(θ)ᵀ, for row vectors
-    return dataclasses.replace(obs, positions=pose[:2] + obs.positions @ rot_t,
-                               velocities=obs.velocities @ rot_t)
+    positions, velocities = pose[:2] + obs.positions @ rot_t, obs.velocities @ rot_t
+    if type(obs) is not Observations:
+        return dataclasses.replace(obs, positions=positions, velocities=velocities)
+    return Observations(types=obs.types, kinds=obs.kinds, positions=positions, velocities=velocities,
+                        sizes=obs.sizes, confidences=obs.confidences, position_sigmas=obs.position_sigmas,
+                        lidar_refined=obs.lidar_refined, truth_ids=obs.truth_ids)
+
+
+def _all_finite3(v: np.ndarray) -> bool:
+    a, b, c = v.tolist()
+    return math.isfinite(a) and math.isfinite(b) and math.isfinite(c)
 
 
 # ----------------------------------------------------------------------------- one step
@@ -368,6 +480,218 @@ def tracker_step(
     if state.tick >= 0 and tick <= state.tick:
         return state
     ok = _finite_rows(obs)
+    if not ok.all():
+        obs = _rows(obs, ok)  # a sensor fault must not poison the filter
+    if not (_fast_state(state) and _fast_obs(obs)):
+        return tracker_step_reference(state, obs, tick, dt, params, stats)
+    # tracker_step_reference's numbers in compiled loops; its matrix products (BLAS) stay.
+    steps = tick - state.tick if state.tick >= 0 else 1
+    dt_eff = steps * dt
+    window_mask = (1 << params.confirm_window) - 1
+
+    # Predict (section 3.2.2), every track at once (``predict``).
+    static = state.types == STATIC
+    f, qj = _ca_matrices(dt_eff)
+    x = (f @ state.x.reshape(-1, 3, 2)).reshape(-1, 6)
+    P = f @ state.P @ f.T
+    _add_process_noise_nb(P, static, float(params.q_dynamic), float(params.q_static), qj, float(dt_eff))
+
+    # Measurements: position and velocity, diagonal R.
+    z, r, var_p = _measurements_nb(obs.positions, obs.velocities, obs.position_sigmas,
+                                   float(params.min_position_sigma), float(params.velocity_sigma**2))
+
+    rows, cols = associate(x, P, state.types, z, r, obs.types, params)
+    if len(rows):  # kalman_update of the matched rows, in place
+        xg, Pg, y, gain = _gain_nb(x, P, z, r, rows, cols)
+        _apply_gain_nb(x, P, rows, xg, Pg, gain @ y, gain @ Pg[:, :2, :])
+
+    # The coasting decay applies where some track is unhit (rows are distinct).
+    decay = params.coast_accel_decay_s > 0 and len(rows) < len(state)
+    hits, age, last_seen, conf, kinds, sizes, truth, confirmed, keep = _bookkeeping_nb(
+        x, P, rows, cols, static, state.hits, state.age, state.last_seen, state.confirmed,
+        state.confidences, state.kinds, state.sizes, state.truth_ids,
+        obs.confidences, obs.kinds, obs.sizes, obs.truth_ids,
+        decay, float(np.exp(-dt_eff / params.coast_accel_decay_s)) if decay else 1.0,
+        min(steps, params.confirm_window), window_mask, steps, tick, float(dt),
+        float(params.confidence_gain), params.confirm_hits, params.confirm_window,
+        float(params.max_unseen_static_s), float(params.max_unseen_dynamic_s),
+        float(params.max_position_sigma**2),
+    )
+    new = _births_and_state(state, obs, tick, params, stats, rows, cols, z, var_p, keep, {
+        "ids": state.ids, "types": state.types, "kinds": kinds, "x": x, "P": P, "sizes": sizes,
+        "confidences": conf, "truth_ids": truth, "hits": hits, "age": age, "last_seen": last_seen,
+        "confirmed": confirmed,
+    })
+    _FAST_STATES.add(new)
+    return new
+
+
+#: States made by the compiled path of ``tracker_step`` (dtypes and shapes known good), so
+#: that ``_fast_state`` need not look again; weak, so it holds no state alive.
+_FAST_STATES: weakref.WeakSet[TrackState] = weakref.WeakSet()
+_F8, _I8, _B1 = np.dtype(np.float64), np.dtype(np.int64), np.dtype(np.bool_)
+
+
+def _fast_state(state: TrackState) -> bool:
+    """``state`` holds the dtypes and shapes ``tracker_step`` makes (what the kernels take)."""
+    if state in _FAST_STATES:
+        return True
+    n = len(state.ids)
+    vec = (n,)
+    for v, dtype, shape in ((state.x, _F8, (n, 6)), (state.P, _F8, (n, 3, 3)), (state.sizes, _F8, (n, 2)),
+                            (state.confidences, _F8, vec), (state.confirmed, _B1, vec), (state.ids, _I8, vec),
+                            (state.types, _I8, vec), (state.kinds, _I8, vec), (state.truth_ids, _I8, vec),
+                            (state.hits, _I8, vec), (state.age, _I8, vec), (state.last_seen, _I8, vec)):
+        if type(v) is not np.ndarray or v.dtype != dtype or v.shape != shape:
+            return False
+    return True
+
+
+def _fast_obs(obs: Observations) -> bool:
+    """``obs`` holds the dtypes and shapes fusion makes (what the kernels take)."""
+    n = len(obs.types)
+    vec, pair = (n,), (n, 2)
+    for v, dtype, shape in ((obs.positions, _F8, pair), (obs.velocities, _F8, pair), (obs.sizes, _F8, pair),
+                            (obs.confidences, _F8, vec), (obs.position_sigmas, _F8, vec),
+                            (obs.types, _I8, vec), (obs.kinds, _I8, vec), (obs.truth_ids, _I8, vec)):
+        if type(v) is not np.ndarray or v.dtype != dtype or v.shape != shape:
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _measurements_nb(pos, vel, sig, min_sigma, vel_var):  # pragma: no cover - compiled
+    """``z = [p, v]`` (M, 4), ``r = [max(σ, min σ)², vel_var]`` (M, 2) and the position variances."""
+    n = sig.size
+    z = np.empty((n, 4))
+    r = np.empty((n, 2))
+    var_p = np.empty(n)
+    for i in range(n):
+        s = sig[i] if sig[i] >= min_sigma else min_sigma  # np.maximum (NaN from min_sigma kept)
+        var_p[i] = s * s
+        z[i, 0] = pos[i, 0]
+        z[i, 1] = pos[i, 1]
+        z[i, 2] = vel[i, 0]
+        z[i, 3] = vel[i, 1]
+        r[i, 0] = var_p[i]
+        r[i, 1] = vel_var
+    return z, r, var_p
+
+
+@njit(cache=True, error_model="numpy")
+def _gain_nb(x, P, z, r, rows, cols):  # pragma: no cover - compiled
+    """``kalman_update`` of ``x[rows], P[rows]`` by ``z[cols], r[cols]`` up to its two
+    matrix products: the gathered rows, the innovation ``y`` and the gain."""
+    K = rows.size
+    xg = np.empty((K, 6))
+    Pg = np.empty((K, 3, 3))
+    y = np.empty((K, 2, 2))
+    gain = np.empty((K, 3, 2))
+    for k in range(K):
+        t, o = rows[k], cols[k]
+        for i in range(6):
+            xg[k, i] = x[t, i]
+        for i in range(3):
+            for j in range(3):
+                Pg[k, i, j] = P[t, i, j]
+        s00 = Pg[k, 0, 0] + r[o, 0]
+        s01 = Pg[k, 0, 1]
+        s11 = Pg[k, 1, 1] + r[o, 1]
+        inv_det = 1.0 / (s00 * s11 - s01 * s01)
+        a, b, c = s11 * inv_det, -s01 * inv_det, s00 * inv_det
+        for i in range(2):
+            for j in range(2):
+                y[k, i, j] = z[o, 2 * i + j] - xg[k, 2 * i + j]
+        for i in range(3):
+            gain[k, i, 0] = Pg[k, i, 0] * a + Pg[k, i, 1] * b
+            gain[k, i, 1] = Pg[k, i, 0] * b + Pg[k, i, 1] * c
+    return xg, Pg, y, gain
+
+
+@njit(cache=True, error_model="numpy")
+def _apply_gain_nb(x, P, rows, xg, Pg, gy, gP):  # pragma: no cover - compiled
+    """The rest of ``kalman_update`` (``gy = gain @ y``, ``gP = gain @ Pg[:, :2, :]``),
+    written back to ``x[rows], P[rows]``."""
+    pn = np.empty((3, 3))
+    for k in range(rows.size):
+        t = rows[k]
+        for i in range(3):
+            for j in range(2):
+                x[t, 2 * i + j] = xg[k, 2 * i + j] + gy[k, i, j]
+        for i in range(3):
+            for j in range(3):
+                pn[i, j] = Pg[k, i, j] - gP[k, i, j]
+        for i in range(3):
+            for j in range(3):
+                P[t, i, j] = 0.5 * (pn[i, j] + pn[j, i])
+
+
+@njit(cache=True, error_model="numpy")
+def _bookkeeping_nb(x, P, rows, cols, static, hits0, age0, last_seen0, confirmed0, conf0, kinds0, sizes0,
+                    truth0, obs_conf, obs_kinds, obs_sizes, obs_truth, decay, factor, shift, window_mask,
+                    steps, tick, dt, gain, confirm_hits, window, max_static, max_dynamic,
+                    max_p2):  # pragma: no cover - compiled
+    """``tracker_step_reference`` from the coasting decay (on ``x`` in place) to ``keep``."""
+    T = hits0.size
+    hit = np.zeros(T, dtype=np.bool_)
+    for k in range(rows.size):
+        hit[rows[k]] = True
+    if decay:
+        for t in range(T):
+            if not hit[t]:
+                x[t, 4] *= factor
+                x[t, 5] *= factor
+    conf = conf0.copy()
+    kinds = kinds0.copy()
+    sizes = sizes0.copy()
+    truth = truth0.copy()
+    for k in range(rows.size):
+        t, o = rows[k], cols[k]
+        conf[t] += gain * (obs_conf[o] - conf[t])
+        kinds[t] = obs_kinds[o]
+        sizes[t, 0] = obs_sizes[o, 0]
+        sizes[t, 1] = obs_sizes[o, 1]
+        truth[t] = obs_truth[o]
+    hits = np.empty(T, dtype=np.int64)
+    age = np.empty(T, dtype=np.int64)
+    last_seen = np.empty(T, dtype=np.int64)
+    confirmed = np.empty(T, dtype=np.bool_)
+    keep = np.empty(T, dtype=np.bool_)
+    for t in range(T):
+        h = ((hits0[t] << shift) | np.int64(hit[t])) & window_mask
+        hits[t] = h
+        age[t] = age0[t] + steps
+        last_seen[t] = tick if hit[t] else last_seen0[t]
+        bits = 0
+        while h:  # np.bitwise_count (h >= 0)
+            bits += h & 1
+            h >>= 1
+        confirmed[t] = confirmed0[t] | (bits >= confirm_hits)
+        unseen_s = (tick - last_seen[t]) * dt
+        max_unseen = max_static if static[t] else max_dynamic
+        # numpy's sums: x.sum(axis=1) left to right, P.sum(axis=(1, 2)) pairwise over 8 then the 9th.
+        xs = ((((x[t, 0] + x[t, 1]) + x[t, 2]) + x[t, 3]) + x[t, 4]) + x[t, 5]
+        ps = (((P[t, 0, 0] + P[t, 0, 1]) + (P[t, 0, 2] + P[t, 1, 0]))
+              + ((P[t, 1, 1] + P[t, 1, 2]) + (P[t, 2, 0] + P[t, 2, 1]))) + P[t, 2, 2]
+        keep[t] = ((confirmed[t] | (age[t] < window)) & (unseen_s <= max_unseen) & (P[t, 0, 0] <= max_p2)
+                   & np.isfinite(xs + ps))
+    return hits, age, last_seen, conf, kinds, sizes, truth, confirmed, keep
+
+
+def tracker_step_reference(
+    state: TrackState,
+    obs: Observations,
+    tick: int,
+    dt: float,
+    params: TrackerParams | None = None,
+    stats: StepStats | None = None,
+) -> TrackState:
+    """Plain numpy reference of ``tracker_step`` (same arguments and results); it also
+    serves states and observations whose arrays are not of the dtypes the tracker makes."""
+    params = params if params is not None else TrackerParams()
+    if state.tick >= 0 and tick <= state.tick:
+        return state
+    ok = _finite_rows_reference(obs)
     if not ok.all():
         obs = _rows(obs, ok)  # a sensor fault must not poison the filter
     steps = tick - state.tick if state.tick >= 0 else 1
@@ -420,6 +744,21 @@ def tracker_step(
     keep &= P[:, 0, 0] <= params.max_position_sigma**2
     keep &= np.isfinite(x.sum(axis=1) + P.sum(axis=(1, 2)))
 
+    return _births_and_state(state, obs, tick, params, stats, rows, cols, z, var_p, keep, {
+        "ids": state.ids, "types": state.types, "kinds": kinds, "x": x, "P": P, "sizes": sizes,
+        "confidences": conf, "truth_ids": truth, "hits": hits, "age": age, "last_seen": last_seen,
+        "confirmed": confirmed,
+    })
+
+
+def _births_and_state(
+    state: TrackState, obs: Observations, tick: int, params: TrackerParams, stats: StepStats | None,
+    rows: np.ndarray, cols: np.ndarray, z: np.ndarray, var_p: np.ndarray, keep: np.ndarray,
+    rows_kept: dict[str, np.ndarray],
+) -> TrackState:
+    """The end of ``tracker_step``: births from the unmatched observations, ``stats``, and
+    the new state from the kept rows then the born ones."""
+    n_obs = len(obs)
     # Birth: every unmatched observation starts a tentative track, ids in row order.
     nb = n_obs - len(cols)
     if nb:
@@ -442,11 +781,6 @@ def tracker_step(
         stats.deleted = int((~keep).sum())
         stats.pairs = [(int(state.ids[r]), int(c)) for r, c in zip(rows, cols, strict=True)]
 
-    rows_kept = {
-        "ids": state.ids, "types": state.types, "kinds": kinds, "x": x, "P": P, "sizes": sizes,
-        "confidences": conf, "truth_ids": truth, "hits": hits, "age": age, "last_seen": last_seen,
-        "confirmed": confirmed,
-    }
     if not keep.all():
         rows_kept = {name: v[keep] for name, v in rows_kept.items()}
     if nb:
@@ -472,6 +806,30 @@ def confirmed_tracks(state: TrackState, dt: float, params: TrackerParams | None 
     # Slicing with ``slice(None)`` when every track is confirmed (the usual case) skips the
     # copies; the state is immutable, so sharing its arrays is safe.
     c = slice(None) if state.confirmed.all() else state.confirmed
+    last_seen, types, confidences, P = state.last_seen[c], state.types[c], state.confidences[c], state.P[c]
+    if not (_is(last_seen, np.int64, 1) and _is(types, np.int64, 1) and _is(confidences, np.float64, 1)
+            and _is(P, np.float64, 3) and P.shape[1:] == (3, 3)
+            and last_seen.shape == types.shape == confidences.shape == P.shape[:1]):
+        return confirmed_tracks_reference(state, dt, params)
+    fade, conf, cov, plain = _track_outputs_nb(state.tick, last_seen, types, confidences, P, float(dt),
+                                               float(params.max_unseen_static_s),
+                                               float(params.max_unseen_dynamic_s))
+    if not plain:  # a NaN or a -0.0 to clip: np.clip's own handling of them decides
+        conf = np.clip(confidences * np.clip(fade, 0.0, 1.0), 0.0, 1.0)
+    x = state.x[c]
+    return Tracks(
+        ids=state.ids[c], types=types, kinds=state.kinds[c],
+        positions=x[:, 0:2], velocities=x[:, 2:4], accelerations=x[:, 4:6],
+        sizes=state.sizes[c], covariances=cov, confidences=conf, truth_ids=state.truth_ids[c],
+    )
+
+
+def confirmed_tracks_reference(state: TrackState, dt: float, params: TrackerParams | None = None) -> Tracks:
+    """Plain numpy reference of ``confirmed_tracks`` (same arguments and results)."""
+    params = params if params is not None else TrackerParams()
+    # Slicing with ``slice(None)`` when every track is confirmed (the usual case) skips the
+    # copies; the state is immutable, so sharing its arrays is safe.
+    c = slice(None) if state.confirmed.all() else state.confirmed
     unseen_s = (state.tick - state.last_seen[c]) * dt
     max_unseen = np.where(state.types[c] == STATIC, params.max_unseen_static_s, params.max_unseen_dynamic_s)
     fade = np.clip(1.0 - unseen_s / max_unseen, 0.0, 1.0)
@@ -483,6 +841,34 @@ def confirmed_tracks(state: TrackState, dt: float, params: TrackerParams | None 
         confidences=np.clip(state.confidences[c] * fade, 0.0, 1.0),
         truth_ids=state.truth_ids[c],
     )
+
+
+
+@njit(cache=True, error_model="numpy")
+def _track_outputs_nb(tick, last_seen, types, confidences, P, dt, max_static,
+                      max_dynamic):  # pragma: no cover - compiled
+    """``confirmed_tracks``' fade before its clip (``1 - unseen / max_unseen``), the clipped
+    confidences, ``full_covariance``, and whether every clip was plain: no NaN and no -0.0
+    met it, where implementations of a clip may differ (then the caller uses ``np.clip``)."""
+    n = last_seen.size
+    fade = np.empty(n)
+    conf = np.empty(n)
+    cov = np.zeros((n, 6, 6))
+    plain = True
+    for i in range(n):
+        unseen_s = (tick - last_seen[i]) * dt
+        f = 1.0 - unseen_s / (max_static if types[i] == STATIC else max_dynamic)
+        fade[i] = f
+        plain &= not (np.isnan(f) or (f == 0.0 and math.copysign(1.0, f) < 0.0))
+        f = 0.0 if f < 0.0 else (1.0 if f > 1.0 else f)
+        v = confidences[i] * f
+        plain &= not (np.isnan(v) or (v == 0.0 and math.copysign(1.0, v) < 0.0))
+        conf[i] = 0.0 if v < 0.0 else (1.0 if v > 1.0 else v)
+        for a in range(3):
+            for b in range(3):
+                cov[i, 2 * a, 2 * b] = P[i, a, b]
+                cov[i, 2 * a + 1, 2 * b + 1] = P[i, a, b]
+    return fade, conf, cov, plain
 
 
 # ----------------------------------------------------------------------------- system
@@ -512,6 +898,7 @@ class KalmanTracker(LeafSystem):
             raise ValueError("TrackerParams: expected 1 <= confirm_hits <= confirm_window <= 30")
         self._dt = float(dt)
         self._params = params
+        self._tracks_memo: tuple[TrackState, Tracks] | None = None  # (state, its confirmed tracks)
         self._observations = self.DeclareAbstractInputPort(
             "observations", AbstractValue.Make(Observations.empty())
         )
@@ -551,7 +938,13 @@ class KalmanTracker(LeafSystem):
         value.set_value(tracker_step(prev, obs, tick, self._dt, self._params))
 
     def _calc_tracks(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(confirmed_tracks(self._step.Eval(context), self._dt, self._params))
+        state = self._step.Eval(context)
+        # ``confirmed_tracks`` is a pure function of the (immutable) state, and the output is
+        # evaluated again after each update on the state just stored: reuse that result.
+        memo = self._tracks_memo
+        if memo is None or memo[0] is not state:
+            memo = self._tracks_memo = (state, confirmed_tracks(state, self._dt, self._params))
+        output.set_value(memo[1])
 
     def _update(self, context: Context, state: State) -> None:
         state.get_mutable_abstract_state(self._state_index).set_value(self._step.Eval(context))
