@@ -210,6 +210,26 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_curve(args: argparse.Namespace) -> int:
+    """``orr-nav curve RUN``: a training run's checkpoints evaluated on validation seeds."""
+    from orr_drake.evaluation.curve import learning_curve
+    from orr_drake.methods.registry import learned_method_names
+
+    if args.method not in learned_method_names():
+        raise OrrError(f"--method: expected a learned method ({', '.join(learned_method_names())}), "
+                       f"got '{args.method}'")
+    if args.workers is not None and args.workers < 1:
+        raise OrrError(f"--workers: expected an integer >= 1, got {args.workers}")
+    if not Path(args.run).is_dir():
+        raise OrrError(f"RUN: '{args.run}' is not a training run directory")
+    out = Path(args.out or Path(args.run) / "curve")
+    _check_writable("--out", str(out), directory=True)
+    learning_curve(args.run, args.scenario, args.method, out, args.every, args.episodes, args.seed,
+                   args.init, args.workers, progress=not args.no_progress)
+    print((out / "summary.md").read_text())
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """``orr-nav report DIR``: rebuild summary.json / summary.md / plots from DIR/episodes.csv
     (or, with ``--partial``, from the episodes.partial.csv of a run still going or stopped)."""
@@ -308,6 +328,19 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--no-progress", action="store_true", help="no progress bar")
     sw.add_argument("--resume", action="store_true", help="reuse the finished episodes of a stopped sweep")
     sw.set_defaults(func=cmd_sweep)
+    cu = sub.add_parser("curve", help="learning curve: a training run's checkpoints on validation seeds")
+    cu.add_argument("run", help="training run directory (holding checkpoints/ppo_<steps>_steps.pt)")
+    cu.add_argument("--scenario", default="indoor_dynamic", help="scenario the run trained on")
+    cu.add_argument("--method", default="orr", help="learned method the run trained (orr, no_orr, ppo)")
+    cu.add_argument("--every", type=int, default=100_000, help="env steps between curve points")
+    cu.add_argument("--episodes", type=int, default=50, help="validation episodes per point")
+    cu.add_argument("--seed", type=int, default=900_000,
+                    help="first validation seed (never Table 1's 0-99 nor the training seeds)")
+    cu.add_argument("--init", default=None, help="the warm-start policy.pt the run began from (point 0)")
+    cu.add_argument("--out", default=None, help="output directory (default RUN/curve)")
+    cu.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    cu.add_argument("--no-progress", action="store_true", help="no progress bar")
+    cu.set_defaults(func=cmd_curve)
     rp = sub.add_parser("report", help="rebuild the tables and plots of an evaluation directory")
     rp.add_argument("dir", help="directory holding episodes.csv")
     rp.add_argument("--partial", action="store_true",
@@ -320,8 +353,8 @@ def build_parser() -> argparse.ArgumentParser:
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
-    be.add_argument("--sections", default="world,perception,planning,decision,training",
-                    help="comma-separated subset of world,perception,planning,decision,training")
+    be.add_argument("--sections", default="world,perception,planning,decision,training,loop",
+                    help="comma-separated subset of world,perception,planning,decision,training,loop")
     be.add_argument("--training-steps", type=int, default=1024,
                     help="PPO steps of the training-throughput figure (uses 2 processes)")
     be.set_defaults(func=cmd_bench)

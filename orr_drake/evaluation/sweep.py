@@ -97,7 +97,7 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
     summary = {"meta": meta, "scenario": name, "values": values, "methods": table}
     write_json_atomic(out / "summary.json", json_safe(summary))
     atomic_write_text(out / "summary.md", _markdown(summary))
-    _plot(summary, out / "sweep.png")
+    plot_lines(summary, out / "sweep.png")
     return summary
 
 
@@ -117,7 +117,9 @@ def _markdown(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _plot(summary: dict[str, Any], path: Path) -> None:
+def plot_lines(summary: dict[str, Any], path: Path) -> None:
+    """Success, collision and navigation time against ``summary["values"]`` (``meta.param``
+    on the x axis): a line per method with its 95% band, or grouped bars for categories."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -158,4 +160,4 @@ def _plot(summary: dict[str, Any], path: Path) -> None:
     tmp.replace(path)
 
 
-__all__ = ["SWEEP_METRICS", "sweep", "write_sweep_report"]
+__all__ = ["SWEEP_METRICS", "plot_lines", "sweep", "write_sweep_report"]

@@ -401,6 +401,25 @@ def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict
     atomic_torch_save(payload, path)
 
 
+def export_checkpoint_policy(checkpoint: str | Path, out: str | Path) -> dict[str, Any]:
+    """Write the policy of a training checkpoint (``ppo_<steps>_steps.pt``) as a ``policy.pt``
+    that ``orr-nav run --policy`` and the evaluation load (weights only, checked against the
+    network it describes). Returns ``{"steps", "wall_time_s"}`` of the checkpoint."""
+    path = Path(checkpoint)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error
+        raise OrrError(f"{path}: cannot read training checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "policy" not in payload:
+        raise OrrError(f"{path}: not an orr_drake training checkpoint "
+                       f"(expected format {CHECKPOINT_FORMAT!r})")
+    atomic_torch_save({"format": POLICY_FORMAT, "config": payload["config"], "state_dict": payload["policy"]},
+                      Path(out))
+    load_policy(out)  # the network it describes must accept the weights
+    return {"steps": int(payload.get("num_timesteps", 0)),
+            "wall_time_s": float(payload.get("wall_time_s", 0.0))}
+
+
 def _load_init_policy(model: PPO, path: str | Path) -> None:
     """Copy a ``policy.pt``'s weights into ``model.policy`` (one-line OrrError on a mismatch)."""
     state = load_policy(path)[0].state_dict()

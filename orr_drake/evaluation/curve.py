@@ -1,0 +1,147 @@
+"""``orr-nav curve RUN``: a training run's learning curve.
+
+The run's checkpoints (``RUN/checkpoints/ppo_<steps>_steps.pt``) are taken every ``--every``
+environment steps (the first at or after each multiple), plus the warm start it began from
+(``--init``), exported as ``policy.pt`` files and evaluated like any method on a validation
+seed set (default seeds 900000 on: never the evaluation seeds 0–99 of Table 1, nor the
+training seeds). Each point is an ordinary evaluation in ``OUT/points/<steps>/``, so a rerun
+reuses the points already done and adds the checkpoints written since (a curve grows with
+its run). Writes ``curve.csv`` (steps, wall time, success and collision with 95% intervals),
+``summary.md``, ``curve.png`` (the sweep plot, with PPO steps on the x axis) and TensorBoard
+scalars under ``OUT/tb`` (``validation/success_pct``, ``validation/collision_pct``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+from orr_drake.errors import OrrError
+from orr_drake.evaluation.harness import MethodSpec, check_episodes_and_seed, evaluate, read_episodes
+from orr_drake.evaluation.report import ci_cell, json_safe, summarize
+from orr_drake.evaluation.sweep import SWEEP_METRICS, plot_lines
+from orr_drake.fileio import atomic_write_text, write_json_atomic
+
+#: Default first validation seed: far from Table 1's 0–99 and training's >= 100000 sequences.
+VALIDATION_SEED = 900_000
+
+
+def pick_checkpoints(checkpoint_dir: Path, every: int) -> list[tuple[int, Path]]:
+    """``(steps, path)`` of the first checkpoint at or after each multiple of ``every``."""
+    found = []
+    for p in checkpoint_dir.glob("ppo_*_steps.pt"):
+        m = re.fullmatch(r"ppo_(\d+)_steps\.pt", p.name)
+        if m:
+            found.append((int(m.group(1)), p))
+    found.sort()
+    picked: list[tuple[int, Path]] = []
+    target = every
+    for steps, path in found:
+        if steps >= target:
+            picked.append((steps, path))
+            target = (steps // every + 1) * every
+    return picked
+
+
+def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str | Path, every: int = 100_000,
+                   episodes: int = 50, seed: int = VALIDATION_SEED, init: str | Path | None = None,
+                   workers: int | None = None, progress: bool = True, log: Any = print) -> dict[str, Any]:
+    """Evaluate the checkpoints of ``run_dir`` (see the module docstring); return the curve."""
+    from orr_drake.learning.train import export_checkpoint_policy
+
+    check_episodes_and_seed(episodes, seed)
+    if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+        raise OrrError(f"--every: expected an integer >= 1, got {every!r}")
+    run = Path(run_dir)
+    points = pick_checkpoints(run / "checkpoints", every)
+    if init is not None and not Path(init).is_file():
+        raise OrrError(f"--init: no policy checkpoint at '{init}'")
+    if not points and init is None:
+        raise OrrError(f"{run / 'checkpoints'}: no ppo_<steps>_steps.pt checkpoint (and no --init)")
+    out = Path(out_dir)
+    (out / "policies").mkdir(parents=True, exist_ok=True)
+    rows = []
+    todo: list[tuple[int, Path | None, float]] = ([(0, Path(init), 0.0)] if init is not None else [])
+    todo += [(steps, path, float("nan")) for steps, path in points]
+    for steps, path, wall in todo:
+        where = out / "points" / str(steps)
+        policy = out / "policies" / f"{steps}.pt"
+        if steps == 0:
+            policy = Path(init)  # type: ignore[arg-type]
+        else:
+            wall = export_checkpoint_policy(path, policy)["wall_time_s"]
+        if not _done(where, episodes, seed):
+            log(f"curve {run.name}: {steps} steps")
+            evaluate([scenario], [MethodSpec(method, method, str(policy))], episodes, seed, where, workers,
+                     progress, log)
+        summary = summarize(read_episodes(where / "episodes.csv"))
+        stats = next(iter(summary.values()))["methods"][method]
+        rows.append({"steps": steps, "wall_time_s": wall, **{key: stats[key] for key, _ in SWEEP_METRICS}})
+    meta = {"run": str(run), "scenario": scenario, "method": method, "every": every, "episodes": episodes,
+            "seed": seed, "init": None if init is None else str(init), "param": "PPO steps"}
+    curve = {"meta": meta, "scenario": scenario, "values": [r["steps"] for r in rows],
+             "methods": {method: {key: [r[key] for r in rows] for key, _ in SWEEP_METRICS}}}
+    write_json_atomic(out / "summary.json", json_safe(curve))
+    atomic_write_text(out / "curve.csv", _csv(rows))
+    atomic_write_text(out / "summary.md", _markdown(curve, rows))
+    plot_lines(curve, out / "curve.png")
+    _tensorboard(out / "tb", rows)
+    return curve
+
+
+def _done(where: Path, episodes: int, seed: int) -> bool:
+    summary = where / "summary.json"
+    if not (where / "episodes.csv").is_file() or not summary.is_file():
+        return False
+    meta = json.loads(summary.read_text(encoding="utf-8")).get("meta", {})
+    return meta.get("episodes") == episodes and meta.get("seed") == seed
+
+
+def _csv(rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    head = ["steps", "wall_time_s"]
+    for key, _ in SWEEP_METRICS:
+        head += [key, f"{key}_lo", f"{key}_hi"]
+    w.writerow(head)
+    for r in rows:
+        line: list[Any] = [r["steps"], round(r["wall_time_s"], 1)]
+        for key, _ in SWEEP_METRICS:
+            line += [round(r[key]["mean"], 3), round(r[key]["lo"], 3), round(r[key]["hi"], 3)]
+        w.writerow(line)
+    return buf.getvalue()
+
+
+def _markdown(curve: dict[str, Any], rows: list[dict[str, Any]]) -> str:
+    meta = curve["meta"]
+    lines = ["# Learning curve", "",
+             f"Run `{meta['run']}`, method `{meta['method']}` on {meta['scenario']}: {meta['episodes']} "
+             f"validation episodes from seed {meta['seed']} per point; ± is the 95% confidence "
+             "half-width.", "",
+             "| PPO steps | training wall (min) | " + " | ".join(label for _, label in SWEEP_METRICS) + " |",
+             "|---|---|" + "---|" * len(SWEEP_METRICS)]
+    for r in rows:
+        wall = "–" if r["wall_time_s"] != r["wall_time_s"] else f"{r['wall_time_s'] / 60:.0f}"
+        lines.append(f"| {r['steps']} | {wall} | " + " | ".join(ci_cell(r[key]) for key, _ in SWEEP_METRICS)
+                     + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _tensorboard(where: Path, rows: list[dict[str, Any]]) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(where))
+    try:
+        for r in rows:
+            for key, _ in SWEEP_METRICS:
+                if r[key]["mean"] == r[key]["mean"]:
+                    writer.add_scalar(f"validation/{key}", r[key]["mean"], r["steps"])
+    finally:
+        writer.close()
+
+
+__all__ = ["VALIDATION_SEED", "learning_curve", "pick_checkpoints"]

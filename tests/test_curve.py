@@ -1,0 +1,70 @@
+"""orr-nav curve: a training run's checkpoints exported and evaluated on validation seeds."""
+
+from __future__ import annotations
+
+import csv
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_evaluation import _short_corridor  # noqa: E402
+from test_policy import StubNavEnv  # noqa: E402
+
+from orr_drake.cli import main  # noqa: E402
+from orr_drake.errors import OrrError  # noqa: E402
+from orr_drake.evaluation.curve import learning_curve, pick_checkpoints  # noqa: E402
+from orr_drake.learning.train import export_checkpoint_policy, train  # noqa: E402
+from orr_drake.policy.checkpoint import load_policy  # noqa: E402
+
+
+def test_pick_checkpoints_takes_the_first_at_or_after_each_multiple(tmp_path):
+    for steps in (1024, 9216, 10240, 11264, 20480, 30720, 31744):
+        (tmp_path / f"ppo_{steps}_steps.pt").write_bytes(b"")
+    (tmp_path / "ppo_x_steps.pt").write_bytes(b"")
+    assert [s for s, _ in pick_checkpoints(tmp_path, 10_000)] == [10240, 20480, 30720]
+    assert pick_checkpoints(tmp_path / "none", 10) == []
+
+
+def test_curve_of_a_tiny_run(tmp_path):
+    run = tmp_path / "run"
+    train(StubNavEnv, "orr", steps=256, seed=0, out_dir=run, n_envs=1, n_steps=128, batch_size=64,
+          n_epochs=1, checkpoint_every=128, progress=False)
+    ckpt = run / "checkpoints" / "ppo_128_steps.pt"
+    info = export_checkpoint_policy(ckpt, tmp_path / "p.pt")
+    assert info["steps"] == 128 and info["wall_time_s"] > 0
+    load_policy(tmp_path / "p.pt")  # weights only, the same network
+    with pytest.raises(OrrError, match="not an orr_drake training checkpoint"):
+        export_checkpoint_policy(tmp_path / "p.pt", tmp_path / "q.pt")
+    scen = str(_short_corridor(tmp_path))
+    out = tmp_path / "curve"
+    curve = learning_curve(run, scen, "orr", out, every=128, episodes=1, seed=900_000, init=tmp_path / "p.pt",
+                           workers=1, progress=False, log=lambda *_: None)
+    assert curve["values"] == [0, 128, 256]
+    with (out / "curve.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["steps"]) for r in rows] == [0, 128, 256]
+    assert all(0.0 <= float(r["success_pct"]) <= 100.0 for r in rows)
+    for name in ("curve.png", "summary.md", "summary.json"):
+        assert (out / name).is_file()
+    assert list((out / "tb").iterdir())
+    # A rerun reuses every point already evaluated (nothing logged as run again).
+    said = []
+    learning_curve(run, scen, "orr", out, every=128, episodes=1, seed=900_000, init=tmp_path / "p.pt",
+                   workers=1, progress=False, log=said.append)
+    assert not any("steps" in str(s) for s in said)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["curve", "RUN", "--method", "classical"], "--method: expected a learned method"),
+    (["curve", "NO_SUCH_DIR"], "is not a training run directory"),
+    (["curve", "RUN", "--every", "0"], "--every: expected an integer >= 1"),
+])
+def test_curve_bad_input_is_one_line(tmp_path, capsys, argv, message):
+    (tmp_path / "RUN" / "checkpoints").mkdir(parents=True)
+    argv = [str(tmp_path / a) if a in ("RUN", "NO_SUCH_DIR") else a for a in argv]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
