@@ -334,8 +334,8 @@ def build_parser() -> argparse.ArgumentParser:
     cu.add_argument("--method", default="orr", help="learned method the run trained (orr, no_orr, ppo)")
     cu.add_argument("--every", type=int, default=100_000, help="env steps between curve points")
     cu.add_argument("--episodes", type=int, default=50, help="validation episodes per point")
-    cu.add_argument("--seed", type=int, default=900_000,
-                    help="first validation seed (never Table 1's 0-99 nor the training seeds)")
+    cu.add_argument("--seed", type=int, default=1_000_000_000,
+                    help="first validation seed (10^9: beyond Table 1's 0-99 and every training seed)")
     cu.add_argument("--init", default=None, help="the warm-start policy.pt the run began from (point 0)")
     cu.add_argument("--out", default=None, help="output directory (default RUN/curve)")
     cu.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")

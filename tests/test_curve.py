@@ -40,7 +40,8 @@ def test_curve_of_a_tiny_run(tmp_path):
         export_checkpoint_policy(tmp_path / "p.pt", tmp_path / "q.pt")
     scen = str(_short_corridor(tmp_path))
     out = tmp_path / "curve"
-    curve = learning_curve(run, scen, "orr", out, every=128, episodes=1, seed=900_000, init=tmp_path / "p.pt",
+    curve = learning_curve(run, scen, "orr", out, every=128, episodes=1, seed=10**9,
+                           init=tmp_path / "p.pt",
                            workers=1, progress=False, log=lambda *_: None)
     assert curve["values"] == [0, 128, 256]
     with (out / "curve.csv").open() as f:
@@ -52,7 +53,8 @@ def test_curve_of_a_tiny_run(tmp_path):
     assert list((out / "tb").iterdir())
     # A rerun reuses every point already evaluated (nothing logged as run again).
     said = []
-    learning_curve(run, scen, "orr", out, every=128, episodes=1, seed=900_000, init=tmp_path / "p.pt",
+    learning_curve(run, scen, "orr", out, every=128, episodes=1, seed=10**9,
+                           init=tmp_path / "p.pt",
                    workers=1, progress=False, log=said.append)
     assert not any("steps" in str(s) for s in said)
 

@@ -3,7 +3,7 @@
 The run's checkpoints (``RUN/checkpoints/ppo_<steps>_steps.pt``) are taken every ``--every``
 environment steps (the first at or after each multiple), plus the warm start it began from
 (``--init``), exported as ``policy.pt`` files and evaluated like any method on a validation
-seed set (default seeds 900000 on: never the evaluation seeds 0–99 of Table 1, nor the
+seed set (default seeds 10^9 on: never the evaluation seeds 0–99 of Table 1, nor the
 training seeds). Each point is an ordinary evaluation in ``OUT/points/<steps>/``, so a rerun
 reuses the points already done and adds the checkpoints written since (a curve grows with
 its run). Writes ``curve.csv`` (steps, wall time, success and collision with 95% intervals),
@@ -26,8 +26,9 @@ from orr_drake.evaluation.report import ci_cell, json_safe, summarize
 from orr_drake.evaluation.sweep import SWEEP_METRICS, plot_lines
 from orr_drake.fileio import atomic_write_text, write_json_atomic
 
-#: Default first validation seed: far from Table 1's 0–99 and training's >= 100000 sequences.
-VALIDATION_SEED = 900_000
+#: First validation seed: beyond every seed Table 1 (0–99), DAgger and PPO training (their
+#: episode seeds stay below ~2e8, resumed runs included) can reach.
+VALIDATION_SEED = 1_000_000_000
 
 
 def pick_checkpoints(checkpoint_dir: Path, every: int) -> list[tuple[int, Path]]:
