@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pyrvo
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
@@ -198,6 +201,15 @@ class ObstacleWorld(LeafSystem):
 
     def vehicle_kinematics(self, veh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Positions and unit directions ``(Nv, 2)`` of vehicles with state rows ``veh``."""
+        c = self._tick_constants()
+        pos = np.zeros((self._nv, 2))
+        dirs = np.zeros((self._nv, 2))
+        if self._nv:
+            _locate_nb(veh, c.routes, c.starts, c.units, c.cum, c.segments, c.totals, pos, dirs)
+        return pos, dirs
+
+    def _vehicle_kinematics_reference(self, veh: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Plain reference of ``vehicle_kinematics`` (``_locate_nb``): ``RouteTable.locate``."""
         pos = np.zeros((self._nv, 2))
         dirs = np.zeros((self._nv, 2))
         for r, table in enumerate(self._route_tables):
@@ -206,77 +218,91 @@ class ObstacleWorld(LeafSystem):
                 pos[on], dirs[on] = table.locate(veh[on, 0])
         return pos, dirs
 
+    def _tick_constants(self) -> _TickConstants:
+        """The per-episode constants of the per-tick path, built on first use."""
+        try:
+            return self._tick_consts
+        except AttributeError:
+            self._tick_consts = _TickConstants(self)
+            return self._tick_consts
+
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         x = context.get_discrete_state(self._state_index).get_value()
         new = x.copy()
         dt = self._dt
         step = tick_of(context.get_time(), dt)
-        agents = x[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
-        veh = x[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
-        new_agents = new[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
-        new_veh = new[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
+        na, nv = self._na, self._nv
+        agents = x[: na * AGENT_FIELDS].reshape(na, AGENT_FIELDS)
+        veh = x[na * AGENT_FIELDS :].reshape(nv, VEHICLE_FIELDS)
         robot = self._robot_pose.Eval(context)
         rv = self._robot_velocity.Eval(context)
+        c = self._tick_constants()
         veh_pos, veh_dir = self.vehicle_kinematics(veh)
 
-        if self._na:
-            lay = self._layout
-            rng = self._orca_rng.at(step)
-            to_goal = agents[:, 6:8] - agents[:, 0:2]
-            dist = np.hypot(to_goal[:, 0], to_goal[:, 1])
-            speed = np.minimum(lay.agent_speeds, lay.agent_speeds * dist)  # slow near goal
-            pref = to_goal * (speed / np.maximum(dist, 1e-9))[:, None]
-            pref += PREF_JITTER * rng.standard_normal((self._na, 2))
+        if na:
+            noise = self._orca_rng.at(step).standard_normal((na, 2))
             sim = self._sim
             # Plain floats: pybind converts them far faster than numpy scalars.
             rows = agents[:, 0:4].tolist()
-            prefs = pref.tolist()
-            for i in range(self._na):
+            prefs = _agent_prefs_nb(agents, c.agent_speeds, noise, PREF_JITTER).tolist()
+            set_pos, set_vel = sim.set_agent_position, sim.set_agent_velocity
+            set_pref = sim.set_agent_pref_velocity
+            for i in range(na):
                 px, py, vx, vy = rows[i]
-                sim.set_agent_position(i, (px, py))
-                sim.set_agent_velocity(i, (vx, vy))
-                sim.set_agent_pref_velocity(i, tuple(prefs[i]))
-            k = self._na
+                set_pos(i, (px, py))
+                set_vel(i, (vx, vy))
+                set_pref(i, tuple(prefs[i]))
+            k = na
             if self._robot_visible:
-                vel = (rv[0] * np.cos(robot[2]), rv[0] * np.sin(robot[2]))
-                sim.set_agent_position(k, (robot[0], robot[1]))
-                sim.set_agent_velocity(k, vel)
-                sim.set_agent_pref_velocity(k, vel)
+                # numpy's cos / sin (not libm's: they differ on AVX-512 machines).
+                vel = (float(rv[0] * np.cos(robot[2])), float(rv[0] * np.sin(robot[2])))
+                rx, ry, _ = robot.tolist()
+                set_pos(k, (rx, ry))
+                set_vel(k, vel)
+                set_pref(k, vel)
                 k += 1
-            for j in range(self._nv):
-                vel = tuple(veh_dir[j] * veh[j, 1])
-                sim.set_agent_position(k + j, tuple(veh_pos[j]))
-                sim.set_agent_velocity(k + j, vel)
-                sim.set_agent_pref_velocity(k + j, vel)
+            if nv:
+                vp = veh_pos.tolist()
+                vv = (veh_dir * veh[:, 1:2]).tolist()
+                for j in range(nv):
+                    vel = tuple(vv[j])
+                    set_pos(k + j, tuple(vp[j]))
+                    set_vel(k + j, vel)
+                    set_pref(k + j, vel)
             sim.do_step()
+            get_pos, get_vel = sim.get_agent_position, sim.get_agent_velocity
             out = []
-            for i in range(self._na):
-                p = sim.get_agent_position(i)
-                v = sim.get_agent_velocity(i)
-                out.append((p.x, p.y, v.x, v.y))
-            new_agents[:, 0:4] = out
-            new_agents[:, 4:6] = (new_agents[:, 2:4] - agents[:, 2:4]) / dt
-            new_agents[:, 8] = agents[:, 8] + dt
-            gap = new_agents[:, 6:8] - new_agents[:, 0:2]
-            reached = np.hypot(gap[:, 0], gap[:, 1]) < GOAL_REACHED
+            for i in range(na):
+                p = get_pos(i)
+                v = get_vel(i)
+                out += (p.x, p.y, v.x, v.y)
+            new_agents = new[: na * AGENT_FIELDS].reshape(na, AGENT_FIELDS)
             # ORCA is local: an agent whose straight line to its goal runs into furniture (or
             # into a crowd that will not part) stops dead. After a while it picks another goal.
-            speed = np.hypot(new_agents[:, 2], new_agents[:, 3])
-            frozen = (speed < FROZEN_SPEED) & (new_agents[:, 8] > FROZEN_PATIENCE)
-            for i in np.flatnonzero(reached | frozen | (new_agents[:, 8] > GOAL_PATIENCE)):
-                g = self._new_goal(int(i), new_agents[i, 0:2], step)
+            renew = _agents_after_step_nb(agents, new_agents, np.array(out), dt, GOAL_REACHED,
+                                          FROZEN_SPEED, FROZEN_PATIENCE, GOAL_PATIENCE)
+            for i in renew.tolist():
+                g = self._new_goal(i, new_agents[i, 0:2], step)
                 if g is not None:
                     new_agents[i, 6:8] = g
                 new_agents[i, 8] = 0.0
 
-        if self._nv:
-            self._update_vehicles(veh, new_veh, veh_pos, veh_dir, robot)
+        if nv:
+            new_veh = new[na * AGENT_FIELDS :].reshape(nv, VEHICLE_FIELDS)
+            if not _update_vehicles_nb(
+                veh, new_veh, veh_pos, veh_dir, float(robot[0]), float(robot[1]), c.routes, c.loop_lengths,
+                c.vehicle_speeds, c.vehicle_radius, c.robot_radius, c.yield_to_robot, dt,
+                VEHICLE_HEADWAY, VEHICLE_BRAKE, VEHICLE_ACCEL,
+            ):
+                # Vehicles at equal (or NaN) arc lengths: numpy's argsort order decides.
+                self._update_vehicles_reference(veh, new_veh, veh_pos, veh_dir, robot)
         discrete_state.set_value(self._state_index, new)
 
-    def _update_vehicles(
+    def _update_vehicles_reference(
         self, veh: np.ndarray, new_veh: np.ndarray, pos: np.ndarray, dirs: np.ndarray,
         robot: np.ndarray,
     ) -> None:
+        """Plain reference of ``_update_vehicles_nb``: speeds, accelerations and arc lengths."""
         lay = self._layout
         dt = self._dt
         r = lay.vehicle_radius
@@ -308,9 +334,22 @@ class ObstacleWorld(LeafSystem):
 
     def objects_from_state(self, x: np.ndarray) -> ObjectSet:
         """The ``ObjectSet`` for a world state vector ``x``."""
+        t = self._template
+        c = self._tick_constants()
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self._na * AGENT_FIELDS + self._nv * VEHICLE_FIELDS,):
+            return self._objects_from_state_reference(x)
+        pos, vel, acc = t.positions.copy(), t.velocities.copy(), t.accelerations.copy()
+        _dynamic_rows_nb(x, self._na, self._nv, len(self._static), c.routes, c.starts, c.units, c.cum,
+                         c.segments, c.totals, pos, vel, acc)
+        # Rows that never change are shared between ticks; ObjectSet users never mutate.
+        return ObjectSet(t.ids, t.types, t.kinds, t.shapes, pos, vel, acc, t.half_extents)
+
+    def _objects_from_state_reference(self, x: np.ndarray) -> ObjectSet:
+        """Plain reference of ``objects_from_state`` (``_dynamic_rows_nb``)."""
         agents = x[: self._na * AGENT_FIELDS].reshape(self._na, AGENT_FIELDS)
         veh = x[self._na * AGENT_FIELDS :].reshape(self._nv, VEHICLE_FIELDS)
-        vpos, vdir = self.vehicle_kinematics(veh)
+        vpos, vdir = self._vehicle_kinematics_reference(veh)
         t = self._template
         ns, na = len(self._static), self._na
         dyn = slice(ns, ns + na + self._nv)
@@ -318,7 +357,6 @@ class ObstacleWorld(LeafSystem):
         pos[dyn] = np.vstack([agents[:, 0:2], vpos])
         vel[dyn] = np.vstack([agents[:, 2:4], vdir * veh[:, 1:2]])
         acc[dyn] = np.vstack([agents[:, 4:6], vdir * veh[:, 2:3]])
-        # Rows that never change are shared between ticks; ObjectSet users never mutate.
         return ObjectSet(t.ids, t.types, t.kinds, t.shapes, pos, vel, acc, t.half_extents)
 
     def _make_template(self) -> ObjectSet:
@@ -341,3 +379,224 @@ class ObstacleWorld(LeafSystem):
                  np.full((1, 2), lay.scenario.task.goal_tolerance)]
             ),
         )
+
+
+class _TickConstants:
+    """What the per-tick path reads from the layout, packed once per episode for the
+    compiled loops below (plain arrays and floats; never mutated)."""
+
+    def __init__(self, world: ObstacleWorld) -> None:
+        lay = world.layout
+        tables = world._route_tables
+        nseg = max((len(t.starts) for t in tables), default=0)
+        self.routes = np.ascontiguousarray(lay.vehicle_routes, dtype=np.int64).reshape(-1)
+        self.starts = np.zeros((len(tables), nseg, 2))
+        self.units = np.zeros((len(tables), nseg, 2))
+        self.cum = np.zeros((len(tables), nseg + 1))
+        self.segments = np.array([len(t.starts) for t in tables], dtype=np.int64)
+        for r, t in enumerate(tables):
+            m = len(t.starts)
+            self.starts[r, :m] = t.starts
+            self.units[r, :m] = t.units
+            self.cum[r, : m + 1] = t.cum
+        self.totals = np.array([t.total for t in tables], dtype=float)
+        # The closed length as ``_update_vehicles_reference`` sums it (pairwise, not cumsum).
+        self.loop_lengths = np.array(
+            [float(np.linalg.norm(np.roll(route, -1, axis=0) - route, axis=1).sum()) for route in lay.routes],
+            dtype=float,
+        )
+        self.agent_speeds = np.ascontiguousarray(lay.agent_speeds, dtype=float)
+        self.vehicle_speeds = np.ascontiguousarray(lay.vehicle_speeds, dtype=float)
+        self.vehicle_radius = float(lay.vehicle_radius)
+        self.robot_radius = float(world._robot_radius)
+        self.yield_to_robot = bool(lay.scenario.vehicles.yield_to_robot)
+
+
+# ----------------------------------------------------------------------------- compiled loops
+# The per-tick arithmetic of ``ObstacleWorld`` on a few agents and vehicles, where numpy's
+# per-call overhead dominated. Each loop does numpy's operations in numpy's order, element by
+# element (no fastmath: no fused multiply-add, no reordering), with numpy's rules for
+# NaN and ties in minimum / maximum / clip, and only functions whose numpy kernel is libm's
+# on every CPU (hypot, sqrt; not sin / cos / arctan2, which numpy replaces on AVX-512);
+# tests/test_fast_world_obs.py holds them to the plain references above bit for bit.
+
+
+@njit(cache=True, error_model="numpy")
+def _np_min(a, b):  # pragma: no cover
+    """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@njit(cache=True, error_model="numpy")
+def _np_max(a, b):  # pragma: no cover
+    """``np.maximum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+@njit(cache=True, error_model="numpy")
+def _np_clip(x, lo, hi):  # pragma: no cover
+    """``np.clip(x, lo, hi)`` for floats, NaN and signed zeros included."""
+    if x != x:
+        return x
+    if lo != lo:
+        return lo
+    t = lo if x < lo else x
+    if hi != hi:
+        return hi
+    return hi if t > hi else t
+
+
+@njit(cache=True, error_model="numpy")
+def _locate_one(r, s, starts, units, cum, segments, totals):  # pragma: no cover
+    """``RouteTable.locate`` of one arc length ``s`` on route ``r``: x, y, ux, uy."""
+    m = segments[r]
+    s = s % totals[r]
+    if s != s:  # searchsorted puts NaN after everything
+        i = m + 1
+    else:
+        i = 0
+        while i <= m and cum[r, i] <= s:
+            i += 1
+    k = min(max(i - 1, 0), m - 1)
+    d = s - cum[r, k]
+    ux, uy = units[r, k, 0], units[r, k, 1]
+    return starts[r, k, 0] + d * ux, starts[r, k, 1] + d * uy, ux, uy
+
+
+@njit(cache=True, error_model="numpy")
+def _locate_nb(veh, routes, starts, units, cum, segments, totals, pos, dirs):  # pragma: no cover
+    """``vehicle_kinematics`` into ``pos`` / ``dirs`` (rows on no known route stay 0)."""
+    for j in range(veh.shape[0]):
+        r = routes[j]
+        if 0 <= r < segments.shape[0]:
+            pos[j, 0], pos[j, 1], dirs[j, 0], dirs[j, 1] = _locate_one(
+                r, veh[j, 0], starts, units, cum, segments, totals)
+
+
+@njit(cache=True, error_model="numpy")
+def _dynamic_rows_nb(x, na, nv, ns, routes, starts, units, cum, segments, totals,
+                     pos, vel, acc):  # pragma: no cover
+    """``objects_from_state``'s dynamic rows (agents, then vehicles) written into the
+    template copies ``pos`` / ``vel`` / ``acc``."""
+    for i in range(na):
+        b = i * 9
+        pos[ns + i, 0], pos[ns + i, 1] = x[b], x[b + 1]
+        vel[ns + i, 0], vel[ns + i, 1] = x[b + 2], x[b + 3]
+        acc[ns + i, 0], acc[ns + i, 1] = x[b + 4], x[b + 5]
+    for j in range(nv):
+        b = na * 9 + j * 3
+        row = ns + na + j
+        ux = uy = px = py = 0.0
+        r = routes[j]
+        if 0 <= r < segments.shape[0]:
+            px, py, ux, uy = _locate_one(r, x[b], starts, units, cum, segments, totals)
+        pos[row, 0], pos[row, 1] = px, py
+        vel[row, 0], vel[row, 1] = ux * x[b + 1], uy * x[b + 1]
+        acc[row, 0], acc[row, 1] = ux * x[b + 2], uy * x[b + 2]
+
+
+@njit(cache=True, error_model="numpy")
+def _agent_prefs_nb(agents, speeds, noise, jitter):  # pragma: no cover
+    """Preferred velocities: toward the goal at the agent's speed, slower within 1 m of
+    it, plus ``jitter`` times the unit normal draws ``noise`` (na, 2)."""
+    na = agents.shape[0]
+    out = np.empty((na, 2))
+    for i in range(na):
+        tx = agents[i, 6] - agents[i, 0]
+        ty = agents[i, 7] - agents[i, 1]
+        d = math.hypot(tx, ty)
+        f = _np_min(speeds[i], speeds[i] * d) / _np_max(d, 1e-9)
+        out[i, 0] = tx * f + jitter * noise[i, 0]
+        out[i, 1] = ty * f + jitter * noise[i, 1]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _agents_after_step_nb(agents, new_agents, out, dt, reached_d, frozen_speed, frozen_patience,
+                          patience):  # pragma: no cover
+    """Stores ORCA's positions and velocities ``out`` (4 na,), the accelerations and goal
+    clocks; returns (ascending) the agents that need a new goal."""
+    na = agents.shape[0]
+    renew = np.empty(na, dtype=np.int64)
+    n = 0
+    for i in range(na):
+        for c in range(4):
+            new_agents[i, c] = out[4 * i + c]
+        new_agents[i, 4] = (new_agents[i, 2] - agents[i, 2]) / dt
+        new_agents[i, 5] = (new_agents[i, 3] - agents[i, 3]) / dt
+        t = agents[i, 8] + dt
+        new_agents[i, 8] = t
+        gap = math.hypot(new_agents[i, 6] - new_agents[i, 0], new_agents[i, 7] - new_agents[i, 1])
+        reached = gap < reached_d
+        frozen = math.hypot(new_agents[i, 2], new_agents[i, 3]) < frozen_speed and t > frozen_patience
+        if reached or frozen or t > patience:
+            renew[n] = i
+            n += 1
+    return renew[:n]
+
+
+@njit(cache=True, error_model="numpy")
+def _update_vehicles_nb(veh, new_veh, pos, dirs, rx, ry, routes, loop_lengths, speeds, r, robot_radius,
+                        yield_to_robot, dt, headway, brake, accel):  # pragma: no cover
+    """``_update_vehicles_reference`` element by element. Returns False (having written
+    nothing) when two vehicles of a route share an arc length or one is NaN: there the
+    order of numpy's argsort decides, so the caller runs the reference."""
+    nv = veh.shape[0]
+    target = speeds.copy()
+    idx = np.empty(nv, dtype=np.int64)
+    s = np.empty(nv)
+    order = np.empty(nv, dtype=np.int64)
+    for route in range(loop_lengths.shape[0]):
+        m = 0
+        for j in range(nv):
+            if routes[j] == route:
+                idx[m] = j
+                m += 1
+        if m < 2:
+            continue
+        total = loop_lengths[route]
+        for q in range(m):
+            s[q] = veh[idx[q], 0] % total
+            if s[q] != s[q]:
+                return False
+            order[q] = q
+        for a in range(1, m):  # insertion sort of the arc lengths
+            key = order[a]
+            b = a - 1
+            while b >= 0 and s[order[b]] > s[key]:
+                order[b + 1] = order[b]
+                b -= 1
+            order[b + 1] = key
+        for a in range(1, m):
+            if s[order[a]] == s[order[a - 1]]:
+                return False
+        for a in range(m):
+            gap = (s[order[(a + 1) % m]] - s[order[a]]) % total - 2 * r - 1.0
+            j = idx[order[a]]
+            target[j] = _np_min(target[j], _np_max(gap, 0.0) / headway)
+    if yield_to_robot:
+        for j in range(nv):
+            relx = rx - pos[j, 0]
+            rely = ry - pos[j, 1]
+            ahead = relx * dirs[j, 0] + rely * dirs[j, 1]
+            lateral = abs(relx * dirs[j, 1] - rely * dirs[j, 0])
+            if ahead > 0 and ahead < 5.0 + r and lateral < r + robot_radius + 0.4:
+                target[j] = _np_min(target[j], _np_max(ahead - r - robot_radius - 0.5, 0.0) / headway)
+    lo = -brake * dt
+    hi = accel * dt
+    for j in range(nv):
+        v = veh[j, 1]
+        dv = _np_clip(target[j] - v, lo, hi)
+        new_v = v + dv
+        new_veh[j, 1] = new_v
+        new_veh[j, 2] = dv / dt
+        new_veh[j, 0] = veh[j, 0] + 0.5 * (v + new_v) * dt
+    return True

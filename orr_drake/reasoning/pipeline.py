@@ -19,6 +19,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from orr_drake._kernels import relation_core_nb
 from orr_drake.objects import DYNAMIC, TARGET, RelationGraphState, Tracks
@@ -105,6 +106,48 @@ def graph_nodes(
     estimate marks the tick ``degraded``: the robot keeps its previous position (the
     origin before any) and gets zero velocity.
     """
+    goal = np.asarray(goal, dtype=float).reshape(2)
+    pose = np.asarray(pose, dtype=float).reshape(-1)
+    vel_est = np.asarray(velocity_estimate, dtype=float).reshape(-1)
+    degraded = True
+    if pose.shape == (3,) and vel_est.shape == (2,):
+        px, py, th = pose.tolist()
+        v, w = vel_est.tolist()
+        # A sum is finite only if every term is (and no term is absurdly large); numpy's
+        # order of ``pose.sum() + vel_est.sum()``.
+        degraded = not math.isfinite((((0.0 + px) + py) + th) + ((0.0 + v) + w))
+    if degraded:
+        if previous is not None and len(previous):
+            px, py = np.asarray(previous.positions[0], dtype=float).reshape(2).tolist()
+        else:
+            px = py = 0.0
+        vx = vy = 0.0
+    else:
+        # numpy's cos / sin (not libm's: they differ on AVX-512 machines).
+        vx, vy = v * float(np.cos(pose[2])), v * float(np.sin(pose[2]))
+
+    ids = np.asarray(tracks.ids).reshape(-1)
+    types = np.asarray(tracks.types).reshape(-1)
+    pos = np.asarray(tracks.positions, dtype=float).reshape(-1, 2)
+    vel = np.asarray(tracks.velocities, dtype=float).reshape(-1, 2)
+    # A malformed Tracks (columns of different lengths) keeps only its complete rows.
+    m = min(len(ids), len(types), len(pos), len(vel))
+    total = max(len(ids), len(types), len(pos), len(vel))
+    gx, gy = goal.tolist()
+    node_ids, node_types, positions, velocities = _graph_nodes_nb(
+        ids[:m].astype(np.int64, copy=False), types[:m].astype(np.int64, copy=False), pos[:m], vel[:m],
+        px, py, vx, vy, gx, gy, ROBOT_ID, GOAL_ID, ROBOT, TARGET)
+    return GraphNodes(node_ids, node_types, positions, velocities, total - (len(node_ids) - 2), degraded)
+
+
+def graph_nodes_reference(
+    goal: np.ndarray,
+    pose: np.ndarray,
+    velocity_estimate: np.ndarray,
+    tracks: Tracks,
+    previous: RelationGraphState | None = None,
+) -> GraphNodes:
+    """Plain numpy reference of ``graph_nodes`` (``_graph_nodes_nb``)."""
     goal = np.asarray(goal, dtype=float).reshape(2)
     pose = np.asarray(pose, dtype=float).reshape(-1)
     vel_est = np.asarray(velocity_estimate, dtype=float).reshape(-1)
@@ -273,32 +316,187 @@ def _update_small(
     ids, n = nodes.ids, len(nodes.ids)
     prev_r = previous.raw_strength if previous is not None else None
     prev_ids = previous.node_ids if previous is not None else ids[:0]
-    src = np.full(n, -1, dtype=np.int64)
     if prev_r is not None and len(prev_r) == len(prev_ids) and len(prev_r):
-        rows, found = _lookup(prev_ids, ids)
-        src[found] = rows[found]
+        src = _source_rows_nb(np.asarray(prev_ids).astype(np.int64, copy=False), ids)
     else:
+        src = np.full(n, -1, dtype=np.int64)
         prev_r = np.zeros((0, 0))
     weights = np.empty((n, n))
     raw = np.empty((n, n))
+    types = nodes.types
     relation_core_nb(
         np.ascontiguousarray(nodes.positions, dtype=np.float64),
         np.ascontiguousarray(nodes.velocities, dtype=np.float64),
-        node_classes(nodes.types).astype(np.int64),
-        np.ascontiguousarray(p.gamma * p.table(), dtype=np.float64),
+        _classes_nb(types) if types.dtype.kind == "i" else node_classes(types).astype(np.int64),
+        _scaled_table(p),
         float(p.alpha), float(p.beta), float(p.d_max), float(p.v_max), float(p.d_th), float(p.v_still),
         float(omega), np.ascontiguousarray(prev_r, dtype=np.float64), src,
         np.zeros((0, 0)) if attn is None else np.ascontiguousarray(attn, dtype=np.float64),
         weights, raw,
     )
     weights, raw = weights.astype(f, copy=False), raw.astype(f, copy=False)
-    edges = np.greater_equal(raw, p.tau_r)
-    if p.tau_r <= 0.0:
-        edges.reshape(-1)[:: n + 1] = False
-    pruned = np.multiply(raw, edges)
-    count = int(np.count_nonzero(edges))
+    edges = np.empty((n, n), dtype=bool)
+    pruned = np.empty_like(raw)
+    # τr as numpy compares it with the matrix: rounded to the matrix's dtype.
+    count, diagonal, speeds = _prune_nb(raw, raw.dtype.type(p.tau_r), p.tau_r <= 0.0, types,
+                                        nodes.velocities, DYNAMIC, edges, pruned)
     conf = 0.0 if nodes.degraded or count == 0 else float(pruned.sum(dtype=np.float64)) / count
-    return _finish(nodes, p, raw, pruned, edges, weights, conf, attn is not None)
+    # C(t) = α_d D(t) + α_v V(t) as ``complexity`` computes it, from the counts above.
+    density = (count - diagonal) / (n * (n - 1)) if n >= 2 else 0.0
+    speed = float(speeds.sum()) / len(speeds) if len(speeds) else 0.0
+    c = p.alpha_d * density + p.alpha_v * speed
+    eta, eps = adaptive_rates(c, p.eta0, p.eps0, p.k_eta, p.k_eps, p.eps_max)
+    return RelationGraphState(
+        node_ids=nodes.ids, node_types=nodes.types, positions=nodes.positions,
+        velocities=nodes.velocities, strength=pruned, adjacency=adjacency(pruned, p.tau),
+        weights=weights, edges=edges, confidence=conf, complexity=c, learning_rate=eta,
+        exploration=eps, raw_strength=raw, external_attention=attn is not None, degraded=nodes.degraded,
+        num_dropped=nodes.num_dropped,
+    )
+
+
+_SCALED_TABLES: dict[tuple[float, ...], np.ndarray] = {}
+
+
+def _scaled_table(p: RelationParams) -> np.ndarray:
+    """``γ · p.table()`` as a contiguous float64 array, computed once per parameter set (left
+    writeable, so that ``relation_core_nb`` keeps its one compiled signature; never written)."""
+    key = (p.gamma, p.f_obstacle, p.f_dynamic, p.f_target, p.f_other)
+    t = _SCALED_TABLES.get(key)
+    if t is None:
+        t = _SCALED_TABLES[key] = np.ascontiguousarray(p.gamma * p.table(), dtype=np.float64)
+    return t
+
+
+# Compiled loops of ``graph_nodes`` and ``_update_small``: the plain versions' numpy
+# operations element by element, in their order (no fastmath), with numpy's rules for
+# ties (stable sorts) and NaN.
+
+
+@njit(cache=True, error_model="numpy")
+def _classes_nb(types):  # pragma: no cover
+    """``relations.node_classes(types)`` as int64 (the table's lookup with clipped index)."""
+    lut = (1, 0, 1, 2, 3, 1)
+    out = np.empty(types.shape[0], dtype=np.int64)
+    for i in range(types.shape[0]):
+        out[i] = lut[min(max(types[i] + 2, 0), 5)]
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _graph_nodes_nb(ids, types, pos, vel, rpx, rpy, rvx, rvy, gx, gy, robot_id, goal_id, robot_type,
+                    target_type):  # pragma: no cover
+    """``graph_nodes_reference``'s rows: the robot, the goal, then the valid tracks (finite,
+    id >= 0, first of a repeated id) ordered by class, input order within a class."""
+    m = ids.shape[0]
+    keep = np.empty(m, dtype=np.int64)
+    k = 0
+    for i in range(m):
+        if ids[i] >= 0 and np.isfinite(((0.0 + pos[i, 0]) + pos[i, 1]) + ((0.0 + vel[i, 0]) + vel[i, 1])):
+            keep[k] = i
+            k += 1
+    increasing = True
+    for q in range(1, k):
+        if not ids[keep[q]] > ids[keep[q - 1]]:
+            increasing = False
+            break
+    if not increasing:  # np.unique's first occurrences, in input order
+        kk = 0
+        for q in range(k):
+            i = keep[q]
+            seen = False
+            for r in range(kk):
+                if ids[keep[r]] == ids[i]:
+                    seen = True
+                    break
+            if not seen:
+                keep[kk] = i
+                kk += 1
+        k = kk
+    cls = _classes_nb(types)
+    node_ids = np.empty(k + 2, dtype=np.int64)
+    node_types = np.empty(k + 2, dtype=np.int64)
+    positions = np.empty((k + 2, 2))
+    velocities = np.empty((k + 2, 2))
+    node_ids[0], node_ids[1] = robot_id, goal_id
+    node_types[0], node_types[1] = robot_type, target_type
+    positions[0, 0], positions[0, 1], positions[1, 0], positions[1, 1] = rpx, rpy, gx, gy
+    velocities[0, 0], velocities[0, 1], velocities[1, 0], velocities[1, 1] = rvx, rvy, 0.0, 0.0
+    j = 2
+    for c in range(4):  # a stable sort by class
+        for q in range(k):
+            i = keep[q]
+            if cls[i] == c:
+                node_ids[j] = ids[i]
+                node_types[j] = types[i]
+                positions[j, 0], positions[j, 1] = pos[i, 0], pos[i, 1]
+                velocities[j, 0], velocities[j, 1] = vel[i, 0], vel[i, 1]
+                j += 1
+    return node_ids, node_types, positions, velocities
+
+
+@njit(cache=True, error_model="numpy")
+def _stable_order(keys):  # pragma: no cover
+    """``np.argsort(keys, kind="stable")`` of integers: an insertion sort (node ids come in a
+    few sorted runs, so it stays near linear)."""
+    n = keys.shape[0]
+    idx = np.arange(n)
+    for a in range(1, n):
+        i = idx[a]
+        b = a - 1
+        while b >= 0 and keys[idx[b]] > keys[i]:
+            idx[b + 1] = idx[b]
+            b -= 1
+        idx[b + 1] = i
+    return idx
+
+
+@njit(cache=True, error_model="numpy")
+def _source_rows_nb(known, ids):  # pragma: no cover
+    """``_lookup(known, ids)``'s rows where found, -1 elsewhere: the first row of
+    ``known`` holding each id."""
+    m = known.shape[0]
+    order = _stable_order(known)
+    src = np.full(ids.shape[0], -1, dtype=np.int64)
+    for i in range(ids.shape[0]):
+        v = ids[i]
+        lo, hi = 0, m
+        while lo < hi:
+            mid = lo + ((hi - lo) >> 1)
+            if known[order[mid]] < v:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo < m and known[order[lo]] == v:
+            src[i] = order[lo]
+    return src
+
+
+@njit(cache=True, error_model="numpy")
+def _prune_nb(raw, tau_r, no_self, types, velocities, dynamic, edges, pruned):  # pragma: no cover
+    """Pruning at τr into ``edges`` / ``pruned`` (``raw * edges``); returns the edge count,
+    the self edges among them and the dynamic nodes' speeds (``complexity``'s D and V)."""
+    n = raw.shape[0]
+    count = 0
+    diagonal = 0
+    for i in range(n):
+        for j in range(n):
+            e = raw[i, j] >= tau_r and not (no_self and i == j)
+            edges[i, j] = e
+            pruned[i, j] = raw[i, j] if e else raw[i, j] * 0.0
+            if e:
+                count += 1
+                if i == j:
+                    diagonal += 1
+    speeds = np.empty(n)
+    nd = 0
+    for i in range(n):
+        if types[i] == dynamic:
+            vx = velocities[i, 0]
+            vy = velocities[i, 1]
+            speeds[nd] = math.sqrt(vx * vx + vy * vy)
+            nd += 1
+    return count, diagonal, speeds[:nd]
 
 
 #: Pairs per row block of ``update_relation_graph``: its float32 scratch (five blocks of

@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from orr_drake.objects import DYNAMIC, STATIC, TARGET
 
@@ -292,6 +293,39 @@ def adjacency(strength: np.ndarray, tau: float = 0.3) -> np.ndarray:
     """
     r = _floats(strength)
     n = len(r)
+    if r.ndim != 2 or r.shape != (n, n):
+        return adjacency_reference(strength, tau)
+    if n < 2:
+        return np.zeros_like(r)
+    diag = r.diagonal()
+    pairs = n * (n - 1)
+    flat = r.reshape(-1)
+    # einsum: 3x faster than .sum() here, and unlike np.dot it never starts BLAS threads.
+    total, sumsq = float(np.einsum("i->", flat)), float(np.einsum("i,i->", flat, flat))
+    if _zero_diagonal_nb(r):  # numpy's sums of (signed) zeros are +0.0
+        diag_total = diag_sumsq = 0.0
+    else:
+        diag_total, diag_sumsq = float(diag.sum()), float(np.einsum("i,i->", diag, diag))
+    mean = (total - diag_total) / pairs
+    sumsq = sumsq - diag_sumsq
+    std = math.sqrt(max(sumsq / pairs - mean * mean, 0.0))
+    a = np.zeros(r.shape, dtype=r.dtype)
+    kind = r.dtype.type  # numpy rounds the Python scalars to the matrix's dtype
+    if std <= 1e-12:
+        _adjacency_flat_nb(r, kind(tau), a)
+        return a
+    # Only kept pairs need the sigmoid: z = (R - mean) · (-1/std) there, numpy's exp over the
+    # matrix (elementwise: the same values as over the kept pairs alone), then 1 / (1 + e^z).
+    _adjacency_exponent_nb(r, kind(tau), kind(mean), kind(-1.0 / std), a)
+    np.exp(a, out=a)  # numpy's own exp (its float32 one is not libm's)
+    _adjacency_sigmoid_nb(r, kind(tau), kind(1.0), a)
+    return a
+
+
+def adjacency_reference(strength: np.ndarray, tau: float = 0.3) -> np.ndarray:
+    """Plain numpy reference of ``adjacency``."""
+    r = _floats(strength)
+    n = len(r)
     if n < 2:
         return np.zeros_like(r)
     diag = r.diagonal()
@@ -316,6 +350,47 @@ def adjacency(strength: np.ndarray, tau: float = 0.3) -> np.ndarray:
     np.reciprocal(z, out=z)
     a[keep] = z
     return a
+
+
+@njit(cache=True, error_model="numpy")
+def _adjacency_flat_nb(r, tau, a):  # pragma: no cover
+    """``a[keep] = 0.5`` of ``adjacency`` (keep: R >= τ off the diagonal)."""
+    n = r.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if i != j and r[i, j] >= tau:
+                a[i, j] = 0.5
+
+
+@njit(cache=True, error_model="numpy")
+def _zero_diagonal_nb(r):  # pragma: no cover
+    """Whether every diagonal entry is 0 (either sign)."""
+    for i in range(r.shape[0]):
+        if r[i, i] != 0.0:
+            return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _adjacency_exponent_nb(r, tau, mean, scale, a):  # pragma: no cover
+    """``(R - mean) · scale`` in R's dtype into ``a`` where R >= τ off the diagonal."""
+    n = r.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if i != j and r[i, j] >= tau:
+                a[i, j] = (r[i, j] - mean) * scale
+
+
+@njit(cache=True, error_model="numpy")
+def _adjacency_sigmoid_nb(r, tau, one, ez):  # pragma: no cover
+    """``1 / (1 + exp(z))`` where R >= τ off the diagonal, 0 elsewhere, in place on ``ez``."""
+    n = r.shape[0]
+    for i in range(n):
+        for j in range(n):
+            if i != j and r[i, j] >= tau:
+                ez[i, j] = one / (ez[i, j] + one)
+            else:
+                ez[i, j] = 0.0
 
 
 # ---------------------------------------------------------------- eq 4

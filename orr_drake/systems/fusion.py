@@ -14,7 +14,10 @@ detector unchanged.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
@@ -96,6 +99,90 @@ def fuse(
     angles = np.asarray(angles, dtype=float).reshape(-1)
     if scan.shape != angles.shape:
         raise ValueError(f"fuse: scan has {scan.size} beams but angles has {angles.size}")
+    n = len(detections)
+    pos, vel, sizes, conf = (detections.positions, detections.velocities, detections.sizes,
+                             detections.confidences)
+    if not (_is_f64(pos, vel, sizes, conf) and pos.shape == vel.shape == sizes.shape == (n, 2)
+            and conf.shape == (n,)):
+        return fuse_reference(detections, scan, angles, lidar_cfg, det_cfg, gate_sigmas)
+    keep = _valid_rows_nb(pos, vel, sizes, conf)
+    if not keep.any():
+        return Observations.empty()
+    pos, sizes, conf = pos[keep], sizes[keep], conf[keep]
+    rng, inner, ratio = _ranges_nb(pos, sizes)
+    # numpy's arctan2 / arcsin / cos / sin on the reference's arrays (not libm's: their
+    # kernels differ on AVX-512 machines).
+    bearing = np.arctan2(pos[:, 1], pos[:, 0])
+    half = np.arcsin(ratio)
+    cos_b, sin_b = np.cos(bearing), np.sin(bearing)
+    fused_pos = np.empty_like(pos)
+    sigmas = np.empty(len(pos))
+    refined = np.empty(len(pos), dtype=bool)
+    if not _fuse_nb(pos, sizes, conf, rng, inner, bearing, half, cos_b, sin_b, scan, angles,
+                    float(det_cfg.position_sigma), float(det_cfg.range_max), float(gate_sigmas),
+                    *_lidar_args(lidar_cfg), fused_pos, sigmas, refined):
+        return fuse_reference(detections, scan, angles, lidar_cfg, det_cfg, gate_sigmas)
+    return Observations(
+        types=detections.types[keep],
+        kinds=detections.kinds[keep],
+        positions=fused_pos,
+        velocities=detections.velocities[keep],
+        sizes=sizes,
+        confidences=conf,
+        position_sigmas=sigmas,
+        lidar_refined=refined,
+        truth_ids=detections.truth_ids[keep],
+    )
+
+
+def _closest_surface(
+    bearing: np.ndarray,
+    rng: np.ndarray,
+    inner_size: np.ndarray,
+    scan: np.ndarray,
+    angles: np.ndarray,
+    lidar_cfg: LidarConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per detection, the LiDAR range to the object's near surface and whether any beam of
+    its window returned (compiled: ``_closest_surface_nb``; ``_closest_surface_reference``
+    is the plain numpy version, one padded ``(N, W)`` gather of each window's beams)."""
+    n = len(bearing)
+    surface = np.zeros(n)
+    has = np.zeros(n, dtype=bool)
+    fast = (_is_f64(bearing, rng, inner_size, scan, angles)
+            and bearing.shape == rng.shape == inner_size.shape == (n,)
+            and scan.ndim == 1 and scan.shape == angles.shape and scan.size > 0)
+    if not fast:
+        return _closest_surface_reference(bearing, rng, inner_size, scan, angles, lidar_cfg)
+    half = np.arcsin(np.clip(inner_size / np.maximum(rng, _EPS), 0.0, 1.0))  # numpy's arcsin
+    if not _closest_surface_nb(bearing, half, scan, angles, *_lidar_args(lidar_cfg), surface, has):
+        return _closest_surface_reference(bearing, rng, inner_size, scan, angles, lidar_cfg)
+    return surface, has
+
+
+def _is_f64(*arrays: object) -> bool:
+    return all(isinstance(a, np.ndarray) and a.dtype == np.float64 for a in arrays)
+
+
+def _lidar_args(cfg: LidarConfig) -> tuple[float, bool, float, float, float, float]:
+    """What the compiled loops read of the LiDAR settings, computed as the references do."""
+    return (float(np.deg2rad(cfg.fov_deg)), cfg.fov_deg >= 360.0, cfg.range_max * (1.0 - 1e-9),
+            cfg.range_min * (1.0 + 1e-9), 2.0 * cfg.sigma, float(cfg.sigma))
+
+
+def fuse_reference(
+    detections: Detections,
+    scan: np.ndarray,
+    angles: np.ndarray,
+    lidar_cfg: LidarConfig,
+    det_cfg: DetectorConfig,
+    gate_sigmas: float = GATE_SIGMAS,
+) -> Observations:
+    """Plain numpy reference of ``fuse`` (which runs it for inputs off its fast path)."""
+    scan = np.asarray(scan, dtype=float).reshape(-1)
+    angles = np.asarray(angles, dtype=float).reshape(-1)
+    if scan.shape != angles.shape:
+        raise ValueError(f"fuse: scan has {scan.size} beams but angles has {angles.size}")
     keep = valid_detection_rows(detections)
     if not keep.any():
         return Observations.empty()
@@ -114,7 +201,7 @@ def fuse(
     sig_r = sig_cam.copy()
     nb = scan.size
     if nb > 0:
-        r_lidar, has = _closest_surface(bearing, rng, sizes.min(axis=1), scan, angles, lidar_cfg)
+        r_lidar, has = _closest_surface_reference(bearing, rng, sizes.min(axis=1), scan, angles, lidar_cfg)
         r_lidar = r_lidar + offset
         sig_lid = np.maximum(np.hypot(lidar_cfg.sigma, sig_shape), 1e-6)
         gate = gate_sigmas * np.hypot(sig_cam, sig_lid)
@@ -142,7 +229,7 @@ def fuse(
     )
 
 
-def _closest_surface(
+def _closest_surface_reference(
     bearing: np.ndarray,
     rng: np.ndarray,
     inner_size: np.ndarray,
@@ -150,8 +237,8 @@ def _closest_surface(
     angles: np.ndarray,
     lidar_cfg: LidarConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per detection, the LiDAR range to the object's near surface and whether any beam of
-    its window returned. Vectorised: one padded ``(N, W)`` gather of each window's beams."""
+    """Plain numpy reference of ``_closest_surface``: one padded ``(N, W)`` gather of
+    each window's beams."""
     nb = scan.size
     spacing = (angles[-1] - angles[0]) / (nb - 1) if nb > 1 else np.deg2rad(lidar_cfg.fov_deg)
     # The window is the disc inscribed in the object, so every beam in it should hit the
@@ -186,6 +273,246 @@ def _closest_surface(
     nband = np.maximum(band.sum(axis=1), 1)
     surface = np.where(band, rr, 0.0).sum(axis=1) / nband
     return np.where(has, surface, 0.0), has
+
+
+# Compiled loops of ``fuse`` and ``_closest_surface``: the references' numpy operations element
+# by element, in their order (no fastmath), with numpy's rules for NaN and ties and its
+# pairwise summation of each window's row (up to 128 beams). Only hypot and sqrt run here (numpy's are libm's
+# and IEEE's on every CPU); arctan2, arcsin, cos and sin stay numpy calls on the
+# references' arrays, as numpy's kernels for them differ from libm's on AVX-512 machines.
+
+
+@njit(cache=True, error_model="numpy")
+def _valid_rows_nb(pos, vel, sizes, conf):  # pragma: no cover
+    """``valid_detection_rows``."""
+    n = conf.shape[0]
+    ok = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        ok[i] = (np.isfinite(pos[i, 0]) and np.isfinite(pos[i, 1]) and np.isfinite(vel[i, 0])
+                 and np.isfinite(vel[i, 1]) and np.isfinite(sizes[i, 0]) and np.isfinite(sizes[i, 1])
+                 and sizes[i, 0] >= 0 and sizes[i, 1] >= 0 and np.isfinite(conf[i]) and conf[i] > 0
+                 and conf[i] <= 1.0)
+    return ok
+
+
+@njit(cache=True, error_model="numpy")
+def _np_min(a, b):  # pragma: no cover
+    """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@njit(cache=True, error_model="numpy")
+def _np_max(a, b):  # pragma: no cover
+    """``np.maximum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+@njit(cache=True, error_model="numpy")
+def _less(a, b):  # pragma: no cover
+    """numpy's sort order: NaN after everything."""
+    return a < b or (b != b and a == a)
+
+
+@njit(cache=True, error_model="numpy")
+def _search_left(arr, v):  # pragma: no cover
+    """``np.searchsorted(arr, v, side="left")`` on a sorted ``arr``."""
+    lo, hi = 0, arr.shape[0]
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if _less(arr[mid], v):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def _search_right(arr, v):  # pragma: no cover
+    """``np.searchsorted(arr, v, side="right")`` on a sorted ``arr``."""
+    lo, hi = 0, arr.shape[0]
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if _less(v, arr[mid]):
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@njit(cache=True, error_model="numpy")
+def _block_sum(a, lo, n):  # pragma: no cover
+    """numpy's pairwise summation of ``a[lo:lo + n]``, ``n <= 128``: from 0 below 8 values,
+    else 8 accumulators and the rest."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True, error_model="numpy")
+def _closest_surface_nb(bearing, half_angle, scan, angles, fov_rad, full_circle, r_hi, r_lo, band_width,
+                        sigma, surface, has):  # pragma: no cover
+    """``_closest_surface_reference`` into ``surface`` / ``has``, given its arcsin (the
+    window's half angle before the one-beam floor). False (nothing written) when the beam
+    angles are not finite and strictly increasing (the reference's searches then depend on
+    numpy's probing order) or a window spans more than 128 beams (numpy's pairwise sum
+    splits such rows; the reference sums them)."""
+    nb = scan.shape[0]
+    for k in range(nb):
+        if not np.isfinite(angles[k]) or (k > 0 and not angles[k] > angles[k - 1]):
+            return False
+    if full_circle:
+        # Unroll the circle once on each side so windows across ±π stay contiguous.
+        ext = np.empty(3 * nb)
+        for k in range(nb):
+            ext[k] = angles[k] - 2.0 * np.pi
+            ext[nb + k] = angles[k]
+            ext[2 * nb + k] = angles[k] + 2.0 * np.pi
+        for k in range(1, 3 * nb):
+            if not ext[k] >= ext[k - 1]:
+                return False
+    else:
+        ext = angles
+    spacing = (angles[nb - 1] - angles[0]) / (nb - 1) if nb > 1 else fov_rad
+    floor = 0.5 * spacing * (1.0 + 1e-6)
+    n = bearing.shape[0]
+    lo = np.empty(n, dtype=np.int64)
+    count = np.empty(n, dtype=np.int64)
+    width = 0
+    for i in range(n):
+        half = _np_max(half_angle[i], floor)
+        lo[i] = _search_left(ext, bearing[i] - half)
+        count[i] = min(_search_right(ext, bearing[i] + half) - lo[i], nb)
+        width = max(width, count[i])
+    if width <= 0:
+        for i in range(n):
+            surface[i] = 0.0
+            has[i] = False
+        return True
+    if width > 128:  # numpy's pairwise sum halves such rows: left to the reference
+        return False
+    last = ext.shape[0] - 1
+    rr = np.empty(width)
+    row = np.empty(width)
+    for i in range(n):
+        rmin = np.inf
+        for c in range(width):
+            r = np.inf
+            if c < count[i]:
+                v = scan[min(lo[i] + c, last) % nb]
+                if np.isfinite(v) and v < r_hi and v > r_lo:
+                    r = v
+            rr[c] = r
+            rmin = min(rmin, r)
+        has[i] = np.isfinite(rmin)
+        # The minimum of several noisy beams is biased short; averaging the beams within
+        # 2σ of it (the near face) halves that bias and the noise.
+        cut = rmin + band_width + 1e-9
+        nband = 0
+        for c in range(width):
+            if rr[c] < np.inf and rr[c] <= cut:
+                row[c] = rr[c]
+                nband += 1
+            else:
+                row[c] = 0.0
+        total = _block_sum(row, 0, width)
+        surface[i] = total / max(nband, 1) if has[i] else 0.0
+    return True
+
+
+@njit(cache=True, error_model="numpy")
+def _ranges_nb(pos, sizes):  # pragma: no cover
+    """Per detection: its range, smaller half extent, and ``clip(inner / max(range, ε), 0, 1)``
+    (the sine of its window's half angle)."""
+    n = pos.shape[0]
+    rng = np.empty(n)
+    inner = np.empty(n)
+    ratio = np.empty(n)
+    for i in range(n):
+        r = math.hypot(pos[i, 0], pos[i, 1])
+        s_in = _np_min(sizes[i, 0], sizes[i, 1])
+        q = s_in / _np_max(r, 1e-9)
+        if q == q:  # np.clip(q, 0, 1): NaN stays NaN
+            q = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)
+        rng[i] = r
+        inner[i] = s_in
+        ratio[i] = q
+    return rng, inner, ratio
+
+
+@njit(cache=True, error_model="numpy")
+def _fuse_nb(pos, sizes, conf, rng, inner, bearing, half_angle, cos_b, sin_b, scan, angles, position_sigma,
+             det_range, gate_sigmas, fov_rad, full_circle, r_hi, r_lo, band_width, sigma, fused_pos, sigmas,
+             refined):  # pragma: no cover
+    """``fuse_reference`` after its row filter, into ``fused_pos`` / ``sigmas`` /
+    ``refined``, given ``_ranges_nb`` and numpy's bearings, window arcsines and the
+    bearings' cos / sin; False as ``_closest_surface_nb``."""
+    n = pos.shape[0]
+    r_lidar = np.zeros(n)
+    has = np.zeros(n, dtype=np.bool_)
+    nb = scan.shape[0]
+    if nb > 0 and not _closest_surface_nb(bearing, half_angle, scan, angles, fov_rad, full_circle, r_hi,
+                                          r_lo, band_width, sigma, r_lidar, has):
+        return False
+    sqrt12 = math.sqrt(12.0)
+    for i in range(n):
+        r = rng[i]
+        sig_cam = position_sigma * (1.0 + r / det_range) / conf[i]
+        s_in = inner[i]
+        s_out = math.hypot(sizes[i, 0], sizes[i, 1])
+        round_ = abs(sizes[i, 0] - sizes[i, 1]) <= 1e-9 * s_out + 1e-12
+        offset = s_in if round_ else 0.5 * (s_in + s_out)
+        sig_shape = 0.0 if round_ else (s_out - s_in) / sqrt12
+        ok = False
+        sig_r = sig_cam
+        fused_r = r
+        if nb > 0:
+            rl = r_lidar[i] + offset
+            sig_lid = _np_max(math.hypot(sigma, sig_shape), 1e-6)
+            gate = gate_sigmas * math.hypot(sig_cam, sig_lid)
+            ok = has[i] and r > 1e-9 and abs((rl if has[i] else 0.0) - r) <= gate
+            if ok:
+                w_cam = 1.0 / (sig_cam * sig_cam)
+                w_lid = 1.0 / (sig_lid * sig_lid)
+                fused_r = (w_cam * r + w_lid * rl) / (w_cam + w_lid)
+                sig_r = 1.0 / math.sqrt(w_cam + w_lid)
+        refined[i] = ok
+        if ok:
+            fused_pos[i, 0] = fused_r * cos_b[i]
+            fused_pos[i, 1] = fused_r * sin_b[i]
+        else:
+            fused_pos[i, 0] = pos[i, 0]
+            fused_pos[i, 1] = pos[i, 1]
+        # Across the line of sight only the camera knows; along it, the fused σ.
+        sigmas[i] = math.sqrt(0.5 * (sig_r * sig_r + sig_cam * sig_cam))
+    return True
 
 
 class SensorFusion(LeafSystem):
