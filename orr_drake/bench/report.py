@@ -110,12 +110,18 @@ def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None) -> dic
 
 
 def _run_training_benchmark(steps: int, printer: Callable[[str], None]) -> dict:
-    from orr_drake.bench.training import bench_training_throughput  # torch: only for this section
+    from orr_drake.bench.training import LONG_RUN_PPO, bench_training_throughput  # torch: here only
 
     f = bench_training_throughput(steps, n_envs=2)
     printer(f"training throughput (issue 5): PPO on indoor_dynamic, 2 env processes: "
             f"{f['steps_per_s']:.1f} env steps/s including updates "
-            f"({f['steps']} steps in {f['wall_s']:.1f} s)")
+            f"({f['steps']} steps in {f['wall_s']:.1f} s; SB3's 10 epochs x minibatch 64)")
+    long_run = bench_training_throughput(steps, n_envs=2, **LONG_RUN_PPO)
+    epochs, batch = LONG_RUN_PPO["n_epochs"], LONG_RUN_PPO["batch_size"]
+    printer(f"  with the long runs' {epochs} epochs x minibatch {batch}: "
+            f"{long_run['steps_per_s']:.1f} env steps/s (target >= 250: "
+            f"{'met' if long_run['steps_per_s'] >= 250 else 'NOT met'})")
+    f["long_run"] = long_run
     shipped = {}
     for meta_path in sorted(MODELS_DIR.glob("*/metadata.json")):
         meta = json.loads(meta_path.read_text())
