@@ -316,3 +316,47 @@ def grid_astar_nb(occ, penalty, si, sj, gi, gj):  # pragma: no cover
             ci = p // ny
             cj = p % ny
     return cells
+
+
+# ----------------------------------------------------------------------------- numpy's rules
+# numpy's element rules for NaN, ties and signed zeros, for kernels that must give the bits
+# of a numpy reference (docs/design.md, determinism): one home for every module's kernels.
+
+
+@njit(cache=True, error_model="numpy")
+def np_minimum_nb(a, b):  # pragma: no cover
+    """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a < b else b
+
+
+@njit(cache=True, error_model="numpy")
+def np_maximum_nb(a, b):  # pragma: no cover
+    """``np.maximum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
+    if a != a:
+        return a
+    if b != b:
+        return b
+    return a if a > b else b
+
+
+@njit(cache=True, error_model="numpy")
+def np_clip_nb(x, lo, hi):  # pragma: no cover
+    """``np.clip(x, lo, hi)`` for floats with scalar bounds, NaN and signed zeros included."""
+    if x != x:
+        return x
+    if lo != lo:
+        return lo
+    t = lo if x < lo else x
+    if hi != hi:
+        return hi
+    return hi if t > hi else t
+
+
+@njit(cache=True, error_model="numpy")
+def nan_last_less_nb(a, b):  # pragma: no cover
+    """numpy's sort order: NaN after everything."""
+    return a < b or (b != b and a == a)

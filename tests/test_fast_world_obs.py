@@ -17,14 +17,13 @@ import math
 import numpy as np
 import pytest
 
-import orr_drake.plants.world as world_mod
 import orr_drake.policy.observation as obs_mod
 import orr_drake.reasoning.pipeline as pipe
 import orr_drake.reasoning.relations as rel
 import orr_drake.systems.detector as det_mod
 import orr_drake.systems.fusion as fus_mod
 import orr_drake.systems.relation_graph as rg_sys
-from orr_drake._kernels import relation_core_nb
+from orr_drake._kernels import nan_last_less_nb, np_clip_nb, np_maximum_nb, np_minimum_nb, relation_core_nb
 from orr_drake.config import DetectorConfig, LidarConfig, load_scenario
 from orr_drake.geometry import lookahead_point
 from orr_drake.objects import DYNAMIC, STATIC, TARGET, Detections, ObjectSet, RelationGraphState, Tracks
@@ -186,13 +185,13 @@ def test_numpy_rules_of_the_scalar_helpers():
     grid = np.array(np.meshgrid(vals, vals, vals, indexing="ij")).reshape(3, -1).T
     for x, lo, hi in grid:
         want = np.clip(np.float64(x), lo, hi)
-        for clip in (world_mod._np_clip, obs_mod._np_clip, obs_mod._clip):
+        for clip in (np_clip_nb, obs_mod._clip):
             assert_same(np.float64(clip(x, lo, hi)), want)
     for a, b in grid[:, :2]:
-        for mn in (world_mod._np_min, fus_mod._np_min):
-            assert_same(np.float64(mn(a, b)), np.minimum(np.float64(a), np.float64(b)))
-        for mx in (world_mod._np_max, fus_mod._np_max, obs_mod._np_max):
-            assert_same(np.float64(mx(a, b)), np.maximum(np.float64(a), np.float64(b)))
+        assert_same(np.float64(np_minimum_nb(a, b)), np.minimum(np.float64(a), np.float64(b)))
+        assert_same(np.float64(np_maximum_nb(a, b)), np.maximum(np.float64(a), np.float64(b)))
+        # NaN sorts after everything (np.sort's order).
+        assert bool(nan_last_less_nb(a, b)) == bool(a < b or (np.isnan(b) and not np.isnan(a)))
 
 
 def test_block_sum_is_numpys():

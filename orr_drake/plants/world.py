@@ -10,6 +10,7 @@ from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from orr_drake._kernels import np_clip_nb, np_maximum_nb, np_minimum_nb
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
 from orr_drake.plants.layout import Layout, RouteTable, regions_or_room, sample_free_point
 from orr_drake.seeding import (
@@ -421,37 +422,7 @@ class _TickConstants:
 # tests/test_fast_world_obs.py holds them to the plain references above bit for bit.
 
 
-@njit(cache=True, error_model="numpy")
-def _np_min(a, b):  # pragma: no cover
-    """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
-    if a != a:
-        return a
-    if b != b:
-        return b
-    return a if a < b else b
 
-
-@njit(cache=True, error_model="numpy")
-def _np_max(a, b):  # pragma: no cover
-    """``np.maximum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
-    if a != a:
-        return a
-    if b != b:
-        return b
-    return a if a > b else b
-
-
-@njit(cache=True, error_model="numpy")
-def _np_clip(x, lo, hi):  # pragma: no cover
-    """``np.clip(x, lo, hi)`` for floats, NaN and signed zeros included."""
-    if x != x:
-        return x
-    if lo != lo:
-        return lo
-    t = lo if x < lo else x
-    if hi != hi:
-        return hi
-    return hi if t > hi else t
 
 
 @njit(cache=True, error_model="numpy")
@@ -513,7 +484,7 @@ def _agent_prefs_nb(agents, speeds, noise, jitter):  # pragma: no cover
         tx = agents[i, 6] - agents[i, 0]
         ty = agents[i, 7] - agents[i, 1]
         d = math.hypot(tx, ty)
-        f = _np_min(speeds[i], speeds[i] * d) / _np_max(d, 1e-9)
+        f = np_minimum_nb(speeds[i], speeds[i] * d) / np_maximum_nb(d, 1e-9)
         out[i, 0] = tx * f + jitter * noise[i, 0]
         out[i, 1] = ty * f + jitter * noise[i, 1]
     return out
@@ -581,7 +552,7 @@ def _update_vehicles_nb(veh, new_veh, pos, dirs, rx, ry, routes, loop_lengths, s
         for a in range(m):
             gap = (s[order[(a + 1) % m]] - s[order[a]]) % total - 2 * r - 1.0
             j = idx[order[a]]
-            target[j] = _np_min(target[j], _np_max(gap, 0.0) / headway)
+            target[j] = np_minimum_nb(target[j], np_maximum_nb(gap, 0.0) / headway)
     if yield_to_robot:
         for j in range(nv):
             relx = rx - pos[j, 0]
@@ -589,12 +560,13 @@ def _update_vehicles_nb(veh, new_veh, pos, dirs, rx, ry, routes, loop_lengths, s
             ahead = relx * dirs[j, 0] + rely * dirs[j, 1]
             lateral = abs(relx * dirs[j, 1] - rely * dirs[j, 0])
             if ahead > 0 and ahead < 5.0 + r and lateral < r + robot_radius + 0.4:
-                target[j] = _np_min(target[j], _np_max(ahead - r - robot_radius - 0.5, 0.0) / headway)
+                gap = np_maximum_nb(ahead - r - robot_radius - 0.5, 0.0)
+                target[j] = np_minimum_nb(target[j], gap / headway)
     lo = -brake * dt
     hi = accel * dt
     for j in range(nv):
         v = veh[j, 1]
-        dv = _np_clip(target[j] - v, lo, hi)
+        dv = np_clip_nb(target[j] - v, lo, hi)
         new_v = v + dv
         new_veh[j, 1] = new_v
         new_veh[j, 2] = dv / dt

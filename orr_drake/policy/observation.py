@@ -18,6 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
+from orr_drake._kernels import nan_last_less_nb, np_clip_nb, np_maximum_nb
 from orr_drake.geometry import lookahead_point, rotate_to_robot, to_robot_frame
 from orr_drake.objects import DYNAMIC, STATIC, TARGET, RelationGraphState, Tracks, finite
 from orr_drake.systems.lidar import fill_invalid_beams
@@ -302,33 +303,7 @@ def space_sizes(space: spaces.Dict) -> dict[str, int]:
 # maximum / clip / sort; tests/test_fast_world_obs.py holds them to the references.
 
 
-@njit(cache=True, error_model="numpy")
-def _np_max(a, b):  # pragma: no cover
-    """``np.maximum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
-    if a != a:
-        return a
-    if b != b:
-        return b
-    return a if a > b else b
 
-
-@njit(cache=True, error_model="numpy")
-def _np_clip(x, lo, hi):  # pragma: no cover
-    """``np.clip(x, lo, hi)`` for floats, NaN and signed zeros included."""
-    if x != x:
-        return x
-    if lo != lo:
-        return lo
-    t = lo if x < lo else x
-    if hi != hi:
-        return hi
-    return hi if t > hi else t
-
-
-@njit(cache=True, error_model="numpy")
-def _less(a, b):  # pragma: no cover
-    """numpy's sort order: NaN after everything."""
-    return a < b or (b != b and a == a)
 
 
 @njit(cache=True, error_model="numpy")
@@ -344,7 +319,7 @@ def _stable_argsort(d):  # pragma: no cover
             hi = min(lo + 2 * width, n)
             i, j, k = lo, mid, lo
             while i < mid and j < hi:
-                if _less(d[idx[j]], d[idx[i]]):
+                if nan_last_less_nb(d[idx[j]], d[idx[i]]):
                     tmp[k] = idx[j]
                     j += 1
                 else:
@@ -395,7 +370,7 @@ def _graph_observation_nb(pos, vel, types, ids, a, tid, tsizes, px, py, c, s, ro
             size = 0.0  # the first track row with the node's id (searchsorted on the stable order)
             for j in range(tid.shape[0]):
                 if tid[j] == ids[i]:
-                    size = _np_max(tsizes[j, 0], tsizes[j, 1])
+                    size = np_maximum_nb(tsizes[j, 0], tsizes[j, 1])
                     break
         dx = pos[i, 0] - px
         dy = pos[i, 1] - py
@@ -449,7 +424,7 @@ def _lookahead_nb(path, px, py, ahead):  # pragma: no cover
         cum[i + 1] = length if i == 0 else cum[i] + length
         rx = px - path[i, 0]
         ry = py - path[i, 1]
-        ti = _np_clip((rx * sx + ry * sy) / _np_max(length * length, 1e-12), 0.0, 1.0)
+        ti = np_clip_nb((rx * sx + ry * sy) / np_maximum_nb(length * length, 1e-12), 0.0, 1.0)
         t[i] = ti
         ex = rx - ti * sx
         ey = ry - ti * sy
@@ -468,7 +443,7 @@ def _lookahead_nb(path, px, py, ahead):  # pragma: no cover
     lo, hi = 0, npt  # np.searchsorted(cum, s, side="right")
     while lo < hi:
         mid = lo + ((hi - lo) >> 1)
-        if _less(s, cum[mid]):
+        if nan_last_less_nb(s, cum[mid]):
             hi = mid
         else:
             lo = mid + 1

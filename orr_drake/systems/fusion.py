@@ -21,6 +21,7 @@ from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
+from orr_drake._kernels import nan_last_less_nb, np_maximum_nb, np_minimum_nb
 from orr_drake.config import DetectorConfig, LidarConfig
 from orr_drake.objects import Detections, Observations
 from orr_drake.systems.lidar import beam_angles
@@ -295,30 +296,7 @@ def _valid_rows_nb(pos, vel, sizes, conf):  # pragma: no cover
     return ok
 
 
-@njit(cache=True, error_model="numpy")
-def _np_min(a, b):  # pragma: no cover
-    """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
-    if a != a:
-        return a
-    if b != b:
-        return b
-    return a if a < b else b
 
-
-@njit(cache=True, error_model="numpy")
-def _np_max(a, b):  # pragma: no cover
-    """``np.maximum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""
-    if a != a:
-        return a
-    if b != b:
-        return b
-    return a if a > b else b
-
-
-@njit(cache=True, error_model="numpy")
-def _less(a, b):  # pragma: no cover
-    """numpy's sort order: NaN after everything."""
-    return a < b or (b != b and a == a)
 
 
 @njit(cache=True, error_model="numpy")
@@ -327,7 +305,7 @@ def _search_left(arr, v):  # pragma: no cover
     lo, hi = 0, arr.shape[0]
     while lo < hi:
         mid = lo + ((hi - lo) >> 1)
-        if _less(arr[mid], v):
+        if nan_last_less_nb(arr[mid], v):
             lo = mid + 1
         else:
             hi = mid
@@ -340,7 +318,7 @@ def _search_right(arr, v):  # pragma: no cover
     lo, hi = 0, arr.shape[0]
     while lo < hi:
         mid = lo + ((hi - lo) >> 1)
-        if _less(v, arr[mid]):
+        if nan_last_less_nb(v, arr[mid]):
             hi = mid
         else:
             lo = mid + 1
@@ -407,7 +385,7 @@ def _closest_surface_nb(bearing, half_angle, scan, angles, fov_rad, full_circle,
     count = np.empty(n, dtype=np.int64)
     width = 0
     for i in range(n):
-        half = _np_max(half_angle[i], floor)
+        half = np_maximum_nb(half_angle[i], floor)
         lo[i] = _search_left(ext, bearing[i] - half)
         count[i] = min(_search_right(ext, bearing[i] + half) - lo[i], nb)
         width = max(width, count[i])
@@ -457,8 +435,8 @@ def _ranges_nb(pos, sizes):  # pragma: no cover
     ratio = np.empty(n)
     for i in range(n):
         r = math.hypot(pos[i, 0], pos[i, 1])
-        s_in = _np_min(sizes[i, 0], sizes[i, 1])
-        q = s_in / _np_max(r, 1e-9)
+        s_in = np_minimum_nb(sizes[i, 0], sizes[i, 1])
+        q = s_in / np_maximum_nb(r, 1e-9)
         if q == q:  # np.clip(q, 0, 1): NaN stays NaN
             q = 0.0 if q < 0.0 else (1.0 if q > 1.0 else q)
         rng[i] = r
@@ -495,7 +473,7 @@ def _fuse_nb(pos, sizes, conf, rng, inner, bearing, half_angle, cos_b, sin_b, sc
         fused_r = r
         if nb > 0:
             rl = r_lidar[i] + offset
-            sig_lid = _np_max(math.hypot(sigma, sig_shape), 1e-6)
+            sig_lid = np_maximum_nb(math.hypot(sigma, sig_shape), 1e-6)
             gate = gate_sigmas * math.hypot(sig_cam, sig_lid)
             ok = has[i] and r > 1e-9 and abs((rl if has[i] else 0.0) - r) <= gate
             if ok:
