@@ -360,3 +360,16 @@ def np_clip_nb(x, lo, hi):  # pragma: no cover
 def nan_last_less_nb(a, b):  # pragma: no cover
     """numpy's sort order: NaN after everything."""
     return a < b or (b != b and a == a)
+
+
+def clip_scalar_bounds(x: float, lo: float, hi: float) -> float:
+    """``np.clip(x, lo, hi)`` of Python floats with scalar bounds, bit for bit, in plain Python
+    (no numba dispatch on a scalar): a NaN bound wins, then a NaN ``x``; ties keep ``x``."""
+    if lo != lo:
+        return lo
+    if hi != hi:
+        return hi
+    if x != x:
+        return x
+    m = x if x >= lo else lo
+    return m if m <= hi else hi

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
+from orr_drake._kernels import clip_scalar_bounds
 from orr_drake.config import LidarConfig, RobotConfig, load_scenario
 from orr_drake.controllers import arbiter as arb_mod
 from orr_drake.controllers import pid as pid_mod
@@ -242,9 +243,9 @@ def test_recorded_pid_steps_match(recorded) -> None:
 def test_scalar_clips_match_numpy_on_special_values() -> None:
     for x, lo, hi in itertools.product(SPECIALS, repeat=3):
         want = np.clip(x, lo, hi)  # constant bounds: numpy's loop for them
-        for f in (safety._clip, pid_mod._clip_scalar_bounds):
+        for f in (clip_scalar_bounds,):
             assert same(np.float64(f(x, lo, hi)), want), (x, lo, hi)
-        assert same(np.float64(pid_mod._clip_scalar_bounds(x, lo, hi)),
+        assert same(np.float64(clip_scalar_bounds(x, lo, hi)),
                     np.clip(np.array([x, 0.3]), lo, hi)[0]), (x, lo, hi)
         want = np.clip(np.array([0.3, x]), np.array([-1.0, lo]), np.array([1.0, hi]))[1]
         assert same(np.float64(pid_mod._clip_array_bounds(x, lo, hi)), want), (x, lo, hi)

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from orr_drake._kernels import clip_scalar_bounds
 from orr_drake.config import RobotConfig
 from orr_drake.timing import timed
 
@@ -46,18 +47,6 @@ class PidGains:
     integral_band: float = 0.05
 
 
-def _clip_scalar_bounds(x: float, lo: float, hi: float) -> float:
-    """``np.clip(x, lo, hi)`` with scalar bounds, bit for bit (numpy's loop for constant
-    bounds: a NaN bound wins, then a NaN ``x``; ties keep ``x``)."""
-    if lo != lo:
-        return lo
-    if hi != hi:
-        return hi
-    if x != x:
-        return x
-    m = x if x >= lo else lo
-    return m if m <= hi else hi
-
 
 def _clip_array_bounds(x: float, lo: float, hi: float) -> float:
     """One element of ``np.clip(x, lo, hi)`` with array bounds, bit for bit (numpy's
@@ -81,7 +70,7 @@ def _pid_channel(r: float, m: float, integral: float, prev: float, kp: float, ga
     else:
         dy = float(np.float64(y - prev) / dt)  # numpy's inf / nan (and warning), not an exception
     near = 1.0 if abs(e) < band else 0.0
-    new_integral = _clip_scalar_bounds(integral + near * e * dt, i_lo, i_hi)
+    new_integral = clip_scalar_bounds(integral + near * e * dt, i_lo, i_hi)
     raw = y + gain * (kp * e + ki * new_integral) - kd * dy
     if (raw > hi and e > 0) or (raw < lo and e < 0):
         new_integral = integral

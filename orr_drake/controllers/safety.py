@@ -15,6 +15,7 @@ import numpy as np
 from numba import njit
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from orr_drake._kernels import clip_scalar_bounds
 from orr_drake.config import LidarConfig
 from orr_drake.systems.lidar import beam_angles, fill_invalid_beams
 from orr_drake.timing import timed
@@ -153,18 +154,6 @@ def _returns_within(scan: np.ndarray, angles: np.ndarray, range_max: float, reac
     return _returns_within_reference(scan, angles, range_max, reach)
 
 
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``np.clip(x, lo, hi)`` on scalars, bit for bit (a NaN bound wins, then a NaN ``x``;
-    ties keep ``x``)."""
-    if lo != lo:
-        return lo
-    if hi != hi:
-        return hi
-    if x != x:
-        return x
-    m = x if x >= lo else lo
-    return m if m <= hi else hi
-
 
 def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
@@ -226,7 +215,7 @@ def safe_velocity(
     for off in turn_offsets:
         for wc in (w + off, w - off):
             if type(wc) is float and type(w_max) is float:
-                wc = _clip(wc, -w_max, w_max)
+                wc = clip_scalar_bounds(wc, -w_max, w_max)
             else:
                 wc = float(np.clip(wc, -w_max, w_max))
             vc = speed_on(wc)
