@@ -156,6 +156,9 @@ class RobotConfig:
     a_motor: float = 2.0
     alpha_motor: float = 4.0
     odometry_sigma: float = 0.01
+    #: The velocity PID's proportional gain: 0 adapts it to the ground friction (§4.3: 1.2 at
+    #: μ 0.28 to 1.8 at μ 0.45); a positive value fixes it (the fixed-gain baseline).
+    pid_kp: float = 0.0
 
 
 @dataclass
@@ -242,7 +245,7 @@ _POSITIVE = {
 _NON_NEGATIVE = {
     "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
     "sigma", "position_sigma", "velocity_sigma", "miss_rate", "drift_deg_s", "noise_deg_s",
-    "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min",
+    "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min", "pid_kp",
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout",
 }
@@ -387,6 +390,7 @@ LIMITS: dict[str, float] = {
     "vehicles.count": 100, "vehicles.speed": 40.0, "vehicles.radius": 10.0,
     "robot.radius": 5.0, "robot.track_width": 5.0, "robot.v_max": 10.0, "robot.w_max": 20.0,
     "robot.a_motor": 50.0, "robot.alpha_motor": 200.0, "robot.odometry_sigma": 10.0,
+    "robot.pid_kp": 20.0,
     "sensors.lidar.beams": 4096, "sensors.lidar.range_max": 200.0, "sensors.lidar.sigma": 10.0,
     "sensors.detector.range_max": 200.0, "sensors.detector.fov_deg": 360.0,
     "sensors.detector.position_sigma": 10.0, "sensors.detector.velocity_sigma": 10.0,

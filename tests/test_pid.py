@@ -59,3 +59,21 @@ def test_integral_is_clamped() -> None:
 def test_non_finite_inputs_give_a_finite_command() -> None:
     u, i = step([np.nan, np.inf], [np.nan, 0.0], [0.0, 0.0], prev=[0.0, 0.0])
     assert np.all(np.isfinite(u)) and np.all(np.isfinite(i))
+
+
+def test_scenario_fixes_or_adapts_the_gain() -> None:
+    # robot.pid_kp 0 (default) adapts k_p to the friction; a positive value fixes it; an
+    # explicit PidGains.kp wins over both. Bad values are one-line scenario errors.
+    from orr_drake.config import load_scenario
+    from orr_drake.controllers.pid import PidTracker, friction_adapted_kp
+    from orr_drake.errors import ScenarioError
+
+    cfg = load_scenario("campus")
+    assert cfg.robot.pid_kp == 0.0
+    assert PidTracker(cfg.robot, 0.30).kp == friction_adapted_kp(0.30)
+    fixed = load_scenario("campus", {"robot.pid_kp": 1.5}).robot
+    assert PidTracker(fixed, 0.30).kp == 1.5 == PidTracker(fixed, 0.45).kp
+    assert PidTracker(fixed, 0.30, gains=PidGains(kp=1.2)).kp == 1.2
+    for bad in (-1.0, float("nan"), 50.0):
+        with pytest.raises(ScenarioError, match="robot.pid_kp"):
+            load_scenario("campus", {"robot.pid_kp": bad})

@@ -162,7 +162,12 @@ class PidTracker(LeafSystem):
                  gains: PidGains | None = None) -> None:
         super().__init__()
         self._gains = gains or PidGains()
-        self._kp = friction_adapted_kp(friction) if self._gains.kp is None else float(self._gains.kp)
+        if self._gains.kp is not None:
+            self._kp = float(self._gains.kp)
+        elif robot_cfg.pid_kp > 0:  # the scenario fixes the gain (robot.pid_kp)
+            self._kp = float(robot_cfg.pid_kp)
+        else:
+            self._kp = friction_adapted_kp(friction)
         self._dt = float(dt)
         self._lo = np.array([robot_cfg.v_min, -robot_cfg.w_max])
         self._hi = np.array([robot_cfg.v_max, robot_cfg.w_max])
