@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from orr_drake.bench.decision import STAGES, bench_decision
 
 
@@ -32,3 +34,24 @@ def test_bench_env_reports_resets_and_steps():
 
     out = bench_env(steps=5, resets=1, scenario="corridor")
     assert out["steps"] == 5 and out["steps_per_s"] > 0 and out["reset_median_ms"] > 0
+
+
+def test_latency_pie_from_a_bench_json(tmp_path, capsys):
+    import importlib.util
+    import json as _json
+
+    spec = importlib.util.spec_from_file_location(
+        "latency_pie", Path(__file__).resolve().parents[1] / "benchmarks" / "latency_pie.py")
+    pie = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(pie)
+    stages = {s: {"median_ms": 0.1 * (k + 1), "p99_ms": 1.0} for k, s in enumerate(pie.STAGES)}
+    good = tmp_path / "bench.json"
+    good.write_text(_json.dumps({"decision": {"60": {**stages, "total": {"median_ms": 4.5}}},
+                                 "reference_tick": {"median_ms": 0.01}}))
+    assert pie.main([str(good), str(tmp_path / "pie.png")]) == 0
+    assert (tmp_path / "pie.png").stat().st_size > 1000
+    bad = tmp_path / "other.json"
+    bad.write_text(_json.dumps({"world_tick": {}}))
+    assert pie.main([str(bad), str(tmp_path / "x.png")]) == 2
+    assert "no decision figure at 60 objects" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
