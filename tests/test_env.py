@@ -134,6 +134,32 @@ def test_reward_system_progress_term_is_opt_in():
         Reward([0, 0], 1.0, "nosuch")
 
 
+def test_reward_system_potential_shaping_of_eq8():
+    # relation_shaping="potential": r_base + λ_r (γ Φ' - Φ) with Φ = eq 8's r_rel; nothing on
+    # the first tick (no previous potential), Φ' = 0 on a terminal step.
+    from orr_drake.learning.rewards import potential_shaping
+
+    objects, graph = _scene()
+    params = RewardParams(relation_shaping="potential")
+    system = Reward([3.0, 4.0], 50.0, "two_layer", params)
+    ctx = system.CreateDefaultContext()
+    for name, value in (("pose", [0.0, 0.0, 0.3]), ("objects", objects), ("graph", graph),
+                        ("status", np.zeros(6))):
+        system.GetInputPort(name).FixValue(ctx, value)
+    base = base_reward(0, 0, [0, 0], [3, 4], 50.0)
+    rel = -math.exp(-1) - 1.0  # the scene of test_reward_system_matches_functions
+    assert system.GetOutputPort("reward").Eval(ctx)[0] == pytest.approx(base)
+    ctx.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(ctx))
+    shaped = system.GetOutputPort("reward").Eval(ctx)[0]
+    assert shaped == pytest.approx(base + 0.4 * (0.99 * rel - rel))
+    system.GetInputPort("status").FixValue(ctx, [COLLISION, 0, 0, 1, 0, 0])
+    crash = system.GetOutputPort("reward").Eval(ctx)[0]
+    assert crash == pytest.approx(base_reward(0, 1, [0, 0], [3, 4], 50.0) + 0.4 * (0.0 - rel))
+    assert potential_shaping(-1.0, -0.5, 0.9, False) == pytest.approx(0.55)
+    with pytest.raises(ValueError, match="relation_shaping"):
+        RewardParams(relation_shaping="nope")
+
+
 # ---------------------------------------------------------------------------- helpers
 def test_action_mapping_and_frames():
     np.testing.assert_allclose(action_to_velocity([1.0, -1.0], -0.3, 1.0, 1.5), [1.0, -1.5])

@@ -77,6 +77,9 @@ class OrrNavEnv(gym.Env):
             ``{"task.time_limit_s": 5}``.
         l_max: eq 7's L_max (default ``time_limit · v_max``).
         progress_weight: weight of the optional dense progress term (not in the paper; 0 = off).
+        relation_shaping: how eq 8 enters the two-layer reward: ``"additive"`` (the paper's
+            ``r_base + λ_r r_rel``) or ``"potential"`` (``λ_r (γ r_rel' - r_rel)``, not in the
+            paper: no constant cost per step, see ``rewards.potential_shaping``).
         waypoint_ahead: how far along the global path the observed waypoint lies (m).
         expert: report the ``classical`` planner's governed command as a normalised
             action in ``info["expert_action"]`` (the label for imitation learning,
@@ -106,6 +109,7 @@ class OrrNavEnv(gym.Env):
         waypoint_ahead: float = 1.5,
         expert: bool = False,
         guide: str = "planner",
+        relation_shaping: str = "additive",
     ) -> None:
         super().__init__()
         if guide not in ("planner", "global"):
@@ -138,7 +142,8 @@ class OrrNavEnv(gym.Env):
         self.time_limit = self.cfg.task.time_limit_s
         robot = self.cfg.robot
         self.l_max = default_l_max(self.time_limit, robot.v_max) if l_max is None else float(l_max)
-        self.reward_params = RewardParams(lambda_r=lambda_r, progress_weight=progress_weight)
+        self.reward_params = RewardParams(lambda_r=lambda_r, progress_weight=progress_weight,
+                                          relation_shaping=relation_shaping)
         self._beam_index = (np.arange(self.scan_beams) * beams) // self.scan_beams
         self._range_max = self.cfg.sensors.lidar.range_max
         self._beam_angles = beam_angles(self.cfg.sensors.lidar)

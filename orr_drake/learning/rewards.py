@@ -45,6 +45,8 @@ from orr_drake.systems.monitor import COLLISION, SUCCESS
 
 #: Reward kinds the ``Reward`` system (and the gym env) can compute.
 REWARD_KINDS = ("two_layer", "fusion", "base")
+#: How eq 8 enters the two-layer reward (``RewardParams.relation_shaping``).
+RELATION_SHAPINGS = ("additive", "potential")
 
 
 def _f(x) -> np.ndarray:
@@ -159,6 +161,22 @@ def fusion_reward(
     return r_goal * _f(goal_reached) + r_path - lam * r_coll * _f(collided) + eta * rel
 
 
+def potential_shaping(phi_prev, phi, gamma: float = 0.99, terminal=False) -> np.ndarray:
+    """Potential-based shaping (Ng, Harada & Russell 1999): ``γ Φ(s') - Φ(s)``, with
+    ``Φ(s') = 0`` on a terminal step.
+
+    Used with eq 8's ``r_rel`` as the potential Φ (``RewardParams.relation_shaping =
+    "potential"``, **not in the paper**): the relation term still rewards moving into safer
+    relations, but the policies optimal under eq 7 stay optimal, and the term no longer
+    charges a constant cost per step. Added as ``λ_r r_rel`` (eq 8's static share is 1
+    whenever a static relation exists, so ``λ_r r_rel ≈ -0.4`` per step indoors), that cost
+    makes ending an episode early pay: a PPO run from the imitation warm start went from 25%
+    to 100% collisions of the raw policy within 30k steps (docs/results/ppo_probe/).
+    """
+    nxt = np.where(_f(terminal) > 0, 0.0, _f(phi))
+    return gamma * nxt - _f(phi_prev)
+
+
 def progress_reward(prev_goal_dist, goal_dist, weight: float = 0.0) -> np.ndarray:
     """Optional dense shaping, **not in the paper**: ``weight · (d_{t-1} - d_t)``.
 
@@ -182,6 +200,16 @@ class RewardParams:
     d_s_fusion: float = 0.5
     k_path: float = 1.0
     progress_weight: float = 0.0
+    #: How eq 8 enters the two-layer reward: "additive" (``r_base + λ_r r_rel``, the paper)
+    #: or "potential" (``r_base + λ_r (γ r_rel' - r_rel)``, ``potential_shaping``; not in the paper).
+    relation_shaping: str = "additive"
+    #: γ of the potential shaping (the PPO discount).
+    gamma: float = 0.99
+
+    def __post_init__(self) -> None:
+        if self.relation_shaping not in RELATION_SHAPINGS:
+            raise ValueError(f"RewardParams: relation_shaping must be one of {', '.join(RELATION_SHAPINGS)}, "
+                             f"got {self.relation_shaping!r}")
 
 
 def graph_relation_inputs(graph: RelationGraphState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -212,7 +240,8 @@ class Reward(LeafSystem):
     by one tick (its update checks the pose of the previous tick), which is why
     ``OrrNavEnv`` feeds this input with the monitor's pending update instead.
 
-    State: the goal distance at the last update (for the progress term only).
+    State: the goal distance at the last update (for the progress term), and eq 8's r_rel
+    at the last update with a flag that it was computed (for the potential shaping).
 
     Input ports:
         pose: ``[x, y, theta]`` of the robot (ground truth).
@@ -242,7 +271,8 @@ class Reward(LeafSystem):
         self._kind = kind
         self._p = params or RewardParams()
         p0 = self._goal if initial_position is None else np.asarray(initial_position, dtype=float)[:2]
-        self._state = self.DeclareDiscreteState(BasicVector([float(np.linalg.norm(p0 - self._goal))]))
+        self._state = self.DeclareDiscreteState(
+            BasicVector([float(np.linalg.norm(p0 - self._goal)), 0.0, 0.0]))  # goal dist, r_rel, have r_rel
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(empty_graph()))
@@ -275,16 +305,29 @@ class Reward(LeafSystem):
         else:
             r = base_reward(g, c, pose[:2], self._goal, self._l_max, p.r_g, p.r_c, p.mu)
             if self._kind == "two_layer":
-                objects: ObjectSet = self._objects.Eval(context)
-                static, _, _ = graph_relation_inputs(self._graph.Eval(context))
-                dyn = objects.positions[objects.types == DYNAMIC]
-                r = two_layer_reward(r, relation_reward(pose[:2], dyn, static, p.d_s_rel, p.dynamic_sign),
-                                     p.lambda_r)
+                rel = self._relation(context, pose)
+                if p.relation_shaping == "potential":
+                    _, phi_prev, have = context.get_discrete_state(self._state).get_value()
+                    if have:  # the first tick has no previous potential: no shaping yet
+                        r = r + p.lambda_r * potential_shaping(phi_prev, rel, p.gamma, g + c)
+                else:
+                    r = two_layer_reward(r, rel, p.lambda_r)
         if p.progress_weight:
             prev = context.get_discrete_state(self._state).get_value()[0]
             r = r + progress_reward(prev, dist, p.progress_weight)
         output.SetFromVector([float(r)])
 
+    def _relation(self, context: Context, pose: np.ndarray) -> float:
+        """Eq 8's r_rel at this tick."""
+        p = self._p
+        objects: ObjectSet = self._objects.Eval(context)
+        static, _, _ = graph_relation_inputs(self._graph.Eval(context))
+        dyn = objects.positions[objects.types == DYNAMIC]
+        return float(relation_reward(pose[:2], dyn, static, p.d_s_rel, p.dynamic_sign))
+
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        discrete_state.set_value(self._state, [self._goal_dist(context)])
+        phi, have = 0.0, 0.0
+        if self._kind == "two_layer" and self._p.relation_shaping == "potential":
+            phi, have = self._relation(context, np.asarray(self._pose.Eval(context), dtype=float)), 1.0
+        discrete_state.set_value(self._state, [self._goal_dist(context), phi, have])
 

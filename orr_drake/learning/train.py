@@ -599,6 +599,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="DAgger rounds from the classical planner before PPO (learning.imitation; 0: none)")
     ap.add_argument("--dagger-episodes", type=int, default=16, help="episodes collected per DAgger round")
     ap.add_argument("--dagger-grad-steps", type=int, default=300, help="Adam steps per DAgger round")
+    ap.add_argument("--relation-shaping", choices=("additive", "potential"), default=None,
+                    help="how eq 8 enters the reward: additive (the paper, default) or potential "
+                         "(potential-based shaping, not in the paper; see learning.rewards)")
     ap.add_argument("--lambda-r", type=float, default=None,
                     help="λ_r of eq 8's two-layer reward (default: the env's, 0.4; Table 2 ablation)")
     ap.add_argument("--init-policy", default=None,
@@ -632,6 +635,8 @@ def main(argv: list[str] | None = None) -> int:
     env_kwargs = {"scenario": args.scenario} if args.scenario else {}
     if args.progress_weight is not None:
         env_kwargs["progress_weight"] = args.progress_weight
+    if args.relation_shaping is not None:
+        env_kwargs["relation_shaping"] = args.relation_shaping
     if args.lambda_r is not None:
         if args.method != "orr":
             ap.error(f"--lambda-r weighs eq 8's relation reward, which only 'orr' has "
