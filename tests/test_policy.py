@@ -341,6 +341,11 @@ def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
         (["--method", "orr", "--lambda-r", "nan"], "--lambda-r must be"),
         (["--init-policy", str(tmp_path / "missing.pt")], "no policy checkpoint"),
         (["--init-policy", str(tmp_path / "missing.pt"), "--dagger-rounds", "2"], "pass one"),
+        (["--lr0", "0"], "--lr0 must be a finite number > 0"),
+        (["--eps0", "-0.1"], "--eps0 must be a finite number >= 0"),
+        (["--target-kl", "inf"], "--target-kl must be"),
+        (["--n-epochs", "0"], "--n-epochs must be >= 1"),
+        (["--batch-size", "100"], "must divide --n-steps x --n-envs"),
     ]
     for argv, message in bad:
         with pytest.raises(SystemExit) as exc:

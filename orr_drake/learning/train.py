@@ -609,6 +609,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--n-steps", type=int, default=512, help="PPO rollout steps per env between updates")
     ap.add_argument("--batch-size", type=int, default=64, help="PPO minibatch size")
     ap.add_argument("--n-epochs", type=int, default=10, help="PPO epochs over each rollout")
+    ap.add_argument("--lr0", type=float, default=ETA0,
+                    help=f"eq 10's base learning rate η0 (default {ETA0:g})")
+    ap.add_argument("--eps0", type=float, default=EPS0,
+                    help=f"eq 10's base exploration floor ε0 on the policy's σ (default {EPS0:g})")
+    ap.add_argument("--target-kl", type=float, default=None,
+                    help="stop a PPO update's epochs once the approximate KL exceeds this (SB3's target_kl)")
     ap.add_argument("--checkpoint-every", type=int, default=10_000,
                     help="env steps between training checkpoints (OUT/checkpoints/ppo_<steps>_steps.pt)")
     ap.add_argument("--demo-episodes", type=int, default=40,
@@ -653,12 +659,18 @@ def main(argv: list[str] | None = None) -> int:
         init_policy, extra = Path(args.init_policy), {"init_policy": str(args.init_policy)}
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
+    for name in ("lr0", "eps0", "target_kl"):
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and value >= (1e-12 if name != "eps0" else 0.0)):
+            ap.error(f"--{name.replace('_', '-')} must be a finite number "
+                     f"{'>= 0' if name == 'eps0' else '> 0'}, got {value}")
     if (args.n_steps * args.n_envs) % args.batch_size:
         ap.error(f"--batch-size {args.batch_size} must divide --n-steps x --n-envs "
                  f"({args.n_steps} x {args.n_envs} = {args.n_steps * args.n_envs}), or PPO drops samples")
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
           n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-          checkpoint_every=args.checkpoint_every,
+          checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0,
+          ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})
     return 0
