@@ -362,6 +362,30 @@ def nan_last_less_nb(a, b):  # pragma: no cover
     return a < b or (b != b and a == a)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def searchsorted_left_nb(arr, key, lo, hi):  # pragma: no cover
+    """``np.searchsorted(arr, key, side="left")``'s bisection of sorted ``arr[lo:hi]``, NaN last."""
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if nan_last_less_nb(arr[mid], key):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def searchsorted_right_nb(arr, key, lo, hi):  # pragma: no cover
+    """``np.searchsorted(arr, key, side="right")``'s bisection of sorted ``arr[lo:hi]``, NaN last."""
+    while lo < hi:
+        mid = lo + ((hi - lo) >> 1)
+        if nan_last_less_nb(key, arr[mid]):
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
 def clip_scalar_bounds(x: float, lo: float, hi: float) -> float:
     """``np.clip(x, lo, hi)`` of Python floats with scalar bounds, bit for bit, in plain Python
     (no numba dispatch on a scalar): a NaN bound wins, then a NaN ``x``; ties keep ``x``."""

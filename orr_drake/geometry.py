@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from orr_drake._kernels import ray_cast_nb
+from orr_drake._kernels import ray_cast_nb, searchsorted_right_nb
 
 _EMPTY4 = np.zeros((0, 4))
 _EMPTY3 = np.zeros((0, 3))
@@ -318,18 +318,6 @@ def _clip_nb(x, lo, hi):  # pragma: no cover - compiled
     return hi if (hi != hi or hi < t) else t
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _search_right_nb(arr, key, lo, hi):  # pragma: no cover - compiled
-    """``np.searchsorted(arr, key, side="right")``'s bisection of ``arr[lo:hi]``, NaN last."""
-    while lo < hi:
-        mid = lo + ((hi - lo) >> 1)
-        v = arr[mid]
-        if not (key < v or (v != v and key == key)):  # v <= key, NaN last
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
 
 @njit(cache=True, error_model="numpy")
 def project_on_path_nb(px, py, path, cum):  # pragma: no cover - compiled
@@ -368,7 +356,7 @@ def point_at_nb(path, cum, s):  # pragma: no cover - compiled
     """Compiled ``point_at`` (``len(cum) == len(path) >= 2``): the point as ``(x, y)``."""
     m = cum.shape[0]
     s = _clip_nb(s, 0.0, cum[m - 1])
-    k = min(max(_search_right_nb(cum, s, 0, m) - 1, 0), path.shape[0] - 2)
+    k = min(max(searchsorted_right_nb(cum, s, 0, m) - 1, 0), path.shape[0] - 2)
     seg_len = cum[k + 1] - cum[k]
     u = 0.0 if seg_len <= 0 else (s - cum[k]) / seg_len
     return (path[k, 0] + u * (path[k + 1, 0] - path[k, 0]),
@@ -399,7 +387,7 @@ def points_at_nb(path, cum, s):  # pragma: no cover - compiled
             lo = 0
             hi = hi + 1 if hi < m else m
         last = x
-        lo = _search_right_nb(cum, x, lo, hi)
+        lo = searchsorted_right_nb(cum, x, lo, hi)
         hi = lo
         k = min(max(lo - 1, 0), path.shape[0] - 2)
         seg_len = cum[k + 1] - cum[k]
@@ -415,7 +403,7 @@ def _lookahead_nb(px, py, path, ahead):  # pragma: no cover - compiled
     cum = np.empty(m)
     a = project_on_path_nb(px, py, path, cum) + ahead
     s = cum[m - 1] if cum[m - 1] < a else a  # Python's min(a, cum[-1])
-    j = min(max(_search_right_nb(cum, s, 0, m) - 1, 0), m - 2)
+    j = min(max(searchsorted_right_nb(cum, s, 0, m) - 1, 0), m - 2)
     sx = path[j + 1, 0] - path[j, 0]
     sy = path[j + 1, 1] - path[j, 1]
     length = math.sqrt(sx * sx + sy * sy)

@@ -422,9 +422,6 @@ class _TickConstants:
 # tests/test_fast_world_obs.py holds them to the plain references above bit for bit.
 
 
-
-
-
 @njit(cache=True, error_model="numpy")
 def _locate_one(r, s, starts, units, cum, segments, totals):  # pragma: no cover
     """``RouteTable.locate`` of one arc length ``s`` on route ``r``: x, y, ux, uy."""

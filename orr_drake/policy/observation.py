@@ -277,7 +277,6 @@ def build_observation_reference(
     }
 
 
-
 def observation_space(robot_dim: int = ROBOT_FEATURES, scan_beams: int = 90, max_nodes: int = 32,
                       node_dim: int = NODE_FEATURES) -> spaces.Dict:
     """The env's observation space (OrrNav-v0) rebuilt from its sizes."""
@@ -301,9 +300,6 @@ def space_sizes(space: spaces.Dict) -> dict[str, int]:
 # The references' numpy operations element by element, in their order (no fastmath: no
 # fused multiply-add), with numpy's rules for NaN, ties and signed zeros in minimum /
 # maximum / clip / sort; tests/test_fast_world_obs.py holds them to the references.
-
-
-
 
 
 @njit(cache=True, error_model="numpy")

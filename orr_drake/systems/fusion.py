@@ -21,7 +21,12 @@ from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
-from orr_drake._kernels import nan_last_less_nb, np_maximum_nb, np_minimum_nb
+from orr_drake._kernels import (
+    np_maximum_nb,
+    np_minimum_nb,
+    searchsorted_left_nb,
+    searchsorted_right_nb,
+)
 from orr_drake.config import DetectorConfig, LidarConfig
 from orr_drake.objects import Detections, Observations
 from orr_drake.systems.lidar import beam_angles
@@ -296,35 +301,6 @@ def _valid_rows_nb(pos, vel, sizes, conf):  # pragma: no cover
     return ok
 
 
-
-
-
-@njit(cache=True, error_model="numpy")
-def _search_left(arr, v):  # pragma: no cover
-    """``np.searchsorted(arr, v, side="left")`` on a sorted ``arr``."""
-    lo, hi = 0, arr.shape[0]
-    while lo < hi:
-        mid = lo + ((hi - lo) >> 1)
-        if nan_last_less_nb(arr[mid], v):
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-@njit(cache=True, error_model="numpy")
-def _search_right(arr, v):  # pragma: no cover
-    """``np.searchsorted(arr, v, side="right")`` on a sorted ``arr``."""
-    lo, hi = 0, arr.shape[0]
-    while lo < hi:
-        mid = lo + ((hi - lo) >> 1)
-        if nan_last_less_nb(v, arr[mid]):
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
 @njit(cache=True, error_model="numpy")
 def _block_sum(a, lo, n):  # pragma: no cover
     """numpy's pairwise summation of ``a[lo:lo + n]``, ``n <= 128``: from 0 below 8 values,
@@ -386,8 +362,8 @@ def _closest_surface_nb(bearing, half_angle, scan, angles, fov_rad, full_circle,
     width = 0
     for i in range(n):
         half = np_maximum_nb(half_angle[i], floor)
-        lo[i] = _search_left(ext, bearing[i] - half)
-        count[i] = min(_search_right(ext, bearing[i] + half) - lo[i], nb)
+        lo[i] = searchsorted_left_nb(ext, bearing[i] - half, 0, ext.shape[0])
+        count[i] = min(searchsorted_right_nb(ext, bearing[i] + half, 0, ext.shape[0]) - lo[i], nb)
         width = max(width, count[i])
     if width <= 0:
         for i in range(n):
