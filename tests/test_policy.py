@@ -353,3 +353,47 @@ def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
         assert exc.value.code == 2
         assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def _value_and_actor_grads(critic: str) -> tuple[float, float, list[str]]:
+    """Encoder gradient norms of the value and of the actor's mean, from the same weights."""
+    env = StubNavEnv()
+    torch.manual_seed(0)
+    policy = OrrActorCriticPolicy(env.observation_space, env.action_space, lambda _: 1e-3,
+                                  features_extractor_class=OrrFeaturesExtractor,
+                                  net_arch=dict(pi=[], vf=[16]), critic=critic)
+    obs = _batch(4)
+    norms = []
+    for which in ("value", "actor"):
+        policy.zero_grad()
+        _, values, _ = policy(obs)
+        mean = policy.get_distribution(obs).distribution.mean
+        (values.sum() if which == "value" else mean.sum()).backward()
+        norms.append(sum(float((p.grad ** 2).sum()) for p in policy.features_extractor.parameters()
+                         if p.grad is not None))
+    return norms[0], norms[1], sorted(policy.state_dict())
+
+
+def test_detached_critic_keeps_the_value_loss_off_the_encoder():
+    shared_v, shared_a, shared_keys = _value_and_actor_grads("shared")
+    det_v, det_a, det_keys = _value_and_actor_grads("detached")
+    assert shared_v > 0 and det_v == 0.0
+    assert det_a == pytest.approx(shared_a) and det_a > 0  # the actor's path is unchanged
+    assert det_keys == shared_keys  # same parameters, so any policy.pt loads into either
+    with pytest.raises(ValueError, match="critic must be one of"):
+        _value_and_actor_grads("frozen")
+
+
+@pytest.mark.parametrize("warmup,actor_moves", [(256, False), (128, True)])
+def test_critic_warmup_trains_only_the_critic(tmp_path, warmup, actor_moves):
+    snap = _Snapshot()
+    res = train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+                n_epochs=2, checkpoint_every=128, progress=False, callbacks=[snap], critic="detached",
+                critic_warmup=warmup)
+    trained = torch.load(res.policy_path, map_location="cpu", weights_only=True)["state_dict"]
+    changed = {k for k, v in snap.initial.items() if not torch.equal(v, trained[k])}
+    critic = {k for k in trained if k.startswith(("value_net", "mlp_extractor.value_net"))}
+    assert critic and critic <= changed
+    assert bool(changed - critic - {"std_floor"}) is actor_moves  # the floor is eq 10's, a buffer
+    meta = json.loads(res.metadata_path.read_text())
+    assert meta["critic"] == "detached" and meta["critic_warmup"] == warmup

@@ -80,6 +80,8 @@ class OrrNavEnv(gym.Env):
         relation_shaping: how eq 8 enters the two-layer reward: ``"additive"`` (the paper's
             ``r_base + λ_r r_rel``) or ``"potential"`` (``λ_r (γ r_rel' - r_rel)``, not in the
             paper: no constant cost per step, see ``rewards.potential_shaping``).
+        shaping_gamma: γ of the potential shaping; must be the discount PPO trains with
+            (``orr-nav train --gamma`` passes it).
         waypoint_ahead: how far along the global path the observed waypoint lies (m).
         expert: report the ``classical`` planner's governed command as a normalised
             action in ``info["expert_action"]`` (the label for imitation learning,
@@ -110,6 +112,7 @@ class OrrNavEnv(gym.Env):
         expert: bool = False,
         guide: str = "planner",
         relation_shaping: str = "additive",
+        shaping_gamma: float = 0.99,
     ) -> None:
         super().__init__()
         if guide not in ("planner", "global"):
@@ -143,7 +146,7 @@ class OrrNavEnv(gym.Env):
         robot = self.cfg.robot
         self.l_max = default_l_max(self.time_limit, robot.v_max) if l_max is None else float(l_max)
         self.reward_params = RewardParams(lambda_r=lambda_r, progress_weight=progress_weight,
-                                          relation_shaping=relation_shaping)
+                                          relation_shaping=relation_shaping, gamma=float(shaping_gamma))
         self._beam_index = (np.arange(self.scan_beams) * beams) // self.scan_beams
         self._range_max = self.cfg.sensors.lidar.range_max
         self._beam_angles = beam_angles(self.cfg.sensors.lidar)

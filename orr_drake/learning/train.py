@@ -175,6 +175,49 @@ class AdaptiveCallback(BaseCallback):
         self.logger.record("adaptive/epsilon", eps)
 
 
+class CriticWarmup(BaseCallback):
+    """Train only the critic for the first ``steps`` environment steps (not in the paper).
+
+    During the warm-up the PPO updates leave the actor and the encoder as they are (their
+    parameters get no gradient), so the value function first fits the returns of the reward
+    being trained, with the policy that collects them fixed. Why: the imitation warm start's
+    critic was fitted to another reward or to other episodes, and PPO's advantages are only
+    as good as the critic (docs/results/ppo_probe/). Decided before each update from the
+    step count, so a resumed run continues it exactly.
+    """
+
+    def __init__(self, steps: int, policy_only: list[torch.nn.Parameter] | None = None) -> None:
+        super().__init__()
+        self.steps = int(steps)
+        self._params = policy_only
+
+    def _frozen_params(self) -> list[torch.nn.Parameter]:
+        if self._params is not None:
+            return self._params
+        critic = {id(p) for p in self.model.policy.value_net.parameters()}
+        critic |= {id(p) for p in self.model.policy.mlp_extractor.value_net.parameters()}
+        return [p for p in self.model.policy.parameters() if id(p) not in critic]
+
+    def _set(self) -> None:
+        frozen = self.num_timesteps <= self.steps
+        for p in self._frozen_params():
+            p.requires_grad_(not frozen)
+        self.logger.record("train/critic_warmup", float(frozen))
+
+    def _on_training_start(self) -> None:
+        self._set()
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:  # the update that follows uses this setting
+        self._set()
+
+    def _on_training_end(self) -> None:
+        for p in self._frozen_params():
+            p.requires_grad_(True)
+
+
 class EpisodeStatsCallback(BaseCallback):
     """Episode returns (from the Monitor's ``info["episode"]``) and success flags.
 
@@ -453,7 +496,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           ppo_kwargs: dict[str, Any] | None = None, checkpoint_every: int = 10_000, resume: bool = True,
           progress: bool = True, torch_threads: int | None = 1, verbose: int = 0,
           command: str | None = None, callbacks: list[BaseCallback] | None = None,
-          init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None) -> TrainResult:
+          init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None,
+          critic: str = "shared", critic_warmup: int = 0) -> TrainResult:
     """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
 
     Args:
@@ -480,6 +524,11 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         init_policy: a ``policy.pt`` of the same network to start from (e.g. the DAgger warm
             start of ``learning.imitation``); ignored when resuming from a checkpoint.
         extra_metadata: merged into ``metadata.json`` (e.g. the imitation stage's record).
+        critic: "shared" (SB3's usual: the value loss trains the shared encoder too) or
+            "detached" (the critic reads the encoder's features through a stop-gradient;
+            ``OrrActorCriticPolicy``). Not in the paper. For "ppo", whose stock policy has
+            no trainable shared layers, both are the same.
+        critic_warmup: env steps during which only the critic is trained (``CriticWarmup``).
 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
@@ -512,11 +561,12 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     else:
         policy = OrrActorCriticPolicy
         policy_kwargs = {"features_extractor_class": OrrFeaturesExtractor, "features_extractor_kwargs": fkw,
-                         "net_arch": arch}
+                         "net_arch": arch, "critic": critic}
 
     settings = {"n_steps": n_steps, "batch_size": batch_size, "n_epochs": n_epochs, "gamma": gamma,
                 "lr0": lr0, "eps0": eps0, "adaptive": adaptive, "exploration": exploration, "ent_k": ent_k,
-                "n_envs": n_envs, "seed": seed, "ppo_kwargs": repr(sorted((ppo_kwargs or {}).items()))}
+                "n_envs": n_envs, "seed": seed, "ppo_kwargs": repr(sorted((ppo_kwargs or {}).items())),
+                "critic": critic, "critic_warmup": int(critic_warmup)}
     model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
@@ -537,6 +587,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                                 adaptive=adaptive_cb)
     ckpt_cb.wall_prior = float(getattr(model, "orr_wall_prior_s", 0.0))
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
+    if critic_warmup > 0:
+        cbs.insert(0, CriticWarmup(critic_warmup))
     if progress:
         cbs.append(TqdmCallback(steps, start_steps))
 
@@ -572,7 +624,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     meta = {**summary, "scenario": str(kwargs.get("scenario", "indoor_dynamic")),
             "env": _env_name(env_id_or_factory), "env_kwargs": kwargs, "seed": seed,
             "n_envs": n_envs, "graph": graph if method != "ppo" else None, "adaptive": adaptive,
-            "exploration": exploration, "lr0": lr0, "eps0": eps0, "git_commit": commit,
+            "exploration": exploration, "lr0": lr0, "eps0": eps0, "gamma": gamma, "critic": critic,
+            "critic_warmup": int(critic_warmup), "git_commit": commit,
             "command": command, "torch": torch.__version__,
             "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]], **(extra_metadata or {})}
     write_json_atomic(meta_path, meta)
@@ -617,12 +670,20 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop a PPO update's epochs once the approximate KL exceeds this (SB3's target_kl)")
     ap.add_argument("--checkpoint-every", type=int, default=10_000,
                     help="env steps between training checkpoints (OUT/checkpoints/ppo_<steps>_steps.pt)")
+    ap.add_argument("--gamma", type=float, default=0.99,
+                    help="PPO's discount γ (default 0.99: a 5 s horizon at 20 Hz); also the shaping's")
+    ap.add_argument("--critic", choices=("shared", "detached"), default="shared",
+                    help="shared: the value loss trains the encoder too (SB3's usual); detached: the "
+                         "critic reads it through a stop-gradient (not in the paper; docs/results/ppo_probe)")
+    ap.add_argument("--critic-warmup", type=int, default=0,
+                    help="env steps at the start during which PPO trains only the critic (not in the paper)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
     for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps", "n_steps",
-                 "batch_size", "n_epochs", "checkpoint_every"):
-        low = 0 if name in ("steps", "dagger_rounds", "dagger_episodes", "dagger_grad_steps") else 1
+                 "batch_size", "n_epochs", "checkpoint_every", "critic_warmup"):
+        low = 0 if name in ("steps", "dagger_rounds", "dagger_episodes", "dagger_grad_steps",
+                            "critic_warmup") else 1
         if getattr(args, name) < low:
             ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
@@ -659,6 +720,10 @@ def main(argv: list[str] | None = None) -> int:
         init_policy, extra = Path(args.init_policy), {"init_policy": str(args.init_policy)}
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
+    if not (math.isfinite(args.gamma) and 0.0 < args.gamma <= 1.0):
+        ap.error(f"--gamma must be in (0, 1], got {args.gamma}")
+    if args.gamma != 0.99 and args.method == "orr":
+        env_kwargs["shaping_gamma"] = args.gamma
     for name in ("lr0", "eps0", "target_kl"):
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value >= (1e-12 if name != "eps0" else 0.0)):
@@ -669,7 +734,8 @@ def main(argv: list[str] | None = None) -> int:
                  f"({args.n_steps} x {args.n_envs} = {args.n_steps * args.n_envs}), or PPO drops samples")
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
           n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-          checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0,
+          checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0, gamma=args.gamma,
+          critic=args.critic, critic_warmup=args.critic_warmup,
           ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})

@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from torch import Tensor, nn
 from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
 
@@ -283,6 +283,27 @@ class OrrFeaturesExtractor(BaseFeaturesExtractor):
         return torch.cat(parts, dim=1)
 
 
+#: How the critic sees the shared encoder's features (``OrrActorCriticPolicy(critic=...)``).
+CRITIC_MODES = ("shared", "detached")
+
+
+class DetachedCriticMlpExtractor(MlpExtractor):
+    """SB3's ``MlpExtractor`` whose critic branch reads the features through a stop-gradient.
+
+    The value loss then trains the critic's own layers only; the encoder S is shaped by the
+    actor's loss alone. Why: on the warm start's first PPO rollout the value loss's gradient
+    on the shared encoder is 200-900× the policy loss's (``benchmarks/ppo_diagnostics.py``,
+    docs/results/ppo_probe/), so with a shared encoder the critic, not the policy gradient,
+    decides how S moves. The parameters (and so ``policy.pt``) are the same as SB3's.
+    """
+
+    def forward(self, features: Tensor) -> tuple[Tensor, Tensor]:
+        return self.forward_actor(features), self.forward_critic(features)
+
+    def forward_critic(self, features: Tensor) -> Tensor:
+        return self.value_net(features.detach())
+
+
 class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
     """SB3 actor-critic with eq 9's state-dependent Gaussian actor.
 
@@ -292,12 +313,29 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
     exactly, plus the floor σ_min: it is the exploration rate ε(t) of eq 10 that the
     training callback sets (``set_std_floor``); σ_min = 0 gives eq 9 unchanged. The floor
     is added rather than max()-ed so the head keeps a gradient below it.
+
+    ``critic="detached"`` (not in the paper) stops the value loss's gradient at S (see
+    ``DetachedCriticMlpExtractor``); ``"shared"`` is SB3's usual shared encoder. Either way
+    the weights are the same tensors under the same names, so any ``policy.pt`` loads into
+    either, and inference does not depend on the choice.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, critic: str = "shared", **kwargs: Any) -> None:
+        if critic not in CRITIC_MODES:
+            raise ValueError(f"OrrActorCriticPolicy: critic must be one of {', '.join(CRITIC_MODES)}, "
+                             f"got {critic!r}")
+        self.critic_mode = critic
         super().__init__(*args, **kwargs)
         if not isinstance(self.action_dist, DiagGaussianDistribution):
             raise ValueError("OrrActorCriticPolicy needs a Box action space (Gaussian actor)")
+
+    def _build_mlp_extractor(self) -> None:
+        cls = DetachedCriticMlpExtractor if self.critic_mode == "detached" else MlpExtractor
+        self.mlp_extractor = cls(self.features_dim, net_arch=self.net_arch, activation_fn=self.activation_fn,
+                                 device=self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "critic": self.critic_mode}
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
