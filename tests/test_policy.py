@@ -397,3 +397,20 @@ def test_critic_warmup_trains_only_the_critic(tmp_path, warmup, actor_moves):
     assert bool(changed - critic - {"std_floor"}) is actor_moves  # the floor is eq 10's, a buffer
     meta = json.loads(res.metadata_path.read_text())
     assert meta["critic"] == "detached" and meta["critic_warmup"] == warmup
+
+
+def test_critic_learning_rate_scale_follows_eq10(tmp_path):
+    """The critic's group learns at critic_lr_scale × η(t); the rest at η(t) (eq 10)."""
+    seen = []
+
+    class _Rates(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            seen.append([g["lr"] for g in self.model.policy.optimizer.param_groups])
+
+        def _on_step(self) -> bool:
+            return True
+
+    train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+          n_epochs=1, checkpoint_every=128, progress=False, callbacks=[_Rates()], critic_lr_scale=10.0)
+    eta = ETA0 * math.exp(-K_ETA * COMPLEXITY)
+    assert seen[-1] == [pytest.approx(eta), pytest.approx(10 * eta)]

@@ -75,6 +75,23 @@ METHOD_ENV_KWARGS: dict[str, dict[str, Any]] = {
 ETA0, EPS0, K_ETA, K_EPS = 1e-3, 0.1, 0.8, 1.2
 
 
+def set_learning_rate(optimizer: torch.optim.Optimizer, lr: float) -> None:
+    """Set ``lr`` on every parameter group, times the group's ``lr_scale`` (default 1)."""
+    for group in optimizer.param_groups:
+        group["lr"] = lr * group.get("lr_scale", 1.0)
+
+
+class OrrPPO(PPO):
+    """SB3's PPO whose learning-rate updates respect each parameter group's ``lr_scale``
+    (``OrrActorCriticPolicy``'s critic group); otherwise PPO unchanged."""
+
+    def _update_learning_rate(self, optimizers: list[torch.optim.Optimizer] | torch.optim.Optimizer) -> None:
+        super()._update_learning_rate(optimizers)
+        lr = self.lr_schedule(self._current_progress_remaining)
+        for optimizer in optimizers if isinstance(optimizers, list) else [optimizers]:
+            set_learning_rate(optimizer, lr)
+
+
 class ConstantSchedule:
     """A picklable constant learning-rate schedule (SB3 saves ``lr_schedule`` with the model)."""
 
@@ -133,8 +150,7 @@ class AdaptiveCallback(BaseCallback):
 
     def _apply_lr(self, lr: float) -> None:
         self.model.lr_schedule = ConstantSchedule(lr)
-        for group in self.model.policy.optimizer.param_groups:
-            group["lr"] = lr
+        set_learning_rate(self.model.policy.optimizer, lr)
 
     def _apply_eps(self, eps: float) -> None:
         if self.exploration == "ent_coef":
@@ -194,9 +210,10 @@ class CriticWarmup(BaseCallback):
     def _frozen_params(self) -> list[torch.nn.Parameter]:
         if self._params is not None:
             return self._params
-        critic = {id(p) for p in self.model.policy.value_net.parameters()}
-        critic |= {id(p) for p in self.model.policy.mlp_extractor.value_net.parameters()}
-        return [p for p in self.model.policy.parameters() if id(p) not in critic]
+        policy = self.model.policy
+        own = [*policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters()]
+        critic = {id(p) for p in own}
+        return [p for p in policy.parameters() if id(p) not in critic]
 
     def _set(self) -> None:
         frozen = self.num_timesteps <= self.steps
@@ -497,7 +514,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           progress: bool = True, torch_threads: int | None = 1, verbose: int = 0,
           command: str | None = None, callbacks: list[BaseCallback] | None = None,
           init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None,
-          critic: str = "shared", critic_warmup: int = 0) -> TrainResult:
+          critic: str = "shared", critic_warmup: int = 0, critic_lr_scale: float = 1.0) -> TrainResult:
     """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
 
     Args:
@@ -529,6 +546,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             ``OrrActorCriticPolicy``). Not in the paper. For "ppo", whose stock policy has
             no trainable shared layers, both are the same.
         critic_warmup: env steps during which only the critic is trained (``CriticWarmup``).
+        critic_lr_scale: the critic's learning rate as a multiple of η(t) (not in the paper;
+            "orr" / "no_orr" only).
 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
@@ -561,13 +580,13 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     else:
         policy = OrrActorCriticPolicy
         policy_kwargs = {"features_extractor_class": OrrFeaturesExtractor, "features_extractor_kwargs": fkw,
-                         "net_arch": arch, "critic": critic}
+                         "net_arch": arch, "critic": critic, "critic_lr_scale": critic_lr_scale}
 
     settings = {"n_steps": n_steps, "batch_size": batch_size, "n_epochs": n_epochs, "gamma": gamma,
                 "lr0": lr0, "eps0": eps0, "adaptive": adaptive, "exploration": exploration, "ent_k": ent_k,
                 "n_envs": n_envs, "seed": seed, "ppo_kwargs": repr(sorted((ppo_kwargs or {}).items())),
-                "critic": critic, "critic_warmup": int(critic_warmup)}
-    model = PPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
+                "critic": critic, "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale}
+    model = OrrPPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
     net_config = policy_config(model, method, fkw)
@@ -625,7 +644,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             "env": _env_name(env_id_or_factory), "env_kwargs": kwargs, "seed": seed,
             "n_envs": n_envs, "graph": graph if method != "ppo" else None, "adaptive": adaptive,
             "exploration": exploration, "lr0": lr0, "eps0": eps0, "gamma": gamma, "critic": critic,
-            "critic_warmup": int(critic_warmup), "git_commit": commit,
+            "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale, "git_commit": commit,
             "command": command, "torch": torch.__version__,
             "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]], **(extra_metadata or {})}
     write_json_atomic(meta_path, meta)
@@ -677,6 +696,8 @@ def main(argv: list[str] | None = None) -> int:
                          "critic reads it through a stop-gradient (not in the paper; docs/results/ppo_probe)")
     ap.add_argument("--critic-warmup", type=int, default=0,
                     help="env steps at the start during which PPO trains only the critic (not in the paper)")
+    ap.add_argument("--critic-lr-scale", type=float, default=1.0,
+                    help="the critic's learning rate as a multiple of eq 10's η(t) (not in the paper)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
@@ -720,6 +741,8 @@ def main(argv: list[str] | None = None) -> int:
         init_policy, extra = Path(args.init_policy), {"init_policy": str(args.init_policy)}
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
+    if not (math.isfinite(args.critic_lr_scale) and args.critic_lr_scale > 0):
+        ap.error(f"--critic-lr-scale must be a finite number > 0, got {args.critic_lr_scale}")
     if not (math.isfinite(args.gamma) and 0.0 < args.gamma <= 1.0):
         ap.error(f"--gamma must be in (0, 1], got {args.gamma}")
     if args.gamma != 0.99 and args.method == "orr":
@@ -735,7 +758,7 @@ def main(argv: list[str] | None = None) -> int:
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
           n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
           checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0, gamma=args.gamma,
-          critic=args.critic, critic_warmup=args.critic_warmup,
+          critic=args.critic, critic_warmup=args.critic_warmup, critic_lr_scale=args.critic_lr_scale,
           ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})

@@ -320,11 +320,16 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
     either, and inference does not depend on the choice.
     """
 
-    def __init__(self, *args: Any, critic: str = "shared", **kwargs: Any) -> None:
+    def __init__(self, *args: Any, critic: str = "shared", critic_lr_scale: float = 1.0,
+                 **kwargs: Any) -> None:
         if critic not in CRITIC_MODES:
             raise ValueError(f"OrrActorCriticPolicy: critic must be one of {', '.join(CRITIC_MODES)}, "
                              f"got {critic!r}")
+        if not (math.isfinite(critic_lr_scale) and critic_lr_scale > 0):
+            raise ValueError(f"OrrActorCriticPolicy: critic_lr_scale must be a finite number > 0, "
+                             f"got {critic_lr_scale!r}")
         self.critic_mode = critic
+        self.critic_lr_scale = float(critic_lr_scale)
         super().__init__(*args, **kwargs)
         if not isinstance(self.action_dist, DiagGaussianDistribution):
             raise ValueError("OrrActorCriticPolicy needs a Box action space (Gaussian actor)")
@@ -335,7 +340,8 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
                                  device=self.device)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
-        return {**super()._get_constructor_parameters(), "critic": self.critic_mode}
+        return {**super()._get_constructor_parameters(), "critic": self.critic_mode,
+                "critic_lr_scale": self.critic_lr_scale}
 
     def _build(self, lr_schedule: Any) -> None:
         super()._build(lr_schedule)
@@ -346,8 +352,21 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
         nn.init.orthogonal_(self.log_std_net.weight, gain=0.01)
         nn.init.constant_(self.log_std_net.bias, math.log(0.5))
         self.register_buffer("std_floor", torch.zeros(()))
-        # super()._build made the optimizer before the head existed.
-        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+        # super()._build made the optimizer before the head existed. Two parameter groups:
+        # the critic's own layers learn at ``critic_lr_scale`` × the rate of the rest (the
+        # group's "lr_scale", which the trainer applies whenever it sets the rate).
+        critic = self.critic_parameters()
+        ids = {id(p) for p in critic}
+        rest = [p for p in self.parameters() if id(p) not in ids]
+        lr = lr_schedule(1)
+        self.optimizer = self.optimizer_class(
+            [{"params": rest, "lr_scale": 1.0, "lr": lr},
+             {"params": critic, "lr_scale": self.critic_lr_scale, "lr": lr * self.critic_lr_scale}],
+            lr=lr, **self.optimizer_kwargs)
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """The value function's own layers (not the shared encoder)."""
+        return [*self.mlp_extractor.value_net.parameters(), *self.value_net.parameters()]
 
     def set_std_floor(self, value: float) -> None:
         """Set σ_min (the exploration rate ε of eq 10, in action units of [-1, 1])."""
