@@ -74,11 +74,37 @@ class StaticConfig:
     min_gap: float = 0.1
 
 
+#: What an agent does at its goal (``at_goal``): walk to another random free point ("next"),
+#: stand still there ("stop"), or walk back to where it started, and so on ("return").
+AT_GOAL = ("next", "stop", "return")
+#: How a group's ``count`` agents are drawn (``pattern``): "random" free points with random
+#: goals, or CrowdNav's test patterns (docs/scenarios.md, "Crossing patterns").
+PATTERNS = ("random", "circle_crossing", "square_crossing")
+
+
+@dataclass
+class ScriptedAgent:
+    """One agent with a fixed start and goal (``pedestrians.agents`` / ``robots.agents``);
+    its radius is the group's."""
+
+    start: Vec2 = (0.0, 0.0)
+    goal: Vec2 = (0.0, 0.0)
+    speed: float = 1.0
+    at_goal: str = "stop"
+
+
 @dataclass
 class AgentGroup:
-    """Agents moved by ORCA toward random goals (pedestrians, other robots).
+    """Agents moved by ORCA (pedestrians, other robots): ``count`` drawn by ``pattern``,
+    plus the scripted ``agents``.
 
     ``see_robot``: whether ORCA lets these agents see (and avoid) our robot.
+    ``pattern``: "random" (free points in ``regions``, random goals), "circle_crossing"
+    (on a circle of ``circle_radius`` around ``pattern_center``, each walking to the
+    antipode of its start) or "square_crossing" (start on one side of a square of
+    ``square_width``, goal on the other); starts jittered by up to ``pattern_jitter`` m.
+    ``pattern_center``: ``[x, y]``, empty for the room's centre.
+    ``at_goal``: what the ``count`` agents do at their goals (``AT_GOAL``).
     """
 
     count: IntRange = (0, 0)
@@ -86,6 +112,13 @@ class AgentGroup:
     radius: float = 0.3
     regions: list[Box] = field(default_factory=list)
     see_robot: bool = True
+    pattern: str = "random"
+    circle_radius: float = 4.0
+    square_width: float = 10.0
+    pattern_center: list[float] = field(default_factory=list)
+    pattern_jitter: float = 0.5
+    at_goal: str = "next"
+    agents: list[ScriptedAgent] = field(default_factory=list)
 
 
 @dataclass
@@ -181,6 +214,10 @@ class TaskConfig:
 
     start_regions: list[Box] = field(default_factory=list)
     goal_regions: list[Box] = field(default_factory=list)
+    #: A fixed start ``[x, y]`` or ``[x, y, heading]`` (rad; empty: drawn in start_regions,
+    #: heading drawn when not given) and goal ``[x, y]`` (empty: drawn in goal_regions).
+    start: list[float] = field(default_factory=list)
+    goal: list[float] = field(default_factory=list)
     min_distance: float = 5.0
     goal_tolerance: float = 0.3
     time_limit_s: float = 60.0
@@ -240,14 +277,14 @@ class ScenarioConfig:
 _POSITIVE = {
     "control_period_s", "size", "radius", "track_width", "v_max", "w_max", "a_motor",
     "alpha_motor", "beams", "range_max", "fov_deg", "time_limit_s", "goal_tolerance",
-    "glare_lux",
+    "glare_lux", "circle_radius", "square_width",
 }
 _NON_NEGATIVE = {
     "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
     "sigma", "position_sigma", "velocity_sigma", "miss_rate", "drift_deg_s", "noise_deg_s",
     "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min", "pid_kp",
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
-    "detector_blackout", "imu_blackout", "odometry_blackout",
+    "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -386,7 +423,10 @@ LIMITS: dict[str, float] = {
     "world.illumination_period_s": 86_400.0,
     "static.density": 100.0, "static.min_gap": 10.0,
     "pedestrians.count": 500, "pedestrians.speed": 10.0, "pedestrians.radius": 5.0,
+    "pedestrians.circle_radius": 200.0, "pedestrians.square_width": 200.0,
+    "pedestrians.pattern_jitter": 10.0,
     "robots.count": 100, "robots.speed": 10.0, "robots.radius": 5.0,
+    "robots.circle_radius": 200.0, "robots.square_width": 200.0, "robots.pattern_jitter": 10.0,
     "vehicles.count": 100, "vehicles.speed": 40.0, "vehicles.radius": 10.0,
     "robot.radius": 5.0, "robot.track_width": 5.0, "robot.v_max": 10.0, "robot.w_max": 20.0,
     "robot.a_motor": 50.0, "robot.alpha_motor": 200.0, "robot.odometry_sigma": 10.0,
@@ -458,6 +498,42 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
             if not 0 <= t0 <= t1:
                 raise ScenarioError(source, f"faults.{name}[{i}]", f"expected [t0, t1] with 0 <= t0 <= t1, "
                                     f"got [{t0:g}, {t1:g}]")
+    for group in ("pedestrians", "robots"):
+        g = getattr(cfg, group)
+        if g.pattern not in PATTERNS:
+            raise ScenarioError(source, f"{group}.pattern", f"expected one of {', '.join(PATTERNS)}, "
+                                f"got {brief(g.pattern)}")
+        if g.at_goal not in AT_GOAL:
+            raise ScenarioError(source, f"{group}.at_goal", f"expected one of {', '.join(AT_GOAL)}, "
+                                f"got {brief(g.at_goal)}")
+        if g.pattern_center and len(g.pattern_center) != 2:
+            raise ScenarioError(source, f"{group}.pattern_center", f"expected [x, y] or [], got "
+                                f"{brief(g.pattern_center)}")
+        if len(g.agents) > LIMITS[f"{group}.count"]:
+            raise ScenarioError(source, f"{group}.agents", f"expected at most {LIMITS[f'{group}.count']:g} "
+                                f"agents, got {len(g.agents)}")
+        for i, a in enumerate(g.agents):
+            where = f"{group}.agents[{i}]"
+            if a.at_goal not in AT_GOAL:
+                raise ScenarioError(source, f"{where}.at_goal", f"expected one of {', '.join(AT_GOAL)}, "
+                                    f"got {brief(a.at_goal)}")
+            if not 0 < a.speed <= LIMITS[f"{group}.speed"]:
+                raise ScenarioError(source, f"{where}.speed", f"expected a value in (0, "
+                                    f"{LIMITS[f'{group}.speed']:g}], got {brief(a.speed)}")
+            for name in ("start", "goal"):
+                x, y = getattr(a, name)
+                if not (0 <= x <= cfg.world.size[0] and 0 <= y <= cfg.world.size[1]):
+                    raise ScenarioError(source, f"{where}.{name}", f"expected a point inside the room "
+                                        f"[0, {cfg.world.size[0]:g}] x [0, {cfg.world.size[1]:g}], "
+                                        f"got [{x:g}, {y:g}]")
+    for name, sizes in (("start", (2, 3)), ("goal", (2,))):
+        value = getattr(cfg.task, name)
+        if value and len(value) not in sizes:
+            shape = "[x, y] or [x, y, heading]" if name == "start" else "[x, y]"
+            raise ScenarioError(source, f"task.{name}", f"expected {shape} or [], got {brief(value)}")
+        if value and not (0 <= value[0] <= cfg.world.size[0] and 0 <= value[1] <= cfg.world.size[1]):
+            raise ScenarioError(source, f"task.{name}", f"expected a point inside the room [0, "
+                                f"{cfg.world.size[0]:g}] x [0, {cfg.world.size[1]:g}], got {brief(value)}")
     if not 0 < cfg.sensors.lidar.fov_deg <= 360:
         raise ScenarioError(source, "sensors.lidar.fov_deg", "expected a value in (0, 360]")
     if cfg.sensors.lidar.range_min >= cfg.sensors.lidar.range_max:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -46,6 +47,11 @@ class EpisodeResult:
     faults: dict[str, int] = field(default_factory=dict)
     #: Times a speed governor of the method cut a moving reference to a hold.
     safety_stops: int = 0
+    #: Share of the episode's ticks at whose end a pedestrian's disc was within 0.2 m of the
+    #: robot's (CrowdNav's discomfort frequency; ``systems.monitor.DISCOMFORT_DIST``).
+    discomfort_frequency: float = 0.0
+    #: Smallest disc-to-disc gap to a pedestrian over the episode (m; None without any).
+    min_pedestrian_gap: float | None = None
 
     def to_json_dict(self) -> dict:
         """The JSON-ready metrics (trajectory itself left out; its hash is kept)."""
@@ -145,7 +151,15 @@ def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResul
         faults=(fault_counts(cfg.faults, nav.layout.seed, steps, dt, cfg.sensors.lidar.beams)
                 if cfg.faults.any() else {}),
         safety_stops=_safety_stops(nav, context),
+        **_comfort(nav, context, steps),
     )
+
+
+def _comfort(nav: NavigationDiagram, root_context, steps: int) -> dict:
+    monitor = nav.system("monitor")
+    ticks, gap = monitor.GetOutputPort("comfort").Eval(monitor.GetMyContextFromRoot(root_context))
+    return {"discomfort_frequency": round(float(ticks) / steps, 9) if steps else 0.0,
+            "min_pedestrian_gap": round(float(gap), 9) if math.isfinite(gap) else None}
 
 
 def run_episode(

@@ -309,3 +309,31 @@ def test_status_is_final_once_set(outcome):
     # Later ticks neither change the outcome nor count steps, path or time.
     for xy in ([5.0, 5.0], [0.0, 0.0], [8.0, 8.0]):
         np.testing.assert_array_equal(ep.step(xy), first)
+
+
+def test_discomfort_ticks_count_pedestrians_within_02m_of_the_robot_disc():
+    from orr_drake.objects import kind_code
+    from orr_drake.systems.monitor import DISCOMFORT_DIST
+
+    ep = Episode([1.0, 1.0], num_dynamic=2)
+
+    def objs(ped_x: float, robot_x: float = 9.0):
+        o = objects([[ped_x, 1.0], [robot_x, 1.0]], [0.3, 0.3])
+        o.kinds[1] = kind_code("pedestrian")
+        o.kinds[2] = kind_code("robot")  # another robot close by is not a pedestrian
+        return o
+
+    gap_in = 1.0 + R + 0.3 + DISCOMFORT_DIST - 0.01  # pedestrian centre giving a 0.19 m gap
+    ep.step([1.0, 1.0], objs(3.0, robot_x=1.7))      # 1.15 m from the pedestrian: no discomfort
+    ep.step([1.0, 1.0], objs(gap_in, robot_x=1.7))
+    ep.step([1.0, 1.0], objs(gap_in, robot_x=1.7))
+    ticks, gap = ep.mon.GetOutputPort("comfort").Eval(ep.ctx)
+    assert ticks == 2
+    assert gap == pytest.approx(DISCOMFORT_DIST - 0.01)
+
+
+def test_no_pedestrians_no_discomfort():
+    ep = Episode([1.0, 1.0], num_dynamic=1)
+    ep.step([1.0, 1.0], objects([[1.5, 1.0]], [0.3]))  # kind 0: not a pedestrian
+    ticks, gap = ep.mon.GetOutputPort("comfort").Eval(ep.ctx)
+    assert ticks == 0 and gap == np.inf

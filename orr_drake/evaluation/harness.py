@@ -13,8 +13,9 @@ labelled ``orr:models/orr_l01/policy.pt`` unless a label is given as ``LABEL=MET
 Columns of ``episodes.csv`` (``WALL_COLUMNS`` are wall-clock figures, the only ones that
 differ between reruns): scenario, method, episode, seed, outcome, success, collision,
 timeout, collisions, path_length, optimal_length, path_ratio, nav_time, steps,
-min_clearance, fallback_switches, trajectory_hash, wall_episode_s, wall_relation_ms,
-wall_decision_ms.
+min_clearance, fallback_switches, discomfort_frequency, min_pedestrian_gap, trajectory_hash,
+wall_episode_s, wall_relation_ms, wall_decision_ms. Files written before the two
+pedestrian-comfort columns existed still read and compare (on the columns both have).
 """
 
 from __future__ import annotations
@@ -40,8 +41,11 @@ from orr_drake.provenance import numerics_fingerprint
 
 COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "collision", "timeout",
            "collisions", "path_length", "optimal_length", "path_ratio", "nav_time", "steps", "min_clearance",
-           "fallback_switches", "trajectory_hash", "wall_episode_s", "wall_relation_ms", "wall_decision_ms")
+           "fallback_switches", "discomfort_frequency", "min_pedestrian_gap", "trajectory_hash",
+           "wall_episode_s", "wall_relation_ms", "wall_decision_ms")
 WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
+#: Columns added later: older files without them still read and compare.
+LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap")
 
 
 @dataclass(frozen=True)
@@ -136,6 +140,8 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
         "path_ratio": path_ratio(r.path_length, optimal, r.success), "nav_time": r.nav_time,
         "steps": r.steps, "min_clearance": r.min_clearance,
         "fallback_switches": "" if r.fallback_switches is None else r.fallback_switches,
+        "discomfort_frequency": r.discomfort_frequency,
+        "min_pedestrian_gap": "" if r.min_pedestrian_gap is None else r.min_pedestrian_gap,
         "trajectory_hash": r.trajectory_hash, "wall_episode_s": r.wall_s,
         "wall_relation_ms": 1e3 * STAGE_CLOCK.total(("relation_graph",)) / ticks,
         "wall_decision_ms": 1e3 * STAGE_CLOCK.total(decision_stages(nav)) / ticks,
@@ -432,15 +438,17 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
             raise OrrError(f"{path}: no such episodes file")
         with path.open(newline="") as f:
             reader = csv.DictReader(f)
-            missing = [c for c in COLUMNS if c not in (reader.fieldnames or ())]
+            missing = [c for c in COLUMNS if c not in (reader.fieldnames or ()) and c not in LATER_COLUMNS]
             if missing:
                 raise OrrError(f"{path}: missing columns {', '.join(missing)}")
             return {(r["scenario"], r["method"], r["episode"], r["seed"]): r for r in reader}
 
     a, b = load(path_a), load(path_b)
     common = [k for k in a if k in b]
-    diffs = [f"{'/'.join(k)}: {c} {a[k][c]} != {b[k][c]}" for k in common for c in COLUMNS
-             if c not in WALL_COLUMNS and a[k][c] != b[k][c]]
+    both = [c for c in COLUMNS if c not in WALL_COLUMNS
+            and all(c in next(iter(rows.values()), {c: ""}) for rows in (a, b))]
+    diffs = [f"{'/'.join(k)}: {c} {a[k][c]} != {b[k][c]}" for k in common for c in both
+             if a[k][c] != b[k][c]]
     return len(common), diffs
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from numba import njit
 
 from orr_drake._kernels import seg_box_min_nb, seg_circle_min_nb
-from orr_drake.config import Box, ScenarioConfig
+from orr_drake.config import AT_GOAL, AgentGroup, Box, ScenarioConfig
 from orr_drake.errors import LayoutError
 from orr_drake.geometry import (
     connected,
@@ -31,6 +31,11 @@ GRID_RESOLUTION = 0.1
 MAX_ATTEMPTS = 40
 #: Furniture placement stops after this many obstacles in a row found no free spot.
 SATURATED = 20
+#: Draws per agent of a crossing pattern before it is left out (counts are reported).
+PATTERN_TRIES = 200
+#: Extra gap between agents' discs at their starts and goals in a crossing pattern
+#: (CrowdNav's discomfort distance, which its generator uses the same way).
+PATTERN_GAP = 0.2
 
 @njit(cache=True)
 def point_clearance_nb(x: float, y: float, w: float, h: float, boxes: np.ndarray, circles: np.ndarray
@@ -81,6 +86,10 @@ class Layout:
     vehicle_speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
     vehicle_radius: float = 0.9
     attempts: int = 1
+    #: Per agent, what it does at its goal: an index into ``config.AT_GOAL``.
+    agent_modes: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    #: Per agent, where it started (the other end for ``at_goal: return``).
+    agent_starts: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
 
     @property
     def num_static(self) -> int:
@@ -274,6 +283,8 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
     )
     start_regions = regions_or_room(cfg.task.start_regions, size)
     goal_regions = regions_or_room(cfg.task.goal_regions, size)
+    fixed_start = _fixed_point(cfg, "start", fixed_boxes, fixed_circles)
+    fixed_goal = _fixed_point(cfg, "goal", fixed_boxes, fixed_circles)
     # (field to blame, what went wrong, what would fix it) of the last failed attempt.
     failure = ("task.start_regions", "no start clear of the fixed structure was found",
                "start regions with free space")
@@ -287,11 +298,14 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
             agent_radii=np.zeros(0), agent_speeds=np.zeros(0), agent_kinds=(),
         )
         clear = radius + cfg.task.clearance
-        start = sample_free_point(rng, base, clear, start_regions)
-        if start is None:
-            continue
-        goal = None
-        for _ in range(60):
+        if fixed_start is not None:
+            start = fixed_start
+        else:
+            start = sample_free_point(rng, base, clear, start_regions)
+            if start is None:
+                continue
+        goal = fixed_goal
+        for _ in range(60 if goal is None else 0):
             g = sample_free_point(rng, base, clear, goal_regions, tries=5)
             if g is not None and np.linalg.norm(g - start) >= cfg.task.min_distance:
                 goal = g
@@ -319,7 +333,7 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
                 failure = ("static.fixed_boxes", "the fixed structure blocks every route from start to goal",
                            f"a gap wider than {2 * inflate:.2f} m")
             continue
-        heading = rng.uniform(-np.pi, np.pi)
+        heading = cfg.task.start[2] if len(cfg.task.start) == 3 else rng.uniform(-np.pi, np.pi)
         layout = Layout(
             scenario=cfg, seed=seed, size=size,
             boxes=all_boxes,
@@ -350,14 +364,103 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
     )
 
 
+def _fixed_point(cfg: ScenarioConfig, name: str, boxes: np.ndarray, circles: np.ndarray) -> np.ndarray | None:
+    """``task.start`` / ``task.goal`` as a point checked clear of the walls and the fixed
+    structure by the robot's radius (None when not given)."""
+    value = getattr(cfg.task, name)
+    if not value:
+        return None
+    x, y = float(value[0]), float(value[1])
+    w, h = float(cfg.world.size[0]), float(cfg.world.size[1])
+    if point_clearance_nb(x, y, w, h, boxes, circles) < cfg.robot.radius:
+        raise LayoutError(f"{cfg.source or cfg.name}: field 'task.{name}': [{x:g}, {y:g}] is within "
+                          f"the robot radius {cfg.robot.radius} m of a wall or fixed obstacle; "
+                          f"expected a free point")
+    return np.array([x, y])
+
+
+def _clear_of(q: np.ndarray, ends: list[np.ndarray], radii: list[float], r: float) -> bool:
+    return all(np.linalg.norm(q - e) >= r + ra + PATTERN_GAP for e, ra in zip(ends, radii, strict=True))
+
+
+def _place_crossing(rng: np.random.Generator, layout: Layout, group: AgentGroup, n: int,
+                    others: list[tuple[np.ndarray, np.ndarray, float]],
+                    ) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Starts and goals of ``n`` agents of a crossing pattern around ``pattern_center``, as
+    CrowdNav's generators draw them (``crowd_sim.py``), plus our static checks (each end
+    inside the room and clear of static shapes):
+
+    - ``circle_crossing``: the start at a uniform angle on the circle, jittered by
+      ``U(-j, j)`` per axis; the goal its antipode; redrawn while the start is within the two
+      radii plus ``PATTERN_GAP`` of any earlier agent's start or goal (``others``: the robot
+      first).
+    - ``square_crossing``: a side at random; the start uniform on that half of the square,
+      redrawn while near an earlier start; the goal uniform on the other half, redrawn while
+      near an earlier goal.
+
+    An agent that found no place in ``PATTERN_TRIES`` draws is left out (counts are reported).
+    """
+    center = (np.array(group.pattern_center, dtype=float) if group.pattern_center
+              else np.array(layout.size, dtype=float) / 2)
+    r, half, width, jit = group.radius, group.square_width / 2, group.square_width, group.pattern_jitter
+    out = []
+
+    def free(q: np.ndarray) -> bool:
+        return bool(layout.static_clearance(q[None])[0] >= r + 0.05)
+
+    for _ in range(n):
+        starts = [o[0] for o in others]
+        goals = [o[1] for o in others]
+        radii = [o[2] for o in others]
+        placed = None
+        if group.pattern == "circle_crossing":
+            for _try in range(PATTERN_TRIES):
+                angle = rng.random() * 2 * np.pi
+                jitter = (rng.random(2) - 0.5) * 2 * jit
+                p = center + group.circle_radius * np.array([np.cos(angle), np.sin(angle)]) + jitter
+                g = 2 * center - p
+                if free(p) and free(g) and _clear_of(p, starts + goals, radii + radii, r):
+                    placed = (p, g)
+                    break
+        else:
+            sign = -1.0 if rng.random() > 0.5 else 1.0
+            p = g = None
+            for _try in range(PATTERN_TRIES):
+                q = center + np.array([rng.random() * half * sign, (rng.random() - 0.5) * width])
+                if free(q) and _clear_of(q, starts, radii, r):
+                    p = q
+                    break
+            for _try in range(PATTERN_TRIES if p is not None else 0):
+                q = center + np.array([rng.random() * half * -sign, (rng.random() - 0.5) * width])
+                if free(q) and _clear_of(q, goals, radii, r):
+                    g = q
+                    break
+            if p is not None and g is not None:
+                placed = (p, g)
+        if placed is not None:
+            others.append((placed[0], placed[1], r))
+            out.append(placed)
+    return out
+
+
 def _place_agents(rng: np.random.Generator, layout: Layout) -> None:
     cfg = layout.scenario
     positions: list[np.ndarray] = []
-    goals, radii, speeds, kinds = [], [], [], []
+    goals, radii, speeds, kinds, modes = [], [], [], [], []
     keep_away = np.stack([layout.start[:2], layout.goal])
+    others = [(layout.start[:2], layout.goal, cfg.robot.radius)]  # for the crossing patterns
     for kind, group in (("pedestrian", cfg.pedestrians), ("robot", cfg.robots)):
         n = int(rng.integers(group.count[0], group.count[1] + 1))
         regions = regions_or_room(group.regions, layout.size)
+        if group.pattern != "random":
+            for p, g in _place_crossing(rng, layout, group, n, others):
+                positions.append(p)
+                goals.append(g)
+                radii.append(group.radius)
+                speeds.append(rng.uniform(*group.speed))
+                kinds.append(kind)
+                modes.append(AT_GOAL.index(group.at_goal))
+            n = 0
         for _ in range(n):
             avoid = np.vstack([keep_away, *positions]) if positions else keep_away
             # Keep 1 m of free space around the robot's start and goal, and no overlaps.
@@ -377,6 +480,17 @@ def _place_agents(rng: np.random.Generator, layout: Layout) -> None:
             radii.append(group.radius)
             speeds.append(rng.uniform(*group.speed))
             kinds.append(kind)
+            modes.append(AT_GOAL.index(group.at_goal))
+        for a in group.agents:  # scripted: no draws, placed as written
+            positions.append(np.array(a.start, dtype=float))
+            goals.append(np.array(a.goal, dtype=float))
+            radii.append(group.radius)
+            speeds.append(float(a.speed))
+            kinds.append(kind)
+            modes.append(AT_GOAL.index(a.at_goal))
+            others.append((positions[-1], goals[-1], group.radius))
+    layout.agent_modes = np.array(modes, dtype=int)
+    layout.agent_starts = np.array(positions).reshape(-1, 2).copy()
     layout.agent_positions = np.array(positions).reshape(-1, 2)
     layout.agent_goals = np.array(goals).reshape(-1, 2)
     layout.agent_radii = np.array(radii, dtype=float)

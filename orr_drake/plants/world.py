@@ -11,6 +11,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake._kernels import np_clip_nb, np_maximum_nb, np_minimum_nb
+from orr_drake.config import AT_GOAL
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
 from orr_drake.plants.layout import Layout, RouteTable, regions_or_room, sample_free_point
 from orr_drake.seeding import (
@@ -122,6 +123,12 @@ class ObstacleWorld(LeafSystem):
             or (cfg.robots.see_robot and cfg.robots.count[1] > 0)
         )
         self._sim = self._make_orca()
+        # What each agent does at its goal (config.AT_GOAL: 0 next, 1 stop, 2 return).
+        modes = layout.agent_modes if len(layout.agent_modes) == self._na else np.zeros(self._na, dtype=int)
+        self._modes = modes.tolist()
+        self._stop_agents = np.flatnonzero(modes == AT_GOAL.index("stop"))
+        self._agent_starts = (layout.agent_starts if len(layout.agent_starts) == self._na
+                              else layout.agent_positions)
 
     @property
     def layout(self) -> Layout:
@@ -245,7 +252,15 @@ class ObstacleWorld(LeafSystem):
             sim = self._sim
             # Plain floats: pybind converts them far faster than numpy scalars.
             rows = agents[:, 0:4].tolist()
-            prefs = _agent_prefs_nb(agents, c.agent_speeds, noise, PREF_JITTER).tolist()
+            prefs_arr = _agent_prefs_nb(agents, c.agent_speeds, noise, PREF_JITTER)
+            if len(self._stop_agents):
+                # An agent that stops at its goal stands there: no jitter (it still walks
+                # back if pushed away).
+                at = self._stop_agents
+                gap = np.hypot(agents[at, 6] - agents[at, 0], agents[at, 7] - agents[at, 1])
+                still = at[gap < GOAL_REACHED]
+                prefs_arr[still] = (agents[still, 6:8] - agents[still, 0:2]) * c.agent_speeds[still, None]
+            prefs = prefs_arr.tolist()
             set_pos, set_vel = sim.set_agent_position, sim.set_agent_velocity
             set_pref = sim.set_agent_pref_velocity
             for i in range(na):
@@ -283,9 +298,17 @@ class ObstacleWorld(LeafSystem):
             renew = _agents_after_step_nb(agents, new_agents, np.array(out), dt, GOAL_REACHED,
                                           FROZEN_SPEED, FROZEN_PATIENCE, GOAL_PATIENCE)
             for i in renew.tolist():
-                g = self._new_goal(i, new_agents[i, 0:2], step)
-                if g is not None:
-                    new_agents[i, 6:8] = g
+                mode = self._modes[i]
+                if mode == 0:  # next: another random goal
+                    g = self._new_goal(i, new_agents[i, 0:2], step)
+                    if g is not None:
+                        new_agents[i, 6:8] = g
+                elif mode == 2 and math.hypot(*(new_agents[i, 6:8] - new_agents[i, 0:2])) < GOAL_REACHED:
+                    # return: head for the other end of its route.
+                    start, goal = self._agent_starts[i], self._layout.agent_goals[i]
+                    at_start = new_agents[i, 6] == start[0] and new_agents[i, 7] == start[1]
+                    new_agents[i, 6:8] = goal if at_start else start
+                # stop (and a return agent not yet there) keeps its goal.
                 new_agents[i, 8] = 0.0
 
         if nv:

@@ -10,14 +10,18 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
 from orr_drake._kernels import moving_min_nb, pt_seg_nb, seg_box_min_nb, seg_circle_min_nb
-from orr_drake.objects import DYNAMIC, ObjectSet
+from orr_drake.objects import DYNAMIC, ObjectSet, kind_code
 
 RUNNING, SUCCESS, COLLISION, TIMEOUT = 0, 1, 2, 3
 STATUS_NAMES = ("running", "success", "collision", "timeout")
 
 # Monitor state layout (the previous dynamic positions follow).
-_STATUS, _STEPS, _PATH, _MIN_CLEAR, _PX, _PY, _HIT_KIND, _END_TIME = range(8)
-_HEADER = 8
+_STATUS, _STEPS, _PATH, _MIN_CLEAR, _PX, _PY, _HIT_KIND, _END_TIME, _DISC_TICKS, _MIN_PED_GAP = range(10)
+_HEADER = 10
+#: A pedestrian whose disc is closer than this to the robot's disc makes the tick a
+#: "discomfort" tick (CrowdNav's ``discomfort_dist``, m).
+DISCOMFORT_DIST = 0.2
+_PEDESTRIAN = kind_code("pedestrian")
 
 
 @dataclass(frozen=True)
@@ -88,6 +92,10 @@ class EpisodeMonitor(LeafSystem):
         status: ``[status, steps, path_length, min_clearance, hit_kind, end_time]`` with
             status in RUNNING / SUCCESS / COLLISION / TIMEOUT and hit_kind 0 none,
             1 wall, 2 static, 3 dynamic.
+        comfort: ``[discomfort_ticks, min_pedestrian_gap]``: the ticks at whose end a
+            pedestrian's disc was closer than ``DISCOMFORT_DIST`` to the robot's (CrowdNav's
+            "danger" steps, measured at the tick instead of swept over CrowdNav's 0.25 s
+            step), and the smallest disc-to-disc gap to a pedestrian (inf without any).
     """
 
     HIT_KINDS = ("", "wall", "static", "dynamic")
@@ -117,12 +125,14 @@ class EpisodeMonitor(LeafSystem):
         self._dt = float(dt)
         x0 = np.zeros(_HEADER + 2 * self._nd)
         x0[_MIN_CLEAR] = np.inf
+        x0[_MIN_PED_GAP] = np.inf
         x0[_PX:_PY + 1] = np.asarray(initial_pose, dtype=float)[:2]
         self._state_index = self.DeclareDiscreteState(BasicVector(x0))
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareVectorOutputPort("status", 6, self._calc_status, {self.xd_ticket()})
+        self.DeclareVectorOutputPort("comfort", 2, self._calc_comfort, {self.xd_ticket()})
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         x = context.get_discrete_state(self._state_index).get_value()
@@ -150,6 +160,12 @@ class EpisodeMonitor(LeafSystem):
         new[_PX:_PY + 1] = p1
         new[_HEADER:] = dyn_pos.ravel()
         new[_STEPS] = steps + 1
+        ped = objects.kinds[dyn] == _PEDESTRIAN
+        if np.any(ped):
+            d = np.hypot(dyn_pos[ped, 0] - p1[0], dyn_pos[ped, 1] - p1[1]) - dyn_r[ped] - self._radius
+            gap = float(d.min())
+            new[_MIN_PED_GAP] = min(x[_MIN_PED_GAP], gap)
+            new[_DISC_TICKS] = x[_DISC_TICKS] + (gap < DISCOMFORT_DIST)
         t = context.get_time()
         if check.hit:
             new[_STATUS] = COLLISION
@@ -161,6 +177,10 @@ class EpisodeMonitor(LeafSystem):
         if new[_STATUS] != RUNNING:
             new[_END_TIME] = t
         discrete_state.set_value(self._state_index, new)
+
+    def _calc_comfort(self, context: Context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state_index).get_value()
+        output.SetFromVector([x[_DISC_TICKS], x[_MIN_PED_GAP]])
 
     def _calc_status(self, context: Context, output: BasicVector) -> None:
         x = context.get_discrete_state(self._state_index).get_value()
