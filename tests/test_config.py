@@ -8,7 +8,8 @@ from orr_drake.config import ScenarioConfig, builtin_scenario_names, load_scenar
 from orr_drake.errors import LayoutError, ScenarioError
 from orr_drake.plants.layout import generate_layout
 
-BUILTINS = ["indoor_dynamic", "outdoor_semistructured", "corridor", "office", "campus", "cooperative"]
+BUILTINS = ["indoor_dynamic", "outdoor_semistructured", "corridor", "office", "campus", "cooperative",
+            "crowdnav_circle"]
 
 
 def test_builtin_names_are_the_documented_ones():

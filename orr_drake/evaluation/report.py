@@ -20,6 +20,8 @@ METRICS = (
     ("fallback_switches", "fallback_switches", 1.0, False),
     ("relation_ms", "wall_relation_ms", 1.0, False),
     ("decision_ms", "wall_decision_ms", 1.0, False),
+    ("discomfort_pct", "discomfort_frequency", 100.0, False),
+    ("min_pedestrian_gap_m", "min_pedestrian_gap", 1.0, False),
 )
 #: Metrics compared between methods with ANOVA and Tukey's HSD.
 TESTED = ("success_pct", "collision_pct", "nav_time_s", "path_length_m")
@@ -113,6 +115,18 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
             f = test["anova"]["F"]
             lines.append(f"| {key} | {'–' if math.isnan(f) else f'{f:.2f}'} | {_p(test['anova']['p'])} | "
                          + " | ".join(cells) + " |" + (f" {test['note']}" if test.get("note") else ""))
+        lines.append("")
+    comfort = [(scen, m, s) for scen, block in summary.items() for m, s in block["methods"].items()
+               if s["min_pedestrian_gap_m"]["n"] > 0]
+    if comfort:
+        lines += ["## Pedestrian comfort", "",
+                  "Discomfort: the share of an episode's ticks at whose end a pedestrian's disc was closer "
+                  "than 0.2 m to the robot's (CrowdNav's discomfort frequency, per tick of 0.05 s); the "
+                  "gap is each episode's smallest disc-to-disc distance to a pedestrian, averaged.", "",
+                  "| scenario | method | discomfort % of ticks | min pedestrian gap (m) |",
+                  "|---|---|---|---|"]
+        lines += [f"| {scen} | {m} | {ci_cell(s['discomfort_pct'], 2)} | "
+                  f"{ci_cell(s['min_pedestrian_gap_m'], 3)} |" for scen, m, s in comfort]
         lines.append("")
     specs = {m["label"]: m["method"] for m in meta.get("methods", [])}
     ablation = [label for label, method in specs.items() if method in ABLATION_METHODS]
