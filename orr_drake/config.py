@@ -72,6 +72,10 @@ class StaticConfig:
     fixed_boxes: list[Box] = field(default_factory=list)
     fixed_circles: list[Circle] = field(default_factory=list)
     min_gap: float = 0.1
+    #: A ROS map_server map (``map.yaml`` next to its PGM/PNG): its occupied cells become
+    #: fixed boxes and its extent the room (``occupancy_map``). Relative paths: from the
+    #: scenario file's folder, else from the working directory.
+    map: str = ""
 
 
 #: What an agent does at its goal (``at_goal``): walk to another random free point ("next"),
@@ -540,12 +544,33 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
         raise ScenarioError(source, "sensors.lidar.range_min", "expected a value < range_max")
 
 
-def scenario_from_dict(data: Any, source: str = "<dict>") -> ScenarioConfig:
-    """Build and validate a ScenarioConfig from a plain mapping (parsed YAML)."""
+def _apply_map(cfg: ScenarioConfig, source: str, base_dir: Path | None) -> None:
+    """Load ``static.map``: the room becomes the map's extent, its occupied cells fixed boxes."""
+    from orr_drake.occupancy_map import load_occupancy_map
+
+    given = Path(cfg.static.map)
+    candidates = [given] if given.is_absolute() else [*([base_dir / given] if base_dir else []), given]
+    path = next((c for c in candidates if c.is_file()), None)
+    if path is None:
+        tried = " or ".join(f"'{c}'" for c in candidates)
+        raise ScenarioError(source, "static.map", f"no map file at {brief(tried, 200)}")
+    occ = load_occupancy_map(path)
+    cfg.world.size = occ.size
+    cfg.static.fixed_boxes = cfg.static.fixed_boxes + [
+        Box(center=((b[0] + b[2]) / 2, (b[1] + b[3]) / 2), size=(b[2] - b[0], b[3] - b[1]))
+        for b in occ.boxes]
+
+
+def scenario_from_dict(data: Any, source: str = "<dict>",
+                       base_dir: str | Path | None = None) -> ScenarioConfig:
+    """Build and validate a ScenarioConfig from a plain mapping (parsed YAML); ``base_dir``
+    is where a relative ``static.map`` is looked up first (the scenario file's folder)."""
     if data is None:
         data = {}
     cfg = _parse(data, ScenarioConfig, "", source)
     cfg.source = source
+    if cfg.static.map:
+        _apply_map(cfg, source, Path(base_dir) if base_dir is not None else None)
     _check_values(cfg, "", source)
     _check_limits(cfg, source)
     _check_semantics(cfg, source)
@@ -669,11 +694,14 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
         exists = path.exists()
     except OSError:  # a name the file system cannot even look up
         exists = False
+    base_dir: Path | None = None
     if text_source in builtin_scenario_names():
         text = resources.files("orr_drake").joinpath("scenarios", f"{text_source}.yaml").read_text()
         source = text_source
+        base_dir = Path(str(resources.files("orr_drake").joinpath("scenarios")))
     elif path.suffix in (".yaml", ".yml") or exists:
         source = str(path)
+        base_dir = path.parent
         try:
             raw = path.read_bytes()
         except OSError as exc:
@@ -694,4 +722,4 @@ def load_scenario(name_or_path: str | Path, overrides: dict[str, Any] | None = N
     data = parse_scenario_yaml(text, source)
     for key, value in (overrides or {}).items():
         _apply_override(data, key, value, source)
-    return scenario_from_dict(data, source)
+    return scenario_from_dict(data, source, base_dir)

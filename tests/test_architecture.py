@@ -21,7 +21,8 @@ PACKAGE = Path(__file__).resolve().parents[1] / "orr_drake"
 #: the first entry that is its name or a package above it.
 LAYERS: list[tuple[str, ...]] = [
     ("orr_drake._kernels", "orr_drake.errors", "orr_drake.config", "orr_drake.objects", "orr_drake.geometry",
-     "orr_drake.seeding", "orr_drake.fileio", "orr_drake.timing", "orr_drake.paths", "orr_drake.provenance"),
+     "orr_drake.seeding", "orr_drake.fileio", "orr_drake.timing", "orr_drake.paths", "orr_drake.provenance",
+     "orr_drake.occupancy_map"),
     ("orr_drake.plants",),
     ("orr_drake.reasoning",),
     ("orr_drake.systems",),

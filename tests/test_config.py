@@ -9,7 +9,7 @@ from orr_drake.errors import LayoutError, ScenarioError
 from orr_drake.plants.layout import generate_layout
 
 BUILTINS = ["indoor_dynamic", "outdoor_semistructured", "corridor", "office", "campus", "cooperative",
-            "crowdnav_circle"]
+            "crowdnav_circle", "two_rooms_map"]
 
 
 def test_builtin_names_are_the_documented_ones():

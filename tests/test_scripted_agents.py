@@ -42,6 +42,9 @@ def test_fixed_start_and_goal_are_used_as_written():
     assert drawn.start[:2].tolist() == [2.0, 3.0] and -np.pi <= drawn.start[2] <= np.pi
 
 
+A = {"start": [1, 1], "goal": [2, 1]}
+
+
 @pytest.mark.parametrize("overrides, field", [
     ({"task.start": [1.0]}, "task.start"),
     ({"task.goal": [1.0, 2.0, 3.0]}, "task.goal"),
@@ -51,9 +54,9 @@ def test_fixed_start_and_goal_are_used_as_written():
     ({"pedestrians.pattern_center": [1.0]}, "pedestrians.pattern_center"),
     ({"pedestrians.circle_radius": 0.0}, "pedestrians.circle_radius"),
     ({"pedestrians.agents": [{"start": [1, 1], "goal": [99, 1]}]}, "pedestrians.agents[0].goal"),
-    ({"pedestrians.agents": [{"start": [1, 1], "goal": [2, 1], "at_goal": "x"}]}, "pedestrians.agents[0].at_goal"),
-    ({"pedestrians.agents": [{"start": [1, 1], "goal": [2, 1], "speed": 0}]}, "pedestrians.agents[0].speed"),
-    ({"pedestrians.agents": [{"start": [1, 1], "goal": [2, 1], "colour": 1}]}, "pedestrians.agents[0].colour"),
+    ({"pedestrians.agents": [{**A, "at_goal": "x"}]}, "pedestrians.agents[0].at_goal"),
+    ({"pedestrians.agents": [{**A, "speed": 0}]}, "pedestrians.agents[0].speed"),
+    ({"pedestrians.agents": [{**A, "colour": 1}]}, "pedestrians.agents[0].colour"),
 ])
 def test_bad_fields_name_themselves(overrides, field):
     with pytest.raises(ScenarioError, match=re.escape(f"field '{field}'")) as e:
@@ -64,13 +67,14 @@ def test_bad_fields_name_themselves(overrides, field):
 def test_a_fixed_start_inside_an_obstacle_is_a_one_line_error():
     with pytest.raises(LayoutError, match="field 'task.start'") as e:
         generate_layout(load_scenario("indoor_dynamic", {
-            **OPEN, "task.start": [5.0, 5.0], "static.fixed_boxes": [{"center": [5.0, 5.0], "size": [1, 1]}]}), 0)
+            **OPEN, "task.start": [5.0, 5.0],
+            "static.fixed_boxes": [{"center": [5.0, 5.0], "size": [1, 1]}]}), 0)
     assert "\n" not in str(e.value)
 
 
 def test_circle_crossing_walks_to_the_antipode():
-    lay = layout(**{"pedestrians.pattern": "circle_crossing", "pedestrians.count": 5, "pedestrians.speed": 1.0,
-                    "pedestrians.radius": 0.3})
+    lay = layout(**{"pedestrians.pattern": "circle_crossing", "pedestrians.count": 5,
+                    "pedestrians.speed": 1.0, "pedestrians.radius": 0.3})
     c = np.array([7.0, 7.0])  # the room's centre
     p, g = lay.agent_positions, lay.agent_goals
     assert len(p) == 5

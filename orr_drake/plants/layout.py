@@ -330,7 +330,8 @@ def generate_layout(cfg: ScenarioConfig, seed: int) -> Layout:
                 failure = ("static.density", "the furniture blocks every route from start to goal",
                            "a lower density")
             else:
-                failure = ("static.fixed_boxes", "the fixed structure blocks every route from start to goal",
+                failure = ("static.map" if cfg.static.map else "static.fixed_boxes",
+                           "the fixed structure blocks every route from start to goal",
                            f"a gap wider than {2 * inflate:.2f} m")
             continue
         heading = cfg.task.start[2] if len(cfg.task.start) == 3 else rng.uniform(-np.pi, np.pi)
