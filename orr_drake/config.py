@@ -553,7 +553,8 @@ def _apply_map(cfg: ScenarioConfig, source: str, base_dir: Path | None) -> None:
     path = next((c for c in candidates if c.is_file()), None)
     if path is None:
         tried = " or ".join(f"'{c}'" for c in candidates)
-        raise ScenarioError(source, "static.map", f"no map file at {brief(tried, 200)}")
+        tried = tried if len(tried) <= 200 else tried[:197] + "..."
+        raise ScenarioError(source, "static.map", f"no map file at {tried}")
     occ = load_occupancy_map(path)
     cfg.world.size = occ.size
     cfg.static.fixed_boxes = cfg.static.fixed_boxes + [
