@@ -8,7 +8,8 @@ The main entry points::
     result = simulate(nav)
 
 The names below are loaded on first use (PEP 562), so ``import orr_drake`` itself is cheap
-and a command that never builds a diagram never loads Drake's systems.
+(it registers the gymnasium environment ``OrrNav-v0``) and a command that never builds a
+diagram never loads Drake's systems.
 """
 
 from __future__ import annotations
@@ -38,7 +39,13 @@ _EXPORTS = {
     "simulate": "orr_drake.runner",
 }
 
-__all__ = sorted(_EXPORTS)
+# Register the gymnasium environment ``OrrNav-v0`` (an entry-point string: the environment
+# module, Drake and the whole diagram load only when the environment is made), so that
+# ``gym.make("OrrNav-v0")`` works after ``import orr_drake`` and ``gym.make("orr_drake:OrrNav-v0")``
+# works without it. This imports gymnasium itself (~0.2 s), nothing of ours that is heavy.
+from orr_drake.learning import ENV_ID as ENV_ID  # noqa: E402  (registers it)
+
+__all__ = ["ENV_ID", *sorted(_EXPORTS)]
 
 
 def __getattr__(name: str) -> Any:

@@ -7,6 +7,7 @@ Errors in user input (scenario names, files, fields, options) print one line
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import tempfile
@@ -76,6 +77,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     if seed_problem(args.seed):
         raise OrrError(f"--seed: {seed_problem(args.seed)}")
+    if args.realtime_rate is not None and not (math.isfinite(args.realtime_rate) and args.realtime_rate >= 0):
+        raise OrrError(f"--realtime-rate: expected a finite number >= 0 (1 = real time, 0 = as fast as "
+                       f"possible), got {args.realtime_rate}")
     _check_writable("--json", args.json)
     _check_writable("--html", args.html)
     cfg = load_scenario(args.scenario, _parse_overrides(args.set))
@@ -99,12 +103,17 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
         nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed, meshcat=meshcat,
                                        method_kwargs=kwargs)
-        result = simulate(nav, realtime_rate=1.0)
-        if sys.stdin.isatty():
-            input("Episode over; press Enter to close Meshcat.")
+        vis = nav.system("visualizer")
+        # Live updates and a recording: afterwards Meshcat's animation controls replay it.
+        meshcat.StartRecording(frames_per_second=1.0 / vis.publish_period,
+                               set_visualizations_while_recording=True)
+        result = simulate(nav, realtime_rate=1.0 if args.realtime_rate is None else args.realtime_rate)
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        vis.finish(result.trajectory)
     else:
         nav = build_navigation_diagram(cfg, method=args.method, seed=args.seed, method_kwargs=kwargs)
-        result = simulate(nav)
+        result = simulate(nav, realtime_rate=args.realtime_rate or 0.0)
     summary = result.to_json_dict()
     print(
         f"{cfg.name} seed {args.seed} method {args.method}: {result.outcome}"
@@ -115,7 +124,26 @@ def cmd_run(args: argparse.Namespace) -> int:
         write_json_atomic(args.json, summary)
     if args.html:
         print(f"replay written to {args.html}")
+    if args.meshcat:
+        _serve_until_interrupted(f"Episode over; replay it with Meshcat's animation controls at "
+                                 f"{meshcat.web_url()}. Ctrl-C to quit.")
     return 0
+
+
+def _serve_until_interrupted(message: str) -> None:
+    """Keep the process (and so the Meshcat server) alive until SIGINT or SIGTERM."""
+    import signal
+    import threading
+
+    done = threading.Event()
+    previous = {sig: signal.signal(sig, lambda *_: done.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    print(message, flush=True)  # after the handlers: a Ctrl-C as soon as it shows ends cleanly
+    try:
+        while not done.wait(0.5):
+            pass
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -285,7 +313,12 @@ def build_parser() -> argparse.ArgumentParser:
                           "ships for the scenario, else classical")
     run.add_argument("--seed", type=int, default=0, help="episode seed (layout and all noise)")
     run.add_argument("--html", metavar="FILE", help="write a self-contained Meshcat replay")
-    run.add_argument("--meshcat", action="store_true", help="watch live in Meshcat (localhost)")
+    run.add_argument("--meshcat", action="store_true",
+                     help="watch live in Meshcat (localhost); afterwards the recording stays playable "
+                          "in Meshcat's animation controls until Ctrl-C")
+    run.add_argument("--realtime-rate", type=float, default=None, metavar="R",
+                     help="pace the simulation at R x real time (default 1 with --meshcat, else 0: "
+                          "as fast as possible)")
     run.add_argument("--json", metavar="FILE", help="write outcome and metrics as JSON")
     run.add_argument("--policy", metavar="FILE",
                      help="policy checkpoint (policy.pt) for a learned method (orr, no_orr, ppo, dqn_slam)")

@@ -140,6 +140,19 @@ CASES: dict[str, list[str]] = {
     "run without scenario": ["run"],
     "unknown option": ["run", "office", "--speed", "3"],
     "bad integer": ["run", "office", "--seed", "x"],
+    "negative realtime rate": ["run", "office", "--realtime-rate", "-1"],
+    "nan realtime rate": ["run", "office", "--realtime-rate", "nan"],
+    # scripted agents, fixed tasks, crossing patterns, occupancy maps
+    "unknown pattern": ["run", "crowdnav_circle", SET, "pedestrians.pattern=spiral"],
+    "unknown at_goal": ["run", "crowdnav_circle", SET, "pedestrians.at_goal=fly"],
+    "start outside the room": ["run", "crowdnav_circle", SET, "task.start=[99, 1]"],
+    "start of one number": ["run", "crowdnav_circle", SET, "task.start=[1]"],
+    "scripted agent outside": ["run", "office", SET, "pedestrians.agents=[{start: [1, 1], goal: [1, 99]}]"],
+    "scripted agent no speed": ["run", "office", SET,
+                                "pedestrians.agents=[{start: [1, 1], goal: [2, 2], speed: 0}]"],
+    "missing map": ["run", "office", SET, "static.map={d}/nowhere.yaml"],
+    "map not yaml": ["run", "office", SET, "static.map={d}/binary.yaml"],
+    "start in a wall of the map": ["run", "two_rooms_map", SET, "task.start=[0.1, 0.1]"],
 }
 
 

@@ -97,3 +97,45 @@ def test_seed_out_of_range_is_one_line_and_status_2(argv, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--seed" in err
     assert not (tmp_path / "ev").exists()
+
+
+def test_gym_make_works_with_and_without_importing_orr_drake():
+    code = ("import sys, gymnasium as gym\n"
+            "e = gym.make('orr_drake:OrrNav-v0', scenario='crowdnav_circle')\n"
+            "assert sorted(e.reset(seed=0)[0]) == ['adjacency', 'mask', 'nodes', 'robot', 'scan']\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+    code = ("import sys, orr_drake, gymnasium as gym\n"
+            "assert 'OrrNav-v0' in gym.registry\n"
+            "assert 'orr_drake.learning.env' not in sys.modules and 'pydrake' not in sys.modules\n"
+            "assert gym.spec('OrrNav-v0').entry_point == 'orr_drake.learning.env:OrrNavEnv'\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=300)
+
+
+def test_train_says_why_it_rounds_the_steps():
+    from orr_drake.learning.train import rounding_note
+
+    assert rounding_note(2048, 512, 2) is None
+    note = rounding_note(1500, 512, 2)
+    assert "1024" in note and "trains to 2048" in note and "\n" not in note
+
+
+def test_meshcat_run_stays_up_until_ctrl_c():
+    import signal
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orr_drake", "run", "office", "--method", "classical", "--meshcat",
+         "--realtime-rate", "0", "--set", "task.time_limit_s=1"],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if "Ctrl-C to quit" in line:
+                break
+        assert any("animation controls" in line for line in lines), "".join(lines)
+        assert proc.poll() is None  # still serving the replay
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()

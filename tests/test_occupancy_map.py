@@ -97,7 +97,8 @@ def test_unreadable_image_and_all_occupied(tmp_path):
 def _scenario(tmp_path: Path, map_line: str, start=(1.0, 1.0), goal=(5.0, 1.0)) -> Path:
     p = tmp_path / "scene.yaml"
     p.write_text(f"name: mapped\nstatic: {{map: {map_line}}}\n"
-                 f"task: {{start: [{start[0]}, {start[1]}], goal: [{goal[0]}, {goal[1]}], min_distance: 1.0}}\n")
+                 f"task: {{start: [{start[0]}, {start[1]}], goal: [{goal[0]}, {goal[1]}], "
+                 f"min_distance: 1.0}}\n")
     return p
 
 

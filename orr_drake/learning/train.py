@@ -652,6 +652,16 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     return TrainResult(out, model_path, policy_path, meta_path, summary)
 
 
+def rounding_note(steps: int, n_steps: int, n_envs: int) -> str | None:
+    """Why PPO will train more than ``steps`` (None when it trains exactly that many)."""
+    rollout = n_steps * n_envs
+    if steps % rollout == 0:
+        return None
+    rounded = -(-steps // rollout) * rollout
+    return (f"note: --steps {steps}: PPO collects whole rollouts of --n-steps x --n-envs = "
+            f"{n_steps} x {n_envs} = {rollout} env steps, so it trains to {rounded} steps")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Command line: ``python -m orr_drake.learning.train --env OrrNav-v0 --method orr ...``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -752,6 +762,9 @@ def main(argv: list[str] | None = None) -> int:
         if value is not None and not (math.isfinite(value) and value >= (1e-12 if name != "eps0" else 0.0)):
             ap.error(f"--{name.replace('_', '-')} must be a finite number "
                      f"{'>= 0' if name == 'eps0' else '> 0'}, got {value}")
+    note = rounding_note(args.steps, args.n_steps, args.n_envs)
+    if note:
+        print(note)
     if (args.n_steps * args.n_envs) % args.batch_size:
         ap.error(f"--batch-size {args.batch_size} must divide --n-steps x --n-envs "
                  f"({args.n_steps} x {args.n_envs} = {args.n_steps * args.n_envs}), or PPO drops samples")
