@@ -211,8 +211,17 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     _check_writable("--out", str(out), directory=True)
     overrides = _parse_overrides(args.set)
+    if args.address is not None and args.backend != "ray":
+        raise OrrError("--address: names a Ray cluster; it needs --backend ray")
+    if args.backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise OrrError("--backend ray: Ray is not installed; install the extra with "
+                           "pip install -e \".[ray]\" (or pip install ray)")
     evaluate(args.scenarios, specs, args.episodes, args.seed, out, args.workers,
-             progress=not args.no_progress, resume=args.resume, overrides=overrides)
+             progress=not args.no_progress, resume=args.resume, overrides=overrides,
+             backend=args.backend, address=args.address)
     print((out / "summary.md").read_text())
     return 0
 
@@ -342,7 +351,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override a scenario field in every scenario, e.g. faults.lidar_dropout=0.05 "
                          "(repeatable; give the same ones again with --resume)")
     ev.add_argument("--out", default="results", help="output directory")
-    ev.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
+    ev.add_argument("--workers", type=int, default=None,
+                    help="worker processes, or the CPUs of a local Ray (default: all cores)")
+    ev.add_argument("--backend", choices=("process", "ray"), default="process",
+                    help="where episodes run: local worker processes, or Ray tasks "
+                         "(pip install -e \".[ray]\")")
+    ev.add_argument("--address", default=None, metavar="ADDR",
+                    help="with --backend ray: the cluster to join (e.g. HEAD:6379 or auto); "
+                         "default: a local Ray")
     ev.add_argument("--no-progress", action="store_true", help="no progress bar")
     ev.add_argument("--resume", action="store_true",
                     help="reuse the episodes of a stopped run in OUT/episodes.partial.csv")

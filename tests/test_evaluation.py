@@ -383,3 +383,28 @@ def test_rows_of_another_machines_kernels_are_not_resumed(tmp_path):
                        "numerics": "0123456789abcdef"})
     with pytest.raises(OrrError, match="floating-point kernels"):
         evaluate([scen], spec, 1, 0, tmp_path / "run", resume=True, **quiet)
+
+
+def test_ray_backend_gives_the_process_pool_rows_bit_for_bit(tmp_path):
+    pytest.importorskip("ray", reason="the Ray extra (pip install -e '.[ray]', in the test extra)")
+    methods = [MethodSpec("classical", "classical"), MethodSpec("goal_seeker", "goal_seeker")]
+    evaluate(["office"], methods, 2, 5, tmp_path / "pool", workers=2, progress=False, log=lambda *_: None)
+    summary = evaluate(["office"], methods, 2, 5, tmp_path / "ray", workers=2, progress=False,
+                       log=lambda *_: None, backend="ray")
+    from orr_drake.evaluation.harness import compare_episode_files
+
+    common, diffs = compare_episode_files(tmp_path / "pool" / "episodes.csv", tmp_path / "ray" / "episodes.csv")
+    assert common == 4 and diffs == []
+    meta = json.loads((tmp_path / "ray" / "summary.json").read_text())["meta"]
+    assert meta["backend"] == "ray" and meta["ray_cluster_cpus"] == 2
+    assert summary
+
+
+def test_backend_options_are_checked_before_any_episode(tmp_path):
+    from orr_drake.errors import OrrError
+
+    with pytest.raises(OrrError, match="--backend"):
+        evaluate(["office"], [MethodSpec("classical", "classical")], 1, 0, tmp_path, backend="dask")
+    with pytest.raises(OrrError, match="--address: names a Ray cluster"):
+        evaluate(["office"], [MethodSpec("classical", "classical")], 1, 0, tmp_path, address="auto")
+    assert not (tmp_path / "episodes.csv").exists()

@@ -46,6 +46,8 @@ COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "colli
 WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
 #: Columns added later: older files without them still read and compare.
 LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap")
+#: Where the episodes of ``evaluate`` run.
+BACKENDS = ("process", "ray")
 
 
 @dataclass(frozen=True)
@@ -319,14 +321,21 @@ def check_episodes_and_seed(episodes: Any, seed: Any) -> None:
 
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
              workers: int | None = None, progress: bool = True, log: Any = print,
-             resume: bool = False, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+             resume: bool = False, overrides: dict[str, Any] | None = None, backend: str = "process",
+             address: str | None = None) -> dict[str, Any]:
     """Run every (scenario, method, episode), write ``episodes.csv``, ``summary.json``,
     ``summary.md`` and the plots into ``out_dir``; return the summary. ``resume`` reuses
     the rows of a stopped run's ``episodes.partial.csv`` instead of running them again
-    (every row is a function of its scenario, method and seed, so the result is the same)."""
+    (every row is a function of its scenario, method and seed, so the result is the same).
+    ``backend``: "process" (local worker processes) or "ray" (Ray tasks on a local Ray, or
+    on the cluster at ``address``; ``evaluation.ray_backend``), the same rows either way."""
     from orr_drake.config import load_scenario
     from orr_drake.evaluation.report import write_report
     check_episodes_and_seed(episodes, seed)
+    if backend not in BACKENDS:
+        raise OrrError(f"--backend: expected one of {', '.join(BACKENDS)}, got {brief(backend, 40)}")
+    if address is not None and backend != "ray":
+        raise OrrError("--address: names a Ray cluster; it needs --backend ray")
     # Bad names and overrides fail here, before any worker starts.
     names = [load_scenario(s, overrides).name for s in scenarios]
     labels = [m.label for m in methods]
@@ -366,6 +375,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
             bar.update(1)
 
     stop: list[int] = []
+    cluster_cpus = 0
 
     def on_signal(signum: int, _frame: Any) -> None:
         # Only note it: the loops below stop between episodes, keep every finished one and
@@ -376,7 +386,12 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     on_main = threading.current_thread() is threading.main_thread()  # signals: main thread only
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)} if on_main else {}
     try:
-        if workers == 1:
+        if backend == "ray":
+            from orr_drake.evaluation.ray_backend import run_on_ray
+
+            cluster_cpus = run_on_ray(tasks, overrides, finished, lambda: bool(stop), workers, address,
+                                      identity["numerics"])
+        elif workers == 1:
             _init_worker(in_worker=False)
             for t in tasks:
                 if stop:
@@ -414,7 +429,9 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     atomic_write_text(out / "episodes.csv", rows_to_csv(rows))
     summary = write_report(out, read_episodes(out / "episodes.csv"), meta={
         "scenarios": scenarios, "methods": [m.__dict__ for m in methods], "episodes": episodes, "seed": seed,
-        "workers": workers, "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
+        "workers": workers, "backend": backend,
+        **({"ray_cluster_cpus": cluster_cpus} if backend == "ray" else {}),
+        "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
         "overrides": dict(overrides or {}), "numerics": identity["numerics"],
         # Summed over every row, resumed ones included: what the whole table cost.
         "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
