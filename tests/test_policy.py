@@ -414,3 +414,17 @@ def test_critic_learning_rate_scale_follows_eq10(tmp_path):
           n_epochs=1, checkpoint_every=128, progress=False, callbacks=[_Rates()], critic_lr_scale=10.0)
     eta = ETA0 * math.exp(-K_ETA * COMPLEXITY)
     assert seen[-1] == [pytest.approx(eta), pytest.approx(10 * eta)]
+
+
+def test_update_threads_switch_between_rollout_and_update():
+    from orr_drake.learning.train import UpdateThreads
+
+    before = torch.get_num_threads()
+    cb = UpdateThreads(update=2, rollout=1)
+    try:
+        cb._on_rollout_end()
+        assert torch.get_num_threads() == 2
+        cb._on_rollout_start()
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -235,6 +235,28 @@ class CriticWarmup(BaseCallback):
             p.requires_grad_(True)
 
 
+class UpdateThreads(BaseCallback):
+    """Torch threads during PPO's updates (``update``) and during rollouts (``rollout``).
+
+    With SubprocVecEnv the env processes wait while the learner updates, so the update may
+    use every core, and the rollout (the learner only picks actions) one thread, leaving the
+    other cores to the envs. A performance setting, not a training one: the numbers a run
+    computes differ in the last bits with the thread count, its course does not."""
+
+    def __init__(self, update: int, rollout: int = 1) -> None:
+        super().__init__()
+        self.update, self.rollout = int(update), int(rollout)
+
+    def _on_rollout_start(self) -> None:
+        torch.set_num_threads(self.rollout)
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        torch.set_num_threads(self.update)
+
+
 class EpisodeStatsCallback(BaseCallback):
     """Episode returns (from the Monitor's ``info["episode"]``) and success flags.
 
@@ -514,7 +536,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           progress: bool = True, torch_threads: int | None = 1, verbose: int = 0,
           command: str | None = None, callbacks: list[BaseCallback] | None = None,
           init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None,
-          critic: str = "shared", critic_warmup: int = 0, critic_lr_scale: float = 1.0) -> TrainResult:
+          critic: str = "shared", critic_warmup: int = 0, critic_lr_scale: float = 1.0,
+          update_threads: int | None = None) -> TrainResult:
     """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
 
     Args:
@@ -536,6 +559,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             μ_a, σ_a on S: eq 9) and SB3's default for ppo.
         checkpoint_every: steps between checkpoints. resume: continue from the latest one.
         torch_threads: torch threads in the learner (1 leaves the other core to the envs).
+        update_threads: torch threads during the PPO updates, when the envs wait (default
+            ``torch_threads``; ``UpdateThreads``).
         command: the command line recorded in metadata.json (default: rebuilt).
         callbacks: extra SB3 callbacks (run after the built-in ones).
         init_policy: a ``policy.pt`` of the same network to start from (e.g. the DAgger warm
@@ -608,6 +633,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
     if critic_warmup > 0:
         cbs.insert(0, CriticWarmup(critic_warmup))
+    if update_threads and torch_threads and update_threads != torch_threads:
+        cbs.append(UpdateThreads(update_threads, torch_threads))
     if progress:
         cbs.append(TqdmCallback(steps, start_steps))
 
@@ -708,11 +735,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="env steps at the start during which PPO trains only the critic (not in the paper)")
     ap.add_argument("--critic-lr-scale", type=float, default=1.0,
                     help="the critic's learning rate as a multiple of eq 10's η(t) (not in the paper)")
+    ap.add_argument("--update-threads", type=int, default=None,
+                    help="torch threads for PPO's updates, while the env processes wait (default 1; "
+                         "the CPU count is the fastest on a machine doing nothing else)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
     for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps", "n_steps",
-                 "batch_size", "n_epochs", "checkpoint_every", "critic_warmup"):
+                 "batch_size", "n_epochs", "checkpoint_every", "critic_warmup", "update_threads"):
+        if getattr(args, name) is None:
+            continue
         low = 0 if name in ("steps", "dagger_rounds", "dagger_episodes", "dagger_grad_steps",
                             "critic_warmup") else 1
         if getattr(args, name) < low:
@@ -772,6 +804,7 @@ def main(argv: list[str] | None = None) -> int:
           n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
           checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0, gamma=args.gamma,
           critic=args.critic, critic_warmup=args.critic_warmup, critic_lr_scale=args.critic_lr_scale,
+          update_threads=args.update_threads,
           ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})
