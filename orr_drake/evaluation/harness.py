@@ -390,7 +390,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
             from orr_drake.evaluation.ray_backend import run_on_ray
 
             cluster_cpus = run_on_ray(tasks, overrides, finished, lambda: bool(stop), workers, address,
-                                      identity["numerics"])
+                                      identity["numerics"], run_one, _init_worker)
         elif workers == 1:
             _init_worker(in_worker=False)
             for t in tasks:

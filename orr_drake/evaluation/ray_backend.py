@@ -35,18 +35,20 @@ def _first_line(exc: BaseException) -> str:
     return text[:120]
 
 
-def _episode(task: tuple, overrides: dict[str, Any] | None) -> tuple[dict[str, Any], str]:
+def _episode(task: tuple, overrides: dict[str, Any] | None, run_one: Callable[..., dict],
+             init: Callable[..., None]) -> tuple[dict[str, Any], str]:
     """One episode in a Ray worker: its row and the worker's numerics fingerprint."""
-    from orr_drake.evaluation.harness import _init_worker, run_one
     from orr_drake.provenance import numerics_fingerprint
 
-    _init_worker(in_worker=False)  # Ray owns the worker's signals
+    init(in_worker=False)  # Ray owns the worker's signals
     return run_one(*task, overrides), numerics_fingerprint()
 
 
 def run_on_ray(tasks: list[tuple], overrides: dict[str, Any] | None, finished: Callable[[dict], None],
-               stopped: Callable[[], bool], workers: int, address: str | None, fingerprint: str) -> int:
-    """Run ``tasks`` as Ray tasks, calling ``finished(row)`` for each as it completes, until
+               stopped: Callable[[], bool], workers: int, address: str | None, fingerprint: str,
+               run_one: Callable[..., dict], init: Callable[..., None]) -> int:
+    """Run ``tasks`` as Ray tasks (``run_one(*task, overrides)`` after ``init`` in each, the
+    harness's own functions, passed by reference), calling ``finished(row)`` for each as it completes, until
     all are done or ``stopped()``; returns the cluster's CPU count. Tasks still running at a
     stop are cancelled (their episodes are lost, like a local worker's)."""
     import signal
@@ -68,7 +70,7 @@ def run_on_ray(tasks: list[tuple], overrides: dict[str, Any] | None, finished: C
     try:
         cpus = int(ray.cluster_resources().get("CPU", 0))
         remote = ray.remote(num_cpus=1, max_retries=0)(_episode)
-        pending = [remote.remote(t, overrides) for t in tasks]
+        pending = [remote.remote(t, overrides, run_one, init) for t in tasks]
         while pending and not stopped():
             done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
             for ref in done:
