@@ -36,7 +36,9 @@ def test_run_writes_identical_json_twice_and_seed_changes_trajectory(tmp_path):
 def test_scenarios_lists_one_line_each(capsys):
     assert main(["scenarios"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 6
+    from orr_drake.config import builtin_scenario_names
+
+    assert len(lines) == len(builtin_scenario_names()) >= 8
     assert any(line.startswith("indoor_dynamic") for line in lines)
 
 

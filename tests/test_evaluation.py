@@ -393,7 +393,8 @@ def test_ray_backend_gives_the_process_pool_rows_bit_for_bit(tmp_path):
                        log=lambda *_: None, backend="ray")
     from orr_drake.evaluation.harness import compare_episode_files
 
-    common, diffs = compare_episode_files(tmp_path / "pool" / "episodes.csv", tmp_path / "ray" / "episodes.csv")
+    common, diffs = compare_episode_files(tmp_path / "pool" / "episodes.csv",
+                                          tmp_path / "ray" / "episodes.csv")
     assert common == 4 and diffs == []
     meta = json.loads((tmp_path / "ray" / "summary.json").read_text())["meta"]
     assert meta["backend"] == "ray" and meta["ray_cluster_cpus"] == 2

@@ -108,6 +108,10 @@ def test_same_seed_gives_identical_layout(name):
 def test_different_seeds_give_different_layouts(name):
     cfg = load_scenario(name)
     a, b = generate_layout(cfg, 0), generate_layout(cfg, 1)
+    if cfg.task.start and cfg.task.goal:  # a fixed task (crowdnav_circle): the agents differ
+        assert np.array_equal(a.start, b.start) and np.array_equal(a.goal, b.goal)
+        assert not np.array_equal(a.agent_positions, b.agent_positions)
+        return
     assert not np.array_equal(a.start, b.start)
     assert not np.array_equal(a.goal, b.goal)
     if cfg.static.density[1] == 0:  # a fixed static map (e.g. cooperative): the agents differ
@@ -199,9 +203,12 @@ def test_agents_and_vehicles(name):
         r = lay.agent_radii
         assert np.all(lay.static_clearance(lay.agent_positions) >= r + 0.05 - 1e-9)
         assert np.all(lay.static_clearance(lay.agent_goals) >= r + 0.05 - 1e-9)
+        # Random agents keep 1 m from the robot's start and goal; crossing patterns keep
+        # CrowdNav's 0.2 m gap (tests/test_scripted_agents.py checks those rules).
+        margin = 1.0 if cfg.pedestrians.pattern == "random" else 0.2
         for p, rr in zip(lay.agent_positions, r, strict=True):
             for q in (lay.start[:2], lay.goal):
-                assert np.linalg.norm(p - q) >= 1.0 + cfg.robot.radius + rr - 1e-9
+                assert np.linalg.norm(p - q) >= margin + cfg.robot.radius + rr - 1e-9
         d = np.linalg.norm(lay.agent_positions[:, None] - lay.agent_positions[None], axis=2)
         need = r[:, None] + r[None] + 0.2
         assert np.all((d >= need - 1e-9) | np.eye(na, dtype=bool))
