@@ -41,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def run(out: Path, episodes: int, workers: int, seed: int) -> None:
+    out.mkdir(parents=True, exist_ok=True)
     for kind, sets in KINDS.items():
         for group, (scenes, policy) in GROUPS.items():
             target = out / f"{kind}_{group}"
