@@ -428,3 +428,69 @@ def test_update_threads_switch_between_rollout_and_update():
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+class ExpertStubEnv(StubNavEnv):
+    """StubNavEnv whose info carries an "expert action" for the observation it returns: the
+    observation's own clock (robot[7] = t / 20), so labels can be checked against rows."""
+
+    def reset(self, *, seed=None, options=None):
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, {**info, "expert_action": np.array([obs["robot"][7], 0.5], np.float32)}
+
+    def step(self, action):
+        obs, r, term, trunc, info = super().step(action)
+        return obs, r, term, trunc, {**info, "expert_action": np.array([obs["robot"][7], 0.5], np.float32)}
+
+
+class _BufferCopy(BaseCallback):
+    """A copy of the rollout buffer's clock column and of the labels at each rollout end."""
+
+    def __init__(self, labels_of) -> None:
+        super().__init__()
+        self.labels_of = labels_of
+        self.copies = []
+
+    def _on_rollout_end(self) -> None:
+        lab = self.labels_of(self.model)
+        self.copies.append((self.model.rollout_buffer.observations["robot"][:, :, 7].copy(),
+                            lab.labels[:, :, 0].copy(), lab.valid.copy()))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_expert_labels_line_up_with_the_rollout_rows_across_episode_ends(tmp_path):
+    from orr_drake.learning.train import ImitationRegularizer
+
+    copy = _BufferCopy(lambda m: m.expert_labels)
+    train(ExpertStubEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=2, n_steps=64, batch_size=64,
+          n_epochs=1, checkpoint_every=128, progress=False, callbacks=[copy],
+          imitation=ImitationRegularizer(1.0, 10_000))
+    for clock, labels, valid in copy.copies:
+        assert valid.all()
+        np.testing.assert_array_equal(labels, clock)  # episodes of 20 steps: several boundaries
+
+
+def test_imitation_phase_pulls_the_mean_to_the_expert(tmp_path):
+    from orr_drake.learning.train import ImitationRegularizer
+
+    def mse(policy_path):
+        policy, _ = load_policy(policy_path)
+        env = ExpertStubEnv()
+        obs, info = env.reset(seed=11)
+        batch = {k: torch.as_tensor(v[None]) for k, v in obs.items()}
+        with torch.no_grad():
+            mean = policy.get_distribution(batch).distribution.mean[0].numpy()
+        return float(((mean - info["expert_action"]) ** 2).sum())
+
+    kw = dict(steps=512, seed=0, n_envs=1, n_steps=128, batch_size=64, n_epochs=1, checkpoint_every=512,
+              progress=False)
+    plain = train(ExpertStubEnv, "orr", out_dir=tmp_path / "plain", **kw)
+    reg = train(ExpertStubEnv, "orr", out_dir=tmp_path / "reg",
+                imitation=ImitationRegularizer(5.0, 10_000, epochs=5),
+                **kw)
+    assert mse(reg.policy_path) < 0.5 * mse(plain.policy_path)
+    meta = json.loads(reg.metadata_path.read_text())
+    assert "imitation" not in json.loads(plain.metadata_path.read_text()).get("settings", {})
+    assert meta["steps"] == 512

@@ -81,9 +81,102 @@ def set_learning_rate(optimizer: torch.optim.Optimizer, lr: float) -> None:
         group["lr"] = lr * group.get("lr_scale", 1.0)
 
 
+class ExpertLabels(BaseCallback):
+    """The expert's action for every observation a rollout stores (``OrrNavEnv(expert=True)``
+    reports it in ``info["expert_action"]`` for the observation it returns; after an
+    episode ends, the vec env's ``reset_infos`` hold it for the new episode's first one).
+
+    ``labels (n_steps, n_envs, 2)`` and ``valid (n_steps, n_envs)`` line up with SB3's
+    rollout buffer: row ``pos`` is filled when the buffer is about to store that row.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.labels = np.zeros((0, 0, 2), np.float32)
+        self.valid = np.zeros((0, 0), bool)
+        self._current: list[Any] = []
+
+    def _on_training_start(self) -> None:
+        self.labels = np.zeros((self.model.n_steps, self.model.n_envs, 2), np.float32)
+        self.valid = np.zeros((self.model.n_steps, self.model.n_envs), bool)
+        self._current = [info.get("expert_action") for info in self.model.env.reset_infos]
+
+    def _on_step(self) -> bool:
+        pos = self.model.rollout_buffer.pos
+        for i, label in enumerate(self._current):
+            self.valid[pos, i] = label is not None
+            if label is not None:
+                self.labels[pos, i] = label
+        infos, dones = self.locals["infos"], self.locals["dones"]
+        reset_infos = self.model.env.reset_infos
+        self._current = [(reset_infos[i] if dones[i] else infos[i]).get("expert_action")
+                         for i in range(len(infos))]
+        return True
+
+
+@dataclass(frozen=True)
+class ImitationRegularizer:
+    """An imitation phase after each PPO update (not in the paper; kickstarting, Schmitt et
+    al. 2018, with the ``classical`` planner as the teacher): ``epochs`` passes over the
+    rollout in minibatches of ``batch_size``, minimising ``coef(t) · ||μ_a(S) - a_expert||²``
+    with ``coef(t) = coef0 · max(0, 1 - t / decay_steps)`` at env step t, so the policy is
+    held near the planner it was imitated from at first and left to PPO later."""
+
+    coef0: float
+    decay_steps: int
+    epochs: int = 1
+    batch_size: int = 128
+
+    def coef(self, steps: int) -> float:
+        return self.coef0 * max(0.0, 1.0 - steps / self.decay_steps) if self.decay_steps > 0 else 0.0
+
+
 class OrrPPO(PPO):
     """SB3's PPO whose learning-rate updates respect each parameter group's ``lr_scale``
-    (``OrrActorCriticPolicy``'s critic group); otherwise PPO unchanged."""
+    (``OrrActorCriticPolicy``'s critic group), plus the optional ``ImitationRegularizer``
+    phase after each update (``imitation`` and ``expert_labels`` set by ``train``)."""
+
+    imitation: ImitationRegularizer | None = None
+    expert_labels: ExpertLabels | None = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "expert_labels"]  # a callback (it holds the envs)
+
+    def train(self) -> None:
+        super().train()
+        reg, labels = self.imitation, self.expert_labels
+        if reg is None or labels is None or reg.coef(self.num_timesteps) <= 0 or not labels.valid.any():
+            return
+        self.policy.set_training_mode(True)
+        buf = self.rollout_buffer
+
+        def flat(a: np.ndarray) -> np.ndarray:  # SB3's own (env-major) flattening of the buffer
+            return a.swapaxes(0, 1).reshape(-1, *a.shape[2:])
+
+        # PPO's update has already flattened the buffer's observations in place.
+        observations = (buf.observations if buf.generator_ready
+                        else {k: flat(v) for k, v in buf.observations.items()})
+        keep = flat(labels.valid)
+        obs = {k: torch.as_tensor(v[keep]) for k, v in observations.items()}
+        target = torch.as_tensor(flat(labels.labels)[keep])
+        coef = reg.coef(self.num_timesteps)
+        generator = torch.Generator().manual_seed(int(self.num_timesteps))
+        losses = []
+        for _ in range(reg.epochs):
+            order = torch.randperm(len(target), generator=generator)
+            for start in range(0, len(order), reg.batch_size):
+                idx = order[start:start + reg.batch_size]
+                features = self.policy.extract_features({k: v[idx] for k, v in obs.items()},
+                                                        self.policy.pi_features_extractor)
+                mean = self.policy.action_net(self.policy.mlp_extractor.forward_actor(features))
+                loss = coef * torch.nn.functional.mse_loss(mean, target[idx])
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+                losses.append(float(loss.detach()))
+        self.logger.record("train/imitation_coef", coef)
+        self.logger.record("train/imitation_loss", float(np.mean(losses)))
 
     def _update_learning_rate(self, optimizers: list[torch.optim.Optimizer] | torch.optim.Optimizer) -> None:
         super()._update_learning_rate(optimizers)
@@ -537,7 +630,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           command: str | None = None, callbacks: list[BaseCallback] | None = None,
           init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None,
           critic: str = "shared", critic_warmup: int = 0, critic_lr_scale: float = 1.0,
-          update_threads: int | None = None) -> TrainResult:
+          update_threads: int | None = None, imitation: ImitationRegularizer | None = None) -> TrainResult:
     """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
 
     Args:
@@ -561,6 +654,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         torch_threads: torch threads in the learner (1 leaves the other core to the envs).
         update_threads: torch threads during the PPO updates, when the envs wait (default
             ``torch_threads``; ``UpdateThreads``).
+        imitation: an ``ImitationRegularizer`` phase after each update (the env must report
+            ``info["expert_action"]``: ``OrrNavEnv(expert=True)``, which ``main`` sets).
         command: the command line recorded in metadata.json (default: rebuilt).
         callbacks: extra SB3 callbacks (run after the built-in ones).
         init_policy: a ``policy.pt`` of the same network to start from (e.g. the DAgger warm
@@ -611,6 +706,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                 "lr0": lr0, "eps0": eps0, "adaptive": adaptive, "exploration": exploration, "ent_k": ent_k,
                 "n_envs": n_envs, "seed": seed, "ppo_kwargs": repr(sorted((ppo_kwargs or {}).items())),
                 "critic": critic, "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale}
+    if imitation is not None:  # only then: runs without it resume from their checkpoints as before
+        settings["imitation"] = dataclasses_asdict(imitation)
     model = OrrPPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
@@ -633,6 +730,10 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
     if critic_warmup > 0:
         cbs.insert(0, CriticWarmup(critic_warmup))
+    if imitation is not None:
+        model.imitation = imitation
+        model.expert_labels = ExpertLabels()
+        cbs.append(model.expert_labels)
     if update_threads and torch_threads and update_threads != torch_threads:
         cbs.append(UpdateThreads(update_threads, torch_threads))
     if progress:
@@ -738,6 +839,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--update-threads", type=int, default=None,
                     help="torch threads for PPO's updates, while the env processes wait (default 1; "
                          "the CPU count is the fastest on a machine doing nothing else)")
+    ap.add_argument("--imitation-coef", type=float, default=0.0,
+                    help="weight of an imitation phase after each PPO update, pulling the policy's mean "
+                         "toward the classical planner's command (kickstarting; not in the paper; 0: off)")
+    ap.add_argument("--imitation-decay-steps", type=int, default=200_000,
+                    help="env steps over which --imitation-coef falls linearly to 0")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
@@ -783,6 +889,15 @@ def main(argv: list[str] | None = None) -> int:
         init_policy, extra = Path(args.init_policy), {"init_policy": str(args.init_policy)}
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
+    imitation = None
+    if args.imitation_coef != 0.0:
+        if not (math.isfinite(args.imitation_coef) and args.imitation_coef > 0):
+            ap.error(f"--imitation-coef must be a finite number >= 0, got {args.imitation_coef}")
+        if args.imitation_decay_steps < 1:
+            ap.error(f"--imitation-decay-steps must be >= 1, got {args.imitation_decay_steps}")
+        imitation = ImitationRegularizer(args.imitation_coef, args.imitation_decay_steps,
+                                         batch_size=args.batch_size)
+        env_kwargs["expert"] = True
     if not (math.isfinite(args.critic_lr_scale) and args.critic_lr_scale > 0):
         ap.error(f"--critic-lr-scale must be a finite number > 0, got {args.critic_lr_scale}")
     if not (math.isfinite(args.gamma) and 0.0 < args.gamma <= 1.0):
@@ -804,7 +919,7 @@ def main(argv: list[str] | None = None) -> int:
           n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
           checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0, gamma=args.gamma,
           critic=args.critic, critic_warmup=args.critic_warmup, critic_lr_scale=args.critic_lr_scale,
-          update_threads=args.update_threads,
+          update_threads=args.update_threads, imitation=imitation,
           ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})
