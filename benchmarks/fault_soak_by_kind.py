@@ -66,10 +66,25 @@ def _rows(out: Path, kind: str) -> list[dict[str, str]]:
     return rows
 
 
-def _pct(rows: list[dict[str, str]], key: str) -> str:
+def pct(rows: list[dict[str, str]], key: str, digits: int = 1) -> str:
+    """``mean ± 95% half-width`` of a 0/1 column, in percent."""
     ci = mean_ci([100.0 * int(r[key]) for r in rows])
     half = ci["hi"] - ci["mean"] if ci["hi"] == ci["hi"] else 0.0
-    return f"{ci['mean']:.1f} ± {half:.1f}"
+    return f"{ci['mean']:.{digits}f} ± {half:.{digits}f}"
+
+
+def with_without(label: str, method: str, clean: list[dict[str, str]], faulty: list[dict[str, str]],
+                 digits: int = 1) -> str:
+    """A table row: success and collision without → with the fault, and Tukey's p of each."""
+    ps = []
+    for key in ("success", "collision"):
+        tukey = compare_methods({"clean": [int(r[key]) for r in clean],
+                                 "fault": [int(r[key]) for r in faulty]}).get("tukey", {})
+        p = next(iter(tukey.values()))["p"] if tukey else float("nan")
+        ps.append("–" if p != p else f"{p:.2f}")
+    return (f"| {label} | {method} | {len(faulty)} | {pct(clean, 'success', digits)} → "
+            f"{pct(faulty, 'success', digits)} | {pct(clean, 'collision', digits)} → "
+            f"{pct(faulty, 'collision', digits)} | {ps[0]}, {ps[1]} |")
 
 
 def table(out: Path) -> None:
@@ -89,14 +104,7 @@ def table(out: Path) -> None:
             b = [r for r in faulty if r["method"] == method]
             if not b:
                 continue
-            ps = []
-            for key in ("success", "collision"):
-                tukey = compare_methods({"clean": [int(r[key]) for r in a],
-                                         "fault": [int(r[key]) for r in b]}).get("tukey", {})
-                p = next(iter(tukey.values()))["p"] if tukey else float("nan")
-                ps.append("–" if p != p else f"{p:.2f}")
-            print(f"| {kind} | {method} | {len(b)} | {_pct(a, 'success')} → {_pct(b, 'success')} | "
-                  f"{_pct(a, 'collision')} → {_pct(b, 'collision')} | {ps[0]}, {ps[1]} |")
+            print(with_without(kind, method, a, b))
     print(f"\n{total} episodes with one fault kind each, {crashes} collisions; {len(clean)} without faults")
 
 

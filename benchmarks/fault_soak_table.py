@@ -9,7 +9,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from orr_drake.evaluation.stats import compare_methods, mean_ci
+from fault_soak_by_kind import with_without  # the same directory
 
 RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 SCENES = ("indoor_dynamic", "outdoor_semistructured", "corridor", "office", "campus", "cooperative")
@@ -18,12 +18,6 @@ SCENES = ("indoor_dynamic", "outdoor_semistructured", "corridor", "office", "cam
 def load(name: str) -> list[dict[str, str]]:
     with (RESULTS / name).open(newline="") as f:
         return list(csv.DictReader(f))
-
-
-def pct(rows: list[dict[str, str]], key: str) -> str:
-    ci = mean_ci([100.0 * int(r[key]) for r in rows])
-    half = ci["hi"] - ci["mean"] if ci["hi"] == ci["hi"] else 0.0
-    return f"{ci['mean']:.0f} ± {half:.0f}"
 
 
 def main() -> None:
@@ -40,14 +34,7 @@ def main() -> None:
             b = [r for r in faulty if r["scenario"] == scene and r["method"] == method]
             if not b:
                 continue
-            ps = []
-            for key in ("success", "collision"):
-                tukey = compare_methods({"clean": [int(r[key]) for r in a],
-                                         "faults": [int(r[key]) for r in b]}).get("tukey", {})
-                p = next(iter(tukey.values()))["p"] if tukey else float("nan")
-                ps.append("–" if p != p else f"{p:.2f}")
-            print(f"| {scene} | {method} | {len(b)} | {pct(a, 'success')} → {pct(b, 'success')} | "
-                  f"{pct(a, 'collision')} → {pct(b, 'collision')} | {ps[0]}, {ps[1]} |")
+            print(with_without(scene, method, a, b, digits=0))
     print(f"\n{len(faulty)} episodes with faults, {sum(int(r['collision']) for r in faulty)} collisions")
 
 
