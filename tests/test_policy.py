@@ -494,3 +494,28 @@ def test_imitation_phase_pulls_the_mean_to_the_expert(tmp_path):
     meta = json.loads(reg.metadata_path.read_text())
     assert "imitation" not in json.loads(plain.metadata_path.read_text()).get("settings", {})
     assert meta["steps"] == 512
+
+
+def test_sigterm_stops_training_at_a_rollout_boundary_and_resumes(tmp_path):
+    import os
+    import signal
+
+    from orr_drake.errors import Stopped
+
+    class _Kill(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.num_timesteps == 150:  # inside the second rollout of 128 steps
+                os.kill(os.getpid(), signal.SIGTERM)
+            return True
+
+    kw = dict(steps=512, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64, n_epochs=1,
+              checkpoint_every=1000, progress=False)
+    with pytest.raises(Stopped, match="stopped by SIGTERM at 256 steps") as err:
+        train(StubNavEnv, "orr", callbacks=[_Kill()], **kw)
+    assert err.value.exit_status == 143
+    assert latest_checkpoint(tmp_path / "checkpoints").name == "ppo_256_steps.pt"  # the boundary
+    meta = json.loads((tmp_path / "metadata.json").read_text())
+    assert meta["stopped_by"] == "SIGTERM" and meta["steps"] == 256
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    res = train(StubNavEnv, "orr", **kw)
+    assert res.summary["resumed_from"].endswith("ppo_256_steps.pt") and res.summary["steps"] == 512

@@ -55,7 +55,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from orr_drake.config import brief
-from orr_drake.errors import OrrError
+from orr_drake.errors import OrrError, Stopped
 from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
 from orr_drake.policy.networks import OrrActorCriticPolicy, OrrFeaturesExtractor
@@ -350,6 +350,47 @@ class UpdateThreads(BaseCallback):
         torch.set_num_threads(self.update)
 
 
+class StopOnSignal(BaseCallback):
+    """Ends training cleanly on SIGINT or SIGTERM: the rollout being collected is finished
+    and its PPO update run, then the training checkpoint is written at that rollout boundary
+    and learning stops before the next rollout (its first env step is discarded, not
+    counted), so ``train`` still writes ``policy.pt`` and ``metadata.json``, and a resume
+    continues exactly from the checkpoint. Only on the main thread (where signals arrive)."""
+
+    def __init__(self, checkpoint: WeightsCheckpoint) -> None:
+        super().__init__()
+        self.checkpoint = checkpoint
+        self.signum: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def _on_training_start(self) -> None:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            def note(signum: int, _frame: Any) -> None:
+                if self.signum is None:
+                    self.signum = signum
+            self._previous = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _on_step(self) -> bool:
+        if self.signum is None or self.model.rollout_buffer.pos != 0:
+            return True
+        # The first step of a new rollout: the previous one is learnt from; stop here.
+        self.model.num_timesteps -= self.model.n_envs
+        self.checkpoint.num_timesteps = self.model.num_timesteps  # callbacks cache the count
+        self.checkpoint._save()
+        self.checkpoint.saved_at_stop = True
+        return False
+
+    def _on_training_end(self) -> None:
+        import signal
+
+        for s, handler in self._previous.items():
+            signal.signal(s, handler)
+        self._previous = {}
+
+
 class EpisodeStatsCallback(BaseCallback):
     """Episode returns (from the Monitor's ``info["episode"]``) and success flags.
 
@@ -486,8 +527,11 @@ class WeightsCheckpoint(BaseCallback):
     def _on_step(self) -> bool:
         return True
 
+    saved_at_stop = False
+
     def _on_training_end(self) -> None:
-        self._save()
+        if not self.saved_at_stop:  # a signal stop has written the checkpoint at its boundary
+            self._save()
 
 
 def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
@@ -738,6 +782,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         cbs.append(UpdateThreads(update_threads, torch_threads))
     if progress:
         cbs.append(TqdmCallback(steps, start_steps))
+    stopper = StopOnSignal(ckpt_cb)
+    cbs.append(stopper)
 
     t0 = time.perf_counter()
     remaining = steps - start_steps
@@ -775,9 +821,22 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale, "git_commit": commit,
             "command": command, "torch": torch.__version__,
             "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]], **(extra_metadata or {})}
+    if stopper.signum is not None:
+        meta["stopped_by"] = signal_name(stopper.signum)
     write_json_atomic(meta_path, meta)
     print("training summary: " + ", ".join(f"{k}={v}" for k, v in summary.items()))
+    if stopper.signum is not None:
+        raise Stopped(f"stopped by {signal_name(stopper.signum)} at {model.num_timesteps} steps: the "
+                      f"checkpoint, policy.pt and metadata.json are in {out}; rerun the same command "
+                      f"to resume",
+                      stopper.signum)
     return TrainResult(out, model_path, policy_path, meta_path, summary)
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def rounding_note(steps: int, n_steps: int, n_envs: int) -> str | None:
