@@ -70,3 +70,18 @@ def test_curve_bad_input_is_one_line(tmp_path, capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+def test_training_success_is_read_from_the_runs_tensorboard(tmp_path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    from orr_drake.evaluation.curve import _at, training_success
+
+    writer = SummaryWriter(str(tmp_path / "tb" / "orr_0"))
+    for step, value in [(1024, 0.25), (2048, 0.5), (3072, 0.75)]:
+        writer.add_scalar("rollout/success_rate", value, step)
+    writer.close()
+    series = training_success(tmp_path / "tb")
+    assert series == [(1024, 25.0), (2048, 50.0), (3072, 75.0)]
+    assert _at(series, 2500) == 50.0 and _at(series, 0) != _at(series, 0)  # NaN for the warm start
+    assert training_success(tmp_path / "nowhere") == []

@@ -66,6 +66,7 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
     out = Path(out_dir)
     (out / "policies").mkdir(parents=True, exist_ok=True)
     rows = []
+    training = training_success(run / "tb")
     todo: list[tuple[int, Path | None, float]] = ([(0, Path(init), 0.0)] if init is not None else [])
     todo += [(steps, path, float("nan")) for steps, path in points]
     for steps, path, wall in todo:
@@ -81,7 +82,8 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
                      progress, log)
         summary = summarize(read_episodes(where / "episodes.csv"))
         stats = next(iter(summary.values()))["methods"][method]
-        rows.append({"steps": steps, "wall_time_s": wall, **{key: stats[key] for key, _ in SWEEP_METRICS}})
+        rows.append({"steps": steps, "wall_time_s": wall, "train_success_pct": _at(training, steps),
+                     **{key: stats[key] for key, _ in SWEEP_METRICS}})
     meta = {"run": str(run), "scenario": scenario, "method": method, "every": every, "episodes": episodes,
             "seed": seed, "init": None if init is None else str(init), "param": "PPO steps"}
     curve = {"meta": meta, "scenario": scenario, "values": [r["steps"] for r in rows],
@@ -92,6 +94,30 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
     plot_lines(curve, out / "curve.png")
     _tensorboard(out / "tb", rows)
     return curve
+
+
+def training_success(tb_dir: Path) -> list[tuple[int, float]]:
+    """``(steps, %)`` of the run's own training rollouts (SB3's ``rollout/success_rate``:
+    the last 100 training episodes, stochastic actions, training seeds) from its
+    TensorBoard logs, sorted; empty when there are none."""
+    files = sorted(tb_dir.glob("*/events.out.tfevents.*")) if tb_dir.is_dir() else []
+    if not files:
+        return []
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    points: dict[int, float] = {}
+    for f in files:
+        acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
+        acc.Reload()
+        if "rollout/success_rate" in acc.Tags().get("scalars", []):
+            points.update({int(e.step): 100.0 * float(e.value) for e in acc.Scalars("rollout/success_rate")})
+    return sorted(points.items())
+
+
+def _at(series: list[tuple[int, float]], steps: int) -> float:
+    """The last value logged at or before ``steps`` (NaN if none)."""
+    before = [v for s, v in series if s <= steps]
+    return before[-1] if before and steps > 0 else float("nan")
 
 
 def _done(where: Path, episodes: int, seed: int) -> bool:
@@ -105,12 +131,12 @@ def _done(where: Path, episodes: int, seed: int) -> bool:
 def _csv(rows: list[dict[str, Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    head = ["steps", "wall_time_s"]
+    head = ["steps", "wall_time_s", "train_success_pct"]
     for key, _ in SWEEP_METRICS:
         head += [key, f"{key}_lo", f"{key}_hi"]
     w.writerow(head)
     for r in rows:
-        line: list[Any] = [r["steps"], round(r["wall_time_s"], 1)]
+        line: list[Any] = [r["steps"], round(r["wall_time_s"], 1), round(r["train_success_pct"], 1)]
         for key, _ in SWEEP_METRICS:
             line += [round(r[key]["mean"], 3), round(r[key]["lo"], 3), round(r[key]["hi"], 3)]
         w.writerow(line)
@@ -123,12 +149,16 @@ def _markdown(curve: dict[str, Any], rows: list[dict[str, Any]]) -> str:
              f"Run `{meta['run']}`, method `{meta['method']}` on {meta['scenario']}: {meta['episodes']} "
              f"validation episodes from seed {meta['seed']} per point; ± is the 95% confidence "
              "half-width.", "",
-             "| PPO steps | training wall (min) | " + " | ".join(label for _, label in SWEEP_METRICS) + " |",
-             "|---|---|" + "---|" * len(SWEEP_METRICS)]
+             "Training success: the run's own last 100 training episodes before that checkpoint "
+             "(stochastic actions, training seeds; SB3's rollout/success_rate).", "",
+             "| PPO steps | training wall (min) | training success % | "
+             + " | ".join(label for _, label in SWEEP_METRICS) + " |",
+             "|---|---|---|" + "---|" * len(SWEEP_METRICS)]
     for r in rows:
         wall = "–" if r["wall_time_s"] != r["wall_time_s"] else f"{r['wall_time_s'] / 60:.0f}"
-        lines.append(f"| {r['steps']} | {wall} | " + " | ".join(ci_cell(r[key]) for key, _ in SWEEP_METRICS)
-                     + " |")
+        train = "–" if r["train_success_pct"] != r["train_success_pct"] else f"{r['train_success_pct']:.0f}"
+        lines.append(f"| {r['steps']} | {wall} | {train} | "
+                     + " | ".join(ci_cell(r[key]) for key, _ in SWEEP_METRICS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -145,4 +175,4 @@ def _tensorboard(where: Path, rows: list[dict[str, Any]]) -> None:
         writer.close()
 
 
-__all__ = ["VALIDATION_SEED", "learning_curve", "pick_checkpoints"]
+__all__ = ["VALIDATION_SEED", "learning_curve", "pick_checkpoints", "training_success"]
