@@ -257,6 +257,19 @@ class FaultConfig:
                     or self.detector_blackout or self.imu_blackout or self.odometry_blackout)
 
 
+#: How eq 5's historical weight ω follows the relation graph's update period
+#: (``reasoning.omega_for_period``): "time_constant" keeps the paper's 10 Hz memory per
+#: second, ω = 0.3^(Δt / 0.1 s); "linear" is the line through the paper's 8/10/12 Hz values.
+OMEGA_RULES = ("time_constant", "linear")
+
+
+@dataclass
+class RelationConfig:
+    """Choices of the relation graph a scenario may make (``relation:``)."""
+
+    omega_rule: str = "time_constant"
+
+
 @dataclass
 class ScenarioConfig:
     """A complete scenario: world, obstacles, agents, robot, sensors and task."""
@@ -273,6 +286,7 @@ class ScenarioConfig:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     task: TaskConfig = field(default_factory=TaskConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
+    relation: RelationConfig = field(default_factory=RelationConfig)
     #: Where this scenario came from (file path or built-in name); not a YAML key.
     source: str = ""
 
@@ -538,6 +552,9 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
         if value and not (0 <= value[0] <= cfg.world.size[0] and 0 <= value[1] <= cfg.world.size[1]):
             raise ScenarioError(source, f"task.{name}", f"expected a point inside the room [0, "
                                 f"{cfg.world.size[0]:g}] x [0, {cfg.world.size[1]:g}], got {brief(value)}")
+    if cfg.relation.omega_rule not in OMEGA_RULES:
+        raise ScenarioError(source, "relation.omega_rule", f"expected one of {', '.join(OMEGA_RULES)}, "
+                            f"got {brief(cfg.relation.omega_rule)}")
     if not 0 < cfg.sensors.lidar.fov_deg <= 360:
         raise ScenarioError(source, "sensors.lidar.fov_deg", "expected a value in (0, 360]")
     if cfg.sensors.lidar.range_min >= cfg.sensors.lidar.range_max:

@@ -637,3 +637,20 @@ def test_system_discrete_update_after_the_tick_reads_the_stored_graph():
     sim.AdvanceTo(0.12)  # the ticks at 0, 0.05 and 0.1
     assert len(seen) == 3
     assert seen[-1] is graph.previous_graph(graph.GetMyContextFromRoot(root))
+
+
+@pytest.mark.parametrize("rule, period, omega", [("linear", 0.125, 0.35), ("linear", 0.1, 0.3),
+                                                 ("linear", 1 / 12, 0.25), ("time_constant", 0.05, 0.3 ** 0.5)])
+def test_the_scenario_chooses_eq5s_omega_rule(rule, period, omega):
+    from orr_drake.config import load_scenario
+
+    cfg = load_scenario("indoor_dynamic", {"relation.omega_rule": rule, "control_period_s": period})
+    assert params_for_scenario(cfg).omega_at(period) == pytest.approx(omega)
+
+
+def test_an_unknown_omega_rule_names_its_field():
+    from orr_drake.config import load_scenario
+    from orr_drake.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match="field 'relation.omega_rule'"):
+        load_scenario("indoor_dynamic", {"relation.omega_rule": "cubic"})

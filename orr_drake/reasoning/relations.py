@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from orr_drake.config import OMEGA_RULES
 from orr_drake.objects import DYNAMIC, STATIC, TARGET
 
 #: Node type of the robot in the relation graph (``RelationGraphState.node_types``).
@@ -31,7 +32,7 @@ _CLASS_ROBOT, _CLASS_STATIC, _CLASS_DYNAMIC, _CLASS_TARGET = range(4)
 #: Frequency (Hz) and historical weight ω of eq 5 given by the paper (section 4.3).
 PAPER_OMEGA = {8.0: 0.35, 10.0: 0.3, 12.0: 0.25}
 
-_OMEGA_RULES = ("time_constant", "linear")
+_OMEGA_RULES = OMEGA_RULES
 
 
 def _floats(a: object) -> np.ndarray:
@@ -135,7 +136,8 @@ def params_for_scenario(cfg: object, **overrides: float) -> RelationParams:
         if group.count[1] > 0:
             speeds.append(group.speed[1])
     v_max = cfg.robot.v_max + max(speeds)  # type: ignore[attr-defined]
-    kwargs: dict[str, float] = {"d_max": float(d_max), "v_max": float(v_max)}
+    kwargs: dict[str, object] = {"d_max": float(d_max), "v_max": float(v_max),
+                                 "omega_rule": cfg.relation.omega_rule}  # type: ignore[attr-defined]
     kwargs.update(overrides)
     return RelationParams(**kwargs)
 
