@@ -640,7 +640,8 @@ def test_system_discrete_update_after_the_tick_reads_the_stored_graph():
 
 
 @pytest.mark.parametrize("rule, period, omega", [("linear", 0.125, 0.35), ("linear", 0.1, 0.3),
-                                                 ("linear", 1 / 12, 0.25), ("time_constant", 0.05, 0.3 ** 0.5)])
+                                                 ("linear", 1 / 12, 0.25),
+                                                 ("time_constant", 0.05, 0.3 ** 0.5)])
 def test_the_scenario_chooses_eq5s_omega_rule(rule, period, omega):
     from orr_drake.config import load_scenario
 
