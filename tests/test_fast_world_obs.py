@@ -23,7 +23,14 @@ import orr_drake.reasoning.relations as rel
 import orr_drake.systems.detector as det_mod
 import orr_drake.systems.fusion as fus_mod
 import orr_drake.systems.relation_graph as rg_sys
-from orr_drake._kernels import nan_last_less_nb, np_clip_nb, np_maximum_nb, np_minimum_nb, relation_core_nb
+from orr_drake._kernels import (
+    clip_scalar_bounds,
+    nan_last_less_nb,
+    np_clip_nb,
+    np_maximum_nb,
+    np_minimum_nb,
+    relation_core_nb,
+)
 from orr_drake.config import DetectorConfig, LidarConfig, load_scenario
 from orr_drake.geometry import lookahead_point
 from orr_drake.objects import DYNAMIC, STATIC, TARGET, Detections, ObjectSet, RelationGraphState, Tracks
@@ -185,7 +192,7 @@ def test_numpy_rules_of_the_scalar_helpers():
     grid = np.array(np.meshgrid(vals, vals, vals, indexing="ij")).reshape(3, -1).T
     for x, lo, hi in grid:
         want = np.clip(np.float64(x), lo, hi)
-        for clip in (np_clip_nb, obs_mod._clip):
+        for clip in (np_clip_nb, clip_scalar_bounds):
             assert_same(np.float64(clip(x, lo, hi)), want)
     for a, b in grid[:, :2]:
         assert_same(np.float64(np_minimum_nb(a, b)), np.minimum(np.float64(a), np.float64(b)))

@@ -10,6 +10,7 @@ from numba import njit
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
+from orr_drake._kernels import clip_scalar_bounds
 from orr_drake.geometry import point_at_nb, project_on_path_nb
 from orr_drake.plants.layout import Layout
 from orr_drake.timing import timed
@@ -61,16 +62,6 @@ def _wrap(a: float) -> float:
     return w - 2 * math.pi if w >= math.pi else w
 
 
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``float(np.clip(x, lo, hi))`` for floats (see ``geometry._clip_nb``)."""
-    if x != x:
-        return x
-    t = lo if (lo != lo or x < lo) else x
-    if t != t:
-        return t
-    return hi if (hi != hi or hi < t) else t
-
-
 def pure_pursuit(
     pose: np.ndarray,
     path: np.ndarray,
@@ -120,7 +111,7 @@ def pure_pursuit(
             raise
         slow = float(np.float64(v_max * remaining) / np.float64(p.slow_radius))
     v = min(v, max(slow, p.v_min_approach))
-    w = float(_clip(v * kappa, -p.w_max, p.w_max))
+    w = clip_scalar_bounds(v * kappa, -p.w_max, p.w_max)
     # Keep the arc when the turn rate saturates, so the robot does not cut the corner.
     if abs(v * kappa) > p.w_max:
         v = p.w_max / abs(kappa) if kappa != 0.0 else float(np.float64(p.w_max) / np.float64(0.0))

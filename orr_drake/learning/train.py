@@ -295,14 +295,11 @@ class CriticWarmup(BaseCallback):
     step count, so a resumed run continues it exactly.
     """
 
-    def __init__(self, steps: int, policy_only: list[torch.nn.Parameter] | None = None) -> None:
+    def __init__(self, steps: int) -> None:
         super().__init__()
         self.steps = int(steps)
-        self._params = policy_only
 
     def _frozen_params(self) -> list[torch.nn.Parameter]:
-        if self._params is not None:
-            return self._params
         policy = self.model.policy
         own = [*policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters()]
         critic = {id(p) for p in own}

@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
-from orr_drake._kernels import nan_last_less_nb, np_clip_nb, np_maximum_nb
+from orr_drake._kernels import clip_scalar_bounds, nan_last_less_nb, np_clip_nb, np_maximum_nb
 from orr_drake.geometry import lookahead_point, rotate_to_robot, to_robot_frame
 from orr_drake.objects import DYNAMIC, STATIC, TARGET, RelationGraphState, Tracks, finite
 from orr_drake.systems.lidar import fill_invalid_beams
@@ -39,19 +39,7 @@ def action_to_velocity(action: np.ndarray, v_min: float, v_max: float, w_max: fl
     a0 = 0.0 if a0 != a0 else (-1.0 if a0 < -1.0 else (1.0 if a0 > 1.0 else a0))
     a1 = 0.0 if a1 != a1 else (-1.0 if a1 < -1.0 else (1.0 if a1 > 1.0 else a1))
     v_min, v_max = float(v_min), float(v_max)
-    return np.array([_clip(a0 * v_max, v_min, v_max), a1 * float(w_max)])
-
-
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``np.clip`` on plain floats, NaN and signed zeros included."""
-    if x != x:
-        return x
-    if lo != lo:
-        return lo
-    t = lo if x < lo else x
-    if hi != hi:
-        return hi
-    return hi if t > hi else t
+    return np.array([clip_scalar_bounds(a0 * v_max, v_min, v_max), a1 * float(w_max)])
 
 
 def graph_observation(
