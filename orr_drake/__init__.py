@@ -34,7 +34,12 @@ _EXPORTS = {
     "NavigationDiagram": "orr_drake.diagram",
     "add_world_and_sensors": "orr_drake.diagram",
     "build_navigation_diagram": "orr_drake.diagram",
+    "FleetDiagram": "orr_drake.diagram",
+    "build_fleet_diagram": "orr_drake.diagram",
     "EpisodeResult": "orr_drake.runner",
+    "FleetResult": "orr_drake.runner",
+    "run_fleet_episode": "orr_drake.runner",
+    "simulate_fleet": "orr_drake.runner",
     "run_episode": "orr_drake.runner",
     "simulate": "orr_drake.runner",
 }

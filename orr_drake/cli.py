@@ -69,7 +69,7 @@ def default_method(scenario: str) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     """``orr-nav run``: one episode, optional replay, metrics as JSON."""
-    from orr_drake.config import load_scenario
+    from orr_drake.config import MAX_FLEET, load_scenario
     from orr_drake.diagram import build_navigation_diagram
     from orr_drake.methods.registry import learned_method_names, method_names
     from orr_drake.runner import simulate
@@ -82,16 +82,32 @@ def cmd_run(args: argparse.Namespace) -> int:
                        f"possible), got {args.realtime_rate}")
     _check_writable("--json", args.json)
     _check_writable("--html", args.html)
-    cfg = load_scenario(args.scenario, _parse_overrides(args.set))
+    overrides = _parse_overrides(args.set)
+    if args.robots is not None:
+        if not 1 <= args.robots <= MAX_FLEET:
+            raise OrrError(f"--robots: expected a whole number of robots in [1, {MAX_FLEET}], "
+                           f"got {args.robots}")
+        overrides["fleet.size"] = args.robots
+    cfg = load_scenario(args.scenario, overrides)
     if args.method is None:
         args.method = default_method(cfg.name)
-    if args.method not in method_names():
-        known = ", ".join(method_names())
-        raise OrrError(f"--method: unknown method '{args.method}'; expected one of: {known}")
+    names = [m.strip() for m in args.method.split(",")]
+    if len(names) > 1 and len(names) != cfg.fleet.size:
+        raise OrrError(f"--method: a list of methods needs one per robot; the fleet has {cfg.fleet.size} "
+                       f"(--robots), got {len(names)}")
+    for name in names:
+        if name not in method_names():
+            known = ", ".join(method_names())
+            raise OrrError(f"--method: unknown method '{name}'; expected one of: {known}")
     kwargs = {"policy": args.policy} if args.policy else {}
-    if kwargs and args.method not in learned_method_names():
+    if kwargs and not any(n in learned_method_names() for n in names):
         learned = ", ".join(learned_method_names())
         raise OrrError(f"--policy: only the learned methods ({learned}) take a policy, not '{args.method}'")
+    if cfg.fleet.size > 1:
+        return _run_fleet(args, cfg, names, kwargs)
+    if len(names) > 1:
+        raise OrrError(f"--method: a list of methods is for a fleet (--robots N); got {args.method!r}")
+    args.method = names[0]
     if args.html:
         from orr_drake.runner import write_html_replay
 
@@ -125,6 +141,55 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.html:
         print(f"replay written to {args.html}")
     if args.meshcat:
+        _serve_until_interrupted(f"Episode over; replay it with Meshcat's animation controls at "
+                                 f"{meshcat.web_url()}. Ctrl-C to quit.")
+    return 0
+
+
+def _run_fleet(args: argparse.Namespace, cfg, names: list[str], kwargs: dict) -> int:
+    """``orr-nav run`` of a fleet (``fleet.size`` > 1, e.g. ``--robots 4``)."""
+    from orr_drake.methods.registry import learned_method_names
+    from orr_drake.runner import simulate_fleet, write_fleet_html_replay
+
+    methods = names * cfg.fleet.size if len(names) == 1 else names
+    per_robot = [kwargs if m in learned_method_names() else None for m in methods]
+    meshcat = None
+    if args.html:
+        result = write_fleet_html_replay(cfg, methods, args.seed, args.html, method_kwargs=per_robot)
+    else:
+        from orr_drake.diagram import build_fleet_diagram
+
+        if args.meshcat:
+            from pydrake.geometry import Meshcat, MeshcatParams
+
+            meshcat = Meshcat(MeshcatParams(host="localhost"))
+            print(f"Meshcat: {meshcat.web_url()}", flush=True)
+        fleet = build_fleet_diagram(cfg, methods, seed=args.seed, meshcat=meshcat, method_kwargs=per_robot)
+        rate = args.realtime_rate if args.realtime_rate is not None else (1.0 if meshcat else 0.0)
+        if meshcat is not None:
+            vis = [fleet.diagram.GetSubsystemByName(f"visualizer_{i}") for i in range(len(fleet))]
+            meshcat.StartRecording(frames_per_second=1.0 / vis[0].publish_period,
+                                   set_visualizations_while_recording=True)
+        result = simulate_fleet(fleet, realtime_rate=rate)
+        if meshcat is not None:
+            meshcat.StopRecording()
+            meshcat.PublishRecording()
+            for v, robot in zip(vis, result.robots, strict=True):
+                v.finish(robot.trajectory)
+    for i, r in enumerate(result.robots):
+        print(f"  robot {i} ({r.method}): {r.outcome} | path {r.path_length:.2f} m | time {r.nav_time:.2f} s")
+    makespan = "-" if result.makespan is None else f"{result.makespan:.2f} s"
+    print(f"{cfg.name} seed {args.seed}, {len(result.robots)} robots: "
+          f"{sum(r.success for r in result.robots)}/{len(result.robots)} reached their goals"
+          f" | makespan {makespan}"
+          f" | min distance {result.min_robot_distance:.2f} m | below {cfg.fleet.min_separation:g} m for "
+          f"{result.time_below_separation:.2f} s | robot contacts {result.robot_collisions} | deadlocks "
+          f"{result.deadlocks} | wall {result.wall_s:.2f} s")
+    if args.json:
+        write_json_atomic(args.json, result.to_json_dict())
+    if args.html:
+        print(f"replay written to {args.html}")
+    if meshcat is not None:
         _serve_until_interrupted(f"Episode over; replay it with Meshcat's animation controls at "
                                  f"{meshcat.web_url()}. Ctrl-C to quit.")
     return 0
@@ -211,6 +276,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     out = Path(args.out)
     _check_writable("--out", str(out), directory=True)
     overrides = _parse_overrides(args.set)
+    if args.robots is not None:
+        from orr_drake.config import MAX_FLEET
+
+        if not 1 <= args.robots <= MAX_FLEET:
+            raise OrrError(f"--robots: expected a whole number of robots in [1, {MAX_FLEET}], "
+                           f"got {args.robots}")
+        overrides["fleet.size"] = args.robots
     if args.address is not None and args.backend != "ray":
         raise OrrError("--address: names a Ray cluster; it needs --backend ray")
     if args.backend == "ray":
@@ -333,6 +405,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="policy checkpoint (policy.pt) for a learned method (orr, no_orr, ppo, dqn_slam)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                      help="override a scenario field, e.g. --set pedestrians.count=8")
+    run.add_argument("--robots", type=int, default=None, metavar="N",
+                     help="run N robots of ours, each with its whole stack (sets fleet.size; e.g. "
+                          "`orr-nav run cooperative --robots 4`); --method may then list one per robot")
     run.set_defaults(func=cmd_run)
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(func=cmd_scenarios)
@@ -350,6 +425,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scenario field in every scenario, e.g. faults.lidar_dropout=0.05 "
                          "(repeatable; give the same ones again with --resume)")
+    ev.add_argument("--robots", type=int, default=None, metavar="N",
+                    help="evaluate fleets of N robots of ours (sets fleet.size; one row per episode for "
+                         "the whole fleet, see `orr-nav evaluate` in the README)")
     ev.add_argument("--out", default="results", help="output directory")
     ev.add_argument("--workers", type=int, default=None,
                     help="worker processes, or the CPUs of a local Ray (default: all cores)")

@@ -270,6 +270,45 @@ class RelationConfig:
     omega_rule: str = "time_constant"
 
 
+#: How the fleet's starts and goals are drawn (``plants.fleet.fleet_tasks``): "antipodal"
+#: puts the robots evenly on a circle, each driving to the point opposite its start, so
+#: every pair of straight routes crosses at the centre.
+FLEET_PATTERNS = ("antipodal",)
+#: Most robots of ours one diagram may hold (each is a whole stack: ~15 systems).
+MAX_FLEET = 16
+
+
+@dataclass
+class FleetConfig:
+    """Robots that each run our whole stack in one diagram (``fleet:``; the paper's
+    multi-robot cooperative scene, section 4.1.2). ``size: 1`` is the single-robot diagram.
+
+    * ``pattern``, ``circle_radius``, ``center`` (default: the room's centre), ``jitter``:
+      where the starts and goals lie (``FLEET_PATTERNS``; drawn from the episode seed).
+    * ``min_separation``: the inter-robot distance constraint, centre to centre (m). Each
+      robot enforces it from its own tracks (``controllers.separation``); the fleet monitor
+      measures it from ground truth.
+    * ``guard_horizon_s``, ``guard_margin``: how far ahead the separation guard looks and the
+      extra distance it keeps for tracking error.
+    * ``deadlock_window_s``: a deadlock is this long without any unfinished robot getting
+      closer to its goal.
+    * ``replace_orca_robots``: with ``size`` N > 1, N − 1 of the scene's ORCA robots are left
+      out (ours take their places), so a scene with ``robots.count: 3`` and ``size: 4``
+      holds four robots, all ours.
+    """
+
+    size: int = 1
+    pattern: str = "antipodal"
+    circle_radius: float = 6.0
+    center: list[float] = field(default_factory=list)
+    jitter: float = 0.3
+    min_separation: float = 0.8
+    guard_horizon_s: float = 1.0
+    guard_margin: float = 0.1
+    deadlock_window_s: float = 5.0
+    replace_orca_robots: bool = False
+
+
 @dataclass
 class ScenarioConfig:
     """A complete scenario: world, obstacles, agents, robot, sensors and task."""
@@ -287,6 +326,7 @@ class ScenarioConfig:
     task: TaskConfig = field(default_factory=TaskConfig)
     faults: FaultConfig = field(default_factory=FaultConfig)
     relation: RelationConfig = field(default_factory=RelationConfig)
+    fleet: FleetConfig = field(default_factory=FleetConfig)
     #: Where this scenario came from (file path or built-in name); not a YAML key.
     source: str = ""
 
@@ -295,7 +335,8 @@ class ScenarioConfig:
 _POSITIVE = {
     "control_period_s", "size", "radius", "track_width", "v_max", "w_max", "a_motor",
     "alpha_motor", "beams", "range_max", "fov_deg", "time_limit_s", "goal_tolerance",
-    "glare_lux", "circle_radius", "square_width",
+    "glare_lux", "circle_radius", "square_width", "min_separation", "guard_horizon_s",
+    "deadlock_window_s",
 }
 _NON_NEGATIVE = {
     "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
@@ -303,6 +344,7 @@ _NON_NEGATIVE = {
     "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min", "pid_kp",
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
+    "jitter", "guard_margin",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -457,6 +499,9 @@ LIMITS: dict[str, float] = {
     "task.min_distance": 1000.0, "task.goal_tolerance": 10.0, "task.time_limit_s": 3600.0,
     "task.clearance": 10.0,
     "faults.detector_false_positive_rate": 50.0,
+    "fleet.size": MAX_FLEET, "fleet.circle_radius": 200.0, "fleet.jitter": 10.0,
+    "fleet.min_separation": 10.0, "fleet.guard_horizon_s": 10.0, "fleet.guard_margin": 5.0,
+    "fleet.deadlock_window_s": 600.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005}
@@ -464,6 +509,26 @@ MINIMA: dict[str, float] = {"control_period_s": 0.005}
 MAX_TICKS = 200_000
 #: Most pieces of furniture one layout may be asked to place (density x area).
 MAX_FURNITURE = 10_000
+
+
+def _check_fleet(cfg: ScenarioConfig, source: str) -> None:
+    f = cfg.fleet
+    if not (isinstance(f.size, int) and f.size >= 1):
+        raise ScenarioError(source, "fleet.size", f"expected a whole number of robots >= 1, "
+                            f"got {brief(f.size)}")
+    if f.pattern not in FLEET_PATTERNS:
+        raise ScenarioError(source, "fleet.pattern", f"expected one of {', '.join(FLEET_PATTERNS)}, "
+                            f"got {brief(f.pattern)}")
+    if f.center and (len(f.center) != 2 or not (0 <= f.center[0] <= cfg.world.size[0]
+                                                and 0 <= f.center[1] <= cfg.world.size[1])):
+        raise ScenarioError(source, "fleet.center", f"expected [] or a point [x, y] inside the room [0, "
+                            f"{cfg.world.size[0]:g}] x [0, {cfg.world.size[1]:g}], got {brief(f.center)}")
+    if f.size > 1 and cfg.vehicles.count[1] > 0:
+        raise ScenarioError(source, "fleet.size", "a fleet of more than one robot cannot share a scene with "
+                            "vehicles (they yield to one robot only); set vehicles.count to 0")
+    if f.size > 1 and (cfg.task.start or cfg.task.goal):
+        raise ScenarioError(source, "fleet.size", "a fleet draws every robot's start and goal from "
+                            "fleet.pattern; leave task.start and task.goal empty")
 
 
 def _check_limits(cfg: Any, source: str) -> None:
@@ -552,6 +617,7 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
         if value and not (0 <= value[0] <= cfg.world.size[0] and 0 <= value[1] <= cfg.world.size[1]):
             raise ScenarioError(source, f"task.{name}", f"expected a point inside the room [0, "
                                 f"{cfg.world.size[0]:g}] x [0, {cfg.world.size[1]:g}], got {brief(value)}")
+    _check_fleet(cfg, source)
     if cfg.relation.omega_rule not in OMEGA_RULES:
         raise ScenarioError(source, "relation.omega_rule", f"expected one of {', '.join(OMEGA_RULES)}, "
                             f"got {brief(cfg.relation.omega_rule)}")

@@ -9,21 +9,26 @@ each input it declares. This module knows no concrete method: it asks the regist
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from pydrake.geometry import Meshcat
 from pydrake.systems.framework import Diagram, DiagramBuilder, System
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from orr_drake.config import ScenarioConfig, load_scenario
+from orr_drake.controllers.separation import SeparationGuard
 from orr_drake.errors import OrrError
 from orr_drake.methods.registry import method_factory
+from orr_drake.plants.fleet import FleetTasks, fleet_scenario, fleet_tasks, robot_layout
 from orr_drake.plants.layout import Layout, generate_layout
 from orr_drake.plants.robot import DifferentialDriveRobot
 from orr_drake.plants.world import ObstacleWorld
 from orr_drake.reasoning import params_for_scenario
+from orr_drake.seeding import MAX_SEED, STREAM_FLEET, episode_rng
 from orr_drake.systems.detector import ObjectDetector
 from orr_drake.systems.estimator import RobotStateEstimator
+from orr_drake.systems.fleet import STATUS_SIZE, FleetMonitor, FleetView, HaltWhenDone
 from orr_drake.systems.fusion import SensorFusion
 from orr_drake.systems.imu import Imu
 from orr_drake.systems.lidar import Lidar
@@ -60,16 +65,17 @@ class NavigationDiagram:
         return self.diagram.GetSubsystemByName(name)
 
 
-def add_world_and_sensors(builder: DiagramBuilder, layout: Layout) -> dict[str, System]:
-    """Add the world, robot, sensors and monitor for ``layout`` to ``builder``.
+def add_robot_and_sensors(builder: DiagramBuilder, layout: Layout, num_dynamic: int) -> dict[str, System]:
+    """Add the robot, its LiDAR, detector, IMU and episode monitor for ``layout`` (its start,
+    goal and seed) to ``builder``; ``num_dynamic`` moving obstacles reach the monitor.
 
-    Returns the added systems by name. The robot's ``command`` input is left open.
+    Returns the added systems by name. The robot's ``command`` input and the ``objects``
+    inputs of the sensors and the monitor are left open.
     """
     cfg = layout.scenario
     dt = cfg.control_period_s
     seed = layout.seed
     room = layout.size
-    world = builder.AddNamedSystem("world", ObstacleWorld(layout, dt))
     robot = builder.AddNamedSystem(
         "robot", DifferentialDriveRobot(cfg.robot, layout.friction, layout.start, dt, seed, cfg.faults)
     )
@@ -85,20 +91,35 @@ def add_world_and_sensors(builder: DiagramBuilder, layout: Layout) -> dict[str, 
     monitor = builder.AddNamedSystem(
         "monitor",
         EpisodeMonitor(room, layout.boxes, layout.circles, layout.goal, cfg.robot.radius,
-                       cfg.task.goal_tolerance, cfg.task.time_limit_s,
-                       world.num_agents + world.num_vehicles, layout.start, dt),
+                       cfg.task.goal_tolerance, cfg.task.time_limit_s, num_dynamic, layout.start, dt),
     )
+    c = builder.Connect
+    for sensor in (lidar, detector):
+        c(robot.GetOutputPort("pose"), sensor.GetInputPort("pose"))
+    c(robot.GetOutputPort("velocity"), imu.GetInputPort("velocity"))
+    c(robot.GetOutputPort("pose"), monitor.GetInputPort("pose"))
+    return {"robot": robot, "lidar": lidar, "detector": detector, "imu": imu, "monitor": monitor}
+
+
+#: The systems of a robot's stack that read the world's objects.
+OBJECT_READERS = ("lidar", "detector", "monitor")
+
+
+def add_world_and_sensors(builder: DiagramBuilder, layout: Layout) -> dict[str, System]:
+    """Add the world, robot, sensors and monitor for ``layout`` to ``builder``.
+
+    Returns the added systems by name. The robot's ``command`` input is left open.
+    """
+    world = builder.AddNamedSystem("world", ObstacleWorld(layout, layout.scenario.control_period_s))
+    num_dynamic = world.num_agents + world.num_vehicles
+    systems = {"world": world, **add_robot_and_sensors(builder, layout, num_dynamic)}
+    robot = systems["robot"]
     c = builder.Connect
     c(robot.GetOutputPort("pose"), world.GetInputPort("robot_pose"))
     c(robot.GetOutputPort("velocity"), world.GetInputPort("robot_velocity"))
-    for sensor in (lidar, detector):
-        c(robot.GetOutputPort("pose"), sensor.GetInputPort("pose"))
-        c(world.GetOutputPort("objects"), sensor.GetInputPort("objects"))
-    c(robot.GetOutputPort("velocity"), imu.GetInputPort("velocity"))
-    c(robot.GetOutputPort("pose"), monitor.GetInputPort("pose"))
-    c(world.GetOutputPort("objects"), monitor.GetInputPort("objects"))
-    return {"world": world, "robot": robot, "lidar": lidar, "detector": detector,
-            "imu": imu, "monitor": monitor}
+    for name in OBJECT_READERS:
+        c(world.GetOutputPort("objects"), systems[name].GetInputPort("objects"))
+    return systems
 
 
 def add_perception(
@@ -132,6 +153,44 @@ def add_perception(
     return {"estimator": estimator, "fusion": fusion, "tracker": tracker, "relation_graph": graph}
 
 
+def method_sources(systems: dict[str, System], perception: dict[str, System]) -> dict:
+    """The output port behind each of ``METHOD_INPUTS`` in one robot's stack."""
+    estimator = perception["estimator"]
+    return {
+        "pose_estimate": estimator.GetOutputPort("pose_estimate"),
+        "velocity_estimate": estimator.GetOutputPort("velocity_estimate"),
+        "pose_covariance": estimator.GetOutputPort("pose_covariance"),
+        "observations": perception["fusion"].GetOutputPort("observations"),
+        "tracks": perception["tracker"].GetOutputPort("tracks"),
+        "graph": perception["relation_graph"].GetOutputPort("graph"),
+        "scan": systems["lidar"].GetOutputPort("scan"),
+        "detections": systems["detector"].GetOutputPort("detections"),
+        "yaw_rate": systems["imu"].GetOutputPort("yaw_rate"),
+        "odometry": systems["robot"].GetOutputPort("odometry"),
+    }
+
+
+def add_method(builder: DiagramBuilder, layout: Layout, method: str, sources: dict,
+               method_kwargs: dict | None = None) -> System:
+    """Add the registered ``method`` (as system "method") and connect every input it declares
+    from ``sources`` (``method_sources``); its ``command`` output is left open.
+
+    Raises:
+        OrrError: unknown method, or a method declaring an unknown input port.
+    """
+    factory = method_factory(method)
+    controller = builder.AddNamedSystem("method", factory(layout, **(method_kwargs or {})))
+    for i in range(controller.num_input_ports()):
+        port = controller.get_input_port(i)
+        if port.get_name() not in sources:
+            raise OrrError(
+                f"method '{method}': input port '{port.get_name()}' is not one of: "
+                + ", ".join(sources)
+            )
+        builder.Connect(sources[port.get_name()], port)
+    return controller
+
+
 def build_navigation_diagram(
     scenario: ScenarioConfig | str,
     method: str = "goal_seeker",
@@ -154,34 +213,14 @@ def build_navigation_diagram(
         OrrError: unknown method, or a method declaring an unknown input port.
     """
     cfg = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    factory = method_factory(method)  # an unknown name fails here, before any work
+    method_factory(method)  # an unknown name fails here, before any work
     layout = layout if layout is not None else generate_layout(cfg, seed)
     builder = DiagramBuilder()
     systems = add_world_and_sensors(builder, layout)
     robot = systems["robot"]
     perception = add_perception(builder, layout, systems)
     estimator = perception["estimator"]
-    sources = {
-        "pose_estimate": estimator.GetOutputPort("pose_estimate"),
-        "velocity_estimate": estimator.GetOutputPort("velocity_estimate"),
-        "pose_covariance": estimator.GetOutputPort("pose_covariance"),
-        "observations": perception["fusion"].GetOutputPort("observations"),
-        "tracks": perception["tracker"].GetOutputPort("tracks"),
-        "graph": perception["relation_graph"].GetOutputPort("graph"),
-        "scan": systems["lidar"].GetOutputPort("scan"),
-        "detections": systems["detector"].GetOutputPort("detections"),
-        "yaw_rate": systems["imu"].GetOutputPort("yaw_rate"),
-        "odometry": robot.GetOutputPort("odometry"),
-    }
-    controller = builder.AddNamedSystem("method", factory(layout, **(method_kwargs or {})))
-    for i in range(controller.num_input_ports()):
-        port = controller.get_input_port(i)
-        if port.get_name() not in sources:
-            raise OrrError(
-                f"method '{method}': input port '{port.get_name()}' is not one of: "
-                + ", ".join(sources)
-            )
-        builder.Connect(sources[port.get_name()], port)
+    controller = add_method(builder, layout, method, method_sources(systems, perception), method_kwargs)
     builder.Connect(controller.GetOutputPort("command"), robot.GetInputPort("command"))
     if meshcat is not None:
         from orr_drake.systems.visualizer import NavigationVisualizer
@@ -200,3 +239,179 @@ def build_navigation_diagram(
     diagram = builder.Build()
     diagram.set_name(f"navigation[{cfg.name}, {method}, seed {seed}]")
     return NavigationDiagram(diagram, layout, method, logger)
+
+
+# --------------------------------------------------------------------------------------
+# A fleet: several robots, each with its whole stack, in one diagram
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class FleetDiagram:
+    """A built fleet diagram: N robot stacks (sub-diagrams ``robot_<i>``) around one world.
+
+    ``layout`` is the scene (robot 0's start and goal); ``robot_layouts[i]`` is robot i's
+    copy with its own start, goal and seed (``plants.fleet.robot_layout``).
+    """
+
+    diagram: Diagram
+    layout: Layout
+    tasks: FleetTasks
+    robot_layouts: list[Layout]
+    methods: list[str]
+    stacks: list[Diagram]
+    pose_loggers: list[VectorLogSink]
+
+    def __len__(self) -> int:
+        return len(self.stacks)
+
+    def system(self, index: int, name: str) -> System:
+        """Robot ``index``'s subsystem ``name`` (robot, lidar, detector, imu, monitor,
+        estimator, fusion, tracker, relation_graph, method, separation_guard, halt)."""
+        return self.stacks[index].GetSubsystemByName(name)
+
+
+def robot_seed(seed: int, index: int) -> int:
+    """Robot ``index``'s seed for its own noise draws (sensors, odometry, method): the
+    episode seed for robot 0, a draw from it for the others, so no two robots' sensors
+    share noise."""
+    if index == 0:
+        return int(seed)
+    return int(episode_rng(seed, STREAM_FLEET, index).integers(0, MAX_SEED))
+
+
+def build_robot_stack(layout: Layout, method: str, num_dynamic: int, method_kwargs: dict | None = None,
+                      name: str = "robot_0") -> Diagram:
+    """One fleet robot's whole stack as a diagram: robot, sensors, monitor, perception,
+    method, the separation guard (``controllers.separation``) and ``HaltWhenDone``.
+
+    Input ports:
+        objects: what the robot's sensors and monitor see (``systems.fleet.FleetView``).
+    Output ports:
+        pose, velocity (ground truth, for the world and the fleet view), status, comfort
+        (its monitor), pose_estimate, graph, scan, command (what reaches the wheels),
+        separation_cuts.
+    """
+    cfg = layout.scenario
+    f = cfg.fleet
+    builder = DiagramBuilder()
+    systems = add_robot_and_sensors(builder, layout, num_dynamic)
+    perception = add_perception(builder, layout, systems)
+    controller = add_method(builder, layout, method, method_sources(systems, perception), method_kwargs)
+    guard = builder.AddNamedSystem("separation_guard", SeparationGuard(
+        layout, f.min_separation, f.guard_margin, f.guard_horizon_s, cfg.control_period_s))
+    halt = builder.AddNamedSystem("halt", HaltWhenDone())
+    c = builder.Connect
+    c(controller.GetOutputPort("command"), guard.GetInputPort("command"))
+    c(perception["estimator"].GetOutputPort("pose_estimate"), guard.GetInputPort("pose_estimate"))
+    c(perception["tracker"].GetOutputPort("tracks"), guard.GetInputPort("tracks"))
+    c(systems["lidar"].GetOutputPort("scan"), guard.GetInputPort("scan"))
+    c(guard.GetOutputPort("command"), halt.GetInputPort("command"))
+    c(systems["monitor"].GetOutputPort("status"), halt.GetInputPort("status"))
+    c(halt.GetOutputPort("command"), systems["robot"].GetInputPort("command"))
+    first, *rest = OBJECT_READERS
+    builder.ExportInput(systems[first].GetInputPort("objects"), "objects")
+    for reader in rest:
+        builder.ConnectInput("objects", systems[reader].GetInputPort("objects"))
+    logger = LogVectorOutput(systems["robot"].GetOutputPort("pose"), builder, cfg.control_period_s)
+    logger.set_name("pose_logger")
+    named = {**systems, **perception, "halt": halt}
+    for port_name, system in (("pose", "robot"), ("velocity", "robot"), ("status", "monitor"),
+                              ("comfort", "monitor"), ("pose_estimate", "estimator"),
+                              ("graph", "relation_graph"), ("scan", "lidar"), ("command", "halt")):
+        builder.ExportOutput(named[system].GetOutputPort(port_name), port_name)
+    builder.ExportOutput(guard.GetOutputPort("cuts"), "separation_cuts")
+    stack = builder.Build()
+    stack.set_name(name)
+    return stack
+
+
+def build_fleet_diagram(
+    scenario: ScenarioConfig | str,
+    methods: str | list[str] = "classical",
+    seed: int = 0,
+    meshcat: Meshcat | None = None,
+    method_kwargs: dict | list[dict | None] | None = None,
+) -> FleetDiagram:
+    """Build the multi-robot diagram: ``fleet.size`` robots, each with its whole stack
+    (``build_robot_stack``), in one world, on the same tick.
+
+    Each robot's sensors and monitor see the world plus the other robots (``FleetView``:
+    class ``robot``, tracked like any moving obstacle), each keeps ``fleet.min_separation``
+    from the robots it tracks (``SeparationGuard``) and stands still once its own episode
+    is over. A ``FleetMonitor`` measures the fleet from ground truth.
+
+    Args:
+        scenario: a ScenarioConfig, or a built-in name / YAML path (its ``fleet.size`` is N;
+            with ``fleet.replace_orca_robots`` the scene's ORCA robots make room).
+        methods: one registered method for every robot, or a list of N (mixed allowed).
+        seed: episode seed: the scene, the starts and goals (``plants.fleet.fleet_tasks``)
+            and, through ``robot_seed``, every robot's noise.
+        meshcat: when given, every robot is drawn in its own colour (``FLEET_COLORS``).
+        method_kwargs: one dict for every robot, or a list of N.
+
+    Raises:
+        OrrError: an unknown method, a list of the wrong length; LayoutError: no layout.
+    """
+    cfg = load_scenario(scenario) if isinstance(scenario, str) else scenario
+    n = cfg.fleet.size
+    names = [methods] * n if isinstance(methods, str) else list(methods)
+    kwargs = method_kwargs if isinstance(method_kwargs, list) else [method_kwargs] * n
+    if len(names) != n or len(kwargs) != n:
+        raise OrrError(f"build_fleet_diagram: fleet.size is {n}; expected one method (and method_kwargs) "
+                       f"or a list of {n}, got {len(names)} methods and {len(kwargs)} method_kwargs")
+    for name in names:
+        method_factory(name)  # an unknown name fails here, before any work
+    cfg = fleet_scenario(cfg)
+    layout = generate_layout(cfg, seed)
+    tasks = fleet_tasks(layout)
+    layout = robot_layout(layout, tasks, 0)
+    layouts = [dataclasses.replace(robot_layout(layout, tasks, i), seed=robot_seed(seed, i))
+               for i in range(n)]
+    dt = cfg.control_period_s
+    builder = DiagramBuilder()
+    world = builder.AddNamedSystem("world", ObstacleWorld(layout, dt, robot_starts=tasks.starts))
+    num_dynamic = world.num_agents + world.num_vehicles + n - 1
+    id_base = len(world.GetOutputPort("objects").Allocate().get_value())  # past every id of the world
+    poses = builder.AddNamedSystem("poses", Multiplexer([3] * n))
+    velocities = builder.AddNamedSystem("velocities", Multiplexer([2] * n))
+    statuses = builder.AddNamedSystem("statuses", Multiplexer([STATUS_SIZE] * n))
+    c = builder.Connect
+    c(poses.get_output_port(0), world.GetInputPort("robot_pose"))
+    c(velocities.get_output_port(0), world.GetInputPort("robot_velocity"))
+    stacks, loggers = [], []
+    for i in range(n):
+        stack = builder.AddSystem(
+            build_robot_stack(layouts[i], names[i], num_dynamic, kwargs[i], f"robot_{i}"))
+        view = builder.AddNamedSystem(f"view_{i}", FleetView(i, n, cfg.robot.radius, tasks.goals[i], id_base))
+        c(world.GetOutputPort("objects"), view.GetInputPort("objects"))
+        c(poses.get_output_port(0), view.GetInputPort("poses"))
+        c(velocities.get_output_port(0), view.GetInputPort("velocities"))
+        c(view.GetOutputPort("objects"), stack.GetInputPort("objects"))
+        c(stack.GetOutputPort("pose"), poses.get_input_port(i))
+        c(stack.GetOutputPort("velocity"), velocities.get_input_port(i))
+        c(stack.GetOutputPort("status"), statuses.get_input_port(i))
+        stacks.append(stack)
+        loggers.append(stack.GetSubsystemByName("pose_logger"))
+    fleet_monitor = builder.AddNamedSystem("fleet_monitor", FleetMonitor(
+        tasks.goals, cfg.robot.radius, cfg.fleet.min_separation, cfg.fleet.deadlock_window_s, dt))
+    c(poses.get_output_port(0), fleet_monitor.GetInputPort("poses"))
+    c(statuses.get_output_port(0), fleet_monitor.GetInputPort("statuses"))
+    builder.ExportOutput(fleet_monitor.GetOutputPort("fleet_status"), "fleet_status")
+    if meshcat is not None:
+        from orr_drake.systems.visualizer import FLEET_COLORS, FLEET_ROOT, NavigationVisualizer
+
+        for i in range(n):
+            first = i == 0
+            vis = builder.AddNamedSystem(f"visualizer_{i}", NavigationVisualizer(
+                meshcat, layouts[i], **({} if first else {
+                    "root": f"{FLEET_ROOT}/robot_{i}", "scene": False,
+                    "color": FLEET_COLORS[i % len(FLEET_COLORS)], "num_rays": 24})))
+            c(stacks[i].GetOutputPort("pose"), vis.GetInputPort("pose"))
+            c(stacks[i].GetOutputPort("scan"), vis.GetInputPort("scan"))
+            if first:
+                c(world.GetOutputPort("objects"), vis.GetInputPort("objects"))
+                c(stacks[i].GetOutputPort("graph"), vis.GetInputPort("graph"))
+    diagram = builder.Build()
+    diagram.set_name(f"fleet[{cfg.name}, {n} robots, seed {seed}]")
+    return FleetDiagram(diagram, layout, tasks, layouts, names, stacks, loggers)

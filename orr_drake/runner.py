@@ -14,7 +14,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from orr_drake.config import ScenarioConfig, load_scenario
-from orr_drake.diagram import NavigationDiagram, build_navigation_diagram
+from orr_drake.diagram import FleetDiagram, NavigationDiagram, build_fleet_diagram, build_navigation_diagram
 from orr_drake.fileio import atomic_write_text
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.faults import fault_counts
@@ -68,8 +68,7 @@ def trajectory_hash(traj: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(traj, dtype=np.float64).tobytes()).hexdigest()
 
 
-def _method_systems(nav: NavigationDiagram) -> list:
-    method = nav.system("method")
+def _method_systems(method) -> list:
     out, stack = [], [method]
     while stack:  # the method and every system inside it, sub-diagrams included
         system = stack.pop()
@@ -79,23 +78,22 @@ def _method_systems(nav: NavigationDiagram) -> list:
     return out
 
 
-def _safety_stops(nav: NavigationDiagram, root_context) -> int:
+def _safety_stops(method, root_context) -> int:
     """Holds of the speed governor on the command path: ``orr``'s policy shield where there
     is one (the planner's own governor runs every tick as the fallback, in command or not),
     else the method's governor (``classical``). 0 for a method without one."""
     from orr_drake.controllers.safety import SpeedGovernor
 
-    governors = [s for s in _method_systems(nav) if isinstance(s, SpeedGovernor)]
+    governors = [s for s in _method_systems(method) if isinstance(s, SpeedGovernor)]
     shield = [s for s in governors if s.get_name() == "policy_shield"]
     chosen = shield or governors[:1]
     return sum(s.holds(s.GetMyContextFromRoot(root_context)) for s in chosen)
 
 
-def _arbiter_switches(nav: NavigationDiagram, root_context) -> int | None:
+def _arbiter_switches(method, root_context) -> int | None:
     """Switch count of the first Arbiter inside the method (None when it has none)."""
     from orr_drake.controllers.arbiter import Arbiter
 
-    method = nav.system("method")
     systems = [method] + (list(method.GetSystems()) if hasattr(method, "GetSystems") else [])
     for system in systems:
         if isinstance(system, Arbiter):
@@ -104,37 +102,36 @@ def _arbiter_switches(nav: NavigationDiagram, root_context) -> int | None:
     return None
 
 
-def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResult:
-    """Simulate ``nav`` until the monitor ends the episode; return its result."""
-    t0 = time.perf_counter()
-    diagram = nav.diagram
+def _run_until_over(diagram, done, cfg: ScenarioConfig, realtime_rate: float = 0.0):
+    """Simulate ``diagram`` until ``done(context)`` or one tick past the time limit."""
     simulator = Simulator(diagram)
-    context = simulator.get_mutable_context()
-    status_port = diagram.GetOutputPort("status")
 
     def monitor(ctx):
-        if status_port.Eval(ctx)[0] != RUNNING:
+        if done(ctx):
             return EventStatus.ReachedTermination(diagram, "episode over")
         return EventStatus.DidNothing()
 
     simulator.set_monitor(monitor)
     simulator.set_target_realtime_rate(realtime_rate)
     simulator.Initialize()
-    cfg = nav.layout.scenario
-    dt = cfg.control_period_s
     # One tick beyond the limit lets the monitor register the timeout.
-    simulator.AdvanceTo(cfg.task.time_limit_s + 2 * dt)
-    status = status_port.Eval(context)
+    simulator.AdvanceTo(cfg.task.time_limit_s + 2 * cfg.control_period_s)
+    return simulator.get_mutable_context()
+
+
+def _episode_result(layout: Layout, method_name: str, status, log, method, monitor, context,
+                    wall_s: float) -> EpisodeResult:
+    """One robot's ``EpisodeResult`` from its monitor ``status``, pose ``log`` and systems."""
+    cfg = layout.scenario
     code = int(status[0])
     if code == RUNNING:
         code = TIMEOUT
-    log = nav.pose_logger.FindLog(context)
     steps = int(status[1])
     traj = log.data().T[:steps].copy()
     return EpisodeResult(
         scenario=cfg.name,
-        method=nav.method,
-        seed=nav.layout.seed,
+        method=method_name,
+        seed=layout.seed,
         outcome=STATUS_NAMES[code],
         success=code == SUCCESS,
         collision=code == COLLISION,
@@ -144,22 +141,105 @@ def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResul
         steps=steps,
         min_clearance=float(status[3]),
         collided_with=EpisodeMonitor.HIT_KINDS[int(status[4])],
-        fallback_switches=_arbiter_switches(nav, context),
+        fallback_switches=_arbiter_switches(method, context),
         trajectory_hash=trajectory_hash(traj),
-        wall_s=round(time.perf_counter() - t0, 3),
+        wall_s=round(wall_s, 3),
         trajectory=traj,
-        faults=(fault_counts(cfg.faults, nav.layout.seed, steps, dt, cfg.sensors.lidar.beams)
+        faults=(fault_counts(cfg.faults, layout.seed, steps, cfg.control_period_s, cfg.sensors.lidar.beams)
                 if cfg.faults.any() else {}),
-        safety_stops=_safety_stops(nav, context),
-        **_comfort(nav, context, steps),
+        safety_stops=_safety_stops(method, context),
+        **_comfort(monitor, context, steps),
     )
 
 
-def _comfort(nav: NavigationDiagram, root_context, steps: int) -> dict:
-    monitor = nav.system("monitor")
+def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResult:
+    """Simulate ``nav`` until the monitor ends the episode; return its result."""
+    t0 = time.perf_counter()
+    status_port = nav.diagram.GetOutputPort("status")
+    context = _run_until_over(nav.diagram, lambda ctx: status_port.Eval(ctx)[0] != RUNNING,
+                              nav.layout.scenario, realtime_rate)
+    log = nav.pose_logger.FindLog(context)
+    return _episode_result(nav.layout, nav.method, status_port.Eval(context), log, nav.system("method"),
+                           nav.system("monitor"), context, time.perf_counter() - t0)
+
+
+def _comfort(monitor, root_context, steps: int) -> dict:
     ticks, gap = monitor.GetOutputPort("comfort").Eval(monitor.GetMyContextFromRoot(root_context))
     return {"discomfort_frequency": round(float(ticks) / steps, 9) if steps else 0.0,
             "min_pedestrian_gap": round(float(gap), 9) if math.isfinite(gap) else None}
+
+
+@dataclass
+class FleetResult:
+    """Outcome and metrics of one fleet episode (``diagram.build_fleet_diagram``).
+
+    ``robots`` holds each robot's own ``EpisodeResult`` (its seed is the robot's noise seed,
+    ``diagram.robot_seed``); the rest is the fleet's, from ground truth: every robot reached
+    its goal without contact (``all_success``), the last arrival (``makespan``, s; None
+    unless all succeeded), the summed path lengths, the smallest centre distance between two
+    robots, the time any pair spent below ``fleet.min_separation``, robot–robot contacts
+    (first ticks of contact, per pair), deadlocks (``fleet.deadlock_window_s`` without any
+    unfinished robot progressing) and, per robot, the ticks its separation guard changed
+    the command. ``wall_s`` is the only wall-clock figure.
+    """
+
+    scenario: str
+    methods: list[str]
+    seed: int
+    robots: list[EpisodeResult]
+    all_success: bool
+    makespan: float | None
+    total_path_length: float
+    min_robot_distance: float
+    time_below_separation: float
+    robot_collisions: int
+    deadlocks: int
+    separation_cuts: list[int]
+    steps: int
+    wall_s: float
+
+    def to_json_dict(self) -> dict:
+        """The JSON-ready metrics (each robot's as ``EpisodeResult.to_json_dict``)."""
+        d = {k: v for k, v in asdict(self).items() if k != "robots"}
+        d["robots"] = [r.to_json_dict() for r in self.robots]
+        for k in ("total_path_length", "min_robot_distance", "time_below_separation"):
+            d[k] = round(d[k], 9)
+        return d
+
+
+def simulate_fleet(fleet: FleetDiagram, realtime_rate: float = 0.0) -> FleetResult:
+    """Simulate a fleet diagram until every robot's episode is over (or the time limit)."""
+    t0 = time.perf_counter()
+    port = fleet.diagram.GetOutputPort("fleet_status")
+    cfg = fleet.layout.scenario
+    context = _run_until_over(fleet.diagram, lambda ctx: port.Eval(ctx)[0] == 0, cfg, realtime_rate)
+    wall = time.perf_counter() - t0
+    robots = []
+    for i, stack in enumerate(fleet.stacks):
+        sub = stack.GetMyContextFromRoot(context)
+        robots.append(_episode_result(
+            fleet.robot_layouts[i], fleet.methods[i], stack.GetOutputPort("status").Eval(sub),
+            fleet.pose_loggers[i].FindLog(context), fleet.system(i, "method"), fleet.system(i, "monitor"),
+            context, wall))
+    fs = port.Eval(context)
+    all_success = all(r.success for r in robots)
+    cuts = [int(st.GetOutputPort("separation_cuts").Eval(st.GetMyContextFromRoot(context))[0])
+            for st in fleet.stacks]
+    return FleetResult(
+        scenario=cfg.name, methods=list(fleet.methods), seed=fleet.layout.seed, robots=robots,
+        all_success=all_success, makespan=max(r.nav_time for r in robots) if all_success else None,
+        total_path_length=float(sum(r.path_length for r in robots)), min_robot_distance=float(fs[1]),
+        time_below_separation=float(fs[2]), robot_collisions=int(fs[3]), deadlocks=int(fs[4]),
+        separation_cuts=cuts, steps=max(r.steps for r in robots), wall_s=round(wall, 3))
+
+
+def run_fleet_episode(scenario: ScenarioConfig | str | Path, methods: str | list[str] = "classical",
+                      seed: int = 0, meshcat: Meshcat | None = None, realtime_rate: float = 0.0,
+                      method_kwargs: dict | list[dict | None] | None = None) -> FleetResult:
+    """Build the fleet diagram for ``(scenario, methods, seed)`` and simulate one episode."""
+    cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    fleet = build_fleet_diagram(cfg, methods, seed=seed, meshcat=meshcat, method_kwargs=method_kwargs)
+    return simulate_fleet(fleet, realtime_rate)
 
 
 def run_episode(
@@ -199,15 +279,39 @@ def write_html_replay(
     nav = build_navigation_diagram(cfg, method=method, seed=seed, meshcat=meshcat, layout=layout,
                                    method_kwargs=method_kwargs)
     vis = nav.system("visualizer")
-    # Frames only at the visualizer's publish times keep the replay small.
-    meshcat.StartRecording(frames_per_second=1.0 / vis.publish_period,
+    result = _record(meshcat, [vis], lambda: simulate(nav), lambda r: [r.trajectory], path)
+    return result
+
+
+def write_fleet_html_replay(
+    scenario: ScenarioConfig | str | Path,
+    methods: str | list[str] = "classical",
+    seed: int = 0,
+    path: str | Path = "replay.html",
+    method_kwargs: dict | list[dict | None] | None = None,
+) -> FleetResult:
+    """``write_html_replay`` for a fleet: every robot in its own colour, with its own goal,
+    trail and path (``diagram.build_fleet_diagram``)."""
+    from pydrake.geometry import MeshcatParams
+
+    cfg = scenario if isinstance(scenario, ScenarioConfig) else load_scenario(scenario)
+    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    fleet = build_fleet_diagram(cfg, methods, seed=seed, meshcat=meshcat, method_kwargs=method_kwargs)
+    visualizers = [fleet.diagram.GetSubsystemByName(f"visualizer_{i}") for i in range(len(fleet))]
+    return _record(meshcat, visualizers, lambda: simulate_fleet(fleet),
+                   lambda r: [robot.trajectory for robot in r.robots], path)
+
+
+def _record(meshcat: Meshcat, visualizers: list, run, trajectories, path: str | Path):
+    # Frames only at the visualizers' publish times keep the replay small.
+    meshcat.StartRecording(frames_per_second=1.0 / visualizers[0].publish_period,
                            set_visualizations_while_recording=False)
-    result = simulate(nav)
+    result = run()
     meshcat.StopRecording()
     meshcat.PublishRecording()
-    vis.finish(result.trajectory)
-    html = meshcat.StaticHtml()
+    for vis, traj in zip(visualizers, trajectories(result), strict=True):
+        vis.finish(traj)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, html)
+    atomic_write_text(path, meshcat.StaticHtml())
     return result

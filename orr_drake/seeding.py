@@ -23,6 +23,7 @@ STREAM_GOAL_CANDIDATES = 9
 STREAM_DAGGER = 10
 STREAM_LIDAR_FAULT = 11
 STREAM_DETECTOR_FAULT = 12
+STREAM_FLEET = 13
 
 _MASK = (1 << 64) - 1
 #: Seeds are integers in [0, MAX_SEED): below 2^63 no two accepted seeds share a generator

@@ -36,3 +36,11 @@ def test_readme_python_snippet_runs():
     assert blocks, "README has a Python example"
     for code in blocks:
         exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
+
+
+def test_fleet_example_draws_the_paths(tmp_path):
+    png = tmp_path / "fleet.png"
+    proc = subprocess.run([sys.executable, str(ROOT / "examples" / "fleet_cooperative.py"), "--seed", "3",
+                           "--png", str(png)], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("robot ") >= 4 and png.stat().st_size > 10_000

@@ -14,8 +14,24 @@ Columns of ``episodes.csv`` (``WALL_COLUMNS`` are wall-clock figures, the only o
 differ between reruns): scenario, method, episode, seed, outcome, success, collision,
 timeout, collisions, path_length, optimal_length, path_ratio, nav_time, steps,
 min_clearance, fallback_switches, discomfort_frequency, min_pedestrian_gap, trajectory_hash,
-wall_episode_s, wall_relation_ms, wall_decision_ms. Files written before the two
-pedestrian-comfort columns existed still read and compare (on the columns both have).
+wall_episode_s, wall_relation_ms, wall_decision_ms, then the fleet columns (``FLEET_COLUMNS``).
+Files written before the two pedestrian-comfort columns or the fleet columns existed still
+read and compare (on the columns both have).
+
+A fleet scene (``fleet.size`` N > 1, ``--robots N``) gives one row per episode for the
+whole fleet: ``success`` when every robot reached its goal without contact, ``collision``
+when any robot touched anything (``collisions`` counts those robots), ``timeout`` when
+some robot ran out of time and none collided; ``path_length`` and ``optimal_length`` are
+sums over the robots, ``nav_time`` the makespan (the last robot's time), ``steps`` the
+longest robot's, ``min_clearance`` and ``min_pedestrian_gap`` the smallest,
+``discomfort_frequency`` the robots' mean, ``fallback_switches`` the sum and
+``trajectory_hash`` a hash of the robots' hashes in order. The fleet columns add
+``robots`` (N; 1 for a single robot), ``robots_success`` (how many reached their goals),
+``min_robot_distance`` (centre to centre), ``time_below_separation`` (s below
+``fleet.min_separation``), ``robot_collisions`` (robot–robot contacts), ``deadlocks`` and
+``robot_outcomes`` (each robot's outcome, in order, joined by ``|``): per-robot figures in
+the row of their episode. Single-robot rows leave the fleet columns but ``robots`` and
+``robots_success`` empty.
 """
 
 from __future__ import annotations
@@ -43,9 +59,15 @@ COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "colli
            "collisions", "path_length", "optimal_length", "path_ratio", "nav_time", "steps", "min_clearance",
            "fallback_switches", "discomfort_frequency", "min_pedestrian_gap", "trajectory_hash",
            "wall_episode_s", "wall_relation_ms", "wall_decision_ms")
+#: The fleet's columns (the module docstring), after the others.
+FLEET_COLUMNS = ("robots", "robots_success", "min_robot_distance", "time_below_separation",
+                 "robot_collisions", "deadlocks", "robot_outcomes")
+COLUMNS = COLUMNS + FLEET_COLUMNS
 WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
 #: Columns added later: older files without them still read and compare.
-LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap")
+LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS)
+#: Columns read as text (the rest are numbers or empty).
+TEXT_COLUMNS = ("scenario", "method", "outcome", "trajectory_hash", "robot_outcomes")
 #: Where the episodes of ``evaluate`` run.
 BACKENDS = ("process", "ray")
 
@@ -100,9 +122,14 @@ def decision_stages(nav: Any) -> tuple[str, ...]:
     """The timed stages between the sensors and the wheel command of ``nav``'s method: every
     decision stage, less the relation graph where the method does not read it (the
     diagram builds the graph for every method, but only graph-reading methods wait for it)."""
+
+    return decision_stages_of(nav.diagram.GetSubsystemByName("method"))
+
+
+def decision_stages_of(method: Any) -> tuple[str, ...]:
+    """``decision_stages`` for a method system."""
     from orr_drake.timing import DECISION_STAGES
 
-    method = nav.diagram.GetSubsystemByName("method")
     if method.HasInputPort("graph"):
         return DECISION_STAGES
     return tuple(s for s in DECISION_STAGES if s != "relation_graph")
@@ -119,6 +146,8 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
     from orr_drake.timing import STAGE_CLOCK
 
     cfg = load_scenario(scenario, overrides)
+    if cfg.fleet.size > 1:
+        return _run_fleet_one(cfg, spec, episode, seed)
     nav = build_navigation_diagram(cfg, method=spec.method, seed=seed, method_kwargs=spec.method_kwargs())
     STAGE_CLOCK.reset()
     r = simulate(nav)
@@ -147,6 +176,54 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
         "trajectory_hash": r.trajectory_hash, "wall_episode_s": r.wall_s,
         "wall_relation_ms": 1e3 * STAGE_CLOCK.total(("relation_graph",)) / ticks,
         "wall_decision_ms": 1e3 * STAGE_CLOCK.total(decision_stages(nav)) / ticks,
+        "robots": 1, "robots_success": int(r.success and collisions == 0), "min_robot_distance": "",
+        "time_below_separation": "", "robot_collisions": "", "deadlocks": "", "robot_outcomes": "",
+    }
+
+
+def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
+    """The ``episodes.csv`` row of one fleet episode (the module docstring says how the
+    fleet's figures fill the columns). The wall figures are per robot and tick."""
+    import hashlib
+
+    from orr_drake.diagram import build_fleet_diagram
+    from orr_drake.evaluation.metrics import count_collisions, path_ratio, shortest_static_path
+    from orr_drake.runner import simulate_fleet
+    from orr_drake.timing import STAGE_CLOCK
+
+    fleet = build_fleet_diagram(cfg, spec.method, seed=seed, method_kwargs=spec.method_kwargs())
+    STAGE_CLOCK.reset()
+    r = simulate_fleet(fleet)
+    robot_ticks = max(sum(x.steps for x in r.robots), 1)
+    hits = [max(int(x.collision), count_collisions(x.trajectory, cfg.robot.radius, fleet.layout.size,
+                                                   fleet.layout.boxes, fleet.layout.circles))
+            for x in r.robots]
+    ok = [x.success and h == 0 for x, h in zip(r.robots, hits, strict=True)]
+    optimal = float(sum(shortest_static_path(lay) for lay in fleet.robot_layouts))
+    success = all(ok)
+    collided = any(h > 0 for h in hits)
+    switches = [x.fallback_switches for x in r.robots if x.fallback_switches is not None]
+    gaps = [x.min_pedestrian_gap for x in r.robots if x.min_pedestrian_gap is not None]
+    outcome = "success" if success else "collision" if collided else "timeout"
+    decision = decision_stages_of(fleet.stacks[0].GetSubsystemByName("method"))
+    return {
+        "scenario": cfg.name, "method": spec.label, "episode": episode, "seed": seed, "outcome": outcome,
+        "success": int(success), "collision": int(collided),
+        "timeout": int(not success and not collided and any(x.timeout for x in r.robots)),
+        "collisions": sum(h > 0 for h in hits), "path_length": r.total_path_length, "optimal_length": optimal,
+        "path_ratio": path_ratio(r.total_path_length, optimal, success),
+        "nav_time": max(x.nav_time for x in r.robots), "steps": r.steps,
+        "min_clearance": min(x.min_clearance for x in r.robots),
+        "fallback_switches": sum(switches) if switches else "",
+        "discomfort_frequency": sum(x.discomfort_frequency for x in r.robots) / len(r.robots),
+        "min_pedestrian_gap": min(gaps) if gaps else "",
+        "trajectory_hash": hashlib.sha256("".join(x.trajectory_hash for x in r.robots).encode()).hexdigest(),
+        "wall_episode_s": r.wall_s,
+        "wall_relation_ms": 1e3 * STAGE_CLOCK.total(("relation_graph",)) / robot_ticks,
+        "wall_decision_ms": 1e3 * STAGE_CLOCK.total(decision) / robot_ticks,
+        "robots": len(r.robots), "robots_success": sum(ok), "min_robot_distance": r.min_robot_distance,
+        "time_below_separation": r.time_below_separation, "robot_collisions": r.robot_collisions,
+        "deadlocks": r.deadlocks, "robot_outcomes": "|".join(x.outcome for x in r.robots),
     }
 
 
@@ -182,7 +259,7 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
         for row in reader:
             parsed: dict[str, Any] = {}
             for k, v in row.items():
-                if k in ("scenario", "method", "outcome", "trajectory_hash"):
+                if k in TEXT_COLUMNS:
                     parsed[k] = v
                 elif v == "":
                     parsed[k] = None
@@ -469,6 +546,6 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
     return len(common), diffs
 
 
-__all__ = ["COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "check_episodes_and_seed",
+__all__ = ["COLUMNS", "FLEET_COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "check_episodes_and_seed",
            "compare_episode_files", "evaluate",
            "format_cell", "read_episodes", "read_partial_rows", "rows_to_csv", "run_one"]

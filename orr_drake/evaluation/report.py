@@ -22,9 +22,17 @@ METRICS = (
     ("decision_ms", "wall_decision_ms", 1.0, False),
     ("discomfort_pct", "discomfort_frequency", 100.0, False),
     ("min_pedestrian_gap_m", "min_pedestrian_gap", 1.0, False),
+    # Fleet episodes only (the rows' ``robots`` > 1; ``evaluation.harness`` explains them).
+    ("robot_success_pct", "robot_success_share", 100.0, False),
+    ("min_robot_distance_m", "min_robot_distance", 1.0, False),
+    ("time_below_separation_s", "time_below_separation", 1.0, False),
+    ("robot_collisions", "robot_collisions", 1.0, False),
+    ("deadlock_pct", "deadlocked", 100.0, False),
 )
 #: Metrics compared between methods with ANOVA and Tukey's HSD.
 TESTED = ("success_pct", "collision_pct", "nav_time_s", "path_length_m")
+#: ... and, where the rows are fleet episodes, these too.
+FLEET_TESTED = ("robot_success_pct", "min_robot_distance_m", "deadlock_pct")
 ABLATION_METHODS = ("orr", "orr_raw", "no_orr")
 
 
@@ -42,14 +50,18 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """``{scenario: {"methods": {label: {metric: mean_ci}}, "tests": {metric: compare_methods}}}``."""
     scenarios: dict[str, Any] = {}
     for r in rows:
+        if (r.get("robots") or 1) > 1:  # a fleet row: the derived shares
+            r = {**r, "robot_success_share": float(r.get("robots_success") or 0) / float(r["robots"]),
+                 "deadlocked": float((r.get("deadlocks") or 0) > 0)}
         scenarios.setdefault(r["scenario"], {}).setdefault(r["method"], []).append(r)
     out: dict[str, Any] = {}
     for scen, by_method in scenarios.items():
         methods = {m: {key: mean_ci(_values(rs, col, scale, succ)) for key, col, scale, succ in METRICS}
                    | {"episodes": len(rs)} for m, rs in by_method.items()}
         tests = {}
+        fleet = any("robot_success_share" in r for rs in by_method.values() for r in rs)
         for key, col, scale, succ in METRICS:
-            if key in TESTED:
+            if key in TESTED or (fleet and key in FLEET_TESTED):
                 groups = {m: _values(rs, col, scale, succ) for m, rs in by_method.items()}
                 tests[key] = compare_methods(groups)
         out[scen] = {"methods": methods, "tests": tests}
@@ -127,6 +139,24 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                   "|---|---|---|---|"]
         lines += [f"| {scen} | {m} | {ci_cell(s['discomfort_pct'], 2)} | "
                   f"{ci_cell(s['min_pedestrian_gap_m'], 3)} |" for scen, m, s in comfort]
+        lines.append("")
+    fleet = [(scen, m, s) for scen, block in summary.items() for m, s in block["methods"].items()
+             if s["min_robot_distance_m"]["n"] > 0]
+    if fleet:
+        lines += ["## Fleets", "",
+                  "Fleet episodes (several robots of ours, each with its own stack): success in Table 1 "
+                  "is all robots at their goals without contact; here the share of robots that reached "
+                  "theirs, the episode's smallest centre distance between two robots, the time any pair "
+                  "spent below the separation constraint, robot–robot contacts per episode and the share "
+                  "of episodes with a deadlock (no unfinished robot getting closer to its goal for the "
+                  "deadlock window).", "",
+                  "| scenario | method | robots at goal % | min robot distance (m) | time below separation "
+                  "(s) | robot contacts | deadlock episodes % |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {scen} | {m} | {ci_cell(s['robot_success_pct'])} | "
+                  f"{ci_cell(s['min_robot_distance_m'], 3)} | {ci_cell(s['time_below_separation_s'], 2)} | "
+                  f"{ci_cell(s['robot_collisions'], 2)} | "
+                  f"{ci_cell(s['deadlock_pct'])} |" for scen, m, s in fleet]
         lines.append("")
     specs = {m["label"]: m["method"] for m in meta.get("methods", [])}
     ablation = [label for label, method in specs.items() if method in ABLATION_METHODS]

@@ -75,14 +75,20 @@ class ObstacleWorld(LeafSystem):
     it from the Context's state, so results depend on the Context alone.
 
     Input ports:
-        robot_pose: ``[x, y, theta]`` of our robot.
-        robot_velocity: ``[v, w]`` of our robot.
+        robot_pose: ``[x, y, theta]`` of our robot; with ``robot_starts`` of N robots (a
+            fleet), the N poses one after the other (3N).
+        robot_velocity: ``[v, w]`` of our robot (2N for a fleet).
     Output ports:
         objects: ``ObjectSet`` of static obstacles, dynamic obstacles and the target.
     """
 
-    def __init__(self, layout: Layout, dt: float = 0.05) -> None:
+    def __init__(self, layout: Layout, dt: float = 0.05, robot_starts: np.ndarray | None = None) -> None:
+        """``robot_starts (N, >=2)``: where our N robots start (a fleet; default: the layout's
+        one start). The ORCA agents avoid every one of them; vehicles need N = 1."""
         super().__init__()
+        starts = np.asarray(layout.start if robot_starts is None else robot_starts, dtype=float)
+        self._robot_starts = starts.reshape(-1, starts.shape[-1])[:, :2].copy()
+        self._nr = len(self._robot_starts)
         self._layout = layout
         self._dt = float(dt)
         self._seed = layout.seed
@@ -109,8 +115,10 @@ class ObstacleWorld(LeafSystem):
         veh[:, 0] = layout.vehicle_s0
         veh[:, 1] = layout.vehicle_speeds
         self._state_index = self.DeclareDiscreteState(BasicVector(x0))
-        self._robot_pose = self.DeclareVectorInputPort("robot_pose", 3)
-        self._robot_velocity = self.DeclareVectorInputPort("robot_velocity", 2)
+        if self._nr != 1 and self._nv:
+            raise ValueError("ObstacleWorld: vehicles yield to one robot; a fleet needs a scene without them")
+        self._robot_pose = self.DeclareVectorInputPort("robot_pose", 3 * self._nr)
+        self._robot_velocity = self.DeclareVectorInputPort("robot_velocity", 2 * self._nr)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "objects",
@@ -139,6 +147,11 @@ class ObstacleWorld(LeafSystem):
     def num_agents(self) -> int:
         """Number of ORCA agents (pedestrians and other robots)."""
         return self._na
+
+    @property
+    def num_robots(self) -> int:
+        """Number of our robots the world takes poses of (1, or a fleet's size)."""
+        return self._nr
 
     @property
     def num_vehicles(self) -> int:
@@ -197,10 +210,11 @@ class ObstacleWorld(LeafSystem):
             sim.set_agent_radius(k, float(lay.agent_radii[i]))
             sim.set_agent_max_speed(k, float(lay.agent_speeds[i]) * 1.2)
         if self._robot_visible:
-            k = sim.add_agent((float(lay.start[0]), float(lay.start[1])))
-            # ORCA keeps agents exactly touching when squeezed; people leave a little room
-            # around a robot, so they see it this much larger than it is.
-            sim.set_agent_radius(k, float(self._robot_radius) + ROBOT_PERSONAL_SPACE)
+            for start in self._robot_starts:
+                k = sim.add_agent((float(start[0]), float(start[1])))
+                # ORCA keeps agents exactly touching when squeezed; people leave a little room
+                # around a robot, so they see it this much larger than it is.
+                sim.set_agent_radius(k, float(self._robot_radius) + ROBOT_PERSONAL_SPACE)
         for _ in range(self._nv):
             k = sim.add_agent((-100.0, -100.0))
             sim.set_agent_radius(k, float(lay.vehicle_radius))
@@ -270,13 +284,15 @@ class ObstacleWorld(LeafSystem):
                 set_pref(i, tuple(prefs[i]))
             k = na
             if self._robot_visible:
-                # numpy's cos / sin (not libm's: they differ on AVX-512 machines).
-                vel = (float(rv[0] * np.cos(robot[2])), float(rv[0] * np.sin(robot[2])))
-                rx, ry, _ = robot.tolist()
-                set_pos(k, (rx, ry))
-                set_vel(k, vel)
-                set_pref(k, vel)
-                k += 1
+                for r in range(self._nr):
+                    pose, v = robot[3 * r:3 * r + 3], rv[2 * r]
+                    # numpy's cos / sin (not libm's: they differ on AVX-512 machines).
+                    vel = (float(v * np.cos(pose[2])), float(v * np.sin(pose[2])))
+                    rx, ry, _ = pose.tolist()
+                    set_pos(k, (rx, ry))
+                    set_vel(k, vel)
+                    set_pref(k, vel)
+                    k += 1
             if nv:
                 vp = veh_pos.tolist()
                 vv = (veh_dir * veh[:, 1:2]).tolist()

@@ -29,6 +29,14 @@ from orr_drake.systems.lidar import beam_angles
 #: Root of everything this visualizer draws in the Meshcat scene tree.
 ROOT = "/navigation"
 
+#: Where a fleet's second and later robots are drawn (``robot_<i>`` below it).
+FLEET_ROOT = f"{ROOT}/fleet"
+#: Body, trail and path colours of a fleet's robots, by index (robot 0 is ``COLORS["ego"]``).
+FLEET_COLORS = (
+    Rgba(0.10, 0.35, 0.90, 1.0), Rgba(0.05, 0.60, 0.45, 1.0), Rgba(0.85, 0.45, 0.05, 1.0),
+    Rgba(0.75, 0.10, 0.55, 1.0), Rgba(0.45, 0.30, 0.15, 1.0), Rgba(0.30, 0.30, 0.30, 1.0),
+)
+
 #: Colours by object type / kind.
 COLORS = {
     "floor": Rgba(0.96, 0.95, 0.92, 1.0),
@@ -89,6 +97,9 @@ class NavigationVisualizer(LeafSystem):
         trail_spacing: float = 0.2,
         max_crumbs: int = 300,
         max_edges: int = 40,
+        root: str = ROOT,
+        color: Rgba | None = None,
+        scene: bool = True,
     ) -> None:
         """Draw the static scene in ``meshcat``, set the top-down view, declare the ports.
 
@@ -100,11 +111,20 @@ class NavigationVisualizer(LeafSystem):
             trail_spacing: distance (m) the robot travels between breadcrumbs.
             max_crumbs: most breadcrumbs drawn; later motion shows only in ``finish``.
             max_edges: most relation-graph edges drawn per frame (the strongest).
+            root: where in the scene tree to draw (a fleet's robots draw under ``FLEET_ROOT``).
+            color: the robot's body, trail and path colour (default ``COLORS["ego"]``).
+            scene: draw the room, its static obstacles, routes and moving obstacles and set
+                the camera; False for a fleet's second and later robots, which draw only
+                themselves, their goal, rays, trail and path (their ``objects`` input may
+                then stay unconnected).
         """
         super().__init__()
         cfg = layout.scenario
         self._meshcat = meshcat
         self._layout = layout
+        self._root = str(root)
+        self._color = color if color is not None else COLORS["ego"]
+        self._scene = bool(scene)
         self._period = float(publish_period)
         self._radius = float(cfg.robot.radius)
         self._trail_spacing = float(trail_spacing)
@@ -129,8 +149,13 @@ class NavigationVisualizer(LeafSystem):
         self._crumb_objects = 0  # spheres created so far (reused by a later episode)
         self._last_crumb: np.ndarray | None = None
         self._last_time = -np.inf
-        self._draw_scene()
-        self._set_view()
+        if self._scene:
+            self._draw_scene()
+            self._set_view()
+        else:
+            self._meshcat.Delete(self._root)
+        self._draw_goal()
+        self._draw_robot()
 
     @property
     def meshcat(self) -> Meshcat:
@@ -151,11 +176,10 @@ class NavigationVisualizer(LeafSystem):
 
     def _draw_scene(self) -> None:
         mc, lay = self._meshcat, self._layout
-        cfg = lay.scenario
-        mc.Delete(ROOT)
+        mc.Delete(self._root)
         w, h = lay.size
-        mc.SetObject(f"{ROOT}/floor", Box(w, h, 0.02), COLORS["floor"])
-        mc.SetTransform(f"{ROOT}/floor", RigidTransform([w / 2, h / 2, -0.011]))
+        mc.SetObject(f"{self._root}/floor", Box(w, h, 0.02), COLORS["floor"])
+        mc.SetTransform(f"{self._root}/floor", RigidTransform([w / 2, h / 2, -0.011]))
         t = 0.15  # walls sit just outside the room so they do not hide its border region
         walls = [
             (w / 2, -t / 2, w + 2 * t, t),
@@ -164,26 +188,30 @@ class NavigationVisualizer(LeafSystem):
             (w + t / 2, h / 2, t, h),
         ]
         for i, (cx, cy, sx, sy) in enumerate(walls):
-            self._box(f"{ROOT}/walls/wall_{i}", cx, cy, sx, sy, _WALL_H, COLORS["wall"])
+            self._box(f"{self._root}/walls/wall_{i}", cx, cy, sx, sy, _WALL_H, COLORS["wall"])
         kinds = self._kinds(lay.box_kinds, len(lay.boxes))
         for i, (b, kind) in enumerate(zip(lay.boxes, kinds, strict=True)):
             color = COLORS["fixed"] if kind == "fixed" else COLORS["static"]
-            self._box(f"{ROOT}/static/box_{i}", (b[0] + b[2]) / 2, (b[1] + b[3]) / 2,
+            self._box(f"{self._root}/static/box_{i}", (b[0] + b[2]) / 2, (b[1] + b[3]) / 2,
                       b[2] - b[0], b[3] - b[1], _STATIC_H, color)
         kinds = self._kinds(lay.circle_kinds, len(lay.circles))
         for i, (c, kind) in enumerate(zip(lay.circles, kinds, strict=True)):
             color = COLORS["fixed"] if kind == "fixed" else COLORS["static"]
-            path = f"{ROOT}/static/circle_{i}"
+            path = f"{self._root}/static/circle_{i}"
             mc.SetObject(path, Cylinder(c[2], _STATIC_H), color)
             mc.SetTransform(path, RigidTransform([c[0], c[1], _STATIC_H / 2]))
-        goal = f"{ROOT}/goal"
-        mc.SetObject(goal, Cylinder(cfg.task.goal_tolerance, 0.03), COLORS["goal"])
-        mc.SetTransform(goal, RigidTransform([lay.goal[0], lay.goal[1], 0.015]))
         for i, route in enumerate(lay.routes):
             pts = np.vstack([route, route[:1]])
             verts = np.vstack([pts.T, np.full(len(pts), 0.01)])
-            mc.SetLine(f"{ROOT}/routes/route_{i}", verts, 2.0, COLORS["route"])
-        self._draw_robot()
+            mc.SetLine(f"{self._root}/routes/route_{i}", verts, 2.0, COLORS["route"])
+
+    def _draw_goal(self) -> None:
+        mc, lay = self._meshcat, self._layout
+        goal = f"{self._root}/goal"
+        c = self._color
+        color = COLORS["goal"] if self._scene else Rgba(c.r(), c.g(), c.b(), 0.5)
+        mc.SetObject(goal, Cylinder(lay.scenario.task.goal_tolerance, 0.03), color)
+        mc.SetTransform(goal, RigidTransform([lay.goal[0], lay.goal[1], 0.015]))
 
     @staticmethod
     def _kinds(kinds: tuple[str, ...], n: int) -> tuple[str, ...]:
@@ -196,8 +224,8 @@ class NavigationVisualizer(LeafSystem):
 
     def _draw_robot(self) -> None:
         mc, r = self._meshcat, self._radius
-        robot = f"{ROOT}/robot"
-        mc.SetObject(f"{robot}/body", Cylinder(r, _EGO_H), COLORS["ego"])
+        robot = f"{self._root}/robot"
+        mc.SetObject(f"{robot}/body", Cylinder(r, _EGO_H), self._color)
         mc.SetTransform(f"{robot}/body", RigidTransform([0, 0, _EGO_H / 2]))
         mc.SetObject(f"{robot}/heading", Box(r, 0.3 * r, 0.02), COLORS["heading"])
         mc.SetTransform(f"{robot}/heading", RigidTransform([r / 2, 0, _EGO_H + 0.01]))
@@ -246,11 +274,11 @@ class NavigationVisualizer(LeafSystem):
     def _reset_episode(self, t: float) -> None:
         mc = self._meshcat
         for oid in self._dynamic:
-            mc.SetProperty(f"{ROOT}/dynamic/obj_{oid}", "visible", False, t)
+            mc.SetProperty(f"{self._root}/dynamic/obj_{oid}", "visible", False, t)
         for k in range(self._crumbs):
-            mc.SetProperty(f"{ROOT}/trail/crumb_{k}", "visible", False, t)
+            mc.SetProperty(f"{self._root}/trail/crumb_{k}", "visible", False, t)
         for k in range(self._edges_visible):
-            mc.SetProperty(f"{ROOT}/graph/edge_{k}", "visible", False, t)
+            mc.SetProperty(f"{self._root}/graph/edge_{k}", "visible", False, t)
         self._edges_visible = 0
         self._dynamic = {oid: False for oid in self._dynamic}
         self._crumbs = 0
@@ -263,12 +291,13 @@ class NavigationVisualizer(LeafSystem):
         self._last_time = t
         pose = np.asarray(self._pose.Eval(context), dtype=float)
         mc = self._meshcat
-        mc.SetTransform(f"{ROOT}/robot", self._pose_transform(pose), t)
+        mc.SetTransform(f"{self._root}/robot", self._pose_transform(pose), t)
         scan = np.asarray(self._scan.Eval(context))[self._ray_idx]
         for k, r in enumerate(scan):
             r = float(r) if np.isfinite(r) else 1e-3  # an invalid beam (a fault) draws no ray
-            mc.SetProperty(f"{ROOT}/robot/rays/ray_{k}/length", "scale", [max(r, 1e-3), 1.0, 1.0], t)
-        self._update_dynamic(self._objects.Eval(context), t)
+            mc.SetProperty(f"{self._root}/robot/rays/ray_{k}/length", "scale", [max(r, 1e-3), 1.0, 1.0], t)
+        if self._scene:
+            self._update_dynamic(self._objects.Eval(context), t)
         self._update_trail(pose, t)
         if self._graph.HasValue(context):
             self._update_graph(self._graph.Eval(context), t)
@@ -281,7 +310,7 @@ class NavigationVisualizer(LeafSystem):
         for i in rows:
             oid = int(objects.ids[i])
             seen.add(oid)
-            path = f"{ROOT}/dynamic/obj_{oid}"
+            path = f"{self._root}/dynamic/obj_{oid}"
             kind = KIND_NAMES[int(objects.kinds[i])]
             height = _DYNAMIC_H.get(kind, 0.8)
             if oid not in self._dynamic:
@@ -297,7 +326,7 @@ class NavigationVisualizer(LeafSystem):
             mc.SetTransform(path, RigidTransform([float(x), float(y), height / 2]), t)
         for oid, visible in self._dynamic.items():
             if visible and oid not in seen:
-                mc.SetProperty(f"{ROOT}/dynamic/obj_{oid}", "visible", False, t)
+                mc.SetProperty(f"{self._root}/dynamic/obj_{oid}", "visible", False, t)
                 self._dynamic[oid] = False
 
     def _update_trail(self, pose: np.ndarray, t: float) -> None:
@@ -307,9 +336,10 @@ class NavigationVisualizer(LeafSystem):
         if self._crumbs >= self._max_crumbs:
             return
         mc = self._meshcat
-        path = f"{ROOT}/trail/crumb_{self._crumbs}"
+        path = f"{self._root}/trail/crumb_{self._crumbs}"
         if self._crumbs >= self._crumb_objects:
-            mc.SetObject(path, Sphere(2.5 * self._mark), COLORS["trail"])
+            trail = COLORS["trail"] if self._color is COLORS["ego"] else self._color
+            mc.SetObject(path, Sphere(2.5 * self._mark), trail)
             self._crumb_objects += 1
         # A crumb is placed once and never moves: hidden until the robot passes it.
         if t > 0:
@@ -333,7 +363,7 @@ class NavigationVisualizer(LeafSystem):
             pairs = np.column_stack([iu[order], ju[order]])
             strength = strength[order]
         for k, (i, j) in enumerate(pairs):
-            path = f"{ROOT}/graph/edge_{k}"
+            path = f"{self._root}/graph/edge_{k}"
             if k >= self._edges_drawn:
                 mc.SetObject(f"{path}/bar", Box(1.0, 1.0, 0.01), COLORS["edge"])
                 mc.SetTransform(f"{path}/bar", RigidTransform([0.5, 0, 0]))
@@ -350,7 +380,7 @@ class NavigationVisualizer(LeafSystem):
             mc.SetProperty(path, "scale", [length, width, 1.0], t)
             mc.SetProperty(path, "visible", True, t)
         for k in range(len(pairs), self._edges_visible):
-            mc.SetProperty(f"{ROOT}/graph/edge_{k}", "visible", False, t)
+            mc.SetProperty(f"{self._root}/graph/edge_{k}", "visible", False, t)
         self._edges_visible = len(pairs)
 
     # --- after the episode -------------------------------------------------------------
@@ -365,7 +395,8 @@ class NavigationVisualizer(LeafSystem):
         if traj.ndim != 2 or len(traj) < 2:
             return
         verts = np.vstack([traj[:, 0], traj[:, 1], np.full(len(traj), _PATH_Z)])
-        self._meshcat.SetLine(f"{ROOT}/path", verts, 3.0, COLORS["path"])
+        color = COLORS["path"] if self._color is COLORS["ego"] else self._color
+        self._meshcat.SetLine(f"{self._root}/path", verts, 3.0, color)
 
 
 _NO_GRAPH = empty_graph()
