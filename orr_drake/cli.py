@@ -67,9 +67,20 @@ def default_method(scenario: str) -> str:
     return "orr" if (MODELS_DIR / f"orr_{scenario}" / "policy.pt").is_file() else "classical"
 
 
+def _with_robots(overrides: dict, robots: int | None) -> dict:
+    """``overrides`` plus ``fleet.size`` from ``--robots`` (checked here, before any work)."""
+    if robots is None:
+        return overrides
+    from orr_drake.config import MAX_FLEET
+
+    if not 1 <= robots <= MAX_FLEET:
+        raise OrrError(f"--robots: expected a whole number of robots in [1, {MAX_FLEET}], got {robots}")
+    return {**overrides, "fleet.size": robots}
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """``orr-nav run``: one episode, optional replay, metrics as JSON."""
-    from orr_drake.config import MAX_FLEET, load_scenario
+    from orr_drake.config import load_scenario
     from orr_drake.diagram import build_navigation_diagram
     from orr_drake.methods.registry import learned_method_names, method_names
     from orr_drake.runner import simulate
@@ -82,12 +93,7 @@ def cmd_run(args: argparse.Namespace) -> int:
                        f"possible), got {args.realtime_rate}")
     _check_writable("--json", args.json)
     _check_writable("--html", args.html)
-    overrides = _parse_overrides(args.set)
-    if args.robots is not None:
-        if not 1 <= args.robots <= MAX_FLEET:
-            raise OrrError(f"--robots: expected a whole number of robots in [1, {MAX_FLEET}], "
-                           f"got {args.robots}")
-        overrides["fleet.size"] = args.robots
+    overrides = _with_robots(_parse_overrides(args.set), args.robots)
     cfg = load_scenario(args.scenario, overrides)
     if args.method is None:
         args.method = default_method(cfg.name)
@@ -275,14 +281,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     specs = _run_options(args)
     out = Path(args.out)
     _check_writable("--out", str(out), directory=True)
-    overrides = _parse_overrides(args.set)
-    if args.robots is not None:
-        from orr_drake.config import MAX_FLEET
-
-        if not 1 <= args.robots <= MAX_FLEET:
-            raise OrrError(f"--robots: expected a whole number of robots in [1, {MAX_FLEET}], "
-                           f"got {args.robots}")
-        overrides["fleet.size"] = args.robots
+    overrides = _with_robots(_parse_overrides(args.set), args.robots)
     if args.address is not None and args.backend != "ray":
         raise OrrError("--address: names a Ray cluster; it needs --backend ray")
     if args.backend == "ray":

@@ -318,3 +318,24 @@ def test_cli_runs_a_fleet_and_writes_its_json(tmp_path, capsys):
             "deadlocks", "total_path_length", "separation_cuts"} <= set(d)
     printed = capsys.readouterr().out
     assert printed.count("robot ") >= 4 and "4 robots" in printed
+
+
+def test_meshcat_draws_every_robot_in_its_own_place(tmp_path):
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    from orr_drake.runner import write_fleet_html_replay
+    from orr_drake.systems.visualizer import FLEET_ROOT, ROOT
+
+    meshcat = Meshcat(MeshcatParams(host="localhost"))
+    fleet = build_fleet_diagram(_cfg(**{"task.time_limit_s": 1.0}), "classical", seed=0, meshcat=meshcat)
+    result = simulate_fleet(fleet)
+    for i, robot in enumerate(result.robots):
+        root = ROOT if i == 0 else f"{FLEET_ROOT}/robot_{i}"
+        assert meshcat.HasPath(f"{root}/robot/body") and meshcat.HasPath(f"{root}/goal")
+        assert meshcat.HasPath(f"{root}/trail/crumb_0")
+        fleet.diagram.GetSubsystemByName(f"visualizer_{i}").finish(robot.trajectory)
+        assert meshcat.HasPath(f"{root}/path")
+    assert meshcat.HasPath(f"{ROOT}/floor") and not meshcat.HasPath(f"{FLEET_ROOT}/robot_1/floor")
+    html = tmp_path / "fleet.html"
+    r = write_fleet_html_replay(_cfg(**{"task.time_limit_s": 1.0}), "classical", 0, html)
+    assert html.stat().st_size > 100_000 and len(r.robots) == 4
