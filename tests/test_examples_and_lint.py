@@ -44,3 +44,14 @@ def test_fleet_example_draws_the_paths(tmp_path):
                            "--png", str(png)], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("robot ") >= 4 and png.stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("scene", sorted(p.name for p in (ROOT / "examples" / "scenarios").glob("*.yaml")))
+def test_example_scenarios_load_and_lay_out(scene):
+    from orr_drake.config import load_scenario
+    from orr_drake.plants.layout import generate_layout
+
+    cfg = load_scenario(str(ROOT / "examples" / "scenarios" / scene))
+    for seed in range(3):
+        layout = generate_layout(cfg, seed)
+        assert layout.static_clearance(layout.start[None, :2])[0] >= cfg.robot.radius
