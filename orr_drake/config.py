@@ -288,8 +288,8 @@ class FleetConfig:
     * ``min_separation``: the inter-robot distance constraint, centre to centre (m). Each
       robot enforces it from its own tracks (``controllers.separation``); the fleet monitor
       measures it from ground truth.
-    * ``guard_horizon_s``, ``guard_margin``: how far ahead the separation guard looks and the
-      extra distance it keeps for tracking error.
+    * ``guard_horizon_s``, ``guard_margin``: how far ahead the separation guard looks (at
+      least its rollout step, 0.1 s) and the extra distance it keeps for tracking error.
     * ``deadlock_window_s``: a deadlock is this long without any unfinished robot getting
       closer to its goal.
     * ``replace_orca_robots``: with ``size`` N > 1, N − 1 of the scene's ORCA robots are left
@@ -504,7 +504,7 @@ LIMITS: dict[str, float] = {
     "fleet.deadlock_window_s": 600.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
-MINIMA: dict[str, float] = {"control_period_s": 0.005}
+MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1}
 #: Most control ticks one episode may take (time limit / control period).
 MAX_TICKS = 200_000
 #: Most pieces of furniture one layout may be asked to place (density x area).
@@ -540,7 +540,9 @@ def _check_limits(cfg: Any, source: str) -> None:
         if any(v > hi for v in values):
             raise ScenarioError(source, key, f"expected a value <= {hi:g}, got {_show(obj)}")
     for key, lo in MINIMA.items():
-        obj = getattr(cfg, key)
+        obj = cfg
+        for part in key.split("."):
+            obj = getattr(obj, part)
         if obj < lo:
             raise ScenarioError(source, key, f"expected a value >= {lo:g}, got {_show(obj)}")
     ticks = cfg.task.time_limit_s / cfg.control_period_s

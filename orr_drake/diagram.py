@@ -306,6 +306,7 @@ def build_robot_stack(layout: Layout, method: str, num_dynamic: int, method_kwar
     c(perception["estimator"].GetOutputPort("pose_estimate"), guard.GetInputPort("pose_estimate"))
     c(perception["tracker"].GetOutputPort("tracks"), guard.GetInputPort("tracks"))
     c(systems["lidar"].GetOutputPort("scan"), guard.GetInputPort("scan"))
+    c(systems["monitor"].GetOutputPort("status"), guard.GetInputPort("status"))
     c(guard.GetOutputPort("command"), halt.GetInputPort("command"))
     c(systems["monitor"].GetOutputPort("status"), halt.GetInputPort("status"))
     c(halt.GetOutputPort("command"), systems["robot"].GetInputPort("command"))
@@ -372,7 +373,7 @@ def build_fleet_diagram(
     builder = DiagramBuilder()
     world = builder.AddNamedSystem("world", ObstacleWorld(layout, dt, robot_starts=tasks.starts))
     num_dynamic = world.num_agents + world.num_vehicles + n - 1
-    id_base = len(world.GetOutputPort("objects").Allocate().get_value())  # past every id of the world
+    id_base = world.num_object_ids  # the other robots' ids come after every id of the world
     poses = builder.AddNamedSystem("poses", Multiplexer([3] * n))
     velocities = builder.AddNamedSystem("velocities", Multiplexer([2] * n))
     statuses = builder.AddNamedSystem("statuses", Multiplexer([STATUS_SIZE] * n))

@@ -65,7 +65,7 @@ def test_fleet_tasks_conflict_and_are_clear(seed):
             if j != i + 2:
                 assert _segments_cross(a, b, t.starts[j, :2], t.goals[j])
     for pts in (t.starts[:, :2], t.goals):
-        assert np.all(layout.static_clearance(pts) >= cfg.task.clearance)
+        assert np.all(layout.static_clearance(pts) >= cfg.robot.radius + cfg.task.clearance)
         assert pair_distances(pts).min() >= cfg.fleet.min_separation
     heading = np.arctan2(t.goals[:, 1] - t.starts[:, 1], t.goals[:, 0] - t.starts[:, 0])
     np.testing.assert_allclose(t.starts[:, 2], heading)
@@ -136,6 +136,17 @@ def test_fleet_objects_add_the_other_robots_and_the_own_goal():
     assert len(alone) == 3  # a fleet of one sees no other robot
 
 
+def test_a_built_fleet_gives_every_object_its_own_id():
+    fleet = build_fleet_diagram(_cfg(), "goal_seeker", seed=0)
+    ctx = fleet.diagram.CreateDefaultContext()
+    for i in range(4):
+        view = fleet.diagram.GetSubsystemByName(f"view_{i}")
+        objects = view.GetOutputPort("objects").Eval(view.GetMyContextFromRoot(ctx))
+        assert len(set(objects.ids.tolist())) == len(objects)
+        assert np.count_nonzero(objects.kinds == ROBOT) == 3
+        np.testing.assert_array_equal(objects.positions[objects.types == TARGET][0], fleet.tasks.goals[i])
+
+
 def test_halt_when_done_passes_then_holds():
     halt = HaltWhenDone()
     ctx = halt.CreateDefaultContext()
@@ -169,6 +180,19 @@ def test_fleet_step_counts_distance_contacts_and_deadlocks():
     x = fleet_step(x, np.array([[1.0, 0.0], [0.45, 0.0]]), run, goals, np.array([0.5]), 0.8, 3)
     assert x[4] == x[6] - 1 and x[5] == 0  # progress ends it
     assert x[1] == 7  # every tick had a pair below 0.8 m
+
+
+def test_fleet_step_leaves_out_pairs_whose_episodes_are_over():
+    goals = np.array([[10.0, 0.0], [-10.0, 0.0], [0.0, 10.0]])
+    mon = FleetMonitor(goals, 0.25, 0.8, 5.0)
+    x = mon.CreateDefaultContext().get_discrete_state_vector().get_value().copy()
+    pos = np.array([[0.0, 0.0], [0.3, 0.0], [5.0, 5.0]])  # robots 0 and 1 touch, both over
+    radii = np.full(3, 0.5)
+    x = fleet_step(x, pos, np.array([False, False, True]), goals, radii, 0.8, 100)
+    assert x[2] == 0 and x[1] == 0  # no contact, no time below: only robot 2 runs, far from both
+    assert x[0] == pytest.approx(np.hypot(4.7, 5.0))
+    x = fleet_step(x, pos, np.array([True, False, True]), goals, radii, 0.8, 100)
+    assert x[2] == 1 and x[1] == 1 and x[0] == pytest.approx(0.3)
 
 
 def test_fleet_monitor_reports_makespan_once_all_are_over():
@@ -243,6 +267,56 @@ def test_scan_proxies_skip_the_map_and_pedestrians():
     np.testing.assert_allclose(scan_proxies(scan, angles, pose, layout, 3.0, 0.25, ped), [[8.75, 10.0]])
 
 
+def _guard_ctx(pose=(7.5, 10.0, 0.0), status: float = 0.0):
+    """A guard at ``pose`` in the cooperative lab (seed 0) with a noise-free scan of its
+    static map, commanded 0.6 m/s straight at a tracked robot 2.5 m ahead driving at it."""
+    from orr_drake.systems.lidar import Lidar
+
+    cfg = load_scenario("cooperative", {"sensors.lidar.sigma": 0.0})
+    layout = generate_layout(cfg, 0)
+    guard = SeparationGuard(layout, 0.8, 0.1, 1.0)
+    ctx = guard.CreateDefaultContext()
+    guard.GetInputPort("command").FixValue(ctx, [0.6, 0.0])
+    guard.GetInputPort("pose_estimate").FixValue(ctx, list(pose))
+    ahead = np.array(pose[:2]) + 2.5 * np.array([np.cos(pose[2]), np.sin(pose[2])])
+    tracks = Tracks(np.array([3]), np.array([DYNAMIC]), np.array([ROBOT]), ahead[None, :],
+                    -0.6 * np.array([[np.cos(pose[2]), np.sin(pose[2])]]), np.zeros((1, 2)),
+                    np.full((1, 2), 0.25), np.zeros((1, 6, 6)), np.ones(1), np.array([9]))
+    guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
+    lidar = Lidar(cfg.sensors.lidar, layout.size, layout.boxes, layout.circles, 0.05, 0)
+    lctx = lidar.CreateDefaultContext()
+    lidar.GetInputPort("pose").FixValue(lctx, list(pose))
+    lidar.GetInputPort("objects").FixValue(lctx, AbstractValue.Make(ObjectSet.empty()))
+    guard.GetInputPort("scan").FixValue(ctx, lidar.GetOutputPort("scan").Eval(lctx))
+    guard.GetInputPort("status").FixValue(ctx, [status, 0, 0, 0, 0, 0])
+    return guard, ctx
+
+
+def test_guard_turns_right_for_an_oncoming_robot_unless_the_scan_forbids_it():
+    guard, ctx = _guard_ctx()
+    v, w = guard.GetOutputPort("command").Eval(ctx)
+    assert w < 0.0 and v > 0.0  # keep right, in the open middle of the lab
+    # Along the south-west table's north edge, 5 cm from it:
+    # turning right would drive into the table, which the scan shows; straight on is clear.
+    guard, ctx = _guard_ctx(pose=(3.4, 7.70, 0.0))
+    v, w = guard.GetOutputPort("command").Eval(ctx)
+    assert w == 0.0 and v == pytest.approx(0.6)
+
+
+def test_guard_stops_counting_once_the_episode_is_over():
+    guard, ctx = _guard_ctx()
+    assert guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[0] == 1.0
+    guard, ctx = _guard_ctx(status=1.0)
+    assert guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[0] == 0.0
+
+
+def test_guard_refuses_a_horizon_below_its_step():
+    with pytest.raises(ValueError, match="horizon"):
+        SeparationGuard(generate_layout(load_scenario("cooperative"), 0), horizon=0.05)
+    with pytest.raises(Exception, match="fleet.guard_horizon_s"):
+        load_scenario("cooperative", {"fleet.guard_horizon_s": 0.05})
+
+
 def test_separation_guard_system_cuts_and_counts():
     cfg = load_scenario("cooperative")
     layout = generate_layout(cfg, 0)
@@ -255,6 +329,7 @@ def test_separation_guard_system_cuts_and_counts():
                     np.ones(1), np.array([9]))
     guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
     guard.GetInputPort("scan").FixValue(ctx, np.full(cfg.sensors.lidar.beams, np.inf))
+    guard.GetInputPort("status").FixValue(ctx, np.zeros(6))
     out = guard.GetOutputPort("command").Eval(ctx)
     assert out[0] == 0.0
     state = guard.EvalUniquePeriodicDiscreteUpdate(ctx)
@@ -339,3 +414,22 @@ def test_meshcat_draws_every_robot_in_its_own_place(tmp_path):
     html = tmp_path / "fleet.html"
     r = write_fleet_html_replay(_cfg(**{"task.time_limit_s": 1.0}), "classical", 0, html)
     assert html.stat().st_size > 100_000 and len(r.robots) == 4
+
+
+def test_evaluation_rows_and_report_of_a_fleet(tmp_path):
+    from orr_drake.evaluation.harness import COLUMNS, MethodSpec, read_episodes, rows_to_csv, run_one
+    from orr_drake.evaluation.report import render_markdown, summarize
+
+    over = {"fleet.size": 2, "task.time_limit_s": 3.0}
+    rows = [run_one("cooperative", MethodSpec(m, m), 0, 4, over) for m in ("classical", "goal_seeker")]
+    for row in rows:
+        assert set(COLUMNS) <= set(row) and row["robots"] == 2
+        assert len(row["robot_outcomes"].split("|")) == 2
+        assert row["robots_success"] <= 2 and row["success"] == int(row["robots_success"] == 2)
+    (tmp_path / "episodes.csv").write_text(rows_to_csv(rows))
+    back = read_episodes(tmp_path / "episodes.csv")
+    assert back[0]["robot_outcomes"] == rows[0]["robot_outcomes"]
+    text = render_markdown(summarize(back), {})
+    assert "## Fleets" in text and "| cooperative | classical |" in text
+    single = run_one("office", MethodSpec("goal_seeker", "goal_seeker"), 0, 0, {"task.time_limit_s": 1.0})
+    assert single["robots"] == 1 and single["min_robot_distance"] == "" and single["robot_outcomes"] == ""

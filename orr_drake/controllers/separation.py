@@ -8,7 +8,11 @@ to the largest fraction of the command whose closest approach to every tracked r
 at least ``min_separation + margin`` — or, where that cannot be had, that neither comes
 closer than standing still nor, with the other robot held in place, closer than it is now
 (``separation_speed``). Turning is never limited (a disc turning in place approaches
-nobody).
+nobody). Where the command would come within ``keep + band`` of another robot over the next
+seconds, the robot first turns right (``keep_right``); a turned command goes through the
+method's own LiDAR check again (``safety.safe_velocity``), so the turn never steers it into
+what its scan shows; where the scan cuts the turn, the unturned command is kept if it is
+no slower.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
 
+from orr_drake.controllers.safety import safe_velocity
 from orr_drake.objects import DYNAMIC, Tracks, kind_code
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.lidar import beam_angles
@@ -31,7 +36,7 @@ CHECK_DT = 0.1
 _EPS = 1e-6
 #: Metres from the static map within which a LiDAR return counts as the map itself.
 STATIC_TOL = 0.1
-#: Right turns (rad/s) the keep-right rule tries when the guard cuts the speed.
+#: Right turns (rad/s) the keep-right rule tries, smallest first.
 KEEP_RIGHT_TURNS = (0.25, 0.5, 0.75, 1.0)
 #: Seconds ahead the keep-right rule looks, and the band (m) beyond the separation it keeps.
 KEEP_RIGHT_LOOKAHEAD = 3.0
@@ -155,8 +160,9 @@ def scan_proxies(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, layout:
 
 
 class SeparationGuard(LeafSystem):
-    """Limits the forward speed of ``command`` so that other robots stay at least
-    ``min_separation + margin`` away (``separation_speed``). Direct feedthrough.
+    """Keeps other robots at least ``min_separation + margin`` away: the keep-right rule
+    and the speed bound of ``separation_speed``, the turned command re-checked against the
+    scan (``safe_velocity``, as the method's own governor checks it). Direct feedthrough.
 
     The other robots are the robot's tracks of kind ``robot`` (with their velocities) and,
     held where they are, the LiDAR returns its map does not explain (``scan_proxies``).
@@ -166,16 +172,20 @@ class SeparationGuard(LeafSystem):
         pose_estimate: the robot's EKF pose ``[x, y, theta]``.
         tracks: the robot's ``Tracks`` (world frame).
         scan: the robot's LiDAR ranges.
+        status: (optional) the robot's monitor status; once it is not RUNNING (0) the guard
+            stops counting (and so stops evaluating the method for it).
     Output ports:
-        command: ``[v', w]`` with ``|v'| <= |v|``.
-        cuts: ``[ticks]`` at whose command the guard cut the speed.
+        command: ``[v', w']``.
+        cuts: ``[ticks]`` of the running episode at which the guard changed the command
+            (cut the speed or turned right).
     """
 
     def __init__(self, layout: Layout, min_separation: float = 0.8, margin: float = 0.1,
                  horizon: float = 1.0, dt: float = 0.05) -> None:
         super().__init__()
-        if not (min_separation > 0 and margin >= 0 and horizon > 0):
-            raise ValueError("SeparationGuard: min_separation and horizon must be > 0, margin >= 0")
+        if not (min_separation > 0 and margin >= 0 and horizon >= CHECK_DT):
+            raise ValueError(f"SeparationGuard: min_separation must be > 0, margin >= 0 and horizon >= "
+                             f"{CHECK_DT} s (the rollout's step)")
         cfg = layout.scenario
         self._layout = layout
         self._keep = float(min_separation + margin)
@@ -183,34 +193,45 @@ class SeparationGuard(LeafSystem):
         self._radius = float(cfg.robot.radius)
         self._w_max = float(cfg.robot.w_max)
         self._angles = beam_angles(cfg.sensors.lidar)
+        self._range_max = float(cfg.sensors.lidar.range_max)
         # Farther than this no return can matter within the horizon at full speed.
         self._reach = self._keep + cfg.robot.v_max * self._horizon
         self._command = self.DeclareVectorInputPort("command", 2)
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._scan = self.DeclareVectorInputPort("scan", cfg.sensors.lidar.beams)
+        self._status = self.DeclareVectorInputPort("status", 6)
         self._out = self.DeclareVectorOutputPort("command", 2, self._calc)
         self._cuts = self.DeclareDiscreteState(1)
         self.DeclareVectorOutputPort("cuts", 1, self._calc_cuts, {self.xd_ticket()})
         self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._count)
 
     def _calc(self, context: Context, output: BasicVector) -> None:
-        v, w = self._command.Eval(context)
+        v, w = (float(x) for x in self._command.Eval(context))
         pose = self._pose.Eval(context)
         tracks = self._tracks.Eval(context)
+        scan = np.asarray(self._scan.Eval(context))
         others, vel = tracked_robots(tracks)
         if np.all(np.isfinite(pose)):
-            proxies = scan_proxies(self._scan.Eval(context), self._angles, pose, self._layout, self._reach,
-                                   self._radius, tracks)
+            proxies = scan_proxies(scan, self._angles, pose, self._layout, self._reach, self._radius, tracks)
             others = np.vstack([others, proxies])
             vel = np.vstack([vel, np.zeros_like(proxies)])
-        u, w = keep_right(float(v), float(w), pose, others, vel, self._keep, self._horizon, self._w_max)
-        output.SetFromVector([u, w])
+        u, w2 = keep_right(v, w, pose, others, vel, self._keep, self._horizon, self._w_max)
+        if w2 != w:
+            # The method checked its own arc against the scan, not this one: check it. Where
+            # the scan cuts the turn, keep the unturned command if that one goes as fast.
+            u_scan, _ = safe_velocity(u, w2, scan, self._angles, self._radius, self._range_max,
+                                      turn_offsets=())
+            if u_scan < u:
+                straight = separation_speed(v, w, pose, others, vel, self._keep, self._horizon)
+                u, w2 = (straight, w) if straight >= u_scan else (u_scan, w2)
+        output.SetFromVector([u, w2])
 
     def _count(self, context: Context, discrete_state: DiscreteValues) -> None:
+        if self._status.HasValue(context) and self._status.Eval(context)[0] != 0:
+            return  # the robot's episode is over (HaltWhenDone holds it): nothing to count
         # The output of this tick is cached from the robot's own update: no second rollout.
-        cut = bool(np.any(self._out.Eval(context) != self._command.Eval(context)))
-        if cut:
+        if bool(np.any(self._out.Eval(context) != self._command.Eval(context))):
             n = context.get_discrete_state(self._cuts).get_value()[0]
             discrete_state.set_value(self._cuts, [n + 1.0])
 

@@ -183,7 +183,8 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
 
 def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
     """The ``episodes.csv`` row of one fleet episode (the module docstring says how the
-    fleet's figures fill the columns). The wall figures are per robot and tick."""
+    fleet's figures fill the columns). ``wall_episode_s`` is the whole episode's; the
+    relation and decision figures are per robot and tick."""
     import hashlib
 
     from orr_drake.diagram import build_fleet_diagram

@@ -65,7 +65,8 @@ def antipodal_points(n: int, center: np.ndarray, radius: float, phase: float,
 def fleet_tasks(layout: Layout) -> FleetTasks:
     """Draw the fleet's starts and goals for ``layout`` (its seed and scenario's ``fleet``).
 
-    Every point is clear of the static shapes by ``task.clearance``, inside the room, at
+    Every point is clear of the static shapes and walls by the robot's radius +
+    ``task.clearance`` (as ``generate_layout`` keeps a single robot's start and goal), at
     least ``min_separation`` + ``START_GAP`` from the other robots' points of the same kind,
     every start clear of the ORCA agents' first positions, and every goal reachable from its
     start on the static map. Each robot starts facing its goal.
@@ -78,7 +79,7 @@ def fleet_tasks(layout: Layout) -> FleetTasks:
     n = f.size
     w, h = layout.size
     center = np.array(f.center if f.center else [w / 2, h / 2], dtype=float)
-    clear = max(cfg.task.clearance, cfg.robot.radius)
+    clear = cfg.robot.radius + cfg.task.clearance  # as generate_layout keeps start and goal clear
     rng = episode_rng(layout.seed, STREAM_FLEET)
     inflate = cfg.robot.radius + GRID_RESOLUTION * np.sqrt(0.5)
     occ = occupancy_grid(layout.size, layout.boxes, layout.circles, inflate, GRID_RESOLUTION)

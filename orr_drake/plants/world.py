@@ -149,6 +149,11 @@ class ObstacleWorld(LeafSystem):
         return self._na
 
     @property
+    def num_object_ids(self) -> int:
+        """How many ids the ``objects`` output uses (0 .. this - 1: static, moving, target)."""
+        return len(self._template)
+
+    @property
     def num_robots(self) -> int:
         """Number of our robots the world takes poses of (1, or a fleet's size)."""
         return self._nr

@@ -2,11 +2,13 @@
 
 * ``FleetView`` — what robot i's sensors and monitor see: the world's objects plus every
   other robot of ours (class ``robot``, dynamic), with its own goal as the target.
-* ``HaltWhenDone`` — holds a robot still once its monitor has ended its episode (at the
-  goal or after a contact), so it stays in the scene as an obstacle for the others.
-* ``FleetMonitor`` — ground-truth fleet metrics: the smallest inter-robot distance (centre
-  to centre), the time spent below the separation constraint, robot–robot contacts and
-  deadlocks (no unfinished robot getting closer to its goal for ``deadlock_window_s``).
+* ``HaltWhenDone`` — commands a robot to stop once its monitor has ended its episode (at
+  the goal or after a contact; it brakes at its motor's limit), so it stays in the scene as
+  an obstacle for the others.
+* ``FleetMonitor`` — ground-truth fleet metrics over the pairs with at least one robot still
+  running: the smallest inter-robot distance (centre to centre), the time spent below the
+  separation constraint, robot–robot contacts; and deadlocks (no unfinished robot getting
+  closer to its goal for ``deadlock_window_s``).
 
 The arithmetic lives in plain functions (``fleet_objects``, ``pair_distances``,
 ``fleet_step``), tested on their own.
@@ -137,21 +139,27 @@ def fleet_step(x: np.ndarray, positions: np.ndarray, running: np.ndarray, goals:
     """One tick of ``FleetMonitor``'s state ``x`` (returned as a new array).
 
     ``positions (N, 2)``: ground truth; ``running (N,)``: the robots whose episodes still
-    run; ``radii_sum`` per pair: contact distance. Counts a contact at its first tick, a
-    deadlock when ``window_ticks`` pass without any running robot getting ``PROGRESS_STEP``
-    closer to its goal than it has ever been (again after the next progress).
+    run; ``radii_sum`` per pair: contact distance. Only pairs with at least one running robot
+    count (two robots whose episodes are over, e.g. parked after touching, add nothing more).
+    Counts a contact at its first tick, and a deadlock when ``window_ticks`` pass without any
+    running robot getting ``PROGRESS_STEP`` closer to its goal than its closest approach
+    counted so far (the reference moves only by such steps, so creeping forward by less
+    does not count as progress); another deadlock only after progress.
     """
     n = len(positions)
     new = x.copy()
     tick = int(x[_TICKS])
     d = pair_distances(positions)
-    if len(d):
-        new[_MIN_DIST] = min(x[_MIN_DIST], float(d.min()))
-        new[_BELOW_TICKS] = x[_BELOW_TICKS] + float(d.min() < min_separation)
-        contact = d <= radii_sum
+    iu, ju = np.triu_indices(n, 1)
+    live = running[iu] | running[ju]
+    if live.any():
+        near = float(d[live].min())
+        new[_MIN_DIST] = min(x[_MIN_DIST], near)
+        new[_BELOW_TICKS] = x[_BELOW_TICKS] + float(near < min_separation)
+        touching = d <= radii_sum
         before = x[_FLEET_HEADER + n:] > 0
-        new[_CONTACTS] = x[_CONTACTS] + float(np.count_nonzero(contact & ~before))
-        new[_FLEET_HEADER + n:] = contact
+        new[_CONTACTS] = x[_CONTACTS] + float(np.count_nonzero(touching & live & ~before))
+        new[_FLEET_HEADER + n:] = np.where(live, touching, before)  # pairs both over: as they were
     best = x[_FLEET_HEADER:_FLEET_HEADER + n]
     to_goal = np.hypot(goals[:, 0] - positions[:, 0], goals[:, 1] - positions[:, 1])
     better = running & (to_goal < best - PROGRESS_STEP)
@@ -175,8 +183,8 @@ class FleetMonitor(LeafSystem):
         statuses: the robots' ``EpisodeMonitor`` statuses, one after the other (6N).
     Output ports:
         fleet_status: ``[running robots, min inter-robot distance, time below
-            min_separation (s), robot–robot contacts, deadlocks, makespan (s; NaN until all
-            robots have ended)]``.
+            min_separation (s), robot–robot contacts, deadlocks, the time the last robot's
+            episode ended (s; NaN until all have ended, whatever their outcomes)]``.
     """
 
     def __init__(self, goals: np.ndarray, radius: float, min_separation: float, deadlock_window_s: float,
