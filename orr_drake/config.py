@@ -310,6 +310,34 @@ class FleetConfig:
 
 
 @dataclass
+class NavigationConfig:
+    """Local-navigation behaviours a scenario may switch on (``navigation:``; the
+    robust-navigation issue). Off by default: the built-in scenes' recorded results were
+    measured without them.
+
+    * ``reverse_guard``: the speed governor checks reversing arcs against the scan as it
+      checks forward ones (``controllers.safety.safe_velocity``), not only when the scan is
+      partly blind.
+    * ``route_commitment_s``: the path selector keeps the route it follows (the global path
+      or D* Lite's detour) until the other has been preferred this long, unless the detour is
+      shorter by ``route_switch_margin`` m or the governor holds the robot; 0 switches at
+      once (``controllers.path_selector.PathSelector``).
+    * ``recovery``: stall detection and recovery behaviours — back up along a checked free
+      arc, rotate toward open space, hand back to the planner (``controllers.recovery``), in
+      ``classical`` after its speed governor and in ``orr`` after its arbiter.
+    * ``evasion``: evasive action against tracked moving objects predicted to come within
+      0.15 m of the robot in the next 2 s, even when they do not yield
+      (``controllers.evasion``); in ``orr`` a threat also hands over to the fallback.
+    """
+
+    reverse_guard: bool = False
+    recovery: bool = False
+    evasion: bool = False
+    route_commitment_s: float = 0.0
+    route_switch_margin: float = 1.0
+
+
+@dataclass
 class ScenarioConfig:
     """A complete scenario: world, obstacles, agents, robot, sensors and task."""
 
@@ -327,6 +355,7 @@ class ScenarioConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     relation: RelationConfig = field(default_factory=RelationConfig)
     fleet: FleetConfig = field(default_factory=FleetConfig)
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
     #: Where this scenario came from (file path or built-in name); not a YAML key.
     source: str = ""
 
@@ -344,7 +373,7 @@ _NON_NEGATIVE = {
     "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min", "pid_kp",
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
-    "jitter", "guard_margin",
+    "jitter", "guard_margin", "route_commitment_s", "route_switch_margin",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -502,6 +531,7 @@ LIMITS: dict[str, float] = {
     "fleet.size": MAX_FLEET, "fleet.circle_radius": 200.0, "fleet.jitter": 10.0,
     "fleet.min_separation": 10.0, "fleet.guard_horizon_s": 10.0, "fleet.guard_margin": 5.0,
     "fleet.deadlock_window_s": 600.0,
+    "navigation.route_commitment_s": 600.0, "navigation.route_switch_margin": 100.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1}

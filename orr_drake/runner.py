@@ -52,6 +52,15 @@ class EpisodeResult:
     discomfort_frequency: float = 0.0
     #: Smallest disc-to-disc gap to a pedestrian over the episode (m; None without any).
     min_pedestrian_gap: float | None = None
+    #: Times the method's path selector changed the route it follows (global path or D*
+    #: Lite's detour); None for methods without one.
+    route_switches: int | None = None
+    #: Recoveries (back up, rotate, replan) the method started (``navigation.recovery``);
+    #: None for methods without a ``RecoveryBehavior``.
+    recoveries: int | None = None
+    #: Ticks at which an ``EvasionGuard`` evaded a predicted collision
+    #: (``navigation.evasion``); None for methods without one.
+    evasion_ticks: int | None = None
 
     def to_json_dict(self) -> dict:
         """The JSON-ready metrics (trajectory itself left out; its hash is kept)."""
@@ -102,6 +111,37 @@ def _arbiter_switches(method, root_context) -> int | None:
     return None
 
 
+def _route_switches(method, root_context) -> int | None:
+    """Route switches of the method's path selector (None when it has none)."""
+    from orr_drake.controllers.path_selector import PathSelector
+
+    for system in _method_systems(method):
+        if isinstance(system, PathSelector):
+            ctx = system.GetMyContextFromRoot(root_context)
+            return int(system.GetOutputPort("route_switches").Eval(ctx)[0])
+    return None
+
+
+def _recoveries(method, root_context) -> int | None:
+    """Recoveries started by the method's ``RecoveryBehavior`` (None when it has none)."""
+    from orr_drake.controllers.recovery import RecoveryBehavior
+
+    found = [s for s in _method_systems(method) if isinstance(s, RecoveryBehavior)]
+    if not found:
+        return None
+    return sum(s.recoveries(s.GetMyContextFromRoot(root_context)) for s in found)
+
+
+def _evasion_ticks(method, root_context) -> int | None:
+    """Threat ticks of the method's ``EvasionGuard`` (None when it has none)."""
+    from orr_drake.controllers.evasion import EvasionGuard
+
+    found = [s for s in _method_systems(method) if isinstance(s, EvasionGuard)]
+    if not found:
+        return None
+    return sum(s.threat_ticks(s.GetMyContextFromRoot(root_context)) for s in found)
+
+
 def _run_until_over(diagram, done, cfg: ScenarioConfig, realtime_rate: float = 0.0):
     """Simulate ``diagram`` until ``done(context)`` or one tick past the time limit."""
     simulator = Simulator(diagram)
@@ -148,6 +188,9 @@ def _episode_result(layout: Layout, method_name: str, status, log, method, monit
         faults=(fault_counts(cfg.faults, layout.seed, steps, cfg.control_period_s, cfg.sensors.lidar.beams)
                 if cfg.faults.any() else {}),
         safety_stops=_safety_stops(method, context),
+        route_switches=_route_switches(method, context),
+        recoveries=_recoveries(method, context),
+        evasion_ticks=_evasion_ticks(method, context),
         **_comfort(monitor, context, steps),
     )
 

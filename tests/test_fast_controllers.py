@@ -46,7 +46,9 @@ def old_arc_free_length(v, w, pts, radius, horizon, steps):
 
 
 def old_safe_velocity(v, w, scan, angles, radius, range_max, margin=0.03, horizon=1.5, a_brake=1.0,
-                      steps=16, w_max=1.5, turn_offsets=(0.3, 0.6, 1.0)):
+                      steps=16, w_max=1.5, turn_offsets=(0.3, 0.6, 1.0), guard_reverse=False):
+    # The reference of the default path only (navigation.reverse_guard off).
+    assert not guard_reverse
     if not (np.isfinite(v) and np.isfinite(w)):
         return float("nan"), float("nan")
     blind = bool(np.isnan(scan).any())

@@ -66,3 +66,36 @@ def test_system_times_how_long_it_holds_the_robot():
     ctx.SetDiscreteState(gov.EvalUniquePeriodicDiscreteUpdate(ctx))
     assert gov.GetOutputPort("blocked_time").Eval(ctx)[0] == 0.0
     assert gov.holds(ctx) == 1
+
+
+def test_reverse_guard_checks_backing_up_against_the_scan():
+    # A wall 0.3 m behind: reversing into it is cut with navigation.reverse_guard, and left
+    # as it was without (the built-in scenes' recorded behaviour).
+    scan = _scan(boxes=[[-0.4, -5.0, -0.3, 5.0]])
+    assert safe_velocity(-0.3, 0.5, scan, ANGLES, R, CFG.range_max) == (-0.3, 0.5)
+    v, _ = safe_velocity(-0.3, 0.5, scan, ANGLES, R, CFG.range_max, guard_reverse=True)
+    assert -0.3 < v <= 0.0
+    # With the wall ahead instead, backing away is free either way.
+    ahead = _scan(boxes=[[0.35, -5.0, 0.45, 5.0]])
+    assert safe_velocity(-0.3, 0.0, ahead, ANGLES, R, CFG.range_max, guard_reverse=True) == (-0.3, 0.0)
+    gov = SpeedGovernor(CFG, R, dt=0.05, guard_reverse=True)
+    ctx = gov.CreateDefaultContext()
+    gov.GetInputPort("velocity_reference").FixValue(ctx, [-0.3, 0.0])
+    gov.GetInputPort("scan").FixValue(ctx, scan)
+    assert gov.GetOutputPort("velocity_reference").Eval(ctx)[0] > -0.3
+
+
+def test_with_the_reverse_guard_a_robot_touching_an_obstacle_may_move_away():
+    # A wall 0.26 m to the right (inside the footprint + margin): without the guard every
+    # arc counts as touching it; with it, driving along or away from it is free, into it not.
+    scan = _scan(boxes=[[-5.0, -0.36, 5.0, -0.26]])
+    assert safe_velocity(0.5, 0.0, scan, ANGLES, R, CFG.range_max, turn_offsets=())[0] == 0.0
+    guarded = {"turn_offsets": (), "guard_reverse": True}
+    assert safe_velocity(0.5, 0.0, scan, ANGLES, R, CFG.range_max, **guarded)[0] == 0.5
+    assert safe_velocity(0.5, 0.8, scan, ANGLES, R, CFG.range_max, **guarded)[0] == 0.5
+    v_in, _ = safe_velocity(0.5, -1.5, scan, ANGLES, R, CFG.range_max, **guarded)
+    assert v_in < 0.2
+    post = _scan(circles=[[0.0, -0.28, 0.05]])  # a post 0.23 m to the right, touching
+    assert safe_velocity(0.5, 0.0, post, ANGLES, R, CFG.range_max, **guarded)[0] > 0.3  # past it
+    assert safe_velocity(-0.3, 0.0, post, ANGLES, R, CFG.range_max, **guarded)[0] < -0.2  # back past it
+    assert safe_velocity(0.3, -1.5, post, ANGLES, R, CFG.range_max, **guarded)[0] < 0.1  # curling into it

@@ -113,6 +113,11 @@ class StallGate(LeafSystem):
 
     Input ports:
         pose_estimate: ``[x, y, theta]``.
+        recovery: (optional) a ``RecoveryBehavior``'s ``[phase, recoveries]``: while a
+            recovery runs, and for ``hold_s`` after it, the policy stays off the wheels, so
+            the fallback drives from where the recovery left the robot.
+        threat: (optional) an ``EvasionGuard``'s ``[threat, ticks]``: a predicted collision
+            holds the policy off the wheels the same way.
     Output ports:
         policy_available: ``[1]`` while the policy may drive, ``[0]`` during a hold.
     """
@@ -122,6 +127,8 @@ class StallGate(LeafSystem):
         super().__init__()
         self._stuck, self._hold, self._motion = float(stuck_after_s), float(hold_s), float(min_motion)
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
+        self._recovery = self.DeclareVectorInputPort("recovery", 2)
+        self._threat = self.DeclareVectorInputPort("threat", 2)
         # anchor x, anchor y, anchor time (< 0: not set), hold-until time
         self._state = self.DeclareDiscreteState([0.0, 0.0, -1.0, -1.0])
         self.DeclarePeriodicDiscreteUpdateEvent(float(dt), 0.0, self._update)
@@ -134,6 +141,9 @@ class StallGate(LeafSystem):
         x, y = np.asarray(self._pose.Eval(context), dtype=float)[:2].tolist()
         if not (math.isfinite(x) and math.isfinite(y)):
             return [ax, ay, t0, until]
+        for port in (self._recovery, self._threat):
+            if port.HasValue(context) and port.Eval(context)[0] != 0:
+                return [x, y, t, t + self._hold]  # recovering or evading: hold through it and after
         if t0 < 0 or self._moved(x - ax, y - ay):
             return [x, y, t, until]  # moving: restart the clock here
         if t - t0 >= self._stuck:

@@ -16,6 +16,7 @@ from pydrake.systems.framework import Context, LeafSystem
 from orr_drake.geometry import (
     points_at_nb,
     points_at_reference,
+    project_on_path,
     project_on_path_nb,
     project_on_path_reference,
 )
@@ -179,11 +180,27 @@ def _polyline_distance_reference(points: np.ndarray, poly: np.ndarray) -> np.nda
     return np.sqrt(np.einsum("psk,psk->ps", gap, gap)).min(axis=1)
 
 
+def path_length_from(point: np.ndarray, path: np.ndarray) -> float:
+    """Length of ``path`` from the projection of ``point`` on it to its end (inf for a
+    path of fewer than two points)."""
+    if len(path) < 2:
+        return math.inf
+    s, cum = project_on_path(np.asarray(point[:2], dtype=float), np.asarray(path, dtype=float))
+    return float(cum[-1] - s)
+
+
 class PathSelector(LeafSystem):
     """Follow the global path while its next metres are clear of tracked objects, else
     D* Lite's local path (when it has one). Also detour on D* Lite's path for
     ``detour_s`` once the speed governor has held the robot for ``stuck_after_s``.
-    Direct feedthrough (its only state is the end time of the current detour).
+
+    With ``commitment_s`` > 0 (``navigation.route_commitment_s``) the selector keeps the
+    route it follows until the rule above has preferred the other for ``commitment_s``, and
+    switches at once only to a detour shorter than the rest of the global path by
+    ``switch_margin`` m or when the governor holds the robot: a person crossing one route
+    no longer flips the robot between two doors. Direct feedthrough (its state: the end of
+    the current detour, the route followed at the last tick, since when the other one has
+    been preferred, and the number of route switches).
 
     Input ports:
         pose_estimate: ``[x, y, theta]``.
@@ -194,14 +211,20 @@ class PathSelector(LeafSystem):
     Output ports:
         path: abstract ``(K, 2)``.
         selection: ``[1]`` while the local path is followed, else ``[0]``.
+        route_switches: ``[n]`` times the followed route changed, as of the last tick.
     """
 
     def __init__(self, clearance: float, distance: float = 3.0, horizon_s: float = 1.0,
-                 dt: float = 0.05, stuck_after_s: float = 1.0, detour_s: float = 4.0) -> None:
+                 dt: float = 0.05, stuck_after_s: float = 1.0, detour_s: float = 4.0,
+                 commitment_s: float = 0.0, switch_margin: float = 1.0) -> None:
         super().__init__()
         self._dt, self._stuck_after, self._detour = float(dt), float(stuck_after_s), float(detour_s)
+        self._commit, self._margin = float(commitment_s), float(switch_margin)
         self._blocked = self.DeclareVectorInputPort("blocked_time", 1)
         self._detour_until = self.DeclareDiscreteState([-1.0])
+        # [route followed last tick (1 local), time the other route began to be preferred
+        # (-1: it is not), route switches]
+        self._route = self.DeclareDiscreteState([0.0, -1.0, 0.0])
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self._clearance = float(clearance)
         self._distance = float(distance)
@@ -215,6 +238,10 @@ class PathSelector(LeafSystem):
                                        self._calc)
         self.DeclareVectorOutputPort("selection", 1,
                                      lambda c, o: o.SetFromVector([float(self._use_local(c))]))
+        self.DeclareVectorOutputPort(
+            "route_switches", 1,
+            lambda c, o: o.SetFromVector([c.get_discrete_state(self._route).get_value()[2]]),
+            {self.xd_ticket()})
 
     def _stuck(self, context: Context) -> bool:
         return self._blocked.HasValue(context) and float(self._blocked.Eval(context)[0]) >= self._stuck_after
@@ -222,8 +249,12 @@ class PathSelector(LeafSystem):
     def _update(self, context: Context, state) -> None:
         if self._stuck(context):
             state.set_value(self._detour_until, [context.get_time() + self._detour])
+        use, pending = self._decide(context)
+        last, _, switches = context.get_discrete_state(self._route).get_value()
+        state.set_value(self._route, [float(use), pending, switches + float(use != bool(last))])
 
-    def _use_local(self, context: Context) -> bool:
+    def _prefers_local(self, context: Context) -> bool:
+        """The selection rule without commitment."""
         local = self._local.Eval(context)
         if len(local) == 0:
             return False
@@ -234,6 +265,30 @@ class PathSelector(LeafSystem):
             return True
         return path_ahead_blocked(self._pose.Eval(context), self._global.Eval(context),
                                   self._tracks.Eval(context), self._clearance, self._distance, self._horizon)
+
+    def _decide(self, context: Context) -> tuple[bool, float]:
+        """``(follow the local path, since when the other route has been preferred)``."""
+        wish = self._prefers_local(context)
+        if self._commit <= 0.0:
+            return wish, -1.0
+        last, since, _ = context.get_discrete_state(self._route).get_value()
+        on_local = bool(last) and len(self._local.Eval(context)) > 0
+        if wish == on_local:
+            return on_local, -1.0
+        t = context.get_time()
+        if wish and (self._stuck(context) or self._shorter_detour(context)):
+            return True, -1.0
+        if since >= 0.0 and t - since >= self._commit - 1e-9:
+            return wish, -1.0
+        return on_local, since if since >= 0.0 else t
+
+    def _shorter_detour(self, context: Context) -> bool:
+        pose = self._pose.Eval(context)
+        local = path_length_from(pose, self._local.Eval(context))
+        return local + self._margin < path_length_from(pose, self._global.Eval(context))
+
+    def _use_local(self, context: Context) -> bool:
+        return self._decide(context)[0]
 
     def _calc(self, context: Context, output: AbstractValue) -> None:
         chosen = self._local if self._use_local(context) else self._global

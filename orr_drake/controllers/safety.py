@@ -158,7 +158,7 @@ def _returns_within(scan: np.ndarray, angles: np.ndarray, range_max: float, reac
 def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
     margin: float = 0.03, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
-    w_max: float = 1.5, turn_offsets: tuple[float, ...] = (0.3, 0.6, 1.0),
+    w_max: float = 1.5, turn_offsets: tuple[float, ...] = (0.3, 0.6, 1.0), guard_reverse: bool = False,
 ) -> tuple[float, float]:
     """Limit ``v`` so that the arc of ``(v, w)`` stays clear of the scan's returns.
 
@@ -175,6 +175,12 @@ def safe_velocity(
         ``(v_safe, w_safe)``; ``(nan, nan)`` for a non-finite reference. Invalid beams go
         through ``fill_invalid_beams``: stray ones take a neighbour's range, a sector of them
         blocks the arcs that head into it (a LiDAR blackout stops all forward motion).
+        Reversing is checked the same way, mirrored, when part of the scan is blind or
+        ``guard_reverse`` is set (``navigation.reverse_guard``). With ``guard_reverse`` a
+        robot already closer to a return than its footprint + margin (parked against an
+        obstacle) may move as long as it gets no closer to any return than it is now,
+        instead of being held on every arc: the governor checks every direction and lets
+        the robot move along or away.
     """
     if type(v) is float and type(w) is float:
         finite = math.isfinite(v) and math.isfinite(w)
@@ -189,12 +195,12 @@ def safe_velocity(
         # arcs into them are cut, arcs away from them are not (the 1 µm keeps a return exactly
         # at the footprint's edge from counting as already touched, by rounding).
         scan = fill_invalid_beams(scan, angles, blocked_range=radius + margin + 1e-6)
-    if v < 0.0 and blind:
-        # With part of the scan blind, reversing is guarded too: backwards along (v, w) is
-        # forwards along (-v, -w) in the frame mirrored front to back. (With a clean scan,
-        # reversing stays unguarded, as the shipped results were measured; see issue 19.)
+    if v < 0.0 and (blind or guard_reverse):
+        # Backwards along (v, w) is forwards along (-v, -w) in the frame mirrored front to
+        # back. (With a clean scan and no ``guard_reverse``, reversing stays unguarded, as
+        # the built-in scenes' results were measured.)
         back, w_back = safe_velocity(-v, -w, scan, np.pi - angles, radius, range_max, margin, horizon,
-                                     a_brake, steps, w_max, ())
+                                     a_brake, steps, w_max, (), guard_reverse=guard_reverse)
         return -back, -w_back
     if v <= 0.0:
         return float(v), float(w)
@@ -203,8 +209,15 @@ def safe_velocity(
     if len(pts) == 0:
         return float(v), float(w)
 
+    touch = foot
+    if guard_reverse:
+        nearest = float(np.sqrt(np.einsum("ij,ij->i", pts, pts).min()))
+        if nearest < foot:
+            # Already inside the margin: what counts as touching is coming any closer.
+            touch = max(nearest - 1e-6, 0.0)
+
     def speed_on(wc: float) -> float:
-        free = _arc_free_length(v, wc, pts, foot, horizon, steps)
+        free = _arc_free_length(v, wc, pts, touch, horizon, steps)
         x = 2.0 * a_brake * max(free, 0.0)
         return min(v, math.sqrt(x) if type(x) is float and x >= 0.0 else float(np.sqrt(x)))
 
@@ -239,8 +252,11 @@ class SpeedGovernor(LeafSystem):
     """
 
     def __init__(self, lidar: LidarConfig, radius: float, margin: float = 0.03,
-                 horizon: float = 1.5, a_brake: float = 1.0, dt: float = 0.05) -> None:
+                 horizon: float = 1.5, a_brake: float = 1.0, dt: float = 0.05,
+                 guard_reverse: bool = False) -> None:
+        """``guard_reverse``: check reversing arcs too (``safe_velocity``)."""
         super().__init__()
+        self._guard_reverse = bool(guard_reverse)
         self._dt = float(dt)
         self._blocked = self.DeclareDiscreteState(1)
         self._holds = self.DeclareDiscreteState(1)  # times it brought the robot to a hold
@@ -262,7 +278,7 @@ class SpeedGovernor(LeafSystem):
         v, w = np.asarray(self._ref.Eval(context), dtype=float).tolist()
         return safe_velocity(
             v, w, np.asarray(self._scan.Eval(context)), self._angles, self._radius,
-            self._range_max, self._margin, self._horizon, self._a_brake)
+            self._range_max, self._margin, self._horizon, self._a_brake, guard_reverse=self._guard_reverse)
 
     @timed("speed_governor")
     def _calc(self, context: Context, output: BasicVector) -> None:

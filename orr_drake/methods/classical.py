@@ -14,11 +14,13 @@ from __future__ import annotations
 import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
+from orr_drake.controllers.evasion import EvasionGuard
 from orr_drake.controllers.global_planner import GlobalPlanner
 from orr_drake.controllers.local_planner import DStarLitePlanner
 from orr_drake.controllers.path_follower import PathFollower
 from orr_drake.controllers.path_selector import PathSelector
 from orr_drake.controllers.pid import PidTracker
+from orr_drake.controllers.recovery import RecoveryBehavior
 from orr_drake.controllers.safety import SpeedGovernor
 from orr_drake.plants.layout import Layout
 
@@ -36,14 +38,22 @@ def add_dstar_chain(
     dt = cfg.control_period_s
     local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
     follow = b.AddNamedSystem(follower_name, PathFollower(layout))
-    governor = b.AddNamedSystem("speed_governor",
-                                SpeedGovernor(cfg.sensors.lidar, cfg.robot.radius, dt=dt))
+    governor = b.AddNamedSystem("speed_governor", SpeedGovernor(
+        cfg.sensors.lidar, cfg.robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard))
     b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
     return local, follow, governor
 
 
+def make_recovery(layout: Layout) -> RecoveryBehavior:
+    """The ``RecoveryBehavior`` for ``layout``'s robot, goal and LiDAR."""
+    cfg = layout.scenario
+    return RecoveryBehavior(cfg.sensors.lidar, cfg.robot.radius, layout.goal, cfg.task.goal_tolerance,
+                            dt=cfg.control_period_s)
+
+
 def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
-                   with_pid: bool = True, global_path: np.ndarray | None = None) -> Diagram:
+                   with_pid: bool = True, global_path: np.ndarray | None = None,
+                   recovery: bool | None = None) -> Diagram:
     """The classical method for ``layout`` as a Diagram.
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; outputs
@@ -57,13 +67,21 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
     the gym env use, which only read its ``path`` and ``velocity_reference``.
     ``global_path`` is the layout's global path when the caller has already planned it
     (``plan_global_path(layout, layout.seed)``, as the gym env does at reset).
+    ``recovery`` (default: the scenario's ``navigation`` switches) puts the
+    ``EvasionGuard`` (``navigation.evasion``) and the ``RecoveryBehavior``
+    (``navigation.recovery``) after the speed governor; ``velocity_reference`` is then the
+    last one's output. ``recovery=False`` leaves both out (``orr`` adds its own after its
+    arbiter).
     """
     cfg = layout.scenario
     dt = cfg.control_period_s
     b = DiagramBuilder()
     glob = b.AddNamedSystem("global_planner", GlobalPlanner(layout, layout.seed, path=global_path))
     local, follow, governor = add_dstar_chain(b, layout, local_planner)
-    select = b.AddNamedSystem("path_selector", PathSelector(cfg.robot.radius + 0.3, dt=dt))
+    nav = cfg.navigation
+    select = b.AddNamedSystem("path_selector", PathSelector(
+        cfg.robot.radius + 0.3, dt=dt, commitment_s=nav.route_commitment_s,
+        switch_margin=nav.route_switch_margin))
     b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
     b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
     b.Connect(select.GetOutputPort("path"), follow.GetInputPort("path"))
@@ -74,12 +92,25 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
     b.ConnectInput("pose_estimate", select.GetInputPort("pose_estimate"))
     b.ExportInput(local.GetInputPort("tracks"), "tracks")
     b.ConnectInput("tracks", select.GetInputPort("tracks"))
+    reference = governor.GetOutputPort("velocity_reference")
+    if cfg.navigation.evasion if recovery is None else recovery:
+        evade = b.AddNamedSystem("evasion", EvasionGuard(cfg))
+        b.Connect(reference, evade.GetInputPort("velocity_reference"))
+        for name in ("pose_estimate", "tracks", "scan"):
+            b.ConnectInput(name, evade.GetInputPort(name))
+        reference = evade.GetOutputPort("velocity_reference")
+    if cfg.navigation.recovery if recovery is None else recovery:
+        rec = b.AddNamedSystem("recovery", make_recovery(layout))
+        b.Connect(reference, rec.GetInputPort("velocity_reference"))
+        b.ConnectInput("pose_estimate", rec.GetInputPort("pose_estimate"))
+        b.ConnectInput("scan", rec.GetInputPort("scan"))
+        reference = rec.GetOutputPort("velocity_reference")
     if with_pid:
         pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
-        b.Connect(governor.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))
+        b.Connect(reference, pid.GetInputPort("velocity_reference"))
         b.ExportInput(pid.GetInputPort("velocity_estimate"), "velocity_estimate")
         b.ExportOutput(pid.GetOutputPort("command"), "command")
-    b.ExportOutput(governor.GetOutputPort("velocity_reference"), "velocity_reference")
+    b.ExportOutput(reference, "velocity_reference")
     b.ExportOutput(select.GetOutputPort("path"), "path")
     b.ExportOutput(select.GetOutputPort("selection"), "selection")
     diagram = b.Build()

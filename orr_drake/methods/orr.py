@@ -22,10 +22,11 @@ from pathlib import Path
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from orr_drake.controllers.arbiter import Arbiter, StallGate
+from orr_drake.controllers.evasion import EvasionGuard
 from orr_drake.controllers.pid import PidTracker
 from orr_drake.controllers.safety import SpeedGovernor
 from orr_drake.errors import OrrError
-from orr_drake.methods.classical import make_classical
+from orr_drake.methods.classical import make_classical, make_recovery
 from orr_drake.plants.layout import Layout
 from orr_drake.policy.blocks import ObservationBuilder
 from orr_drake.policy.checkpoint import resolve_policy
@@ -47,7 +48,8 @@ def _add_planner_and_policy(b: DiagramBuilder, layout: Layout, policy: str | Pat
     obs = b.AddNamedSystem("observation", ObservationBuilder(
         layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
     # The learned methods use the planner's path and governed command, never its PID.
-    planner = b.AddNamedSystem("planner", make_classical(layout, with_pid=False))
+    # orr's own evasion and recovery (after the arbiter) cover the planner's command too.
+    planner = b.AddNamedSystem("planner", make_classical(layout, with_pid=False, recovery=False))
     b.Connect(planner.GetOutputPort("path"), obs.GetInputPort("global_path"))
     b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
     b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
@@ -83,7 +85,8 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
                                                   w_limits=(-robot.w_max, robot.w_max), dt=dt))
     pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
     if shield:
-        guard = b.AddNamedSystem("policy_shield", SpeedGovernor(cfg.sensors.lidar, robot.radius, dt=dt))
+        guard = b.AddNamedSystem("policy_shield", SpeedGovernor(
+            cfg.sensors.lidar, robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard))
         b.Connect(pol.GetOutputPort("policy_command"), guard.GetInputPort("velocity_reference"))
         b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
         b.ConnectInput("scan", guard.GetInputPort("scan"))
@@ -93,7 +96,24 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     else:
         b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
     b.Connect(planner.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
-    b.Connect(arbiter.GetOutputPort("command"), pid.GetInputPort("velocity_reference"))
+    reference = arbiter.GetOutputPort("command")
+    if cfg.navigation.evasion:
+        evade = b.AddNamedSystem("evasion", EvasionGuard(cfg))
+        b.Connect(reference, evade.GetInputPort("velocity_reference"))
+        for name in ("pose_estimate", "tracks", "scan"):
+            b.ConnectInput(name, evade.GetInputPort(name))
+        reference = evade.GetOutputPort("velocity_reference")
+        if shield:  # a predicted collision hands over to the fallback, as a stall does
+            b.Connect(evade.GetOutputPort("threat"), gate.GetInputPort("threat"))
+    if cfg.navigation.recovery:
+        rec = b.AddNamedSystem("recovery", make_recovery(layout))
+        b.Connect(reference, rec.GetInputPort("velocity_reference"))
+        b.ConnectInput("pose_estimate", rec.GetInputPort("pose_estimate"))
+        b.ConnectInput("scan", rec.GetInputPort("scan"))
+        reference = rec.GetOutputPort("velocity_reference")
+        if shield:
+            b.Connect(rec.GetOutputPort("recovery"), gate.GetInputPort("recovery"))
+    b.Connect(reference, pid.GetInputPort("velocity_reference"))
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ConnectInput("graph", arbiter.GetInputPort("graph"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")

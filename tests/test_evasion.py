@@ -1,0 +1,72 @@
+"""Evasive action (navigation.evasion): predicted gaps from tracked velocities, and the
+evasive command against an object that does not yield."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+
+from orr_drake.config import LidarConfig, load_scenario
+from orr_drake.controllers.evasion import EvasionGuard, evasive_command, predicted_gap
+from orr_drake.objects import DYNAMIC, STATIC, Tracks, kind_code
+from orr_drake.systems.lidar import beam_angles, simulate_scan
+
+CFG = LidarConfig(beams=360, range_max=10.0, sigma=0.0)
+ANGLES = beam_angles(CFG)
+POSE = np.array([0.0, 0.0, 0.0])
+TIMES = np.arange(0.0, 2.01, 0.1)
+
+
+def _scan(boxes=()):
+    return simulate_scan(POSE, CFG, None, np.array(boxes, dtype=float).reshape(-1, 4), np.zeros((0, 3)))
+
+
+def test_predicted_gap_follows_the_tracked_velocity():
+    # A person 2 m to the left walking at 1 m/s toward the robot's path, robot standing.
+    person, vel, r = np.array([[0.0, 2.0]]), np.array([[0.0, -1.0]]), np.array([0.25])
+    gap = predicted_gap(POSE, 0.0, 0.0, person, vel, r, 0.25, TIMES)
+    assert gap < 0.0  # it walks right into the robot
+    none = np.zeros((0, 2))
+    assert predicted_gap(POSE, 0.0, 0.0, none, none, np.zeros(0), 0.25, TIMES) == np.inf
+
+
+def test_a_clear_command_passes_unchanged():
+    v, w, threat = evasive_command(0.6, 0.1, POSE, np.array([[5.0, 5.0]]), np.zeros((1, 2)), np.array([0.25]),
+                                   0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5)
+    assert (v, w, threat) == (0.6, 0.1, False)
+
+
+def test_a_standing_robot_gets_out_of_the_way_of_a_person_who_does_not_yield():
+    person, vel = np.array([[0.0, 2.0]]), np.array([[0.0, -1.0]])
+    v, w, threat = evasive_command(0.0, 0.0, POSE, person, vel, np.array([0.25]), 0.25, _scan(), ANGLES, 10.0,
+                                   (-0.3, 1.0), 1.5)
+    assert threat and (v != 0.0 or w != 0.0)
+    before = predicted_gap(POSE, 0.0, 0.0, person, vel, np.array([0.25]), 0.25, TIMES)
+    after = predicted_gap(POSE, v, w, person, vel, np.array([0.25]), 0.25, TIMES)
+    assert after > before
+
+
+def test_evasion_never_drives_into_the_scan():
+    # The person comes from the left, a wall right behind and to the right: evading is only
+    # allowed where the scan is free (ahead).
+    person, vel = np.array([[0.0, 2.0]]), np.array([[0.0, -1.0]])
+    scan = _scan(boxes=[[-0.4, -5.0, -0.3, 5.0], [-5.0, -0.4, 5.0, -0.3]])
+    v, w, _ = evasive_command(0.0, 0.0, POSE, person, vel, np.array([0.25]), 0.25, scan, ANGLES, 10.0,
+                              (-0.3, 1.0), 1.5)
+    assert v >= 0.0
+
+
+def test_system_counts_threat_ticks_and_ignores_static_tracks():
+    cfg = load_scenario("office")
+    guard = EvasionGuard(cfg)
+    ctx = guard.CreateDefaultContext()
+    guard.GetInputPort("velocity_reference").FixValue(ctx, [0.0, 0.0])
+    guard.GetInputPort("pose_estimate").FixValue(ctx, [0.0, 0.0, 0.0])
+    guard.GetInputPort("scan").FixValue(ctx, np.full(cfg.sensors.lidar.beams, np.inf))
+    tracks = Tracks(np.array([1, 2]), np.array([DYNAMIC, STATIC]), np.array([kind_code("pedestrian"), 1]),
+                    np.array([[0.0, 2.0], [0.5, 0.0]]), np.array([[0.0, -1.0], [0.0, 0.0]]), np.zeros((2, 2)),
+                    np.full((2, 2), 0.25), np.zeros((2, 6, 6)), np.ones(2), np.array([1, 2]))
+    guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
+    assert np.any(guard.GetOutputPort("velocity_reference").Eval(ctx) != 0.0)
+    state = guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
+    assert list(state) == [1.0, 1.0]
