@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import pathlib
 
 import gymnasium as gym
 import numpy as np
@@ -519,3 +520,26 @@ def test_sigterm_stops_training_at_a_rollout_boundary_and_resumes(tmp_path):
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
     res = train(StubNavEnv, "orr", **kw)
     assert res.summary["resumed_from"].endswith("ppo_256_steps.pt") and res.summary["steps"] == 512
+
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SHIPPED = sorted(str(p.relative_to(REPO)) for p in (REPO / "models").rglob("policy.pt"))
+
+
+@pytest.mark.parametrize("path", SHIPPED)
+def test_every_shipped_policy_loads_weights_only_and_acts(path):
+    """Every policy under models/ (the shipped ones and the long runs' finals) loads through
+    the weights-only loaders and gives a finite action."""
+    from orr_drake.policy.checkpoint import load_policy
+    from orr_drake.policy.dqn import load_dqn_policy
+
+    full = REPO / path
+    if "dqn_slam" in path:
+        net, config = load_dqn_policy(full)
+        assert isinstance(config, dict) and sum(p.numel() for p in net.parameters()) > 0
+        return
+    policy, config = load_policy(full)
+    obs = {k: torch.zeros((1, *space.shape)) for k, space in policy.observation_space.spaces.items()}
+    with torch.no_grad():
+        action = policy._predict(obs, deterministic=True)
+    assert torch.isfinite(action).all() and action.shape[-1] == 2
