@@ -51,9 +51,28 @@ def make_recovery(layout: Layout) -> RecoveryBehavior:
                             dt=cfg.control_period_s)
 
 
+def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference) -> tuple:
+    """Put the scenario's evasion and recovery (``navigation.evasion``, ``navigation.recovery``)
+    after the command port ``reference``, reading the diagram's exported ``pose_estimate``,
+    ``tracks`` and ``scan`` inputs. Returns ``(the last command port, {name: system})``."""
+    cfg = layout.scenario
+    added = {}
+    if cfg.navigation.evasion:
+        added["evasion"] = b.AddNamedSystem("evasion", EvasionGuard(cfg))
+    if cfg.navigation.recovery:
+        added["recovery"] = b.AddNamedSystem("recovery", make_recovery(layout))
+    for system in added.values():
+        b.Connect(reference, system.GetInputPort("velocity_reference"))
+        for port in ("pose_estimate", "tracks", "scan"):
+            if system.HasInputPort(port):
+                b.ConnectInput(port, system.GetInputPort(port))
+        reference = system.GetOutputPort("velocity_reference")
+    return reference, added
+
+
 def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
                    with_pid: bool = True, global_path: np.ndarray | None = None,
-                   recovery: bool | None = None) -> Diagram:
+                   local_behaviours: bool = True) -> Diagram:
     """The classical method for ``layout`` as a Diagram.
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``, ``scan``; outputs
@@ -67,11 +86,10 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
     the gym env use, which only read its ``path`` and ``velocity_reference``.
     ``global_path`` is the layout's global path when the caller has already planned it
     (``plan_global_path(layout, layout.seed)``, as the gym env does at reset).
-    ``recovery`` (default: the scenario's ``navigation`` switches) puts the
-    ``EvasionGuard`` (``navigation.evasion``) and the ``RecoveryBehavior``
-    (``navigation.recovery``) after the speed governor; ``velocity_reference`` is then the
-    last one's output. ``recovery=False`` leaves both out (``orr`` adds its own after its
-    arbiter).
+    ``local_behaviours`` puts the scenario's ``EvasionGuard`` and ``RecoveryBehavior`` (where
+    ``navigation.evasion`` / ``navigation.recovery`` switch them on; ``add_local_behaviours``)
+    after the speed governor, so ``velocity_reference`` is the last one's output; False
+    leaves both out (``orr`` adds its own after its arbiter).
     """
     cfg = layout.scenario
     dt = cfg.control_period_s
@@ -93,18 +111,8 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
     b.ExportInput(local.GetInputPort("tracks"), "tracks")
     b.ConnectInput("tracks", select.GetInputPort("tracks"))
     reference = governor.GetOutputPort("velocity_reference")
-    if cfg.navigation.evasion if recovery is None else recovery:
-        evade = b.AddNamedSystem("evasion", EvasionGuard(cfg))
-        b.Connect(reference, evade.GetInputPort("velocity_reference"))
-        for name in ("pose_estimate", "tracks", "scan"):
-            b.ConnectInput(name, evade.GetInputPort(name))
-        reference = evade.GetOutputPort("velocity_reference")
-    if cfg.navigation.recovery if recovery is None else recovery:
-        rec = b.AddNamedSystem("recovery", make_recovery(layout))
-        b.Connect(reference, rec.GetInputPort("velocity_reference"))
-        b.ConnectInput("pose_estimate", rec.GetInputPort("pose_estimate"))
-        b.ConnectInput("scan", rec.GetInputPort("scan"))
-        reference = rec.GetOutputPort("velocity_reference")
+    if local_behaviours:
+        reference, _ = add_local_behaviours(b, layout, reference)
     if with_pid:
         pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
         b.Connect(reference, pid.GetInputPort("velocity_reference"))

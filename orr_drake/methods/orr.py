@@ -22,11 +22,10 @@ from pathlib import Path
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from orr_drake.controllers.arbiter import Arbiter, StallGate
-from orr_drake.controllers.evasion import EvasionGuard
 from orr_drake.controllers.pid import PidTracker
 from orr_drake.controllers.safety import SpeedGovernor
 from orr_drake.errors import OrrError
-from orr_drake.methods.classical import make_classical, make_recovery
+from orr_drake.methods.classical import add_local_behaviours, make_classical
 from orr_drake.plants.layout import Layout
 from orr_drake.policy.blocks import ObservationBuilder
 from orr_drake.policy.checkpoint import resolve_policy
@@ -49,7 +48,7 @@ def _add_planner_and_policy(b: DiagramBuilder, layout: Layout, policy: str | Pat
         layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
     # The learned methods use the planner's path and governed command, never its PID.
     # orr's own evasion and recovery (after the arbiter) cover the planner's command too.
-    planner = b.AddNamedSystem("planner", make_classical(layout, with_pid=False, recovery=False))
+    planner = b.AddNamedSystem("planner", make_classical(layout, with_pid=False, local_behaviours=False))
     b.Connect(planner.GetOutputPort("path"), obs.GetInputPort("global_path"))
     b.Connect(obs.GetOutputPort("robot"), pol.GetInputPort("robot"))
     b.Connect(obs.GetOutputPort("scan_obs"), pol.GetInputPort("scan"))
@@ -97,22 +96,11 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
         b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
     b.Connect(planner.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
     reference = arbiter.GetOutputPort("command")
-    if cfg.navigation.evasion:
-        evade = b.AddNamedSystem("evasion", EvasionGuard(cfg))
-        b.Connect(reference, evade.GetInputPort("velocity_reference"))
-        for name in ("pose_estimate", "tracks", "scan"):
-            b.ConnectInput(name, evade.GetInputPort(name))
-        reference = evade.GetOutputPort("velocity_reference")
-        if shield:  # a predicted collision hands over to the fallback, as a stall does
-            b.Connect(evade.GetOutputPort("threat"), gate.GetInputPort("threat"))
-    if cfg.navigation.recovery:
-        rec = b.AddNamedSystem("recovery", make_recovery(layout))
-        b.Connect(reference, rec.GetInputPort("velocity_reference"))
-        b.ConnectInput("pose_estimate", rec.GetInputPort("pose_estimate"))
-        b.ConnectInput("scan", rec.GetInputPort("scan"))
-        reference = rec.GetOutputPort("velocity_reference")
-        if shield:
-            b.Connect(rec.GetOutputPort("recovery"), gate.GetInputPort("recovery"))
+    reference, added = add_local_behaviours(b, layout, reference)
+    if shield:  # a predicted collision or a recovery hands over to the fallback, as a stall does
+        for name, port in (("evasion", "threat"), ("recovery", "recovery")):
+            if name in added:
+                b.Connect(added[name].GetOutputPort(port), gate.GetInputPort(port))
     b.Connect(reference, pid.GetInputPort("velocity_reference"))
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ConnectInput("graph", arbiter.GetInputPort("graph"))
