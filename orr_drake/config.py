@@ -326,13 +326,22 @@ class NavigationConfig:
       arc, rotate toward open space, hand back to the planner (``controllers.recovery``), in
       ``classical`` after its speed governor and in ``orr`` after its arbiter.
     * ``evasion``: evasive action against tracked moving objects predicted to come within
-      0.15 m of the robot in the next 2 s, even when they do not yield
-      (``controllers.evasion``); in ``orr`` a threat also hands over to the fallback.
+      ``evasion_margin`` m of the robot in the next ``evasion_horizon_s`` s, even when they
+      do not yield (``controllers.evasion``); in ``orr`` a threat also hands over to the
+      fallback. ``evasion_uncertainty``: each prediction's disc widens by that many σ of
+      the object's tracked velocity per second ahead.
+    * ``evasion_scan``: the evasion also predicts the moving objects only the LiDAR sees
+      (returns the map does not explain, segmented and tracked all round:
+      ``systems.scan_segments``), not only the detector's tracks (87° ahead).
     """
 
     reverse_guard: bool = False
     recovery: bool = False
     evasion: bool = False
+    evasion_scan: bool = True
+    evasion_horizon_s: float = 2.0
+    evasion_margin: float = 0.15
+    evasion_uncertainty: float = 1.0
     route_commitment_s: float = 0.0
     route_switch_margin: float = 1.0
 
@@ -365,7 +374,7 @@ _POSITIVE = {
     "control_period_s", "size", "radius", "track_width", "v_max", "w_max", "a_motor",
     "alpha_motor", "beams", "range_max", "fov_deg", "time_limit_s", "goal_tolerance",
     "glare_lux", "circle_radius", "square_width", "min_separation", "guard_horizon_s",
-    "deadlock_window_s",
+    "deadlock_window_s", "evasion_horizon_s",
 }
 _NON_NEGATIVE = {
     "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
@@ -373,7 +382,8 @@ _NON_NEGATIVE = {
     "min_distance", "clearance", "min_gap", "weight", "odometry_sigma", "range_min", "pid_kp",
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
-    "jitter", "guard_margin", "route_commitment_s", "route_switch_margin",
+    "jitter", "guard_margin", "route_commitment_s", "route_switch_margin", "evasion_margin",
+    "evasion_uncertainty",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -532,9 +542,12 @@ LIMITS: dict[str, float] = {
     "fleet.min_separation": 10.0, "fleet.guard_horizon_s": 10.0, "fleet.guard_margin": 5.0,
     "fleet.deadlock_window_s": 600.0,
     "navigation.route_commitment_s": 600.0, "navigation.route_switch_margin": 100.0,
+    "navigation.evasion_horizon_s": 10.0, "navigation.evasion_margin": 5.0,
+    "navigation.evasion_uncertainty": 10.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
-MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1}
+MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1,
+                            "navigation.evasion_horizon_s": 0.1}
 #: Most control ticks one episode may take (time limit / control period).
 MAX_TICKS = 200_000
 #: Most pieces of furniture one layout may be asked to place (density x area).

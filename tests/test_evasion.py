@@ -69,4 +69,29 @@ def test_system_counts_threat_ticks_and_ignores_static_tracks():
     guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
     assert np.any(guard.GetOutputPort("velocity_reference").Eval(ctx) != 0.0)
     state = guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
-    assert list(state) == [1.0, 1.0]
+    assert list(state[:2]) == [1.0, 1.0]
+    assert state[2] == guard.GetOutputPort("velocity_reference").Eval(ctx)[1]  # its turn, remembered
+
+
+def test_an_uncertain_velocity_widens_the_prediction_into_a_threat():
+    # A person walking past 0.4 m beside the standing robot's disc: clear when its velocity
+    # is certain, a threat when the velocity σ is 0.3 m/s (its disc grows 0.3 m per second).
+    person, vel, r = np.array([[-2.0, 0.9]]), np.array([[1.0, 0.0]]), np.array([0.25])
+    certain = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5)
+    assert certain == (0.0, 0.0, False)
+    vague = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5,
+                            growth=np.array([0.3]))
+    assert vague[2]
+    assert predicted_gap(POSE, 0.0, 0.0, person, vel, r, 0.25, TIMES, np.array([0.3])) < predicted_gap(
+        POSE, 0.0, 0.0, person, vel, r, 0.25, TIMES)
+
+
+def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():
+    # Head-on, dead centre: either side is as good, and the last tick's turn decides.
+    person, vel, r = np.array([[1.6, 0.0]]), np.array([[-1.0, 0.0]]), np.array([0.25])
+    left = evasive_command(0.5, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5,
+                           previous_turn=1.0)
+    right = evasive_command(0.5, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5,
+                            previous_turn=-1.0)
+    assert left[2] and right[2]
+    assert left[1] > 0.0 > right[1]

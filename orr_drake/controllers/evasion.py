@@ -9,6 +9,11 @@ stopped, backing off, turning either way — is rolled out against the same pred
 each first passed through the LiDAR check (``safety.safe_velocity``, reversing included),
 and the one that keeps the largest predicted gap (ties to the command's own) is taken.
 That includes getting out of the way while standing.
+
+The detector sees 87° ahead, so a person coming from the side or from behind is not among
+the tracks; with a ``scan_tracks`` input (a ``KalmanTracker`` of ``systems.scan_segments``:
+LiDAR returns the map does not explain, tracked all round) the moving ones of those join
+the prediction, except where a detected track already stands for them (``scan_movers``).
 """
 
 from __future__ import annotations
@@ -32,42 +37,66 @@ CHECK_DT = 0.1
 GAP_CAP = 0.5
 #: Score per rad/s of turning and per m/s of speed away from the command.
 TURN_COST, SPEED_COST = 0.05, 0.1
+#: Score lost by turning against the evasive turn of the tick before: an evasion that
+#: swaps sides every tick goes neither way.
+SWITCH_COST = 0.3
 
 
-def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
-                  radii: np.ndarray, radius: float, times: np.ndarray) -> float:
-    """Smallest disc-to-disc gap over ``times`` between the robot driving ``(v, w)`` from
-    ``pose`` and objects at ``positions`` moving at ``velocities`` (inf without any)."""
+def gap_profile(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
+                radii: np.ndarray, radius: float, times: np.ndarray,
+                growth: np.ndarray | None = None) -> np.ndarray:
+    """Smallest disc-to-disc gap at each of ``times`` between the robot driving ``(v, w)``
+    from ``pose`` and objects at ``positions`` moving at ``velocities`` (inf without any).
+    ``growth`` (m/s per object, e.g. the σ of its tracked velocity) widens each object's disc
+    by ``growth · t``: where it will be is the less certain the further ahead."""
     if len(positions) == 0:
-        return math.inf
+        return np.full(len(times), math.inf)
     p = arc_positions(pose, v, w, times)
     q = positions[None, :, :] + times[:, None, None] * velocities[None, :, :]
     d = np.hypot(p[:, None, 0] - q[:, :, 0], p[:, None, 1] - q[:, :, 1]) - radii[None, :] - radius
-    return float(d.min())
+    if growth is not None:
+        d = d - times[:, None] * growth[None, :]
+    return d.min(axis=1)
+
+
+def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
+                  radii: np.ndarray, radius: float, times: np.ndarray,
+                  growth: np.ndarray | None = None) -> float:
+    """Smallest disc-to-disc gap over ``times`` (``gap_profile``'s minimum; inf without any)."""
+    return float(gap_profile(pose, v, w, positions, velocities, radii, radius, times, growth).min())
 
 
 def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
                     radii: np.ndarray, radius: float, scan: np.ndarray, angles: np.ndarray, range_max: float,
                     v_limits: tuple[float, float], w_max: float, horizon: float = 2.0,
-                    margin: float = 0.15) -> tuple[float, float, bool]:
+                    margin: float = 0.15, growth: np.ndarray | None = None,
+                    previous_turn: float = 0.0) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
-    Candidates: the command, half its speed, stopped, backing at ``v_limits[0]``, each with
-    the command's turn, ±0.8 rad/s from it and ±``w_max``; each is governed by the scan
-    (``safe_velocity``, reversing checked) and scored by its predicted gap, capped at
-    ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|.
+    Candidates: the command's speed, half of it, stopped, backing at ``v_limits[0]``, full
+    and half forward speed ``v_limits[1]`` (escaping ahead of someone who comes from
+    behind), each with the command's turn, ±0.8 rad/s from it, ±``w_max`` and none; each is
+    governed by the scan (``safe_velocity``, reversing checked). The best keeps contact
+    furthest off (no predicted contact within the horizon first; a contact later rather
+    than sooner leaves more ticks to act), then scores highest: its predicted gap, capped
+    at ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|, less
+    ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
+    rate, 0 when none). ``growth`` widens the predicted discs as in ``gap_profile``.
     Non-finite inputs pass the command through (the arbiter and the governor handle them).
     """
     if not (math.isfinite(v) and math.isfinite(w) and np.all(np.isfinite(pose[:3]))):
         return v, w, False
-    ok = np.isfinite(positions).all(axis=1) & np.isfinite(velocities).all(axis=1) & np.isfinite(radii)
-    positions, velocities, radii = positions[ok], velocities[ok], radii[ok]
+    growth = np.zeros(len(positions)) if growth is None else np.asarray(growth, dtype=float)
+    ok = (np.isfinite(positions).all(axis=1) & np.isfinite(velocities).all(axis=1) & np.isfinite(radii)
+          & np.isfinite(growth))
+    positions, velocities, radii, growth = positions[ok], velocities[ok], radii[ok], growth[ok]
     times = np.arange(0.0, horizon + 1e-9, CHECK_DT)
-    if predicted_gap(pose, v, w, positions, velocities, radii, radius, times) >= margin:
+    if predicted_gap(pose, v, w, positions, velocities, radii, radius, times, growth) >= margin:
         return v, w, False
-    best, best_score = (v, w), -math.inf
-    speeds = (v, 0.5 * v, 0.0, float(v_limits[0]))
-    turns = (w, w + 0.8, w - 0.8, w_max, -w_max)
+    best, best_key = (v, w), (-math.inf, -math.inf)
+    v_lo, v_hi = float(v_limits[0]), float(v_limits[1])
+    speeds = tuple(dict.fromkeys((v, 0.5 * v, 0.0, v_lo, v_hi, 0.5 * v_hi)))
+    turns = tuple(dict.fromkeys((w, w + 0.8, w - 0.8, w_max, -w_max, 0.0)))
     for vc in speeds:
         for wc in turns:
             wc = float(np.clip(wc, -w_max, w_max))
@@ -75,40 +104,79 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                                    guard_reverse=True)
             if not (math.isfinite(vs) and math.isfinite(ws)):
                 continue
-            gap = predicted_gap(pose, vs, ws, positions, velocities, radii, radius, times)
-            score = min(gap, margin + GAP_CAP) - TURN_COST * abs(ws - w) - SPEED_COST * abs(vs - v)
-            if score > best_score + 1e-12:
-                best, best_score = (float(vs), float(ws)), score
+            profile = gap_profile(pose, vs, ws, positions, velocities, radii, radius, times, growth)
+            contact = np.flatnonzero(profile < 0.0)
+            first = float(times[contact[0]]) if len(contact) else math.inf
+            gap = float(profile.min())
+            switch = SWITCH_COST if ws * previous_turn < 0.0 else 0.0
+            key = (min(first, horizon + CHECK_DT),
+                   min(gap, margin + GAP_CAP) - TURN_COST * abs(ws - w) - SPEED_COST * abs(vs - v) - switch)
+            if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1] + 1e-12):
+                best, best_key = (float(vs), float(ws)), key
     return best[0], best[1], True
 
 
-def moving_tracks(tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Positions, velocities ``(K, 2)`` and radii ``(K,)`` of the dynamic tracks."""
+def moving_tracks(tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Positions, velocities ``(K, 2)``, radii ``(K,)`` and velocity σ ``(K,)`` (the larger
+    axis's) of the dynamic tracks."""
     if len(tracks) == 0:
-        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0)
+        return np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0)
     m = tracks.types == DYNAMIC
+    cov = tracks.covariances[m]
+    sigma = np.sqrt(np.maximum(np.maximum(cov[:, 2, 2], cov[:, 3, 3]), 0.0))
     return tracks.positions[m].reshape(-1, 2), tracks.velocities[m].reshape(-1, 2), \
-        tracks.sizes[m].reshape(-1, tracks.sizes.shape[-1]).max(axis=1)
+        tracks.sizes[m].reshape(-1, tracks.sizes.shape[-1]).max(axis=1), sigma
+
+
+#: A LiDAR-only track moves when its speed exceeds this (m/s) and twice its velocity σ.
+MIN_SCAN_SPEED = 0.2
+#: Metres beyond a detected moving track's size within which a LiDAR-only track is that one.
+SAME_OBJECT_GAP = 0.3
+
+
+def scan_movers(scan_tracks: Tracks, tracks: Tracks, min_speed: float = MIN_SCAN_SPEED,
+                same_gap: float = SAME_OBJECT_GAP) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``moving_tracks`` of the LiDAR-only tracks that
+    move (speed above ``min_speed`` and above twice the σ of their velocity along it) and
+    are not within a detected moving track's size + ``same_gap`` of one of ``tracks``."""
+    pos, vel, radii, sig = moving_tracks(scan_tracks)
+    if len(pos) == 0:
+        return pos, vel, radii, sig
+    cov = scan_tracks.covariances[scan_tracks.types == DYNAMIC]
+    speed = np.hypot(vel[:, 0], vel[:, 1])
+    u = vel / np.maximum(speed, 1e-12)[:, None]
+    # Variance of the velocity along its own direction: uᵀ Σ_v u.
+    var = (u[:, 0] ** 2 * cov[:, 2, 2] + 2 * u[:, 0] * u[:, 1] * cov[:, 2, 3] + u[:, 1] ** 2 * cov[:, 3, 3])
+    keep = (speed > min_speed) & (speed > 2.0 * np.sqrt(np.maximum(var, 0.0)))
+    dpos, _, dradii, _ = moving_tracks(tracks)
+    if len(dpos) and keep.any():
+        gap = np.hypot(pos[:, None, 0] - dpos[None, :, 0], pos[:, None, 1] - dpos[None, :, 1])
+        keep &= ~(gap < dradii[None, :] + same_gap).any(axis=1)
+    return pos[keep], vel[keep], radii[keep], sig[keep]
 
 
 class EvasionGuard(LeafSystem):
-    """``evasive_command`` on the method's command each tick. Direct feedthrough.
+    """``evasive_command`` on the method's command each tick, each object's predicted disc
+    widened by ``uncertainty`` σ of its tracked velocity per second ahead. Direct feedthrough.
 
     Input ports:
         velocity_reference: ``[v, w]``.
         pose_estimate: ``[x, y, theta]``.
         tracks: the robot's ``Tracks``.
         scan: LiDAR ranges.
+        scan_tracks: (optional) ``Tracks`` of LiDAR-only objects (``scan_movers``).
     Output ports:
         velocity_reference: ``[v, w]``.
         threat: ``[1 while a threat was evaded at the last tick, else 0, threat ticks]``
             (state: it can hold a policy off the wheels without a loop, ``StallGate``).
     """
 
-    def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15) -> None:
+    def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15,
+                 uncertainty: float = 1.0) -> None:
         super().__init__()
-        if not (horizon >= CHECK_DT and margin >= 0):
-            raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s and margin >= 0")
+        if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0):
+            raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin and uncertainty >= 0")
+        self._uncertainty = float(uncertainty)
         robot = cfg.robot
         self._radius, self._w_max = float(robot.radius), float(robot.w_max)
         self._v_limits = (float(robot.v_min), float(robot.v_max))
@@ -119,33 +187,47 @@ class EvasionGuard(LeafSystem):
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._scan = self.DeclareVectorInputPort("scan", cfg.sensors.lidar.beams)
-        self._state = self.DeclareDiscreteState(2)
+        self._scan_tracks = self.DeclareAbstractInputPort("scan_tracks", AbstractValue.Make(Tracks.empty()))
+        # [threat at the last tick, threat ticks, the last tick's evasive turn rate]
+        self._state = self.DeclareDiscreteState(3)
         self._out = self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
         self.DeclareVectorOutputPort("threat", 2, self._calc_threat, {self.xd_ticket()})
         self.DeclarePeriodicDiscreteUpdateEvent(cfg.control_period_s, 0.0, self._update)
 
     def _evade(self, context: Context) -> tuple[float, float, bool]:
         v, w = (float(x) for x in self._ref.Eval(context))
-        pos, vel, radii = moving_tracks(self._tracks.Eval(context))
+        tracks = self._tracks.Eval(context)
+        pos, vel, radii, sig = moving_tracks(tracks)
+        if self._scan_tracks.HasValue(context):
+            spos, svel, sradii, ssig = scan_movers(self._scan_tracks.Eval(context), tracks)
+            if len(spos):
+                pos, vel = np.vstack([pos, spos]), np.vstack([vel, svel])
+                radii, sig = np.concatenate([radii, sradii]), np.concatenate([sig, ssig])
         return evasive_command(v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii,
                                self._radius, np.asarray(self._scan.Eval(context), dtype=float), self._angles,
-                               self._range_max, self._v_limits, self._w_max, self._horizon, self._margin)
+                               self._range_max, self._v_limits, self._w_max, self._horizon, self._margin,
+                               self._uncertainty * sig, self._previous_turn(context))
+
+    def _previous_turn(self, context: Context) -> float:
+        threat, _, turn = context.get_discrete_state(self._state).get_value()
+        return float(turn) if threat else 0.0
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         v, w, _ = self._evade(context)
         output.SetFromVector([v, w])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        threat = self._evade(context)[2]
+        _, w, threat = self._evade(context)
         count = context.get_discrete_state(self._state).get_value()[1]
-        discrete_state.set_value(self._state, [float(threat), count + float(threat)])
+        discrete_state.set_value(self._state, [float(threat), count + float(threat), w if threat else 0.0])
 
     def _calc_threat(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value())
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:2])
 
     def threat_ticks(self, context: Context) -> int:
         """Ticks at which a threat was evaded so far."""
         return int(context.get_discrete_state(self._state).get_value()[1])
 
 
-__all__ = ["EvasionGuard", "evasive_command", "moving_tracks", "predicted_gap"]
+__all__ = ["MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard", "evasive_command",
+           "gap_profile", "moving_tracks", "predicted_gap", "scan_movers"]

@@ -25,6 +25,7 @@ from orr_drake.controllers.safety import safe_velocity
 from orr_drake.objects import DYNAMIC, Tracks, kind_code
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.lidar import beam_angles
+from orr_drake.systems.scan_segments import STATIC_TOL, unexplained_returns
 
 _ROBOT = kind_code("robot")
 #: Fractions of the commanded speed tried, largest first (the last, 0, is always allowed).
@@ -34,8 +35,6 @@ CHECK_DT = 0.1
 #: Metres by which a cut speed's approach must beat standing still to be allowed when
 #: neither keeps the separation.
 _EPS = 1e-6
-#: Metres from the static map within which a LiDAR return counts as the map itself.
-STATIC_TOL = 0.1
 #: Right turns (rad/s) the keep-right rule tries, smallest first.
 KEEP_RIGHT_TURNS = (0.25, 0.5, 0.75, 1.0)
 #: Seconds ahead the keep-right rule looks, and the band (m) beyond the separation it keeps.
@@ -141,21 +140,18 @@ def scan_proxies(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, layout:
     (a pedestrian: within its size + ``static_tol``), is taken as the surface of a robot of
     ``other_radius`` whose centre lies that much farther along the beam.
     """
-    r = np.asarray(scan, dtype=float)
-    near = np.isfinite(r) & (r < reach)
-    if not near.any():
+    beams, hits = unexplained_returns(scan, angles, pose, layout, reach, static_tol)
+    if len(beams) == 0:
         return np.zeros((0, 2))
-    a = float(pose[2]) + angles[near]
-    d = r[near]
-    hits = np.column_stack([pose[0] + d * np.cos(a), pose[1] + d * np.sin(a)])
-    keep = layout.static_clearance(hits) > static_tol
+    keep = np.ones(len(beams), dtype=bool)
     if len(tracks):
         other = (tracks.kinds != _ROBOT) & (tracks.types == DYNAMIC)
         if other.any():
             gap = np.hypot(hits[:, None, 0] - tracks.positions[None, other, 0],
                            hits[:, None, 1] - tracks.positions[None, other, 1])
             keep &= ~(gap < tracks.sizes[other, 0][None, :] + static_tol).any(axis=1)
-    d, a = d[keep] + other_radius, a[keep]
+    d = np.asarray(scan, dtype=float)[beams[keep]] + other_radius
+    a = float(pose[2]) + angles[beams[keep]]
     return np.column_stack([pose[0] + d * np.cos(a), pose[1] + d * np.sin(a)])
 
 

@@ -23,6 +23,8 @@ from orr_drake.controllers.pid import PidTracker
 from orr_drake.controllers.recovery import RecoveryBehavior
 from orr_drake.controllers.safety import SpeedGovernor
 from orr_drake.plants.layout import Layout
+from orr_drake.systems.scan_segments import ScanSegmenter, scan_tracker_params
+from orr_drake.systems.tracker import KalmanTracker
 
 
 def add_dstar_chain(
@@ -58,7 +60,19 @@ def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference) -> tuple:
     cfg = layout.scenario
     added = {}
     if cfg.navigation.evasion:
-        added["evasion"] = b.AddNamedSystem("evasion", EvasionGuard(cfg))
+        added["evasion"] = evasion = b.AddNamedSystem("evasion", EvasionGuard(
+            cfg, cfg.navigation.evasion_horizon_s, cfg.navigation.evasion_margin,
+            cfg.navigation.evasion_uncertainty))
+        if cfg.navigation.evasion_scan:
+            # LiDAR-only objects, tracked all round, for what the detector does not see.
+            segmenter = b.AddNamedSystem("scan_segmenter", ScanSegmenter(layout, cfg.sensors.lidar))
+            scan_tracker = b.AddNamedSystem("scan_tracker", KalmanTracker(cfg.control_period_s,
+                                                                          scan_tracker_params()))
+            for port in ("scan", "pose_estimate"):
+                b.ConnectInput(port, segmenter.GetInputPort(port))
+            b.Connect(segmenter.GetOutputPort("observations"), scan_tracker.GetInputPort("observations"))
+            b.ConnectInput("pose_estimate", scan_tracker.GetInputPort("pose_estimate"))
+            b.Connect(scan_tracker.GetOutputPort("tracks"), evasion.GetInputPort("scan_tracks"))
     if cfg.navigation.recovery:
         added["recovery"] = b.AddNamedSystem("recovery", make_recovery(layout))
     for system in added.values():
