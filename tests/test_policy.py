@@ -518,8 +518,13 @@ def test_sigterm_stops_training_at_a_rollout_boundary_and_resumes(tmp_path):
     meta = json.loads((tmp_path / "metadata.json").read_text())
     assert meta["stopped_by"] == "SIGTERM" and meta["steps"] == 256
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+    monitor = tmp_path / "monitor" / "0.monitor.csv"
+    first_part = monitor.read_text().splitlines()
     res = train(StubNavEnv, "orr", **kw)
     assert res.summary["resumed_from"].endswith("ppo_256_steps.pt") and res.summary["steps"] == 512
+    # The resumed part appends its episodes to the monitor log instead of replacing it.
+    both = monitor.read_text().splitlines()
+    assert both[:len(first_part)] == first_part and len(both) > len(first_part)
 
 
 REPO = pathlib.Path(__file__).resolve().parents[1]

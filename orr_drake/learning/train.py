@@ -731,8 +731,10 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     # A resumed run draws new episodes: its envs start from another base seed than the first
     # run's (which were seed, seed + 1000, ...), far beyond what that run could have reached.
     env_seed = seed if ckpt is None else seed + RESUME_SEED_OFFSET + _checkpoint_steps(ckpt)
+    # A resumed run appends to the monitor logs: they hold every part's episodes.
     venv = make_vec_env(factory, n_envs=n_envs, seed=env_seed, env_kwargs=kwargs,
-                        monitor_dir=str(out / "monitor"), vec_env_cls=vec_cls)
+                        monitor_dir=str(out / "monitor"), vec_env_cls=vec_cls,
+                        monitor_kwargs={"override_existing": ckpt is None})
 
     fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
     if method == "ppo":
