@@ -95,3 +95,31 @@ def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():
                             previous_turn=-1.0)
     assert left[2] and right[2]
     assert left[1] > 0.0 > right[1]
+
+
+def test_heading_rollouts_turn_first_then_drive():
+    from orr_drake.controllers.evasion import heading_rollouts
+
+    times = np.arange(0.0, 2.01, 0.1)
+    paths, first = heading_rollouts(POSE, np.array([np.pi / 2, 0.0]), np.array([1.0, -0.3]), times, 1.5)
+    # North from facing east: the first command turns left at full rate without driving off.
+    assert first[0, 1] == 1.5 and abs(first[0, 0]) < 1e-12
+    assert paths[0, -1, 1] > 0.8 and abs(paths[0, -1, 0]) < 0.5
+    # Straight back: 0.3 m/s for 2 s.
+    np.testing.assert_allclose(paths[1, -1], [-0.6, 0.0], atol=1e-9)
+
+
+def test_a_standing_robot_steps_aside_from_a_head_on_walker():
+    # 1.2 m/s straight at the robot from 1.8 m: backing at 0.3 m/s only delays the contact,
+    # and no single arc gets clear in time (a circle curls back into its path); turning
+    # away first, then driving off, does.
+    person, vel, r = np.array([[1.8, 0.0]]), np.array([[-1.2, 0.0]]), np.array([0.25])
+    v, w, threat = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5)
+    assert threat and w != 0.0
+    # Followed through (re-planned each tick, predictions exact), no contact happens.
+    pose, p = POSE.copy(), person.copy()
+    for _ in range(40):
+        v, w, _ = evasive_command(v, w, pose, p, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5)
+        pose = pose + 0.05 * np.array([v * np.cos(pose[2]), v * np.sin(pose[2]), w])
+        p = p + 0.05 * vel
+        assert np.hypot(*(pose[:2] - p[0])) > 0.5

@@ -42,21 +42,33 @@ TURN_COST, SPEED_COST = 0.05, 0.1
 SWITCH_COST = 0.3
 
 
+#: Escape headings tried, relative to the robot's heading (rad): every 30°.
+ESCAPE_HEADINGS = np.deg2rad(np.arange(-150.0, 181.0, 30.0))
+#: Gain (1/s) of the turn toward an escape heading: ``w = clip(gain · error, ±w_max)``.
+HEADING_GAIN = 3.0
+
+
+def gaps_along(p: np.ndarray, positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray, radius: float,
+               times: np.ndarray, growth: np.ndarray | None = None) -> np.ndarray:
+    """Smallest disc-to-disc gap at each of ``times`` between the robot at positions ``p``
+    (``(T, 2)``, or ``(C, T, 2)`` for C candidate motions) and objects at ``positions``
+    moving at ``velocities`` (inf without any). ``growth`` (m/s per object, e.g. the σ of
+    its tracked velocity) widens each object's disc by ``growth · t``: where it will be is
+    the less certain the further ahead."""
+    if len(positions) == 0:
+        return np.full(p.shape[:-1], math.inf)
+    q = positions[None, :, :] + times[:, None, None] * velocities[None, :, :]  # (T, K, 2)
+    d = np.hypot(p[..., :, None, 0] - q[:, :, 0], p[..., :, None, 1] - q[:, :, 1]) - radii - radius
+    if growth is not None:
+        d = d - times[:, None] * growth[None, :]
+    return d.min(axis=-1)
+
+
 def gap_profile(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
                 radii: np.ndarray, radius: float, times: np.ndarray,
                 growth: np.ndarray | None = None) -> np.ndarray:
-    """Smallest disc-to-disc gap at each of ``times`` between the robot driving ``(v, w)``
-    from ``pose`` and objects at ``positions`` moving at ``velocities`` (inf without any).
-    ``growth`` (m/s per object, e.g. the σ of its tracked velocity) widens each object's disc
-    by ``growth · t``: where it will be is the less certain the further ahead."""
-    if len(positions) == 0:
-        return np.full(len(times), math.inf)
-    p = arc_positions(pose, v, w, times)
-    q = positions[None, :, :] + times[:, None, None] * velocities[None, :, :]
-    d = np.hypot(p[:, None, 0] - q[:, :, 0], p[:, None, 1] - q[:, :, 1]) - radii[None, :] - radius
-    if growth is not None:
-        d = d - times[:, None] * growth[None, :]
-    return d.min(axis=1)
+    """``gaps_along`` the arc of the robot driving ``(v, w)`` from ``pose``."""
+    return gaps_along(arc_positions(pose, v, w, times), positions, velocities, radii, radius, times, growth)
 
 
 def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
@@ -66,6 +78,32 @@ def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, v
     return float(gap_profile(pose, v, w, positions, velocities, radii, radius, times, growth).min())
 
 
+def heading_rollouts(pose: np.ndarray, headings: np.ndarray, speeds: np.ndarray, times: np.ndarray,
+                     w_max: float, gain: float = HEADING_GAIN) -> tuple[np.ndarray, np.ndarray]:
+    """Turn toward world ``headings`` and drive ``speeds`` (both ``(C,)``): the unicycle
+    ``w = clip(gain · error, ±w_max)``, ``v = speed · max(cos error, 0)`` (no driving while
+    facing away), integrated by Euler steps between ``times`` (which start at 0).
+
+    Returns the positions ``(C, T, 2)`` and each motion's first command ``(C, 2)``: the
+    motions "turn away, then go", which a single arc (a circle) cannot be."""
+    x = np.full(len(headings), float(pose[0]))
+    y = np.full(len(headings), float(pose[1]))
+    th = np.full(len(headings), float(pose[2]))
+    out = np.zeros((len(headings), len(times), 2))
+    first = np.zeros((len(headings), 2))
+    for k in range(len(times)):
+        out[:, k, 0], out[:, k, 1] = x, y
+        err = np.arctan2(np.sin(headings - th), np.cos(headings - th))
+        w = np.clip(gain * err, -w_max, w_max)
+        v = speeds * np.maximum(np.cos(err), 0.0)
+        if k == 0:
+            first[:, 0], first[:, 1] = v, w
+        if k + 1 < len(times):
+            dt = times[k + 1] - times[k]
+            x, y, th = x + v * dt * np.cos(th), y + v * dt * np.sin(th), th + w * dt
+    return out, first
+
+
 def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
                     radii: np.ndarray, radius: float, scan: np.ndarray, angles: np.ndarray, range_max: float,
                     v_limits: tuple[float, float], w_max: float, horizon: float = 2.0,
@@ -73,15 +111,18 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                     previous_turn: float = 0.0) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
-    Candidates: the command's speed, half of it, stopped, backing at ``v_limits[0]``, full
-    and half forward speed ``v_limits[1]`` (escaping ahead of someone who comes from
-    behind), each with the command's turn, ±0.8 rad/s from it, ±``w_max`` and none; each is
-    governed by the scan (``safe_velocity``, reversing checked). The best keeps contact
+    Candidates: arcs — the command's speed, half of it, stopped, backing at
+    ``v_limits[0]``, full and half forward speed ``v_limits[1]`` (escaping ahead of someone
+    who comes from behind), each with the command's turn, ±0.8 rad/s from it, ±``w_max``
+    and none — and escapes: turn toward each of ``ESCAPE_HEADINGS`` and drive off at full
+    or half speed or back away (``heading_rollouts``). Each candidate's command of this tick
+    is governed by the scan (``safe_velocity``, reversing checked); an escape whose command
+    the scan would cut is dropped (its rollout would not hold). The best keeps contact
     furthest off (no predicted contact within the horizon first; a contact later rather
     than sooner leaves more ticks to act), then scores highest: its predicted gap, capped
     at ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|, less
     ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
-    rate, 0 when none). ``growth`` widens the predicted discs as in ``gap_profile``.
+    rate, 0 when none). ``growth`` widens the predicted discs as in ``gaps_along``.
     Non-finite inputs pass the command through (the arbiter and the governor handle them).
     """
     if not (math.isfinite(v) and math.isfinite(w) and np.all(np.isfinite(pose[:3]))):
@@ -93,26 +134,37 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     times = np.arange(0.0, horizon + 1e-9, CHECK_DT)
     if predicted_gap(pose, v, w, positions, velocities, radii, radius, times, growth) >= margin:
         return v, w, False
-    best, best_key = (v, w), (-math.inf, -math.inf)
     v_lo, v_hi = float(v_limits[0]), float(v_limits[1])
-    speeds = tuple(dict.fromkeys((v, 0.5 * v, 0.0, v_lo, v_hi, 0.5 * v_hi)))
-    turns = tuple(dict.fromkeys((w, w + 0.8, w - 0.8, w_max, -w_max, 0.0)))
-    for vc in speeds:
-        for wc in turns:
+    commands, paths = [], []
+    for vc in dict.fromkeys((v, 0.5 * v, 0.0, v_lo, v_hi, 0.5 * v_hi)):
+        for wc in dict.fromkeys((w, w + 0.8, w - 0.8, w_max, -w_max, 0.0)):
             wc = float(np.clip(wc, -w_max, w_max))
             vs, ws = safe_velocity(float(vc), wc, scan, angles, radius, range_max, turn_offsets=(),
                                    guard_reverse=True)
-            if not (math.isfinite(vs) and math.isfinite(ws)):
-                continue
-            profile = gap_profile(pose, vs, ws, positions, velocities, radii, radius, times, growth)
-            contact = np.flatnonzero(profile < 0.0)
-            first = float(times[contact[0]]) if len(contact) else math.inf
-            gap = float(profile.min())
-            switch = SWITCH_COST if ws * previous_turn < 0.0 else 0.0
-            key = (min(first, horizon + CHECK_DT),
-                   min(gap, margin + GAP_CAP) - TURN_COST * abs(ws - w) - SPEED_COST * abs(vs - v) - switch)
-            if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1] + 1e-12):
-                best, best_key = (float(vs), float(ws)), key
+            if math.isfinite(vs) and math.isfinite(ws):
+                commands.append((float(vs), float(ws)))
+                paths.append(arc_positions(pose, vs, ws, times))
+    speeds = np.array([v_hi, 0.5 * v_hi, v_lo])
+    heads = float(pose[2]) + np.repeat(ESCAPE_HEADINGS, len(speeds))
+    escape, first = heading_rollouts(pose, heads, np.tile(speeds, len(ESCAPE_HEADINGS)), times, w_max)
+    for path, (ve, we) in zip(escape, first, strict=True):
+        vs, ws = safe_velocity(float(ve), float(we), scan, angles, radius, range_max, turn_offsets=(),
+                               guard_reverse=True)
+        if math.isfinite(vs) and abs(vs - ve) < 1e-9 and ws == we:
+            commands.append((float(ve), float(we)))
+            paths.append(path)
+    if not commands:
+        return v, w, True
+    profiles = gaps_along(np.stack(paths), positions, velocities, radii, radius, times, growth)  # (C, T)
+    best, best_key = (v, w), (-math.inf, -math.inf)
+    for (vs, ws), profile in zip(commands, profiles, strict=True):
+        contact = np.flatnonzero(profile < 0.0)
+        first_contact = float(times[contact[0]]) if len(contact) else math.inf
+        switch = SWITCH_COST if ws * previous_turn < 0.0 else 0.0
+        cost = TURN_COST * abs(ws - w) + SPEED_COST * abs(vs - v) + switch
+        key = (min(first_contact, horizon + CHECK_DT), min(float(profile.min()), margin + GAP_CAP) - cost)
+        if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1] + 1e-12):
+            best, best_key = (vs, ws), key
     return best[0], best[1], True
 
 
@@ -229,5 +281,6 @@ class EvasionGuard(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[1])
 
 
-__all__ = ["MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard", "evasive_command",
-           "gap_profile", "moving_tracks", "predicted_gap", "scan_movers"]
+__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
+           "evasive_command", "gap_profile", "gaps_along", "heading_rollouts", "moving_tracks",
+           "predicted_gap", "scan_movers"]
