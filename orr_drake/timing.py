@@ -22,7 +22,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 #: Stages between the sensors' outputs and the wheel command (decision response time).
 PERCEPTION_STAGES = ("fusion", "tracking", "relation_graph")
 DECISION_STAGES = (*PERCEPTION_STAGES, "observation", "policy", "arbiter", "local_planner", "path_follower",
-                   "speed_governor", "orca", "goal_seeker", "dqn_map", "pid", "scan_segments")
+                   "speed_governor", "orca", "goal_seeker", "dqn_map", "pid", "scan_segments", "evasion")
 
 
 class StageClock:

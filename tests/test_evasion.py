@@ -68,9 +68,19 @@ def test_system_counts_threat_ticks_and_ignores_static_tracks():
                     np.full((2, 2), 0.25), np.zeros((2, 6, 6)), np.ones(2), np.array([1, 2]))
     guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
     assert np.any(guard.GetOutputPort("velocity_reference").Eval(ctx) != 0.0)
-    state = guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
-    assert list(state[:2]) == [1.0, 1.0]
-    assert state[2] == guard.GetOutputPort("velocity_reference").Eval(ctx)[1]  # its turn, remembered
+    before = np.array(guard.GetOutputPort("velocity_reference").Eval(ctx))
+    state = np.array(guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value())
+    assert list(state[:3]) == [0.0, 1.0, 1.0]  # tick 0, a threat, one threat tick
+    assert state[3] == before[1]  # its turn, remembered for the next tick
+    # Evaluated after the update at the same tick: what the update decided, not a second
+    # decision that would take this tick's own turn for the tick before's.
+    ctx.SetDiscreteState(state)
+    np.testing.assert_array_equal(guard.GetOutputPort("velocity_reference").Eval(ctx), before)
+    assert list(guard.GetOutputPort("threat").Eval(ctx)) == [1.0, 1.0]
+    # The next tick decides afresh.
+    ctx.SetTime(0.05)
+    state2 = guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
+    assert state2[0] == 1.0 and state2[2] == 2.0
 
 
 def test_an_uncertain_velocity_widens_the_prediction_into_a_threat():
@@ -114,7 +124,8 @@ def test_a_standing_robot_steps_aside_from_a_head_on_walker():
     # and no single arc gets clear in time (a circle curls back into its path); turning
     # away first, then driving off, does.
     person, vel, r = np.array([[1.8, 0.0]]), np.array([[-1.2, 0.0]]), np.array([0.25])
-    v, w, threat = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5)
+    v, w, threat = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0),
+                                   1.5)
     assert threat and w != 0.0
     # Followed through (re-planned each tick, predictions exact), no contact happens.
     pose, p = POSE.copy(), person.copy()

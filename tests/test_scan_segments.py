@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from orr_drake.config import load_scenario
 from orr_drake.controllers.evasion import EvasionGuard, evasive_command, predicted_gap, scan_movers
 from orr_drake.controllers.separation import scan_proxies
-from orr_drake.objects import DYNAMIC, Tracks, kind_code
+from orr_drake.objects import DYNAMIC, Observations, Tracks, kind_code
 from orr_drake.plants.layout import generate_layout
 from orr_drake.systems.lidar import beam_angles, simulate_scan
 from orr_drake.systems.scan_segments import (
@@ -194,3 +194,74 @@ def test_evasion_builds_its_scan_tracker_only_when_asked():
     off = build_navigation_diagram(off_cfg, "classical", 0)
     assert not off.system("method").HasSubsystemNamed("scan_tracker")
 
+
+
+def test_segment_bounds_edge_cases():
+    every = np.arange(360)
+    flat = np.ones(360)
+    assert segment_bounds(every, flat, 360, 0.3, circular=True) == [(0, 360)]  # one run, no wrap to merge
+    jumpy = flat.copy()
+    jumpy[100:] = 3.0
+    # One jump inside, and beam 359 continues at beam 0 only if their ranges agree (3 vs 1: no).
+    assert segment_bounds(every, jumpy, 360, 0.3, circular=True) == [(0, 100), (100, 360)]
+    jumpy[:50] = 3.0  # now 359 -> 0 agree: the run through beam 0 is one
+    assert segment_bounds(every, jumpy, 360, 0.3, circular=True) == [(100, 410), (50, 100)]
+    assert segment_bounds(np.array([7]), np.array([2.0]), 360, 0.3, circular=True) == [(0, 1)]
+    # A scan narrower than the circle never wraps.
+    ends = np.array([0, 1, 88, 89])
+    assert segment_bounds(ends, np.ones(4), 90, 0.3, circular=False) == [(0, 2), (2, 4)]
+
+
+def test_long_or_all_round_segments_are_not_objects(hall):
+    cfg, layout = hall
+    pose = _free_pose(layout)
+    angles = beam_angles(cfg.sensors.lidar)
+    # An unmapped wall 1.5 m ahead, 3 m long: no object (the governor still sees it).
+    wall = np.array([[pose[0] + 1.5, pose[1] - 1.5, pose[0] + 1.6, pose[1] + 1.5]])
+    scan = simulate_scan(pose, cfg.sensors.lidar, layout.size, np.vstack([layout.boxes.reshape(-1, 4), wall]),
+                         layout.circles.reshape(-1, 3))
+    assert len(scan_segments(scan, angles, pose, layout, 5.0, circular=True)) == 0
+    # Ringed in by something the map lacks, every beam at 0.8 m: nothing at the robot's centre.
+    assert len(scan_segments(np.full(len(angles), 0.8), angles, pose, layout, 5.0, circular=True)) == 0
+
+
+def test_scan_proxies_are_the_returns_of_before(hall):
+    """``scan_proxies`` through ``unexplained_returns`` gives what its own arithmetic gave."""
+    cfg, layout = hall
+    pose = _free_pose(layout)
+    angles = beam_angles(cfg.sensors.lidar)
+    scan = _scan(cfg, layout, pose, [[pose[0], pose[1] + 1.5, 0.25], [pose[0] - 2.0, pose[1], 0.3]])
+    scan[::17] = np.nan
+    r = np.asarray(scan, dtype=float)
+    near = np.isfinite(r) & (r < 3.0)
+    a, d = float(pose[2]) + angles[near], r[near]
+    hits = np.column_stack([pose[0] + d * np.cos(a), pose[1] + d * np.sin(a)])
+    keep = layout.static_clearance(hits) > 0.1
+    d, a = d[keep] + 0.25, a[keep]
+    before = np.column_stack([pose[0] + d * np.cos(a), pose[1] + d * np.sin(a)])
+    np.testing.assert_array_equal(scan_proxies(scan, angles, pose, layout, 3.0, 0.25, Tracks.empty()), before)
+
+
+def test_a_flickering_segment_does_not_steal_a_walkers_track():
+    """A new scan track starts with a walker's velocity σ, not the unmeasured velocity's 1e3:
+    one tick after birth its gate is a walker's reach, not the room."""
+    from orr_drake.systems.tracker import TrackState, tracker_step
+
+    params = scan_tracker_params()
+    dt = 0.05
+
+    def obs(points):
+        m = len(points)
+        return Observations(np.full(m, DYNAMIC), np.full(m, kind_code("other")),
+                            np.array(points, float).reshape(-1, 2), np.zeros((m, 2)), np.full((m, 2), 0.25),
+                            np.ones(m), np.full(m, 0.05), np.ones(m, dtype=bool), np.full(m, -1))
+
+    state = TrackState.empty()
+    for k in range(10):  # a walker at 1 m/s along x
+        state = tracker_step(state, obs([[k * dt, 0.0]]), k, dt, params)
+    walker = int(state.ids[0])
+    state = tracker_step(state, obs([[10 * dt, 0.0], [10 * dt + 3.6, 0.0]]), 10, dt, params)  # a flicker
+    state = tracker_step(state, obs([[11 * dt + 0.1, 0.0]]), 11, dt, params)  # walker 0.1 m off
+    row = int(np.flatnonzero(state.ids == walker)[0])
+    assert state.last_seen[row] == 11  # the walker's track took its observation
+    assert np.all(np.abs(state.x[:, 2:4]) < 5.0)  # nobody got a velocity of tens of m/s

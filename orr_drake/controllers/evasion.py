@@ -2,13 +2,17 @@
 
 The speed governor stops the robot short of what the scan shows, but a person who does
 not see the robot walks into it anyway, standing or not. Here every tracked moving object
-is predicted along its tracked velocity (constant velocity, the tracker's estimate, never
-ground truth) for ``horizon`` seconds; where the command would let one come within
-``margin`` of the robot's disc (a *threat*), a small set of alternative commands — slower,
-stopped, backing off, turning either way — is rolled out against the same predictions,
-each first passed through the LiDAR check (``safety.safe_velocity``, reversing included),
-and the one that keeps the largest predicted gap (ties to the command's own) is taken.
-That includes getting out of the way while standing.
+is predicted along its tracked velocity (constant velocity, the trackers' estimates, never
+ground truth) for ``horizon`` seconds, its disc widened by ``uncertainty`` σ of that
+velocity per second ahead; where the command would let one come within ``margin`` of the
+robot's disc (a *threat*), alternatives are rolled out against the same predictions —
+arcs (slower, stopped, backing off, faster, turning either way) and escapes (turn toward
+one of twelve headings, then drive off or back away) — each first passed through the
+LiDAR check (``safety.safe_velocity``, reversing included). The one taken keeps the first
+predicted contact furthest off (none within the horizon first), then keeps the larger
+capped gap at the least change from the command, and does not swap the side it turned to
+at the tick before without cause (``evasive_command``). That includes getting out of the
+way while standing.
 
 The detector sees 87° ahead, so a person coming from the side or from behind is not among
 the tracks; with a ``scan_tracks`` input (a ``KalmanTracker`` of ``systems.scan_segments``:
@@ -22,13 +26,15 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem
+from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem, ValueProducer
 
 from orr_drake.config import ScenarioConfig
 from orr_drake.controllers.safety import safe_velocity
 from orr_drake.controllers.separation import arc_positions
 from orr_drake.objects import DYNAMIC, Tracks
+from orr_drake.seeding import tick_of
 from orr_drake.systems.lidar import beam_angles
+from orr_drake.timing import timed
 
 #: Seconds between the rollout's samples.
 CHECK_DT = 0.1
@@ -240,13 +246,28 @@ class EvasionGuard(LeafSystem):
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._scan = self.DeclareVectorInputPort("scan", cfg.sensors.lidar.beams)
         self._scan_tracks = self.DeclareAbstractInputPort("scan_tracks", AbstractValue.Make(Tracks.empty()))
-        # [threat at the last tick, threat ticks, the last tick's evasive turn rate]
-        self._state = self.DeclareDiscreteState(3)
-        self._out = self.DeclareVectorOutputPort("velocity_reference", 2, self._calc)
+        self._dt = float(cfg.control_period_s)
+        # [tick of the last update, threat at it, threat ticks, its evasive turn rate, its v', w']
+        self._state = self.DeclareDiscreteState(np.array([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
+        # (v', w', threat) of this tick, once for the output and the update alike.
+        self._decision = self.DeclareCacheEntry(
+            "evasive command of this tick",
+            ValueProducer(allocate=lambda: AbstractValue.Make(np.zeros(3)), calc=self._calc_decision),
+            {self.all_sources_ticket()},
+        )
+        self._out = self.DeclareVectorOutputPort("velocity_reference", 2, self._calc,
+                                                 prerequisites_of_calc={self._decision.ticket()})
         self.DeclareVectorOutputPort("threat", 2, self._calc_threat, {self.xd_ticket()})
-        self.DeclarePeriodicDiscreteUpdateEvent(cfg.control_period_s, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
-    def _evade(self, context: Context) -> tuple[float, float, bool]:
+    @timed("evasion")
+    def _calc_decision(self, context: Context, value: AbstractValue) -> None:
+        tick, threat, _, turn, v_out, w_out = context.get_discrete_state(self._state).get_value()
+        if int(tick) == tick_of(context.get_time(), self._dt):
+            # This tick's update is stored: what it decided, not a second decision taken with
+            # its own turn as "the tick before".
+            value.set_value(np.array([v_out, w_out, threat]))
+            return
         v, w = (float(x) for x in self._ref.Eval(context))
         tracks = self._tracks.Eval(context)
         pos, vel, radii, sig = moving_tracks(tracks)
@@ -255,30 +276,27 @@ class EvasionGuard(LeafSystem):
             if len(spos):
                 pos, vel = np.vstack([pos, spos]), np.vstack([vel, svel])
                 radii, sig = np.concatenate([radii, sradii]), np.concatenate([sig, ssig])
-        return evasive_command(v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii,
-                               self._radius, np.asarray(self._scan.Eval(context), dtype=float), self._angles,
-                               self._range_max, self._v_limits, self._w_max, self._horizon, self._margin,
-                               self._uncertainty * sig, self._previous_turn(context))
-
-    def _previous_turn(self, context: Context) -> float:
-        threat, _, turn = context.get_discrete_state(self._state).get_value()
-        return float(turn) if threat else 0.0
+        v2, w2, now = evasive_command(
+            v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
+            np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
+            self._w_max, self._horizon, self._margin, self._uncertainty * sig, float(turn) if threat else 0.0)
+        value.set_value(np.array([v2, w2, float(now)]))
 
     def _calc(self, context: Context, output: BasicVector) -> None:
-        v, w, _ = self._evade(context)
-        output.SetFromVector([v, w])
+        output.SetFromVector(self._decision.Eval(context)[:2])
 
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
-        _, w, threat = self._evade(context)
-        count = context.get_discrete_state(self._state).get_value()[1]
-        discrete_state.set_value(self._state, [float(threat), count + float(threat), w if threat else 0.0])
+        v, w, threat = self._decision.Eval(context)
+        count = context.get_discrete_state(self._state).get_value()[2]
+        discrete_state.set_value(self._state, [float(tick_of(context.get_time(), self._dt)), threat,
+                                               count + threat, w if threat else 0.0, v, w])
 
     def _calc_threat(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._state).get_value()[:2])
+        output.SetFromVector(context.get_discrete_state(self._state).get_value()[1:3])
 
     def threat_ticks(self, context: Context) -> int:
         """Ticks at which a threat was evaded so far."""
-        return int(context.get_discrete_state(self._state).get_value()[1])
+        return int(context.get_discrete_state(self._state).get_value()[2])
 
 
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",

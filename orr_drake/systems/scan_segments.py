@@ -32,14 +32,19 @@ from orr_drake.timing import timed
 
 #: Metres from the static map within which a LiDAR return counts as the map itself.
 STATIC_TOL = 0.1
+#: And per metre of range (rad): a 1° heading error moves a return at 5 m by 9 cm.
+ANGULAR_TOL = 0.02
 _OTHER = kind_code("other")
 
 
 def unexplained_returns(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, layout: Layout,
-                        reach: float, static_tol: float = STATIC_TOL) -> tuple[np.ndarray, np.ndarray]:
+                        reach: float, static_tol: float = STATIC_TOL,
+                        angular_tol: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """``(beams, hits)``: indices of the beams whose return lies within ``reach`` and farther
-    than ``static_tol`` from the static map of ``layout``, and those returns' world points
-    ``(K, 2)`` seen from ``pose`` ``[x, y, theta]``. Invalid (non-finite) beams never count."""
+    than ``static_tol + angular_tol · range`` from the static map of ``layout``, and those
+    returns' world points ``(K, 2)`` seen from ``pose`` ``[x, y, theta]`` (``angular_tol``,
+    rad, absorbs a heading error of the pose, which moves a return sideways in proportion to
+    its range). Invalid (non-finite) beams never count."""
     r = np.asarray(scan, dtype=float)
     near = np.flatnonzero(np.isfinite(r) & (r < reach))
     if len(near) == 0:
@@ -47,7 +52,8 @@ def unexplained_returns(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, 
     a = float(pose[2]) + angles[near]
     d = r[near]
     hits = np.column_stack([pose[0] + d * np.cos(a), pose[1] + d * np.sin(a)])
-    keep = layout.static_clearance(hits) > static_tol
+    tol = static_tol + angular_tol * d if angular_tol else static_tol
+    keep = layout.static_clearance(hits) > tol
     return near[keep], hits[keep]
 
 
@@ -75,33 +81,44 @@ def segment_bounds(beams: np.ndarray, ranges: np.ndarray, n_beams: int, jump: fl
 
 
 def scan_segments(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, layout: Layout, reach: float,
-                  circular: bool, static_tol: float = STATIC_TOL, jump: float = 0.3, min_beams: int = 2,
-                  min_radius: float = 0.1, max_radius: float = 0.5,
+                  circular: bool, static_tol: float = STATIC_TOL, angular_tol: float = ANGULAR_TOL,
+                  jump: float = 0.3, min_beams: int = 2, min_radius: float = 0.1, max_radius: float = 0.5,
                   position_sigma: float = 0.05) -> Observations:
     """The LiDAR-only objects of one scan as ``Observations`` in the robot frame (type
     dynamic, kind ``other``, velocity 0 — unmeasured —, confidence 1, ``position_sigma``,
     truth id -1); see the module docstring. ``pose`` is the robot's estimate (it places the
-    returns against the map); a non-finite pose gives no objects."""
+    returns against the map, within ``static_tol + angular_tol · range``); a non-finite pose
+    gives no objects. A segment whose chord exceeds ``2 · max_radius`` or that spans more
+    than half the circle is not an object of this kind (a wall the map lacks, a vehicle):
+    it is left out, and the speed governor still sees its returns."""
     if not np.all(np.isfinite(pose[:3])):
         return Observations.empty()
-    beams, _ = unexplained_returns(scan, angles, pose, layout, reach, static_tol)
+    beams, _ = unexplained_returns(scan, angles, pose, layout, reach, static_tol, angular_tol)
     r = np.asarray(scan, dtype=float)[beams]
     runs = [(s, e) for s, e in segment_bounds(beams, r, len(angles), jump, circular) if e - s >= min_beams]
     if not runs:
         return Observations.empty()
     n = len(beams)
-    centres = np.zeros((len(runs), 2))
-    radii = np.zeros(len(runs))
-    for k, (s, e) in enumerate(runs):
+    step = 2.0 * math.pi / len(angles) if circular else 0.0
+    centres, radii = [], []
+    for s, e in runs:
         idx = np.arange(s, e) % n
+        if circular and (e - s) * step > math.pi:
+            continue
         a, d = angles[beams[idx]], r[idx]
         pts = np.column_stack([d * np.cos(a), d * np.sin(a)])
-        radius = min(max(0.5 * math.hypot(*(pts[-1] - pts[0])), min_radius), max_radius)
+        half_chord = 0.5 * math.hypot(*(pts[-1] - pts[0]))
+        if half_chord > max_radius:
+            continue
+        radius = max(half_chord, min_radius)
         mean = pts.mean(axis=0)
         norm = math.hypot(mean[0], mean[1])
-        centres[k] = mean * ((norm + radius) / norm) if norm > 0 else mean
-        radii[k] = radius
-    m = len(runs)
+        centres.append(mean * ((norm + radius) / norm) if norm > 0 else mean)
+        radii.append(radius)
+    m = len(centres)
+    if m == 0:
+        return Observations.empty()
+    centres, radii = np.array(centres), np.array(radii)
     return Observations(
         types=np.full(m, DYNAMIC, dtype=int), kinds=np.full(m, _OTHER, dtype=int), positions=centres,
         velocities=np.zeros((m, 2)), sizes=np.column_stack([radii, radii]), confidences=np.ones(m),
@@ -112,10 +129,13 @@ def scan_segments(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, layout
 
 def scan_tracker_params() -> TrackerParams:
     """``TrackerParams`` for tracking ``scan_segments``: their velocity is not measured (its
-    σ is so large that the filter takes velocity from the positions alone), a track is
-    confirmed after 3 hits in 4 ticks (a segment may be a passing artefact of the map) and
-    dropped after 0.5 s unseen (the LiDAR sees all round: unseen means gone or hidden)."""
-    return TrackerParams(velocity_sigma=1e3, confirm_hits=3, confirm_window=4, max_unseen_dynamic_s=0.5)
+    σ is so large that the filter takes velocity from the positions alone; a new track
+    starts with a velocity σ of 2 m/s, a walker's speed, so that its gate stays a walker's
+    reach), a track is confirmed after 3 hits in 4 ticks (a segment may be a passing
+    artefact of the map) and dropped after 0.5 s unseen (the LiDAR sees all round: unseen
+    means gone or hidden)."""
+    return TrackerParams(velocity_sigma=1e3, birth_velocity_sigma=2.0, confirm_hits=3, confirm_window=4,
+                         max_unseen_dynamic_s=0.5)
 
 
 class ScanSegmenter(LeafSystem):
@@ -148,5 +168,5 @@ class ScanSegmenter(LeafSystem):
                                        self._reach, self._circular))
 
 
-__all__ = ["STATIC_TOL", "ScanSegmenter", "scan_segments", "scan_tracker_params", "segment_bounds",
-           "unexplained_returns"]
+__all__ = ["ANGULAR_TOL", "STATIC_TOL", "ScanSegmenter", "scan_segments", "scan_tracker_params",
+           "segment_bounds", "unexplained_returns"]

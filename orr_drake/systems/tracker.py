@@ -67,6 +67,10 @@ class TrackerParams:
     q_dynamic: float = 1.0
     q_static: float = 1e-4
     velocity_sigma: float = 0.1  # σ of a detected velocity component (m/s), as the detector's
+    # σ of the velocity a new moving track starts with (m/s); None: ``velocity_sigma``. Where
+    # velocity is not measured (``velocity_sigma`` huge, the scan tracker) a new track must
+    # not start with that σ: one tick later its position gate would span the whole room.
+    birth_velocity_sigma: float | None = None
     min_position_sigma: float = 0.005  # floor on an observation's σ: no measurement is perfect
     init_accel_sigma_dynamic: float = 1.0  # σ of the unobserved acceleration at birth (m/s²)
     # Mahalanobis² gate on position only. Velocity enters the assignment cost but not the
@@ -772,7 +776,9 @@ def _births_and_state(
         xb[:, 2:4] = z[fb, 2:4] * moving[:, None]
         Pb = np.zeros((nb, 3, 3))
         Pb[:, 0, 0] = var_p[fb]
-        Pb[:, 1, 1] = moving * params.velocity_sigma**2
+        birth_sigma = params.birth_velocity_sigma
+        birth_sigma = params.velocity_sigma if birth_sigma is None else birth_sigma
+        Pb[:, 1, 1] = moving * birth_sigma**2
         Pb[:, 2, 2] = moving * params.init_accel_sigma_dynamic**2
 
     if stats is not None:
