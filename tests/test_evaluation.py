@@ -58,6 +58,36 @@ def test_count_collisions_counts_onsets():
     assert count_collisions(parked, r, room, boxes, circles, dynamic=dyn) == 1
 
 
+def test_longest_stop_is_the_longest_stay_within_the_radius():
+    from orr_drake.evaluation.metrics import longest_stop
+
+    assert longest_stop(np.zeros((0, 3)), 0.05) == 0.0
+    assert longest_stop(np.zeros((1, 3)), 0.05) == 0.0
+    assert longest_stop(np.zeros((41, 3)), 0.05) == pytest.approx(2.0)  # 40 ticks standing
+    # Drive 1 m, stand 60 ticks (turning in place counts), drive on: the stay spans the pose
+    # one tick before the stop (0.05 m back is within 0.1 m) to the one after it, 62 poses.
+    xs = np.r_[np.arange(0.0, 1.0, 0.05), np.ones(60), 1.0 + np.arange(1, 21) * 0.05]
+    traj = np.column_stack([xs, np.zeros_like(xs), np.r_[np.zeros(20), np.linspace(0, 3, 60), np.zeros(20)]])
+    assert longest_stop(traj, 0.05) == pytest.approx(61 * 0.05)
+    # Creeping 1 cm a tick for 100 ticks is not standing.
+    creep = np.column_stack([np.arange(100) * 0.01, np.zeros(100)])
+    assert longest_stop(creep, 0.05) == pytest.approx(10 * 0.05)
+
+
+def test_rows_count_the_navigation_behaviours(tmp_path):
+    scen = str(_short_corridor(tmp_path))
+    quiet = {"workers": 1, "progress": False, "log": lambda *_: None}
+    on = {"navigation.recovery": True, "navigation.evasion": True, "navigation.route_commitment_s": 2.0}
+    evaluate([scen], [MethodSpec.parse("classical"), MethodSpec.parse("goal_seeker")], 1, 0, tmp_path / "on",
+             overrides=on, **quiet)
+    rows = {r["method"]: r for r in read_episodes(tmp_path / "on" / "episodes.csv")}
+    classical, seeker = rows["classical"], rows["goal_seeker"]
+    assert classical["recoveries"] >= 0 and classical["route_switches"] >= 0 and classical["evasion_ticks"] >= 0
+    assert seeker["recoveries"] is None and seeker["route_switches"] is None  # it has none of them
+    assert 0.0 <= classical["longest_stop_s"] <= classical["steps"] * 0.05
+    assert "## Local navigation" in (tmp_path / "on" / "summary.md").read_text()
+
+
 def test_success_means_goal_in_time_without_collision():
     assert is_success(True, 30.0, 60.0, 0)
     assert not is_success(True, 61.0, 60.0, 0)

@@ -14,9 +14,12 @@ Columns of ``episodes.csv`` (``WALL_COLUMNS`` are wall-clock figures, the only o
 differ between reruns): scenario, method, episode, seed, outcome, success, collision,
 timeout, collisions, path_length, optimal_length, path_ratio, nav_time, steps,
 min_clearance, fallback_switches, discomfort_frequency, min_pedestrian_gap, trajectory_hash,
-wall_episode_s, wall_relation_ms, wall_decision_ms, then the fleet columns (``FLEET_COLUMNS``).
-Files written before the two pedestrian-comfort columns or the fleet columns existed still
-read and compare (on the columns both have).
+wall_episode_s, wall_relation_ms, wall_decision_ms, then the fleet columns (``FLEET_COLUMNS``),
+then ``NAV_COLUMNS``: recoveries, route_switches and evasion_ticks (the counts of the
+``navigation:`` behaviours, empty where the method has none) and longest_stop_s (the longest
+time the robot stayed within 0.1 m of one spot). Files written before the two
+pedestrian-comfort columns, the fleet columns or these existed still read and compare (on
+the columns both have).
 
 A fleet scene (``fleet.size`` N > 1, ``--robots N``) gives one row per episode for the
 whole fleet: ``success`` when every robot reached its goal without contact, ``collision``
@@ -62,10 +65,14 @@ COLUMNS = ("scenario", "method", "episode", "seed", "outcome", "success", "colli
 #: The fleet's columns (the module docstring), after the others.
 FLEET_COLUMNS = ("robots", "robots_success", "min_robot_distance", "time_below_separation",
                  "robot_collisions", "deadlocks", "robot_outcomes")
-COLUMNS = COLUMNS + FLEET_COLUMNS
+#: The local-navigation behaviours' counts (``navigation:``; empty for methods without them,
+#: summed over a fleet's robots) and the longest standstill (s within 0.1 m; a fleet's
+#: longest), after the fleet's.
+NAV_COLUMNS = ("recoveries", "route_switches", "evasion_ticks", "longest_stop_s")
+COLUMNS = COLUMNS + FLEET_COLUMNS + NAV_COLUMNS
 WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
 #: Columns added later: older files without them still read and compare.
-LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS)
+LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS, *NAV_COLUMNS)
 #: Columns read as text (the rest are numbers or empty).
 TEXT_COLUMNS = ("scenario", "method", "outcome", "trajectory_hash", "robot_outcomes")
 #: Where the episodes of ``evaluate`` run.
@@ -178,7 +185,21 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
         "wall_decision_ms": 1e3 * STAGE_CLOCK.total(decision_stages(nav)) / ticks,
         "robots": 1, "robots_success": int(r.success and collisions == 0), "min_robot_distance": "",
         "time_below_separation": "", "robot_collisions": "", "deadlocks": "", "robot_outcomes": "",
+        **_nav_counts([r], cfg.control_period_s),
     }
+
+
+def _nav_counts(results: list, dt: float) -> dict[str, Any]:
+    """``NAV_COLUMNS`` of one episode's robots (``EpisodeResult``s): counts summed (empty
+    where no robot's method has that behaviour), the longest standstill of any robot."""
+    from orr_drake.evaluation.metrics import longest_stop
+
+    out: dict[str, Any] = {}
+    for name in ("recoveries", "route_switches", "evasion_ticks"):
+        counts = [getattr(x, name) for x in results if getattr(x, name) is not None]
+        out[name] = sum(counts) if counts else ""
+    out["longest_stop_s"] = round(max(longest_stop(x.trajectory, dt) for x in results), 9)
+    return out
 
 
 def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[str, Any]:
@@ -225,6 +246,7 @@ def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[
         "robots": len(r.robots), "robots_success": sum(ok), "min_robot_distance": r.min_robot_distance,
         "time_below_separation": r.time_below_separation, "robot_collisions": r.robot_collisions,
         "deadlocks": r.deadlocks, "robot_outcomes": "|".join(x.outcome for x in r.robots),
+        **_nav_counts(r.robots, cfg.control_period_s),
     }
 
 

@@ -30,6 +30,21 @@ def shortest_static_path(layout: Layout) -> float:
     return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
 
 
+def longest_stop(trajectory: np.ndarray, dt: float, radius: float = 0.1) -> float:
+    """Longest time (s) the robot stayed within ``radius`` of where it was at the start of
+    that time: how long it stood (turning in place counts as standing), from poses
+    ``(T, ≥2)`` one tick of ``dt`` apart."""
+    p = np.asarray(trajectory, dtype=float)[:, :2]
+    best, n = 0, len(p)
+    for i in range(n):
+        if n - 1 - i <= best:
+            break  # no later start can stay longer
+        d = np.hypot(p[i:, 0] - p[i, 0], p[i:, 1] - p[i, 1])
+        away = np.flatnonzero(d > radius)
+        best = max(best, (int(away[0]) if len(away) else n - i) - 1)
+    return best * dt
+
+
 def path_ratio(driven: float, optimal: float, success: bool) -> float:
     """Driven length over the optimum for a successful episode; NaN otherwise (a robot
     that stopped halfway would otherwise score a ratio below 1)."""

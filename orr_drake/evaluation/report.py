@@ -28,6 +28,12 @@ METRICS = (
     ("time_below_separation_s", "time_below_separation", 1.0, False),
     ("robot_collisions", "robot_collisions", 1.0, False),
     ("deadlock_pct", "deadlocked", 100.0, False),
+    # The local-navigation behaviours (``navigation:``) and standstills.
+    ("timeout_pct", "timeout", 100.0, False),
+    ("recoveries", "recoveries", 1.0, False),
+    ("route_switches", "route_switches", 1.0, False),
+    ("evasion_ticks", "evasion_ticks", 1.0, False),
+    ("longest_stop_s", "longest_stop_s", 1.0, False),
 )
 #: Metrics compared between methods with ANOVA and Tukey's HSD.
 TESTED = ("success_pct", "collision_pct", "nav_time_s", "path_length_m")
@@ -157,6 +163,21 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
                   f"{ci_cell(s['min_robot_distance_m'], 3)} | {ci_cell(s['time_below_separation_s'], 2)} | "
                   f"{ci_cell(s['robot_collisions'], 2)} | "
                   f"{ci_cell(s['deadlock_pct'])} |" for scen, m, s in fleet]
+        lines.append("")
+    nav = [(scen, m, s) for scen, block in summary.items() for m, s in block["methods"].items()
+           if s["recoveries"]["n"] > 0 or s["route_switches"]["n"] > 0 or s["evasion_ticks"]["n"] > 0]
+    if nav:
+        lines += ["## Local navigation", "",
+                  "Per episode: timeouts, recovery behaviours run, route switches between the global path "
+                  "and a D* Lite detour, ticks of evasive action (each counted only where the method has "
+                  "that behaviour, `navigation:`), and the longest time the robot stayed within 0.1 m of "
+                  "one spot (s).", "",
+                  "| scenario | method | timeout % | recoveries | route switches | evasion ticks | "
+                  "longest standstill (s) |",
+                  "|---|---|---|---|---|---|---|"]
+        lines += [f"| {scen} | {m} | {ci_cell(s['timeout_pct'])} | {ci_cell(s['recoveries'], 2)} | "
+                  f"{ci_cell(s['route_switches'], 2)} | {ci_cell(s['evasion_ticks'], 1)} | "
+                  f"{ci_cell(s['longest_stop_s'], 1)} |" for scen, m, s in nav]
         lines.append("")
     specs = {m["label"]: m["method"] for m in meta.get("methods", [])}
     ablation = [label for label, method in specs.items() if method in ABLATION_METHODS]
