@@ -82,7 +82,7 @@ def test_rows_count_the_navigation_behaviours(tmp_path):
              overrides=on, **quiet)
     rows = {r["method"]: r for r in read_episodes(tmp_path / "on" / "episodes.csv")}
     classical, seeker = rows["classical"], rows["goal_seeker"]
-    assert classical["recoveries"] >= 0 and classical["route_switches"] >= 0 and classical["evasion_ticks"] >= 0
+    assert all(classical[c] >= 0 for c in ("recoveries", "route_switches", "evasion_ticks"))
     assert seeker["recoveries"] is None and seeker["route_switches"] is None  # it has none of them
     assert 0.0 <= classical["longest_stop_s"] <= classical["steps"] * 0.05
     assert "## Local navigation" in (tmp_path / "on" / "summary.md").read_text()
