@@ -134,3 +134,49 @@ def test_a_standing_robot_steps_aside_from_a_head_on_walker():
         pose = pose + 0.05 * np.array([v * np.cos(pose[2]), v * np.sin(pose[2]), w])
         p = p + 0.05 * vel
         assert np.hypot(*(pose[:2] - p[0])) > 0.5
+
+
+def test_driven_paths_follow_the_motor_limits_not_the_ideal_arc():
+    from orr_drake.controllers.evasion import driven_paths
+    from orr_drake.controllers.separation import arc_positions
+
+    times = np.arange(0.0, 2.01, 0.1)
+    # Already driving the command: the ideal arc, to the integration's accuracy.
+    paths, first = driven_paths(POSE, (0.8, 0.5), times, (2.0, 4.0), 1.5, np.array([0.8]), np.array([0.5]))
+    np.testing.assert_allclose(paths[0], arc_positions(POSE, 0.8, 0.5, times), atol=1e-3)
+    assert list(first[0]) == [0.8, 0.5]
+    # Turning right at 1.5 rad/s, told to turn left: it keeps turning right for a while
+    # (4 rad/s² takes 0.375 s to stop the turn), so it first drifts right of its heading.
+    paths, _ = driven_paths(POSE, (0.8, -1.5), times, (2.0, 4.0), 1.5, np.array([0.8]), np.array([1.5]))
+    assert paths[0, 4, 1] < 0.0 < arc_positions(POSE, 0.8, 1.5, times)[4, 1]
+
+
+def test_static_returns_leave_out_the_predicted_objects():
+    from orr_drake.controllers.evasion import static_clearances, static_returns
+
+    scan = np.full(len(ANGLES), np.inf)
+    ahead, left = int(np.argmin(np.abs(ANGLES))), int(np.argmin(np.abs(ANGLES - np.pi / 2)))
+    scan[ahead], scan[left] = 1.0, 2.0  # ahead (x = 1) and to the left (y = 2)
+    person, r = np.array([[0.0, 2.1]]), np.array([0.25])
+    pts = static_returns(scan, ANGLES, POSE, person, r, 5.0)
+    np.testing.assert_allclose(pts, [[1.0, 0.0]], atol=1e-12)  # the return on the person is theirs
+    path = np.array([[[0.0, 0.0], [0.3, 0.0], [0.6, 0.0]]])
+    np.testing.assert_allclose(static_clearances(path, pts, 0.25), [0.4 - 0.25], atol=1e-12)
+    assert static_clearances(path, np.zeros((0, 2)), 0.25)[0] == np.inf
+
+
+def test_with_its_velocity_the_evasion_never_picks_a_path_into_the_scan():
+    # A person closing from the left; a wall 0.35 m to the right of the robot's disc, which is
+    # turning right fast. Whatever it picks, the path it will drive keeps off the wall.
+    from orr_drake.controllers.evasion import driven_paths, static_clearances
+
+    wall = [[-5.0, -0.65, 5.0, -0.6]]
+    scan = _scan(boxes=wall)
+    person, vel, r = np.array([[0.3, 1.6]]), np.array([[0.0, -1.2]]), np.array([0.25])
+    v, w, threat = evasive_command(0.8, -1.2, POSE, person, vel, r, 0.25, scan, ANGLES, 10.0, (-0.3, 1.0),
+                                   1.5, velocity=(0.8, -1.5))  # checked as ideal arcs, it drove into the wall
+    assert threat
+    times = np.arange(0.0, 1.01, 0.1)
+    path, _ = driven_paths(POSE, (0.8, -1.5), times, (2.0, 4.0), 1.5, np.array([v]), np.array([w]))
+    wall_pts = np.column_stack([np.linspace(-3, 3, 601), np.full(601, -0.6)])
+    assert static_clearances(path, wall_pts, 0.25)[0] >= 0.0

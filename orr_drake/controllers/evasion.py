@@ -110,11 +110,64 @@ def heading_rollouts(pose: np.ndarray, headings: np.ndarray, speeds: np.ndarray,
     return out, first
 
 
+#: Seconds ahead an evasive candidate's driven path is checked against the scan's returns,
+#: and the clearance (m) it must keep from them (or, already closer, get no closer).
+STATIC_HORIZON, STATIC_MARGIN = 1.0, 0.03
+
+
+def driven_paths(pose: np.ndarray, velocity: tuple[float, float], times: np.ndarray,
+                 motor_limits: tuple[float, float], w_max: float, v_cmd: np.ndarray,
+                 w_cmd: np.ndarray | None = None, headings: np.ndarray | None = None,
+                 gain: float = HEADING_GAIN) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(C, T, 2)`` the robot drives from ``pose`` at its current ``velocity``
+    ``(v, w)`` under C commands, its speed changing by at most ``a · Δt`` and its turn rate
+    by ``α · Δt`` per step (``motor_limits = (a, α)``, the plant's ``robot.a_motor`` and
+    ``robot.alpha_motor``), and each motion's first command ``(C, 2)``.
+
+    The commands are fixed ``(v_cmd, w_cmd)`` or, with ``headings``, the law of
+    ``heading_rollouts`` toward them at ``v_cmd``. A robot still turning one way does not
+    follow the arc of a command to turn the other way: this is the path it will drive."""
+    n = len(v_cmd)
+    x, y, th = np.full(n, float(pose[0])), np.full(n, float(pose[1])), np.full(n, float(pose[2]))
+    v, w = np.full(n, float(velocity[0])), np.full(n, float(velocity[1]))
+    a_max, alpha_max = float(motor_limits[0]), float(motor_limits[1])
+    out = np.zeros((n, len(times), 2))
+    first = np.zeros((n, 2))
+    for k in range(len(times)):
+        out[:, k, 0], out[:, k, 1] = x, y
+        if headings is None:
+            vt, wt = v_cmd, w_cmd
+        else:
+            err = np.arctan2(np.sin(headings - th), np.cos(headings - th))
+            wt, vt = np.clip(gain * err, -w_max, w_max), v_cmd * np.maximum(np.cos(err), 0.0)
+        if k == 0:
+            first[:, 0], first[:, 1] = vt, wt
+        if k + 1 < len(times):
+            dt = times[k + 1] - times[k]
+            v1 = v + np.clip(vt - v, -a_max * dt, a_max * dt)
+            w1 = w + np.clip(wt - w, -alpha_max * dt, alpha_max * dt)
+            vm, wm = 0.5 * (v + v1), 0.5 * (w + w1)
+            x, y = x + vm * dt * np.cos(th + 0.5 * wm * dt), y + vm * dt * np.sin(th + 0.5 * wm * dt)
+            th, v, w = th + wm * dt, v1, w1
+    return out, first
+
+
+def static_clearances(paths: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
+    """Smallest distance ``(C,)`` between the robot's disc along ``paths`` ``(C, T, 2)`` and
+    ``points`` ``(P, 2)`` (inf without points)."""
+    if len(points) == 0:
+        return np.full(len(paths), math.inf)
+    d = np.hypot(paths[:, :, None, 0] - points[None, None, :, 0],
+                 paths[:, :, None, 1] - points[None, None, :, 1])
+    return d.min(axis=(1, 2)) - radius
+
+
 def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
                     radii: np.ndarray, radius: float, scan: np.ndarray, angles: np.ndarray, range_max: float,
                     v_limits: tuple[float, float], w_max: float, horizon: float = 2.0,
                     margin: float = 0.15, growth: np.ndarray | None = None,
-                    previous_turn: float = 0.0) -> tuple[float, float, bool]:
+                    previous_turn: float = 0.0, velocity: tuple[float, float] | None = None,
+                    motor_limits: tuple[float, float] = (2.0, 4.0)) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
     Candidates: arcs — the command's speed, half of it, stopped, backing at
@@ -129,6 +182,11 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     at ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|, less
     ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
     rate, 0 when none). ``growth`` widens the predicted discs as in ``gaps_along``.
+    With the robot's current ``velocity``, every candidate is rolled out as the robot will
+    drive it (``driven_paths``, within ``motor_limits``) instead of as an ideal arc, and is
+    dropped where that path comes within ``STATIC_MARGIN`` of a scan return (one not on a
+    predicted object) over the first ``STATIC_HORIZON`` seconds — unless it gets no closer
+    than the robot is now.
     Non-finite inputs pass the command through (the arbiter and the governor handle them).
     """
     if not (math.isfinite(v) and math.isfinite(w) and np.all(np.isfinite(pose[:3]))):
@@ -149,16 +207,30 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                                    guard_reverse=True)
             if math.isfinite(vs) and math.isfinite(ws):
                 commands.append((float(vs), float(ws)))
-                paths.append(arc_positions(pose, vs, ws, times))
-    speeds = np.array([v_hi, 0.5 * v_hi, v_lo])
-    heads = float(pose[2]) + np.repeat(ESCAPE_HEADINGS, len(speeds))
-    escape, first = heading_rollouts(pose, heads, np.tile(speeds, len(ESCAPE_HEADINGS)), times, w_max)
+    speeds = np.tile(np.array([v_hi, 0.5 * v_hi, v_lo]), len(ESCAPE_HEADINGS))
+    heads = float(pose[2]) + np.repeat(ESCAPE_HEADINGS, 3)
+    driven = velocity is not None and all(math.isfinite(float(x)) for x in velocity)
+    if driven:
+        arcs = np.array(commands).reshape(-1, 2)
+        paths = list(driven_paths(pose, velocity, times, motor_limits, w_max, arcs[:, 0], arcs[:, 1])[0])
+        escape, first = driven_paths(pose, velocity, times, motor_limits, w_max, speeds, headings=heads)
+    else:
+        paths = [arc_positions(pose, vs, ws, times) for vs, ws in commands]
+        escape, first = heading_rollouts(pose, heads, speeds, times, w_max)
     for path, (ve, we) in zip(escape, first, strict=True):
         vs, ws = safe_velocity(float(ve), float(we), scan, angles, radius, range_max, turn_offsets=(),
                                guard_reverse=True)
         if math.isfinite(vs) and abs(vs - ve) < 1e-9 and ws == we:
             commands.append((float(ve), float(we)))
             paths.append(path)
+    if driven and commands:
+        near = static_returns(scan, angles, pose, positions, radii, v_hi * STATIC_HORIZON + radius + 0.5)
+        steps = int(round(STATIC_HORIZON / CHECK_DT)) + 1
+        clear = static_clearances(np.stack(paths)[:, :steps], near, radius)
+        now = static_clearances(np.asarray(pose[:2], dtype=float).reshape(1, 1, 2), near, radius)[0]
+        keep = (clear >= STATIC_MARGIN) | (clear >= now - 1e-6)
+        commands = [c for c, k in zip(commands, keep, strict=True) if k]
+        paths = [p for p, k in zip(paths, keep, strict=True) if k]
     if not commands:
         return v, w, True
     profiles = gaps_along(np.stack(paths), positions, velocities, radii, radius, times, growth)  # (C, T)
@@ -172,6 +244,21 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
         if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1] + 1e-12):
             best, best_key = (vs, ws), key
     return best[0], best[1], True
+
+
+def static_returns(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, positions: np.ndarray,
+                   radii: np.ndarray, reach: float) -> np.ndarray:
+    """World points ``(P, 2)`` of the finite returns within ``reach`` that lie on none of the
+    predicted objects (farther than its radius + 0.2 m from each one's position): what
+    the robot must not drive into whatever the people do."""
+    r = np.asarray(scan, dtype=float)
+    m = np.isfinite(r) & (r < reach)
+    a = float(pose[2]) + angles[m]
+    pts = np.column_stack([pose[0] + r[m] * np.cos(a), pose[1] + r[m] * np.sin(a)])
+    if len(positions) and len(pts):
+        gap = np.hypot(pts[:, None, 0] - positions[None, :, 0], pts[:, None, 1] - positions[None, :, 1])
+        pts = pts[~(gap < radii[None, :] + 0.2).any(axis=1)]
+    return pts
 
 
 def moving_tracks(tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -223,6 +310,9 @@ class EvasionGuard(LeafSystem):
         tracks: the robot's ``Tracks``.
         scan: LiDAR ranges.
         scan_tracks: (optional) ``Tracks`` of LiDAR-only objects (``scan_movers``).
+        velocity_estimate: (optional) ``[v, w]``, the robot's velocity now: candidates are
+            checked along the paths it will drive from it (``driven_paths``); without it,
+            from the command of the tick before.
     Output ports:
         velocity_reference: ``[v, w]``.
         threat: ``[1 while a threat was evaded at the last tick, else 0, threat ticks]``
@@ -246,6 +336,8 @@ class EvasionGuard(LeafSystem):
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._scan = self.DeclareVectorInputPort("scan", cfg.sensors.lidar.beams)
         self._scan_tracks = self.DeclareAbstractInputPort("scan_tracks", AbstractValue.Make(Tracks.empty()))
+        self._velocity = self.DeclareVectorInputPort("velocity_estimate", 2)
+        self._motor_limits = (float(robot.a_motor), float(robot.alpha_motor))
         self._dt = float(cfg.control_period_s)
         # [tick of the last update, threat at it, threat ticks, its evasive turn rate, its v', w']
         self._state = self.DeclareDiscreteState(np.array([-1.0, 0.0, 0.0, 0.0, 0.0, 0.0]))
@@ -279,8 +371,16 @@ class EvasionGuard(LeafSystem):
         v2, w2, now = evasive_command(
             v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
-            self._w_max, self._horizon, self._margin, self._uncertainty * sig, float(turn) if threat else 0.0)
+            self._w_max, self._horizon, self._margin, self._uncertainty * sig, float(turn) if threat else 0.0,
+            self._velocity_now(context, v_out, w_out), self._motor_limits)
         value.set_value(np.array([v2, w2, float(now)]))
+
+    def _velocity_now(self, context: Context, v_out: float, w_out: float) -> tuple[float, float]:
+        """The EKF's velocity estimate where connected, else the command of the tick before."""
+        if self._velocity.HasValue(context):
+            v, w = (float(x) for x in self._velocity.Eval(context))
+            return v, w
+        return float(v_out), float(w_out)
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._decision.Eval(context)[:2])
@@ -288,8 +388,12 @@ class EvasionGuard(LeafSystem):
     def _update(self, context: Context, discrete_state: DiscreteValues) -> None:
         v, w, threat = self._decision.Eval(context)
         count = context.get_discrete_state(self._state).get_value()[2]
+        # The side of the evasion: the last non-zero evasive turn while the threat lasts (a
+        # tick of driving straight between two turns does not reset it).
+        old = context.get_discrete_state(self._state).get_value()
+        turn = (w if w != 0.0 else (old[3] if old[1] else 0.0)) if threat else 0.0
         discrete_state.set_value(self._state, [float(tick_of(context.get_time(), self._dt)), threat,
-                                               count + threat, w if threat else 0.0, v, w])
+                                               count + threat, turn, v, w])
 
     def _calc_threat(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(context.get_discrete_state(self._state).get_value()[1:3])
@@ -300,5 +404,6 @@ class EvasionGuard(LeafSystem):
 
 
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
-           "evasive_command", "gap_profile", "gaps_along", "heading_rollouts", "moving_tracks",
+           "driven_paths", "evasive_command", "gap_profile", "gaps_along", "heading_rollouts",
+           "moving_tracks", "static_clearances", "static_returns",
            "predicted_gap", "scan_movers"]

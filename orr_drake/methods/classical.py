@@ -53,10 +53,12 @@ def make_recovery(layout: Layout) -> RecoveryBehavior:
                             dt=cfg.control_period_s)
 
 
-def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference) -> tuple:
+def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference,
+                         velocity_estimate: bool = False) -> tuple:
     """Put the scenario's evasion and recovery (``navigation.evasion``, ``navigation.recovery``)
     after the command port ``reference``, reading the diagram's exported ``pose_estimate``,
-    ``tracks`` and ``scan`` inputs. Returns ``(the last command port, {name: system})``."""
+    ``tracks`` and ``scan`` inputs, and ``velocity_estimate`` where the diagram exports one
+    already (``velocity_estimate=True``). Returns ``(the last command port, {name: system})``."""
     cfg = layout.scenario
     added = {}
     if cfg.navigation.evasion:
@@ -77,7 +79,8 @@ def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference) -> tuple:
         added["recovery"] = b.AddNamedSystem("recovery", make_recovery(layout))
     for system in added.values():
         b.Connect(reference, system.GetInputPort("velocity_reference"))
-        for port in ("pose_estimate", "tracks", "scan"):
+        ports = ("pose_estimate", "tracks", "scan", *(("velocity_estimate",) if velocity_estimate else ()))
+        for port in ports:
             if system.HasInputPort(port):
                 b.ConnectInput(port, system.GetInputPort(port))
         reference = system.GetOutputPort("velocity_reference")
@@ -125,12 +128,13 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
     b.ExportInput(local.GetInputPort("tracks"), "tracks")
     b.ConnectInput("tracks", select.GetInputPort("tracks"))
     reference = governor.GetOutputPort("velocity_reference")
-    if local_behaviours:
-        reference, _ = add_local_behaviours(b, layout, reference)
     if with_pid:
         pid = b.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, dt))
-        b.Connect(reference, pid.GetInputPort("velocity_reference"))
         b.ExportInput(pid.GetInputPort("velocity_estimate"), "velocity_estimate")
+    if local_behaviours:
+        reference, _ = add_local_behaviours(b, layout, reference, velocity_estimate=with_pid)
+    if with_pid:
+        b.Connect(reference, pid.GetInputPort("velocity_reference"))
         b.ExportOutput(pid.GetOutputPort("command"), "command")
     b.ExportOutput(reference, "velocity_reference")
     b.ExportOutput(select.GetOutputPort("path"), "path")

@@ -96,7 +96,7 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
         b.Connect(pol.GetOutputPort("policy_command"), arbiter.GetInputPort("policy_command"))
     b.Connect(planner.GetOutputPort("velocity_reference"), arbiter.GetInputPort("fallback_command"))
     reference = arbiter.GetOutputPort("command")
-    reference, added = add_local_behaviours(b, layout, reference)
+    reference, added = add_local_behaviours(b, layout, reference, velocity_estimate=True)
     if shield:  # a predicted collision or a recovery hands over to the fallback, as a stall does
         for name, port in (("evasion", "threat"), ("recovery", "recovery")):
             if name in added:
