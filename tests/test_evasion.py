@@ -151,32 +151,24 @@ def test_driven_paths_follow_the_motor_limits_not_the_ideal_arc():
     assert paths[0, 4, 1] < 0.0 < arc_positions(POSE, 0.8, 1.5, times)[4, 1]
 
 
-def test_static_returns_leave_out_the_predicted_objects():
-    from orr_drake.controllers.evasion import static_clearances, static_returns
-
-    scan = np.full(len(ANGLES), np.inf)
-    ahead, left = int(np.argmin(np.abs(ANGLES))), int(np.argmin(np.abs(ANGLES - np.pi / 2)))
-    scan[ahead], scan[left] = 1.0, 2.0  # ahead (x = 1) and to the left (y = 2)
-    person, r = np.array([[0.0, 2.1]]), np.array([0.25])
-    pts = static_returns(scan, ANGLES, POSE, person, r, 5.0)
-    np.testing.assert_allclose(pts, [[1.0, 0.0]], atol=1e-12)  # the return on the person is theirs
-    path = np.array([[[0.0, 0.0], [0.3, 0.0], [0.6, 0.0]]])
-    np.testing.assert_allclose(static_clearances(path, pts, 0.25), [0.4 - 0.25], atol=1e-12)
-    assert static_clearances(path, np.zeros((0, 2)), 0.25)[0] == np.inf
-
-
 def test_with_its_velocity_the_evasion_never_picks_a_path_into_the_scan():
     # A person closing from the left; a wall 0.35 m to the right of the robot's disc, which is
     # turning right fast. Whatever it picks, the path it will drive keeps off the wall.
-    from orr_drake.controllers.evasion import driven_paths, static_clearances
+    from orr_drake.controllers.evasion import driven_paths
 
     wall = [[-5.0, -0.65, 5.0, -0.6]]
     scan = _scan(boxes=wall)
+
+    def map_clearance(points):  # the map: that wall's face at y = -0.6 (the robot is above it)
+        return points[:, 1] + 0.6
+
     person, vel, r = np.array([[0.3, 1.6]]), np.array([[0.0, -1.2]]), np.array([0.25])
-    v, w, threat = evasive_command(0.8, -1.2, POSE, person, vel, r, 0.25, scan, ANGLES, 10.0, (-0.3, 1.0),
-                                   1.5, velocity=(0.8, -1.5))  # checked as ideal arcs, it drove into the wall
-    assert threat
     times = np.arange(0.0, 1.01, 0.1)
-    path, _ = driven_paths(POSE, (0.8, -1.5), times, (2.0, 4.0), 1.5, np.array([v]), np.array([w]))
-    wall_pts = np.column_stack([np.linspace(-3, 3, 601), np.full(601, -0.6)])
-    assert static_clearances(path, wall_pts, 0.25)[0] >= 0.0
+    picks = {}
+    for name, velocity in (("arcs", None), ("driven", (0.8, -1.5))):
+        v, w, threat = evasive_command(0.8, -1.2, POSE, person, vel, r, 0.25, scan, ANGLES, 10.0, (-0.3, 1.0),
+                                       1.5, velocity=velocity, map_clearance=map_clearance)
+        assert threat
+        path, _ = driven_paths(POSE, (0.8, -1.5), times, (2.0, 4.0), 1.5, np.array([v]), np.array([w]))
+        picks[name] = map_clearance(path[0]).min() - 0.25
+    assert picks["arcs"] < 0.0 <= picks["driven"]  # checked as ideal arcs, it drives into the wall

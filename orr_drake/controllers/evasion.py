@@ -23,6 +23,7 @@ the prediction, except where a detected track already stands for them (``scan_mo
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -32,6 +33,7 @@ from orr_drake.config import ScenarioConfig
 from orr_drake.controllers.safety import safe_velocity
 from orr_drake.controllers.separation import arc_positions
 from orr_drake.objects import DYNAMIC, Tracks
+from orr_drake.plants.layout import Layout
 from orr_drake.seeding import tick_of
 from orr_drake.systems.lidar import beam_angles
 from orr_drake.timing import timed
@@ -152,22 +154,14 @@ def driven_paths(pose: np.ndarray, velocity: tuple[float, float], times: np.ndar
     return out, first
 
 
-def static_clearances(paths: np.ndarray, points: np.ndarray, radius: float) -> np.ndarray:
-    """Smallest distance ``(C,)`` between the robot's disc along ``paths`` ``(C, T, 2)`` and
-    ``points`` ``(P, 2)`` (inf without points)."""
-    if len(points) == 0:
-        return np.full(len(paths), math.inf)
-    d = np.hypot(paths[:, :, None, 0] - points[None, None, :, 0],
-                 paths[:, :, None, 1] - points[None, None, :, 1])
-    return d.min(axis=(1, 2)) - radius
-
-
 def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
                     radii: np.ndarray, radius: float, scan: np.ndarray, angles: np.ndarray, range_max: float,
                     v_limits: tuple[float, float], w_max: float, horizon: float = 2.0,
                     margin: float = 0.15, growth: np.ndarray | None = None,
                     previous_turn: float = 0.0, velocity: tuple[float, float] | None = None,
-                    motor_limits: tuple[float, float] = (2.0, 4.0)) -> tuple[float, float, bool]:
+                    motor_limits: tuple[float, float] = (2.0, 4.0),
+                    map_clearance: Callable[[np.ndarray], np.ndarray] | None = None,
+                    ) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
     Candidates: arcs — the command's speed, half of it, stopped, backing at
@@ -183,10 +177,13 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
     rate, 0 when none). ``growth`` widens the predicted discs as in ``gaps_along``.
     With the robot's current ``velocity``, every candidate is rolled out as the robot will
-    drive it (``driven_paths``, within ``motor_limits``) instead of as an ideal arc, and is
-    dropped where that path comes within ``STATIC_MARGIN`` of a scan return (one not on a
-    predicted object) over the first ``STATIC_HORIZON`` seconds — unless it gets no closer
-    than the robot is now.
+    drive it (``driven_paths``, within ``motor_limits``) instead of as an ideal arc; with
+    ``map_clearance`` (points ``(N, 2)`` to their distance from the static map,
+    ``Layout.static_clearance``) a candidate whose driven path comes within
+    ``STATIC_MARGIN`` of the map's walls and furniture over the first ``STATIC_HORIZON``
+    seconds is dropped, unless it gets no closer than the robot is now. (The scan check of
+    each first command stays; the map check covers what the robot does after it, which the
+    scan cannot tell apart from the people it is evading.)
     Non-finite inputs pass the command through (the arbiter and the governor handle them).
     """
     if not (math.isfinite(v) and math.isfinite(w) and np.all(np.isfinite(pose[:3]))):
@@ -223,11 +220,11 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
         if math.isfinite(vs) and abs(vs - ve) < 1e-9 and ws == we:
             commands.append((float(ve), float(we)))
             paths.append(path)
-    if driven and commands:
-        near = static_returns(scan, angles, pose, positions, radii, v_hi * STATIC_HORIZON + radius + 0.5)
+    if driven and commands and map_clearance is not None:
         steps = int(round(STATIC_HORIZON / CHECK_DT)) + 1
-        clear = static_clearances(np.stack(paths)[:, :steps], near, radius)
-        now = static_clearances(np.asarray(pose[:2], dtype=float).reshape(1, 1, 2), near, radius)[0]
+        head = np.stack(paths)[:, :steps]
+        clear = map_clearance(head.reshape(-1, 2)).reshape(head.shape[:2]).min(axis=1) - radius
+        now = float(map_clearance(np.asarray(pose[:2], dtype=float).reshape(1, 2))[0]) - radius
         keep = (clear >= STATIC_MARGIN) | (clear >= now - 1e-6)
         commands = [c for c, k in zip(commands, keep, strict=True) if k]
         paths = [p for p, k in zip(paths, keep, strict=True) if k]
@@ -244,21 +241,6 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
         if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1] + 1e-12):
             best, best_key = (vs, ws), key
     return best[0], best[1], True
-
-
-def static_returns(scan: np.ndarray, angles: np.ndarray, pose: np.ndarray, positions: np.ndarray,
-                   radii: np.ndarray, reach: float) -> np.ndarray:
-    """World points ``(P, 2)`` of the finite returns within ``reach`` that lie on none of the
-    predicted objects (farther than its radius + 0.2 m from each one's position): what
-    the robot must not drive into whatever the people do."""
-    r = np.asarray(scan, dtype=float)
-    m = np.isfinite(r) & (r < reach)
-    a = float(pose[2]) + angles[m]
-    pts = np.column_stack([pose[0] + r[m] * np.cos(a), pose[1] + r[m] * np.sin(a)])
-    if len(positions) and len(pts):
-        gap = np.hypot(pts[:, None, 0] - positions[None, :, 0], pts[:, None, 1] - positions[None, :, 1])
-        pts = pts[~(gap < radii[None, :] + 0.2).any(axis=1)]
-    return pts
 
 
 def moving_tracks(tracks: Tracks) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -320,8 +302,10 @@ class EvasionGuard(LeafSystem):
     """
 
     def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15,
-                 uncertainty: float = 1.0) -> None:
+                 uncertainty: float = 1.0, layout: Layout | None = None) -> None:
         super().__init__()
+        # The static map the driven paths must keep off (``evasive_command``'s map_clearance).
+        self._map_clearance = layout.static_clearance if layout is not None else None
         if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0):
             raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin and uncertainty >= 0")
         self._uncertainty = float(uncertainty)
@@ -372,7 +356,7 @@ class EvasionGuard(LeafSystem):
             v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
             self._w_max, self._horizon, self._margin, self._uncertainty * sig, float(turn) if threat else 0.0,
-            self._velocity_now(context, v_out, w_out), self._motor_limits)
+            self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance)
         value.set_value(np.array([v2, w2, float(now)]))
 
     def _velocity_now(self, context: Context, v_out: float, w_out: float) -> tuple[float, float]:
@@ -405,5 +389,5 @@ class EvasionGuard(LeafSystem):
 
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
            "driven_paths", "evasive_command", "gap_profile", "gaps_along", "heading_rollouts",
-           "moving_tracks", "static_clearances", "static_returns",
+           "moving_tracks",
            "predicted_gap", "scan_movers"]
