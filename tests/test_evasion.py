@@ -107,11 +107,13 @@ def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():
     assert left[1] > 0.0 > right[1]
 
 
-def test_heading_rollouts_turn_first_then_drive():
-    from orr_drake.controllers.evasion import heading_rollouts
+def test_escapes_turn_first_then_drive():
+    from orr_drake.controllers.evasion import driven_paths
 
     times = np.arange(0.0, 2.01, 0.1)
-    paths, first = heading_rollouts(POSE, np.array([np.pi / 2, 0.0]), np.array([1.0, -0.3]), times, 1.5)
+    inf = (np.inf, np.inf)  # the ideal response: no motor limits
+    paths, first = driven_paths(POSE, None, times, inf, 1.5, np.array([1.0, -0.3]),
+                                headings=np.array([np.pi / 2, 0.0]))
     # North from facing east: the first command turns left at full rate without driving off.
     assert first[0, 1] == 1.5 and abs(first[0, 0]) < 1e-12
     assert paths[0, -1, 1] > 0.8 and abs(paths[0, -1, 0]) < 0.5
@@ -165,10 +167,11 @@ def test_with_its_velocity_the_evasion_never_picks_a_path_into_the_scan():
     person, vel, r = np.array([[0.3, 1.6]]), np.array([[0.0, -1.2]]), np.array([0.25])
     times = np.arange(0.0, 1.01, 0.1)
     picks = {}
-    for name, velocity in (("arcs", None), ("driven", (0.8, -1.5))):
+    for name, velocity, clearance in (("arcs", None, None), ("driven", (0.8, -1.5), map_clearance)):
         v, w, threat = evasive_command(0.8, -1.2, POSE, person, vel, r, 0.25, scan, ANGLES, 10.0, (-0.3, 1.0),
-                                       1.5, velocity=velocity, map_clearance=map_clearance)
+                                       1.5, velocity=velocity, map_clearance=clearance)
         assert threat
         path, _ = driven_paths(POSE, (0.8, -1.5), times, (2.0, 4.0), 1.5, np.array([v]), np.array([w]))
         picks[name] = map_clearance(path[0]).min() - 0.25
-    assert picks["arcs"] < 0.0 <= picks["driven"]  # checked as ideal arcs, it drives into the wall
+    # Checked only as ideal arcs against the scan, it drives into the wall.
+    assert picks["arcs"] < 0.0 <= picks["driven"]

@@ -86,38 +86,12 @@ def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, v
     return float(gap_profile(pose, v, w, positions, velocities, radii, radius, times, growth).min())
 
 
-def heading_rollouts(pose: np.ndarray, headings: np.ndarray, speeds: np.ndarray, times: np.ndarray,
-                     w_max: float, gain: float = HEADING_GAIN) -> tuple[np.ndarray, np.ndarray]:
-    """Turn toward world ``headings`` and drive ``speeds`` (both ``(C,)``): the unicycle
-    ``w = clip(gain · error, ±w_max)``, ``v = speed · max(cos error, 0)`` (no driving while
-    facing away), integrated by Euler steps between ``times`` (which start at 0).
-
-    Returns the positions ``(C, T, 2)`` and each motion's first command ``(C, 2)``: the
-    motions "turn away, then go", which a single arc (a circle) cannot be."""
-    x = np.full(len(headings), float(pose[0]))
-    y = np.full(len(headings), float(pose[1]))
-    th = np.full(len(headings), float(pose[2]))
-    out = np.zeros((len(headings), len(times), 2))
-    first = np.zeros((len(headings), 2))
-    for k in range(len(times)):
-        out[:, k, 0], out[:, k, 1] = x, y
-        err = np.arctan2(np.sin(headings - th), np.cos(headings - th))
-        w = np.clip(gain * err, -w_max, w_max)
-        v = speeds * np.maximum(np.cos(err), 0.0)
-        if k == 0:
-            first[:, 0], first[:, 1] = v, w
-        if k + 1 < len(times):
-            dt = times[k + 1] - times[k]
-            x, y, th = x + v * dt * np.cos(th), y + v * dt * np.sin(th), th + w * dt
-    return out, first
-
-
 #: Seconds ahead an evasive candidate's driven path is checked against the scan's returns,
 #: and the clearance (m) it must keep from them (or, already closer, get no closer).
 STATIC_HORIZON, STATIC_MARGIN = 1.0, 0.03
 
 
-def driven_paths(pose: np.ndarray, velocity: tuple[float, float], times: np.ndarray,
+def driven_paths(pose: np.ndarray, velocity: tuple[float, float] | None, times: np.ndarray,
                  motor_limits: tuple[float, float], w_max: float, v_cmd: np.ndarray,
                  w_cmd: np.ndarray | None = None, headings: np.ndarray | None = None,
                  gain: float = HEADING_GAIN) -> tuple[np.ndarray, np.ndarray]:
@@ -126,12 +100,16 @@ def driven_paths(pose: np.ndarray, velocity: tuple[float, float], times: np.ndar
     by ``α · Δt`` per step (``motor_limits = (a, α)``, the plant's ``robot.a_motor`` and
     ``robot.alpha_motor``), and each motion's first command ``(C, 2)``.
 
-    The commands are fixed ``(v_cmd, w_cmd)`` or, with ``headings``, the law of
-    ``heading_rollouts`` toward them at ``v_cmd``. A robot still turning one way does not
-    follow the arc of a command to turn the other way: this is the path it will drive."""
+    The commands are fixed ``(v_cmd, w_cmd)`` or, with ``headings``, "turn away, then go"
+    (which a single arc, a circle, cannot be): ``w = clip(gain · error, ±w_max)``,
+    ``v = v_cmd · max(cos error, 0)`` (no driving while facing away). A robot still turning
+    one way does not follow the arc of a command to turn the other way: this is the path it
+    will drive. ``velocity=None`` starts each motion at its own first command, and infinite
+    ``motor_limits`` give the ideal response."""
     n = len(v_cmd)
     x, y, th = np.full(n, float(pose[0])), np.full(n, float(pose[1])), np.full(n, float(pose[2]))
-    v, w = np.full(n, float(velocity[0])), np.full(n, float(velocity[1]))
+    v, w = (np.zeros(n), np.zeros(n)) if velocity is None else (np.full(n, float(velocity[0])),
+                                                                  np.full(n, float(velocity[1])))
     a_max, alpha_max = float(motor_limits[0]), float(motor_limits[1])
     out = np.zeros((n, len(times), 2))
     first = np.zeros((n, 2))
@@ -144,6 +122,8 @@ def driven_paths(pose: np.ndarray, velocity: tuple[float, float], times: np.ndar
             wt, vt = np.clip(gain * err, -w_max, w_max), v_cmd * np.maximum(np.cos(err), 0.0)
         if k == 0:
             first[:, 0], first[:, 1] = vt, wt
+            if velocity is None:
+                v, w = np.array(vt, dtype=float), np.array(wt, dtype=float)
         if k + 1 < len(times):
             dt = times[k + 1] - times[k]
             v1 = v + np.clip(vt - v, -a_max * dt, a_max * dt)
@@ -168,7 +148,7 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     ``v_limits[0]``, full and half forward speed ``v_limits[1]`` (escaping ahead of someone
     who comes from behind), each with the command's turn, ±0.8 rad/s from it, ±``w_max``
     and none — and escapes: turn toward each of ``ESCAPE_HEADINGS`` and drive off at full
-    or half speed or back away (``heading_rollouts``). Each candidate's command of this tick
+    or half speed or back away (``driven_paths``). Each candidate's command of this tick
     is governed by the scan (``safe_velocity``, reversing checked); an escape whose command
     the scan would cut is dropped (its rollout would not hold). The best keeps contact
     furthest off (no predicted contact within the horizon first; a contact later rather
@@ -176,8 +156,9 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     at ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|, less
     ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
     rate, 0 when none). ``growth`` widens the predicted discs as in ``gaps_along``.
-    With the robot's current ``velocity``, every candidate is rolled out as the robot will
-    drive it (``driven_paths``, within ``motor_limits``) instead of as an ideal arc; with
+    Every candidate is rolled out as the robot will drive it from its current ``velocity``
+    (``driven_paths``, within ``motor_limits``); without a ``velocity``, as an ideal
+    response to the command. With
     ``map_clearance`` (points ``(N, 2)`` to their distance from the static map,
     ``Layout.static_clearance``) a candidate whose driven path comes within
     ``STATIC_MARGIN`` of the map's walls and furniture over the first ``STATIC_HORIZON``
@@ -206,21 +187,18 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                 commands.append((float(vs), float(ws)))
     speeds = np.tile(np.array([v_hi, 0.5 * v_hi, v_lo]), len(ESCAPE_HEADINGS))
     heads = float(pose[2]) + np.repeat(ESCAPE_HEADINGS, 3)
-    driven = velocity is not None and all(math.isfinite(float(x)) for x in velocity)
-    if driven:
-        arcs = np.array(commands).reshape(-1, 2)
-        paths = list(driven_paths(pose, velocity, times, motor_limits, w_max, arcs[:, 0], arcs[:, 1])[0])
-        escape, first = driven_paths(pose, velocity, times, motor_limits, w_max, speeds, headings=heads)
-    else:
-        paths = [arc_positions(pose, vs, ws, times) for vs, ws in commands]
-        escape, first = heading_rollouts(pose, heads, speeds, times, w_max)
+    if velocity is None or not all(math.isfinite(float(x)) for x in velocity):
+        velocity, motor_limits = None, (math.inf, math.inf)
+    arcs = np.array(commands).reshape(-1, 2)
+    paths = list(driven_paths(pose, velocity, times, motor_limits, w_max, arcs[:, 0], arcs[:, 1])[0])
+    escape, first = driven_paths(pose, velocity, times, motor_limits, w_max, speeds, headings=heads)
     for path, (ve, we) in zip(escape, first, strict=True):
         vs, ws = safe_velocity(float(ve), float(we), scan, angles, radius, range_max, turn_offsets=(),
                                guard_reverse=True)
         if math.isfinite(vs) and abs(vs - ve) < 1e-9 and ws == we:
             commands.append((float(ve), float(we)))
             paths.append(path)
-    if driven and commands and map_clearance is not None:
+    if commands and map_clearance is not None:
         steps = int(round(STATIC_HORIZON / CHECK_DT)) + 1
         head = np.stack(paths)[:, :steps]
         clear = map_clearance(head.reshape(-1, 2)).reshape(head.shape[:2]).min(axis=1) - radius
@@ -388,6 +366,6 @@ class EvasionGuard(LeafSystem):
 
 
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
-           "driven_paths", "evasive_command", "gap_profile", "gaps_along", "heading_rollouts",
+           "driven_paths", "evasive_command", "gap_profile", "gaps_along",
            "moving_tracks",
            "predicted_gap", "scan_movers"]
