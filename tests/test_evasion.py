@@ -107,6 +107,19 @@ def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():
     assert left[1] > 0.0 > right[1]
 
 
+def test_the_evasion_keeps_the_drive_direction_it_chose_the_tick_before():
+    # A person 1.6 m ahead-left walking across at 1 m/s: driving off ahead and backing away
+    # both delay the contact about as long, and the last tick's evasive speed decides (an
+    # evasion that alternates between them every tick goes neither way).
+    person, vel, r = np.array([[0.4, 1.6]]), np.array([[0.0, -1.0]]), np.array([0.25])
+    ahead = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5,
+                            previous_v=0.5)
+    back = evasive_command(0.0, 0.0, POSE, person, vel, r, 0.25, _scan(), ANGLES, 10.0, (-0.3, 1.0), 1.5,
+                           previous_v=-0.3)
+    assert ahead[2] and back[2]
+    assert ahead[0] > 0.0 > back[0]
+
+
 def test_escapes_turn_first_then_drive():
     from orr_drake.controllers.evasion import driven_paths
 

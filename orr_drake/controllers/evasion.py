@@ -48,6 +48,11 @@ TURN_COST, SPEED_COST = 0.05, 0.1
 #: Score lost by turning against the evasive turn of the tick before: an evasion that
 #: swaps sides every tick goes neither way.
 SWITCH_COST = 0.3
+#: Seconds of predicted contact a candidate gives up by driving against the evasive drive
+#: direction of the tick before (forward after backing, or back after forward): the robot's
+#: own velocity changes what each candidate predicts, so without it an evasion can
+#: alternate between driving off and backing away every tick and move neither way.
+REVERSAL_TIME = 0.3
 
 
 #: Escape headings tried, relative to the robot's heading (rad): every 30°.
@@ -141,7 +146,7 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                     previous_turn: float = 0.0, velocity: tuple[float, float] | None = None,
                     motor_limits: tuple[float, float] = (2.0, 4.0),
                     map_clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-                    ) -> tuple[float, float, bool]:
+                    previous_v: float = 0.0) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
     Candidates: arcs — the command's speed, half of it, stopped, backing at
@@ -155,7 +160,8 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     than sooner leaves more ticks to act), then scores highest: its predicted gap, capped
     at ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|, less
     ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
-    rate, 0 when none). ``growth`` widens the predicted discs as in ``gaps_along``.
+    rate, 0 when none); a candidate driving against ``previous_v`` (the last tick's evasive
+    speed, 0 when none) counts its first contact ``REVERSAL_TIME`` sooner. ``growth`` widens the predicted discs as in ``gaps_along``.
     Every candidate is rolled out as the robot will drive it from its current ``velocity``
     (``driven_paths``, within ``motor_limits``); without a ``velocity``, as an ideal
     response to the command. With
@@ -215,7 +221,9 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
         first_contact = float(times[contact[0]]) if len(contact) else math.inf
         switch = SWITCH_COST if ws * previous_turn < 0.0 else 0.0
         cost = TURN_COST * abs(ws - w) + SPEED_COST * abs(vs - v) + switch
-        key = (min(first_contact, horizon + CHECK_DT), min(float(profile.min()), margin + GAP_CAP) - cost)
+        reversal = REVERSAL_TIME if vs * previous_v < 0.0 else 0.0
+        key = (min(first_contact, horizon + CHECK_DT) - reversal,
+               min(float(profile.min()), margin + GAP_CAP) - cost)
         if key[0] > best_key[0] or (key[0] == best_key[0] and key[1] > best_key[1] + 1e-12):
             best, best_key = (vs, ws), key
     return best[0], best[1], True
@@ -334,7 +342,8 @@ class EvasionGuard(LeafSystem):
             v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
             self._w_max, self._horizon, self._margin, self._uncertainty * sig, float(turn) if threat else 0.0,
-            self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance)
+            self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance,
+            float(v_out) if threat else 0.0)
         value.set_value(np.array([v2, w2, float(now)]))
 
     def _velocity_now(self, context: Context, v_out: float, w_out: float) -> tuple[float, float]:
@@ -365,7 +374,7 @@ class EvasionGuard(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[2])
 
 
-__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
+__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
            "driven_paths", "evasive_command", "gap_profile", "gaps_along",
            "moving_tracks",
            "predicted_gap", "scan_movers"]
