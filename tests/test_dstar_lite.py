@@ -451,3 +451,38 @@ def test_double_buffered_copy_equals_a_full_copy(seed):
     stale = prev.copy()
     prev.update_cells(np.array([5]), np.array([np.inf]))  # the base changed: no partial copy
     assert not stale.derives_from(prev) and not prev.derives_from(stale)
+
+
+def test_a_gap_narrower_than_the_margin_is_passable_at_a_price():
+    # indoor_dynamic seed 21: the only way to the goal passes a gap wider than the robot
+    # but narrower than robot + margin; blocking the margin left D* Lite without any path
+    # (the global planner takes that gap), and a robot pushed off its path stood still.
+    layout = generate_layout(load_scenario("indoor_dynamic"), 21)
+    blocked = static_cost_grid(layout, tight_cost=math.inf)
+    grid = static_cost_grid(layout)
+    _, none, stats = planner_step(None, blocked, layout.goal, layout.start, Tracks.empty(), RES,
+                                  layout.scenario.robot.radius)
+    assert len(none) == 0 and stats[2] == 0.0
+    _, path, stats = planner_step(None, grid, layout.goal, layout.start, Tracks.empty(), RES,
+                                  layout.scenario.robot.radius)
+    assert stats[2] == 1.0 and np.allclose(path[-1], layout.goal)
+    # The tight ring costs TIGHT_COST; nearer stays blocked; free space is unchanged.
+    from orr_drake.controllers.local_planner import TIGHT_COST
+    tight = np.isinf(blocked) & np.isfinite(grid)
+    assert tight.any() and np.all(grid[tight] == TIGHT_COST)
+    np.testing.assert_array_equal(grid[np.isfinite(blocked)], blocked[np.isfinite(blocked)])
+    # Every cell of the path keeps the radius and the speed governor's margin from the map.
+    from orr_drake.controllers.safety import GOVERNOR_MARGIN
+    assert np.all(layout.static_clearance(path[1:-1]) >= layout.scenario.robot.radius + GOVERNOR_MARGIN - 1e-9)
+    with pytest.raises(ValueError, match="tight_cost"):
+        static_cost_grid(layout, tight_cost=0.5)
+
+
+def test_a_wider_way_is_taken_over_a_tight_gap_when_it_is_not_much_longer():
+    # Tight cells on the straight line, free cells one step to the side: the detour wins.
+    cost = np.ones((30, 9))
+    cost[10:20, 4] = 10.0
+    planner = DStarLite(cost, (25, 4), (5, 4), RES)
+    planner.compute_shortest_path()
+    cells = planner.path_array()
+    assert not any(cost[tuple(c)] > 1.0 for c in cells)

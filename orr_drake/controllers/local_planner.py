@@ -6,7 +6,10 @@ them and stores the search state. ``orr_drake.bench.planning.bench_dstar``
 times the incremental update per tick.
 
 Cost model (multipliers of the distance travelled, see ``dstar_lite``):
-    * static shapes and walls inflated by robot radius + margin: blocked (inf);
+    * static shapes and walls inflated by the robot radius + the speed governor's margin
+      (``safety.GOVERNOR_MARGIN``): blocked (inf); inflated by robot radius + margin:
+      ``TIGHT_COST`` (a gap narrower than that is taken only where no wider way exists, as
+      the global planner's fallback does);
     * a dynamic track's current footprint, inflated by its radius + the robot radius:
       blocked (inf);
     * the same disc swept along the track's constant-velocity prediction over
@@ -27,6 +30,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, V
 from scipy import ndimage
 
 from orr_drake.controllers.dstar_lite import DStarLite
+from orr_drake.controllers.safety import GOVERNOR_MARGIN
 from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
@@ -45,24 +49,39 @@ DEFAULT_MARGIN_CELLS = float(np.sqrt(0.5))
 #: the blocked edge (a cell there costs 1 + CLEARANCE_COST times a free one).
 CLEARANCE_BAND = 0.3
 CLEARANCE_COST = 1.0
+#: Cost (times a free cell's) of a cell within robot radius + margin of a shape but not
+#: within radius + ``GOVERNOR_MARGIN`` (closer, the speed governor would not let it pass): blocking it left D* Lite without any path in 6 of Table 1's 100
+#: indoor layouts whose global path goes through a gap that narrow (the global planner
+#: lowers its margin down to the radius, ``plan_global_path``), so a robot pushed off that
+#: path had no detour and stood against the furniture.
+TIGHT_COST = 10.0
 
 
 def static_cost_grid(
     layout: Layout, resolution: float = 0.1, margin: float | None = None,
     clearance_band: float = CLEARANCE_BAND, clearance_cost: float = CLEARANCE_COST,
+    tight_cost: float = TIGHT_COST,
 ) -> np.ndarray:
-    """Cost grid ``(nx, ny)`` of the static map: inf within robot radius + ``margin`` of a
-    shape or wall; within a further ``clearance_band`` the cost rises linearly from 1 to
-    ``1 + clearance_cost`` at the blocked edge, so paths keep to the middle of gaps
-    instead of grazing furniture; 1 elsewhere. ``margin`` defaults to half a cell diagonal."""
+    """Cost grid ``(nx, ny)`` of the static map: inf within the robot radius +
+    ``GOVERNOR_MARGIN`` of a shape or wall (or + ``margin`` if smaller); ``tight_cost``
+    within robot radius + ``margin`` (inf for ``tight_cost=inf``: the
+    margin blocks); within a further ``clearance_band`` the cost rises linearly from 1 to
+    ``1 + clearance_cost`` at the margin's edge, so paths keep to the middle of gaps
+    instead of grazing furniture; 1 elsewhere. ``margin`` defaults to half a cell diagonal
+    (the straight segment between two 8-neighbour cells outside it keeps the radius)."""
+    if not tight_cost >= 1:
+        raise ValueError(f"static_cost_grid: tight_cost must be >= 1, got {tight_cost!r}")
     margin = resolution * DEFAULT_MARGIN_CELLS if margin is None else float(margin)
-    occ = occupancy_grid(layout.size, layout.boxes, layout.circles, layout.scenario.robot.radius + margin,
-                         resolution)
+    radius = layout.scenario.robot.radius
+    occ = occupancy_grid(layout.size, layout.boxes, layout.circles, radius + margin, resolution)
+    hard = occupancy_grid(layout.size, layout.boxes, layout.circles, radius + min(margin, GOVERNOR_MARGIN),
+                          resolution)
     if clearance_band <= 0 or clearance_cost <= 0 or not occ.any():
-        return np.where(occ, np.inf, 1.0)
-    dist = ndimage.distance_transform_edt(~occ) * resolution  # free cell -> nearest blocked cell
-    cost = 1.0 + clearance_cost * np.clip(1.0 - (dist - resolution) / clearance_band, 0.0, 1.0)
-    return np.where(occ, np.inf, cost)
+        cost = np.ones(occ.shape)
+    else:
+        dist = ndimage.distance_transform_edt(~occ) * resolution  # free cell -> nearest tight cell
+        cost = 1.0 + clearance_cost * np.clip(1.0 - (dist - resolution) / clearance_band, 0.0, 1.0)
+    return np.where(hard, np.inf, np.where(occ, float(tight_cost), cost))
 
 
 @njit(cache=True)

@@ -155,9 +155,13 @@ def _returns_within(scan: np.ndarray, angles: np.ndarray, range_max: float, reac
 
 
 
+#: Clearance (m) beyond the footprint that the speed governor keeps from every return.
+GOVERNOR_MARGIN = 0.03
+
+
 def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
-    margin: float = 0.03, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
+    margin: float = GOVERNOR_MARGIN, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
     w_max: float = 1.5, turn_offsets: tuple[float, ...] = (0.3, 0.6, 1.0), guard_reverse: bool = False,
 ) -> tuple[float, float]:
     """Limit ``v`` so that the arc of ``(v, w)`` stays clear of the scan's returns.
@@ -251,7 +255,7 @@ class SpeedGovernor(LeafSystem):
             last tick (state only, so it can feed back to path selection without a loop).
     """
 
-    def __init__(self, lidar: LidarConfig, radius: float, margin: float = 0.03,
+    def __init__(self, lidar: LidarConfig, radius: float, margin: float = GOVERNOR_MARGIN,
                  horizon: float = 1.5, a_brake: float = 1.0, dt: float = 0.05,
                  guard_reverse: bool = False) -> None:
         """``guard_reverse``: check reversing arcs too (``safe_velocity``)."""
