@@ -473,7 +473,8 @@ def test_a_gap_narrower_than_the_margin_is_passable_at_a_price():
     np.testing.assert_array_equal(grid[np.isfinite(blocked)], blocked[np.isfinite(blocked)])
     # Every cell of the path keeps the radius and the speed governor's margin from the map.
     from orr_drake.controllers.safety import GOVERNOR_MARGIN
-    assert np.all(layout.static_clearance(path[1:-1]) >= layout.scenario.robot.radius + GOVERNOR_MARGIN - 1e-9)
+    keep = layout.scenario.robot.radius + GOVERNOR_MARGIN
+    assert np.all(layout.static_clearance(path[1:-1]) >= keep - 1e-9)
     with pytest.raises(ValueError, match="tight_cost"):
         static_cost_grid(layout, tight_cost=0.5)
 

@@ -161,7 +161,8 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     at ``margin + GAP_CAP``, less ``TURN_COST`` · |Δw| and ``SPEED_COST`` · |Δv|, less
     ``SWITCH_COST`` where it turns against ``previous_turn`` (the last tick's evasive turn
     rate, 0 when none); a candidate driving against ``previous_v`` (the last tick's evasive
-    speed, 0 when none) counts its first contact ``REVERSAL_TIME`` sooner. ``growth`` widens the predicted discs as in ``gaps_along``.
+    speed, 0 when none) counts its first contact ``REVERSAL_TIME`` sooner. ``growth``
+    widens the predicted discs as in ``gaps_along``.
     Every candidate is rolled out as the robot will drive it from its current ``velocity``
     (``driven_paths``, within ``motor_limits``); without a ``velocity``, as an ideal
     response to the command. With
@@ -374,7 +375,7 @@ class EvasionGuard(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[2])
 
 
-__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST", "EvasionGuard",
-           "driven_paths", "evasive_command", "gap_profile", "gaps_along",
+__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST",
+           "EvasionGuard", "driven_paths", "evasive_command", "gap_profile", "gaps_along",
            "moving_tracks",
            "predicted_gap", "scan_movers"]

@@ -50,10 +50,11 @@ DEFAULT_MARGIN_CELLS = float(np.sqrt(0.5))
 CLEARANCE_BAND = 0.3
 CLEARANCE_COST = 1.0
 #: Cost (times a free cell's) of a cell within robot radius + margin of a shape but not
-#: within radius + ``GOVERNOR_MARGIN`` (closer, the speed governor would not let it pass): blocking it left D* Lite without any path in 6 of Table 1's 100
-#: indoor layouts whose global path goes through a gap that narrow (the global planner
-#: lowers its margin down to the radius, ``plan_global_path``), so a robot pushed off that
-#: path had no detour and stood against the furniture.
+#: within radius + ``GOVERNOR_MARGIN`` (closer, the speed governor would not let it pass):
+#: blocking it left D* Lite without any path in 6 of Table 1's 100 indoor layouts whose
+#: global path goes through a gap that narrow (the global planner lowers its margin down
+#: to the radius, ``plan_global_path``), so a robot pushed off that path had no detour and
+#: stood against the furniture.
 TIGHT_COST = 10.0
 
 
