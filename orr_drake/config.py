@@ -311,9 +311,12 @@ class FleetConfig:
 
 @dataclass
 class NavigationConfig:
-    """Local-navigation behaviours a scenario may switch on (``navigation:``; the
-    robust-navigation issue). Off by default: the built-in scenes' recorded results were
-    measured without them.
+    """Local-navigation behaviours of ``classical`` and ``orr`` (``navigation:``; the
+    robust-navigation issue). ``reverse_guard``, ``recovery`` and a 2 s
+    ``route_commitment_s`` are on by default (on Table 1's seeds they lift both methods
+    and leave no figure worse: docs/results/robust_navigation/); ``evasion`` is off by
+    default, because where people yield to the robot (every built-in scene) it costs
+    navigation time for nothing: switch it on where they do not (``blind_crowd.yaml``).
 
     * ``reverse_guard``: the speed governor checks reversing arcs against the scan as it
       checks forward ones (``controllers.safety.safe_velocity``), not only when the scan is
@@ -335,14 +338,14 @@ class NavigationConfig:
       ``systems.scan_segments``), not only the detector's tracks (87° ahead).
     """
 
-    reverse_guard: bool = False
-    recovery: bool = False
+    reverse_guard: bool = True
+    recovery: bool = True
     evasion: bool = False
     evasion_scan: bool = True
     evasion_horizon_s: float = 2.0
     evasion_margin: float = 0.15
     evasion_uncertainty: float = 1.0
-    route_commitment_s: float = 0.0
+    route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
 
 

@@ -207,7 +207,11 @@ def recorded():
     mp.setattr(safety, "_arc_free_length", arc_rec)
     mp.setattr(PidTracker, "_step", step_rec)
     try:
-        nav = build_navigation_diagram(load_scenario("indoor_dynamic"), method="classical", seed=92)
+        # The old reference covers the governor without the reverse guard (which the
+        # recovery also uses): both off here.
+        cfg = load_scenario("indoor_dynamic",
+                            {"navigation.reverse_guard": False, "navigation.recovery": False})
+        nav = build_navigation_diagram(cfg, method="classical", seed=92)
         sim = Simulator(nav.diagram)
         sim.Initialize()
         sim.AdvanceTo(6.0)

@@ -3,6 +3,8 @@ arc, rotating toward open space, and the system's sequence."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from orr_drake.config import LidarConfig
@@ -84,3 +86,25 @@ def test_nonfinite_pose_leaves_the_method_in_charge():
     rec.GetInputPort("pose_estimate").FixValue(ctx, [np.nan, 0.0, 0.0])
     rec.GetInputPort("scan").FixValue(ctx, _scan())
     assert tuple(rec.GetOutputPort("velocity_reference").Eval(ctx)) == (0.3, 0.1)
+
+
+def test_the_built_in_scenes_run_recovery_reverse_guard_and_commitment_but_no_evasion_by_default():
+    # Measured on Table 1's seeds: these three help both methods and cost nothing
+    # (docs/results/robust_navigation/); the evasion costs time where people yield, so
+    # it stays opt-in (navigation.evasion, on in examples/scenarios/blind_crowd.yaml).
+    from orr_drake.config import load_scenario
+    from orr_drake.diagram import build_navigation_diagram
+
+    for name in ("indoor_dynamic", "outdoor_semistructured"):
+        nav = load_scenario(name).navigation
+        assert (nav.recovery, nav.reverse_guard, nav.route_commitment_s) == (True, True, 2.0)
+        assert not nav.evasion
+    method = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
+    names = {s.get_name() for s in method.GetSystems()}
+    assert "recovery" in names and "evasion" not in names
+    off = load_scenario("indoor_dynamic", {"navigation.recovery": False})
+    method = build_navigation_diagram(off, "classical", seed=0).system("method")
+    assert "recovery" not in {s.get_name() for s in method.GetSystems()}
+    # The blind crowd switches it on in its file.
+    crowd = Path(__file__).resolve().parents[1] / "examples" / "scenarios" / "blind_crowd.yaml"
+    assert load_scenario(str(crowd)).navigation.evasion

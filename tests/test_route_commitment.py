@@ -72,8 +72,11 @@ def test_navigation_switches_build_into_classical_and_orr_and_are_counted():
 
     on = {"navigation.reverse_guard": True, "navigation.recovery": True, "navigation.evasion": True,
           "navigation.route_commitment_s": 2.0, "task.time_limit_s": 2.0}
-    off = run_episode(load_scenario("office", {"task.time_limit_s": 2.0}), "classical", 0)
+    off = run_episode(load_scenario("office", {"task.time_limit_s": 2.0, "navigation.recovery": False}),
+                      "classical", 0)
     assert off.recoveries is None and off.evasion_ticks is None and off.route_switches is not None
+    default = run_episode(load_scenario("office", {"task.time_limit_s": 2.0}), "classical", 0)
+    assert default.recoveries == 0 and default.evasion_ticks is None  # recovery on, evasion off
     r = run_episode(load_scenario("office", on), "classical", 0)
     assert r.recoveries == 0 and r.evasion_ticks is not None and r.route_switches is not None
     o = run_episode(load_scenario("office", on), "orr", 0,

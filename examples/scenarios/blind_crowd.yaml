@@ -22,6 +22,10 @@ robots:
   count: 0
 sensors:
   lidar: {beams: 360, range_max: 10.0, sigma: 0.02}
+# People here do not yield: predict them and get out of their way (off by default, where
+# people yield it only costs time; docs/scenarios.md).
+navigation:
+  evasion: true
 task:
   start_regions: [{center: [5.0, 1.2], size: [8.0, 1.6]}]
   goal_regions: [{center: [5.0, 8.8], size: [8.0, 1.6]}]
