@@ -333,6 +333,11 @@ class NavigationConfig:
       do not yield (``controllers.evasion``); in ``orr`` a threat also hands over to the
       fallback. ``evasion_uncertainty``: each prediction's disc widens by that many σ of
       the object's tracked velocity per second ahead.
+    * ``blocked_memory_s``: where the speed governor has held the robot for a second, the
+      spot just ahead of it stays blocked in D* Lite's grid this long, so that the detour
+      goes another way instead of back into a gap the governor will not pass
+      (``controllers.local_planner.DStarLitePlanner``); 0 (the default) is off. Not yet
+      evaluated on Table 1.
     * ``evasion_scan``: the evasion also predicts the moving objects only the LiDAR sees
       (returns the map does not explain, segmented and tracked all round:
       ``systems.scan_segments``), not only the detector's tracks (87° ahead).
@@ -347,6 +352,7 @@ class NavigationConfig:
     evasion_uncertainty: float = 1.0
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
+    blocked_memory_s: float = 0.0
 
 
 @dataclass
@@ -386,7 +392,7 @@ _NON_NEGATIVE = {
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
     "jitter", "guard_margin", "route_commitment_s", "route_switch_margin", "evasion_margin",
-    "evasion_uncertainty",
+    "evasion_uncertainty", "blocked_memory_s",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -546,7 +552,7 @@ LIMITS: dict[str, float] = {
     "fleet.deadlock_window_s": 600.0,
     "navigation.route_commitment_s": 600.0, "navigation.route_switch_margin": 100.0,
     "navigation.evasion_horizon_s": 10.0, "navigation.evasion_margin": 5.0,
-    "navigation.evasion_uncertainty": 10.0,
+    "navigation.evasion_uncertainty": 10.0, "navigation.blocked_memory_s": 600.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1,

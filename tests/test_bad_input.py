@@ -156,6 +156,7 @@ CASES: dict[str, list[str]] = {
     "fleet with a fixed start": ["run", "cooperative", "--robots", "2", SET, "task.start=[2,2]"],
     "negative separation": ["run", "cooperative", "--robots", "2", SET, "fleet.min_separation=-1"],
     "negative route commitment": ["run", "office", SET, "navigation.route_commitment_s=-1"],
+    "negative blocked memory": ["run", "office", SET, "navigation.blocked_memory_s=-1"],
     # scripted agents, fixed tasks, crossing patterns, occupancy maps
     "unknown pattern": ["run", "crowdnav_circle", SET, "pedestrians.pattern=spiral"],
     "unknown at_goal": ["run", "crowdnav_circle", SET, "pedestrians.at_goal=fly"],

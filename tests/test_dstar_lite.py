@@ -487,3 +487,48 @@ def test_a_wider_way_is_taken_over_a_tight_gap_when_it_is_not_much_longer():
     planner.compute_shortest_path()
     cells = planner.path_array()
     assert not any(cost[tuple(c)] > 1.0 for c in cells)
+
+
+def test_a_spot_the_governor_refused_stays_blocked_for_a_while(layout):
+    from orr_drake.controllers.local_planner import REFUSED_AHEAD, refused_discs
+
+    assert not DStarLitePlanner(layout).HasInputPort("blocked_time")  # off by default
+    h = Harness(DStarLitePlanner(layout, blocked_memory_s=1.0, blocked_after_s=0.5))
+    pose = np.array([*layout.start[:2], 0.3])
+    held = lambda: h.sys.planner(h.ctx)  # noqa: E731
+    h.sys.GetInputPort("blocked_time").FixValue(h.ctx, [0.0])
+    free, _ = h.step(pose, Tracks.empty())
+    assert len(h.ctx.get_abstract_state(0).get_value().refused) == 0
+    h.sys.GetInputPort("blocked_time").FixValue(h.ctx, [0.5])  # held long enough: refused
+    h.step(pose, Tracks.empty())
+    refused = h.ctx.get_abstract_state(0).get_value().refused
+    reach = layout.scenario.robot.radius + REFUSED_AHEAD
+    np.testing.assert_allclose(refused[0, :2], pose[:2] + reach * np.array([np.cos(0.3), np.sin(0.3)]))
+    assert refused[0, 2] == pytest.approx(0.05 + 1.0)
+    spot = refused_discs(refused, 0.1)
+    grid = held().cost_grid
+    i, j = (spot[0, :2] / RES).astype(int)
+    assert np.isinf(grid[i, j])
+    # Still held on the next ticks: the same spot is not refused twice, nor its time extended.
+    for _ in range(3):
+        h.step(pose, Tracks.empty())
+    assert len(h.ctx.get_abstract_state(0).get_value().refused) == 1
+    # After blocked_memory_s the spot is free again.
+    h.sys.GetInputPort("blocked_time").FixValue(h.ctx, [0.0])
+    while h.tick * 0.05 <= 1.2:
+        h.step(pose, Tracks.empty())
+    assert np.isfinite(held().cost_grid[i, j]) or np.isinf(static_cost_grid(layout)[i, j])
+    assert len(refused_discs(h.ctx.get_abstract_state(0).get_value().refused, h.tick * 0.05)) == 0
+    with pytest.raises(ValueError, match="blocked_memory_s"):
+        DStarLitePlanner(layout, blocked_memory_s=-1.0)
+
+
+def test_navigation_blocked_memory_wires_the_governor_into_d_star_lite():
+    from orr_drake.diagram import build_navigation_diagram
+
+    cfg = load_scenario("indoor_dynamic", {"navigation.blocked_memory_s": 4.0})
+    method = build_navigation_diagram(cfg, "classical", seed=0).system("method")
+    local = method.GetSubsystemByName("local_planner")
+    assert local.HasInputPort("blocked_time")
+    default = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
+    assert not default.GetSubsystemByName("local_planner").HasInputPort("blocked_time")

@@ -21,6 +21,7 @@ Cost model (multipliers of the distance travelled, see ``dstar_lite``):
 
 from __future__ import annotations
 
+import math
 import sys
 
 import numpy as np
@@ -132,6 +133,7 @@ def dynamic_cost_update(
     current_cost: np.ndarray | None = None,
     sweep_cost: float = 5.0,
     out: np.ndarray | None = None,
+    discs: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The static grid with the dynamic tracks stamped on, and the cells that changed.
 
@@ -151,6 +153,8 @@ def dynamic_cost_update(
         sweep_cost: cost multiplier of the predicted sweep (>= 1, inf blocks).
         out: a C-contiguous float64 array of the grid's shape to write the new grid into
             (returned as ``new_cost``) instead of allocating one.
+        discs: ``(M, 3)`` extra standing discs ``[x, y, r]`` blocked like a track of size
+            ``r`` (the spots the speed governor refused, ``DStarLitePlanner``).
 
     Returns:
         ``(new_cost, changed)``: the new grid and the flat indices (``i * ny + j``) where it
@@ -168,6 +172,10 @@ def dynamic_cost_update(
         _stamp_tracks(new, np.ascontiguousarray(tracks.positions[ok], dtype=np.float64),
                       np.ascontiguousarray(tracks.velocities[ok], dtype=np.float64), radii,
                       float(horizon_s), float(resolution), float(sweep_cost))
+    if discs is not None and len(discs):
+        d = np.ascontiguousarray(discs, dtype=np.float64).reshape(-1, 3)
+        _stamp_tracks(new, np.ascontiguousarray(d[:, :2]), np.zeros((len(d), 2)),
+                      np.ascontiguousarray(d[:, 2] + robot_radius), 0.0, float(resolution), float(sweep_cost))
     ref = static_cost if current_cost is None else current_cost
     changed = np.flatnonzero(new.ravel() != np.asarray(ref).ravel())
     return new, changed
@@ -224,10 +232,12 @@ def planner_step(
     horizon_s: float = 1.0,
     sweep_cost: float = 5.0,
     scratch: np.ndarray | None = None,
+    discs: np.ndarray | None = None,
 ) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
     """One planning tick; mutates and returns ``planner`` (a new one when None).
     ``scratch``: a grid-sized float64 buffer for this tick's cost grid (see
-    ``dynamic_cost_update``'s ``out``); nothing returned refers to it.
+    ``dynamic_cost_update``'s ``out``); nothing returned refers to it. ``discs``: extra
+    standing discs blocked this tick (``dynamic_cost_update``).
 
     Returns ``(planner, waypoints (K, 2), stats [path_cost, expansions, found])``. The
     waypoints run from the robot's position to ``goal`` through the simplified cell
@@ -241,7 +251,7 @@ def planner_step(
         return planner, empty, np.array([np.inf, 0.0, 0.0])
     current = None if planner is None else planner.cost_grid
     new_cost, changed = dynamic_cost_update(static_cost, tracks, resolution, robot_radius, horizon_s,
-                                            current, sweep_cost, scratch)
+                                            current, sweep_cost, scratch, discs)
     start = nearest_free_cell(new_cost, pose[:2], resolution)
     if planner is None:
         goal_cell = nearest_free_cell(static_cost, goal, resolution)
@@ -274,6 +284,18 @@ def planner_step(
 
 # ----------------------------------------------------------------------------- system
 
+#: A refused spot (``DStarLitePlanner``'s ``blocked_memory_s``): a disc of this radius (m)
+#: centred this far (m) beyond the robot's front, at most this many at a time.
+REFUSED_RADIUS, REFUSED_AHEAD, MAX_REFUSED = 0.15, 0.15, 8
+
+
+def refused_discs(refused: np.ndarray, t: float) -> np.ndarray:
+    """``(M, 3)`` discs ``[x, y, REFUSED_RADIUS]`` of the refused spots ``[x, y, until]``
+    still in force at time ``t``."""
+    live = refused[refused[:, 2] > t]
+    return np.column_stack([live[:, :2], np.full(len(live), REFUSED_RADIUS)])
+
+
 
 class HeldPlanner:
     """The search state in the Context's abstract state.
@@ -283,14 +305,16 @@ class HeldPlanner:
     holder may share it.
     """
 
-    __slots__ = ("planner", "tick", "path", "stats")
+    __slots__ = ("planner", "tick", "path", "stats", "refused")
 
     def __init__(self, planner: DStarLite | None, tick: int = -1, path: np.ndarray | None = None,
-                 stats: np.ndarray | None = None) -> None:
+                 stats: np.ndarray | None = None, refused: np.ndarray | None = None) -> None:
         self.planner = planner
         self.tick = tick  # the tick this planner state has consumed (-1: none yet)
         self.path = np.zeros((0, 2)) if path is None else path
         self.stats = np.array([np.inf, 0.0, 0.0]) if stats is None else stats
+        # Spots the speed governor refused, [x, y, blocked until (s)] (never mutated).
+        self.refused = np.zeros((0, 3)) if refused is None else refused
 
     def __deepcopy__(self, memo: dict) -> HeldPlanner:
         return self
@@ -327,9 +351,17 @@ class DStarLitePlanner(LeafSystem):
 
     Latency: none added (the output at tick k uses the tick-k inputs).
 
+    Refused spots (``blocked_memory_s`` > 0, ``navigation.blocked_memory_s``): once the
+    speed governor has held the robot for ``blocked_after_s``, a disc of ``REFUSED_RADIUS``
+    ``REFUSED_AHEAD`` m beyond the robot's front along its heading is blocked in the grid
+    for ``blocked_memory_s`` (at most ``MAX_REFUSED`` at a time, the oldest dropped), so
+    the detour the path selector then takes does not lead back into the gap the governor
+    will not pass. The spots are part of the held search state.
+
     Input ports:
         pose_estimate: ``[x, y, theta]`` of the robot (world frame).
         tracks: ``Tracks`` (world frame); unconnected means none.
+        blocked_time: (only with ``blocked_memory_s`` > 0) the governor's ``blocked_time``.
     Output ports:
         local_path: ``(K, 2)`` world waypoints from the robot to the goal; ``(0, 2)`` when
             no path exists or the pose is not finite.
@@ -338,8 +370,13 @@ class DStarLitePlanner(LeafSystem):
     """
 
     def __init__(self, layout: Layout, dt: float = 0.05, resolution: float = 0.1, horizon_s: float = 1.0,
-                 sweep_cost: float = 5.0, margin: float | None = None) -> None:
+                 sweep_cost: float = 5.0, margin: float | None = None, blocked_memory_s: float = 0.0,
+                 blocked_after_s: float = 1.0) -> None:
         super().__init__()
+        if not (blocked_memory_s >= 0 and blocked_after_s > 0):
+            raise ValueError(f"DStarLitePlanner: expected blocked_memory_s >= 0 and blocked_after_s > 0; "
+                             f"got {blocked_memory_s!r}, {blocked_after_s!r}")
+        self._memory, self._after = float(blocked_memory_s), float(blocked_after_s)
         if not dt > 0 or not resolution > 0 or not horizon_s >= 0:
             raise ValueError(f"DStarLitePlanner: expected dt > 0, resolution > 0, horizon_s >= 0; got "
                              f"{dt!r}, {resolution!r}, {horizon_s!r}")
@@ -359,6 +396,7 @@ class DStarLitePlanner(LeafSystem):
         self._scratch = np.empty_like(self._static)
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
+        self._blocked = self.DeclareVectorInputPort("blocked_time", 1) if self._memory > 0 else None
         self._state = self.DeclareAbstractState(AbstractValue.Make(HeldPlanner(None)))
         empty = _TickResult(HeldPlanner(None), np.zeros((0, 2)), np.array([np.inf, 0.0, 0.0]))
         self._step = self.DeclareCacheEntry(
@@ -397,10 +435,29 @@ class DStarLitePlanner(LeafSystem):
         work = None if prev is None else self._copy_planner(prev)
         tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
+        refused = self._refused(context, held.refused, pose)
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
-                                         self._radius, self._horizon, self._sweep, self._scratch)
+                                         self._radius, self._horizon, self._sweep, self._scratch,
+                                         refused_discs(refused, context.get_time()))
         path.flags.writeable = False
-        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats), path, stats))
+        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused), path, stats))
+
+    def _refused(self, context: Context, refused: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """The refused spots after this tick: the held ones still in force, plus the one
+        ahead of the robot when the governor has held it ``blocked_after_s``."""
+        if self._blocked is None or not self._blocked.HasValue(context):
+            return refused
+        t = context.get_time()
+        keep = refused[refused[:, 2] > t]
+        held_for = float(self._blocked.Eval(context)[0])
+        if not (held_for >= self._after - 1e-9 and np.all(np.isfinite(pose[:3]))):
+            return keep
+        reach = self._radius + REFUSED_AHEAD
+        spot = np.array([pose[0] + reach * math.cos(pose[2]), pose[1] + reach * math.sin(pose[2]),
+                         t + self._memory])
+        if len(keep) and np.hypot(keep[:, 0] - spot[0], keep[:, 1] - spot[1]).min() < REFUSED_RADIUS:
+            return keep  # already refused: its time is not extended, the robot must try elsewhere
+        return np.vstack([keep, spot[None]])[-MAX_REFUSED:]
 
     def _copy_planner(self, prev: DStarLite) -> DStarLite:
         """``prev.copy()``, written into a pooled planner that nothing else references

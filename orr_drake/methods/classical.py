@@ -38,11 +38,16 @@ def add_dstar_chain(
     """
     cfg = layout.scenario
     dt = cfg.control_period_s
-    local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(layout, dt=dt))
+    memory = cfg.navigation.blocked_memory_s
+    local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(
+        layout, dt=dt, blocked_memory_s=memory))
     follow = b.AddNamedSystem(follower_name, PathFollower(layout))
     governor = b.AddNamedSystem("speed_governor", SpeedGovernor(
         cfg.sensors.lidar, cfg.robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard))
     b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
+    if memory > 0 and local.HasInputPort("blocked_time"):
+        # The spots where the governor holds the robot stay blocked for D* Lite a while.
+        b.Connect(governor.GetOutputPort("blocked_time"), local.GetInputPort("blocked_time"))
     return local, follow, governor
 
 
