@@ -481,8 +481,9 @@ def test_a_gap_narrower_than_the_margin_is_passable_at_a_price():
 
 def test_a_wider_way_is_taken_over_a_tight_gap_when_it_is_not_much_longer():
     # Tight cells on the straight line, free cells one step to the side: the detour wins.
+    from orr_drake.controllers.local_planner import TIGHT_COST
     cost = np.ones((30, 9))
-    cost[10:20, 4] = 10.0
+    cost[10:20, 4] = TIGHT_COST
     planner = DStarLite(cost, (25, 4), (5, 4), RES)
     planner.compute_shortest_path()
     cells = planner.path_array()
@@ -490,7 +491,7 @@ def test_a_wider_way_is_taken_over_a_tight_gap_when_it_is_not_much_longer():
 
 
 def test_a_spot_the_governor_refused_stays_blocked_for_a_while(layout):
-    from orr_drake.controllers.local_planner import REFUSED_AHEAD, refused_discs
+    from orr_drake.controllers.local_planner import REFUSED_AHEAD
 
     assert not DStarLitePlanner(layout).HasInputPort("blocked_time")  # off by default
     h = Harness(DStarLitePlanner(layout, blocked_memory_s=1.0, blocked_after_s=0.5))
@@ -505,10 +506,9 @@ def test_a_spot_the_governor_refused_stays_blocked_for_a_while(layout):
     reach = layout.scenario.robot.radius + REFUSED_AHEAD
     np.testing.assert_allclose(refused[0, :2], pose[:2] + reach * np.array([np.cos(0.3), np.sin(0.3)]))
     assert refused[0, 2] == pytest.approx(0.05 + 1.0)
-    spot = refused_discs(refused, 0.1)
-    grid = held().cost_grid
-    i, j = (spot[0, :2] / RES).astype(int)
-    assert np.isinf(grid[i, j])
+    i, j = (refused[0, :2] / RES).astype(int)
+    assert np.isfinite(static_cost_grid(layout)[i, j])  # free on the map: blocked by the refusal
+    assert np.isinf(held().cost_grid[i, j])
     # Still held on the next ticks: the same spot is not refused twice, nor its time extended.
     for _ in range(3):
         h.step(pose, Tracks.empty())
@@ -517,8 +517,8 @@ def test_a_spot_the_governor_refused_stays_blocked_for_a_while(layout):
     h.sys.GetInputPort("blocked_time").FixValue(h.ctx, [0.0])
     while h.tick * 0.05 <= 1.2:
         h.step(pose, Tracks.empty())
-    assert np.isfinite(held().cost_grid[i, j]) or np.isinf(static_cost_grid(layout)[i, j])
-    assert len(refused_discs(h.ctx.get_abstract_state(0).get_value().refused, h.tick * 0.05)) == 0
+    assert np.isfinite(held().cost_grid[i, j])
+    assert len(h.ctx.get_abstract_state(0).get_value().refused) == 0
     with pytest.raises(ValueError, match="blocked_memory_s"):
         DStarLitePlanner(layout, blocked_memory_s=-1.0)
 

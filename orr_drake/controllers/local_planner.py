@@ -31,6 +31,7 @@ from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, V
 from scipy import ndimage
 
 from orr_drake.controllers.dstar_lite import DStarLite
+from orr_drake.controllers.path_selector import STUCK_AFTER_S
 from orr_drake.controllers.safety import GOVERNOR_MARGIN
 from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.objects import DYNAMIC, Tracks
@@ -289,11 +290,12 @@ def planner_step(
 REFUSED_RADIUS, REFUSED_AHEAD, MAX_REFUSED = 0.15, 0.15, 8
 
 
-def refused_discs(refused: np.ndarray, t: float) -> np.ndarray:
+def refused_discs(refused: np.ndarray) -> np.ndarray | None:
     """``(M, 3)`` discs ``[x, y, REFUSED_RADIUS]`` of the refused spots ``[x, y, until]``
-    still in force at time ``t``."""
-    live = refused[refused[:, 2] > t]
-    return np.column_stack([live[:, :2], np.full(len(live), REFUSED_RADIUS)])
+    (None without any)."""
+    if len(refused) == 0:
+        return None
+    return np.column_stack([refused[:, :2], np.full(len(refused), REFUSED_RADIUS)])
 
 
 
@@ -371,7 +373,7 @@ class DStarLitePlanner(LeafSystem):
 
     def __init__(self, layout: Layout, dt: float = 0.05, resolution: float = 0.1, horizon_s: float = 1.0,
                  sweep_cost: float = 5.0, margin: float | None = None, blocked_memory_s: float = 0.0,
-                 blocked_after_s: float = 1.0) -> None:
+                 blocked_after_s: float = STUCK_AFTER_S) -> None:
         super().__init__()
         if not (blocked_memory_s >= 0 and blocked_after_s > 0):
             raise ValueError(f"DStarLitePlanner: expected blocked_memory_s >= 0 and blocked_after_s > 0; "
@@ -438,17 +440,19 @@ class DStarLitePlanner(LeafSystem):
         refused = self._refused(context, held.refused, pose)
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
                                          self._radius, self._horizon, self._sweep, self._scratch,
-                                         refused_discs(refused, context.get_time()))
+                                         refused_discs(refused))
         path.flags.writeable = False
         value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused), path, stats))
 
     def _refused(self, context: Context, refused: np.ndarray, pose: np.ndarray) -> np.ndarray:
-        """The refused spots after this tick: the held ones still in force, plus the one
-        ahead of the robot when the governor has held it ``blocked_after_s``."""
-        if self._blocked is None or not self._blocked.HasValue(context):
-            return refused
+        """The refused spots in force after this tick: the held ones not yet expired, plus
+        the one ahead of the robot when the governor has held it ``blocked_after_s``."""
+        if self._blocked is None:
+            return refused  # off: always empty
         t = context.get_time()
         keep = refused[refused[:, 2] > t]
+        if not self._blocked.HasValue(context):
+            return keep
         held_for = float(self._blocked.Eval(context)[0])
         if not (held_for >= self._after - 1e-9 and np.all(np.isfinite(pose[:3]))):
             return keep

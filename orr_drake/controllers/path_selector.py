@@ -22,6 +22,10 @@ from orr_drake.geometry import (
 )
 from orr_drake.objects import Tracks
 
+#: Seconds the speed governor must hold the robot before it counts as stuck (the path
+#: selector then detours on D* Lite's path; ``DStarLitePlanner`` refuses the spot ahead).
+STUCK_AFTER_S = 1.0
+
 _F64 = np.dtype(np.float64)
 _REAL = (float, int)
 
@@ -215,7 +219,7 @@ class PathSelector(LeafSystem):
     """
 
     def __init__(self, clearance: float, distance: float = 3.0, horizon_s: float = 1.0,
-                 dt: float = 0.05, stuck_after_s: float = 1.0, detour_s: float = 4.0,
+                 dt: float = 0.05, stuck_after_s: float = STUCK_AFTER_S, detour_s: float = 4.0,
                  commitment_s: float = 0.0, switch_margin: float = 1.0) -> None:
         super().__init__()
         self._dt, self._stuck_after, self._detour = float(dt), float(stuck_after_s), float(detour_s)
