@@ -328,6 +328,10 @@ class NavigationConfig:
     * ``recovery``: stall detection and recovery behaviours — back up along a checked free
       arc, rotate toward open space, hand back to the planner (``controllers.recovery``), in
       ``classical`` after its speed governor and in ``orr`` after its arbiter.
+    * ``recovery_escalation``: a recovery that starts within 0.5 m of where the last one
+      started backs up longer, turns to the most open direction all round and drives on
+      toward it before handing back, longer with each repeat (``controllers.recovery``);
+      false repeats the same recovery.
     * ``evasion``: evasive action against tracked moving objects predicted to come within
       ``evasion_margin`` m of the robot in the next ``evasion_horizon_s`` s, even when they
       do not yield (``controllers.evasion``); in ``orr`` a threat also hands over to the
@@ -345,6 +349,7 @@ class NavigationConfig:
 
     reverse_guard: bool = True
     recovery: bool = True
+    recovery_escalation: bool = True
     evasion: bool = False
     evasion_scan: bool = True
     evasion_horizon_s: float = 2.0

@@ -10,10 +10,12 @@ import numpy as np
 from orr_drake.config import LidarConfig
 from orr_drake.controllers.recovery import (
     BACKUP,
+    DRIVE,
     NORMAL,
     ROTATE,
     RecoveryBehavior,
     backup_command,
+    drive_command,
     open_bearing,
     stalled,
 )
@@ -52,8 +54,9 @@ def test_open_bearing_prefers_open_space_toward_the_goal():
     assert abs(open_bearing(_scan(), ANGLES, 0.4, 10.0) - 0.4) < np.deg2rad(1.5)  # all open: the goal's
 
 
-def _system_ticks(scan, ticks, ref=(0.5, 0.0)):
-    rec = RecoveryBehavior(CFG, 0.25, GOAL, 0.3, dt=0.05, stall_window_s=1.0, backup_s=0.5, rotate_s=0.5)
+def _system_ticks(scan, ticks, ref=(0.5, 0.0), escalate=True):
+    rec = RecoveryBehavior(CFG, 0.25, GOAL, 0.3, dt=0.05, stall_window_s=1.0, backup_s=0.5, rotate_s=0.5,
+                           escalate=escalate)
     ctx = rec.CreateDefaultContext()
     rec.GetInputPort("velocity_reference").FixValue(ctx, list(ref))
     rec.GetInputPort("pose_estimate").FixValue(ctx, [0.0, 0.0, 0.0])  # it never moves: stalled
@@ -77,6 +80,36 @@ def test_the_system_backs_up_rotates_and_hands_back():
     rot = phases.index(ROTATE)
     assert commands[rot + 1][0] == 0.0 and commands[rot + 1][1] < 0.0  # turning right, in place
     assert rec.recoveries(ctx) >= 1
+
+
+def test_open_bearing_all_round_may_point_away_from_the_goal():
+    wall_ahead = _scan(boxes=[[0.4, -5.0, 0.6, 5.0]])  # a wall across the way to the goal
+    assert abs(open_bearing(wall_ahead, ANGLES, 0.0, 10.0)) <= np.pi / 2 + 1e-9
+    assert abs(open_bearing(wall_ahead, ANGLES, 0.0, 10.0, within=np.pi)) > np.pi / 2  # behind: open
+
+
+def test_drive_command_follows_the_heading_and_stops_where_blocked():
+    v, w = drive_command(_scan(), ANGLES, 0.25, 10.0, 0.3, heading_error=0.2)
+    assert v == 0.3 and w > 0.0  # turning toward the heading while it drives
+    wall_ahead = _scan(boxes=[[0.28, -5.0, 0.4, 5.0]])
+    assert drive_command(wall_ahead, ANGLES, 0.25, 10.0, 0.3, heading_error=0.0) == (0.0, 0.0)
+
+
+def test_a_recovery_repeated_at_the_same_spot_escalates():
+    """The robot never moves (the pose is fixed): the second recovery starts where the
+    first did, so it backs up twice as long and then drives on; without escalation every
+    recovery is the same and none drives."""
+    free = _scan()  # stalled all the same: the pose never changes
+    _, _, phases, commands = _system_ticks(free, 200)
+    starts = [k for k in range(1, len(phases)) if phases[k] == BACKUP and phases[k - 1] != BACKUP]
+    assert len(starts) >= 2
+    backups = [next(k for k in range(s, len(phases)) if phases[k] != BACKUP) - s for s in starts[:2]]
+    assert backups[1] == 2 * backups[0]  # 0.5 s, then 1.0 s
+    assert DRIVE in phases[starts[1]:] and DRIVE not in phases[:starts[1]]
+    drive = phases.index(DRIVE)
+    assert commands[drive + 1][0] > 0.0  # driving on, forward
+    _, _, flat, _ = _system_ticks(free, 200, escalate=False)
+    assert DRIVE not in flat and BACKUP in flat
 
 
 def test_nonfinite_pose_leaves_the_method_in_charge():

@@ -13,8 +13,16 @@ Then, in order (each phase's command passes through the plain functions below):
    go farthest, checked like a forward arc (``safety.safe_velocity`` with
    ``guard_reverse``), for ``backup_s`` or until the arc is blocked;
 2. **rotate in place** toward the most open direction of the scan that lies within 90° of
-   the goal (``open_bearing``), until facing it or ``rotate_s`` has passed;
-3. hand back to the method: its planner replans from the new pose (D* Lite plans from
+   the goal (``open_bearing``; all round for a repeat, see 3), until facing it or
+   ``rotate_s`` has passed;
+3. only when this recovery repeats one that started within ``REPEAT_RADIUS`` of here
+   (the last one did not get the robot anywhere): **drive on** toward that open bearing,
+   checked like any forward arc (``safety.safe_velocity``), for ``drive_s`` × the number of
+   repeats (at most ``MAX_ESCALATION``), and the backup before it lasts that many times
+   ``backup_s`` too: each repeat takes the robot farther from the spot where the method
+   keeps stopping (a gap the governor will not pass, a person who waits for the robot), as
+   Nav2's behaviour tree escalates its recoveries;
+4. hand back to the method: its planner replans from the new pose (D* Lite plans from
    where the robot is every tick); the anchor is reset, so another recovery needs another
    full stall window.
 
@@ -34,14 +42,18 @@ from orr_drake.controllers.safety import safe_velocity
 from orr_drake.systems.lidar import beam_angles
 
 #: Phases of a recovery (state ``_PHASE``).
-NORMAL, BACKUP, ROTATE = 0, 1, 2
-PHASE_NAMES = ("normal", "backup", "rotate")
+NORMAL, BACKUP, ROTATE, DRIVE = 0, 1, 2, 3
+PHASE_NAMES = ("normal", "backup", "rotate", "drive")
+#: A recovery starting within this distance (m) of where the last one started repeats it.
+REPEAT_RADIUS = 0.5
+#: Repeats beyond this many escalate no further.
+MAX_ESCALATION = 3
 #: Backward arcs tried (rad/s; the robot backs along ``(-backup_speed, w)``).
 BACKUP_TURNS = (0.0, 0.6, -0.6)
 #: Facing the open bearing within this (rad) ends the rotation.
 FACING = math.radians(15.0)
 
-_PHASE, _SINCE, _AX, _AY, _AT, _W, _COUNT, _HEADING = range(8)
+_PHASE, _SINCE, _AX, _AY, _AT, _W, _COUNT, _HEADING, _LX, _LY, _REPEAT = range(11)
 
 
 def stalled(pose: np.ndarray, anchor: np.ndarray, anchor_time: float, t: float, goal: np.ndarray,
@@ -67,18 +79,30 @@ def backup_command(scan: np.ndarray, angles: np.ndarray, radius: float, range_ma
     return best
 
 
+def drive_command(scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float, speed: float,
+                  heading_error: float, w_max: float = 1.5) -> tuple[float, float]:
+    """Forward ``(v, w)`` toward a heading ``heading_error`` rad off the robot's, limited by
+    the scan like any forward arc (``safe_velocity`` without its turn alternatives, so it
+    never swerves off the heading it was given); ``(0, 0)`` when blocked."""
+    w = float(np.clip(2.0 * heading_error, -w_max, w_max))
+    v, w_safe = safe_velocity(speed, w, scan, angles, radius, range_max, turn_offsets=(), guard_reverse=True)
+    if not (np.isfinite(v) and v > 1e-9):
+        return 0.0, 0.0
+    return float(v), float(w_safe)
+
+
 def open_bearing(scan: np.ndarray, angles: np.ndarray, goal_bearing: float, range_max: float,
-                 sector: float = math.radians(20.0)) -> float:
-    """The robot-frame bearing of the most open direction within 90° of ``goal_bearing``:
-    the beam whose smallest range over ±``sector`` / 2 around it is largest (invalid beams
-    count as blocked), ties to the one nearest the goal bearing."""
+                 sector: float = math.radians(20.0), within: float = math.pi / 2) -> float:
+    """The robot-frame bearing of the most open direction within ``within`` (default 90°) of
+    ``goal_bearing``: the beam whose smallest range over ±``sector`` / 2 around it is largest
+    (invalid beams count as blocked), ties to the one nearest the goal bearing."""
     r = np.where(np.isfinite(scan), np.minimum(scan, range_max), 0.0)
     n = len(r)
     half = max(1, int(round(sector / 2 / (2 * math.pi / n))))
     padded = np.concatenate([r[-half:], r, r[:half]])
     window = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).min(axis=1)
     off = np.abs(np.angle(np.exp(1j * (angles - goal_bearing))))
-    ok = off <= math.pi / 2 + 1e-9
+    ok = off <= within + 1e-9
     if not ok.any():
         return float(goal_bearing)
     score = np.where(ok, window, -1.0)
@@ -104,11 +128,15 @@ class RecoveryBehavior(LeafSystem):
     def __init__(self, lidar: LidarConfig, radius: float, goal: np.ndarray, goal_tolerance: float,
                  dt: float = 0.05, stall_distance: float = 0.15, stall_window_s: float = 4.0,
                  backup_speed: float = 0.15, backup_s: float = 1.5, rotate_s: float = 2.5,
-                 rotate_rate: float = 0.8) -> None:
+                 rotate_rate: float = 0.8, drive_speed: float = 0.3, drive_s: float = 1.5,
+                 escalate: bool = True) -> None:
         super().__init__()
-        if not (stall_distance > 0 and stall_window_s > 0 and backup_speed > 0 and rotate_rate > 0):
-            raise ValueError("RecoveryBehavior: stall_distance, stall_window_s, backup_speed and "
-                             "rotate_rate must be > 0")
+        if not (stall_distance > 0 and stall_window_s > 0 and backup_speed > 0 and rotate_rate > 0
+                and drive_speed > 0 and drive_s >= 0):
+            raise ValueError("RecoveryBehavior: stall_distance, stall_window_s, backup_speed, "
+                             "rotate_rate and drive_speed must be > 0 and drive_s >= 0")
+        self._drive_v, self._drive_t = float(drive_speed), float(drive_s)
+        self._escalate = bool(escalate)
         self._dt = float(dt)
         self._angles = beam_angles(lidar)
         self._range_max = float(lidar.range_max)
@@ -118,9 +146,11 @@ class RecoveryBehavior(LeafSystem):
         self._stall_d, self._stall_t = float(stall_distance), float(stall_window_s)
         self._backup_v, self._backup_t = float(backup_speed), float(backup_s)
         self._rotate_t, self._rotate_w = float(rotate_s), float(rotate_rate)
-        # [phase, phase start, anchor x, anchor y, anchor time, backup w, recoveries, target heading]
-        x0 = np.zeros(8)
+        # [phase, phase start, anchor x, anchor y, anchor time, backup w, recoveries, target
+        #  heading, last recovery's start x, y, repeats there]
+        x0 = np.zeros(11)
         x0[_AX:_AY + 1] = np.nan  # no anchor before the first tick
+        x0[_LX:_LY + 1] = np.nan  # no recovery yet
         self._state = self.DeclareDiscreteState(BasicVector(x0))
         self._ref = self.DeclareVectorInputPort("velocity_reference", 2)
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
@@ -144,11 +174,17 @@ class RecoveryBehavior(LeafSystem):
         if phase == NORMAL and stalled(pose, x[_AX:_AY + 1], x[_AT], t, self._goal, self._stall_d,
                                        self._stall_t, self._tol):
             phase, x[_SINCE], x[_COUNT] = BACKUP, t, x[_COUNT] + 1
+            again = np.isfinite(x[_LX]) and math.hypot(pose[0] - x[_LX], pose[1] - x[_LY]) <= REPEAT_RADIUS
+            x[_REPEAT] = min(x[_REPEAT] + 1, MAX_ESCALATION) if again and self._escalate else 0
+            x[_LX], x[_LY] = pose[0], pose[1]
+        escalation = 1.0 + x[_REPEAT]
         if phase == BACKUP:
             v, w = backup_command(scan, self._angles, self._radius, self._range_max, self._backup_v)
-            if v == 0.0 or t - x[_SINCE] >= self._backup_t - 1e-9:
+            if v == 0.0 or t - x[_SINCE] >= escalation * self._backup_t - 1e-9:
                 goal_bearing = math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0]) - pose[2]
-                bearing = open_bearing(scan, self._angles, goal_bearing, self._range_max)
+                # A repeat looks all round: toward the goal is where the robot keeps stopping.
+                within = math.pi if x[_REPEAT] > 0 else math.pi / 2
+                bearing = open_bearing(scan, self._angles, goal_bearing, self._range_max, within=within)
                 phase, x[_SINCE], x[_HEADING] = ROTATE, t, pose[2] + bearing
             else:
                 x[_PHASE], x[_W] = BACKUP, w
@@ -156,13 +192,28 @@ class RecoveryBehavior(LeafSystem):
         if phase == ROTATE:
             err = math.atan2(math.sin(x[_HEADING] - pose[2]), math.cos(x[_HEADING] - pose[2]))
             if abs(err) <= FACING or t - x[_SINCE] >= self._rotate_t - 1e-9:
-                # Back to the method, which replans from here; a new stall window starts.
-                x[_PHASE], x[_AX], x[_AY], x[_AT] = NORMAL, pose[0], pose[1], t
-                return x, ref
-            x[_PHASE] = ROTATE
-            return x, (0.0, math.copysign(self._rotate_w, err))
+                if x[_REPEAT] > 0 and self._drive_t > 0:
+                    phase, x[_SINCE] = DRIVE, t
+                else:
+                    return self._hand_back(x, pose, t), ref
+            else:
+                x[_PHASE] = ROTATE
+                return x, (0.0, math.copysign(self._rotate_w, err))
+        if phase == DRIVE:
+            err = math.atan2(math.sin(x[_HEADING] - pose[2]), math.cos(x[_HEADING] - pose[2]))
+            v, w = drive_command(scan, self._angles, self._radius, self._range_max, self._drive_v, err)
+            if v == 0.0 or t - x[_SINCE] >= x[_REPEAT] * self._drive_t - 1e-9:
+                return self._hand_back(x, pose, t), ref
+            x[_PHASE] = DRIVE
+            return x, (v, w)
         x[_PHASE] = NORMAL
         return x, ref
+
+    @staticmethod
+    def _hand_back(x: np.ndarray, pose: np.ndarray, t: float) -> np.ndarray:
+        """Back to the method, which replans from here; a new stall window starts."""
+        x[_PHASE], x[_AX], x[_AY], x[_AT] = NORMAL, pose[0], pose[1], t
+        return x
 
     def _calc(self, context: Context, output: BasicVector) -> None:
         output.SetFromVector(self._step(context)[1])
@@ -179,5 +230,5 @@ class RecoveryBehavior(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[_COUNT])
 
 
-__all__ = ["BACKUP", "NORMAL", "PHASE_NAMES", "ROTATE", "RecoveryBehavior", "backup_command", "open_bearing",
-           "stalled"]
+__all__ = ["BACKUP", "DRIVE", "MAX_ESCALATION", "NORMAL", "PHASE_NAMES", "REPEAT_RADIUS", "ROTATE",
+           "RecoveryBehavior", "backup_command", "drive_command", "open_bearing", "stalled"]
