@@ -492,6 +492,11 @@ def test_imitation_phase_pulls_the_mean_to_the_expert(tmp_path):
                 imitation=ImitationRegularizer(5.0, 10_000, epochs=5),
                 **kw)
     assert mse(reg.policy_path) < 0.5 * mse(plain.policy_path)
+    # With a critic warm-up the imitation phase waits for the actor to be trainable (it
+    # crashed on the frozen actor before) and then pulls it all the same.
+    warm = train(ExpertStubEnv, "orr", out_dir=tmp_path / "warm", critic_warmup=128,
+                 imitation=ImitationRegularizer(5.0, 10_000, epochs=5), **kw)
+    assert mse(warm.policy_path) < 0.5 * mse(plain.policy_path)
     meta = json.loads(reg.metadata_path.read_text())
     assert "imitation" not in json.loads(plain.metadata_path.read_text()).get("settings", {})
     assert meta["steps"] == 512

@@ -147,6 +147,8 @@ class OrrPPO(PPO):
         reg, labels = self.imitation, self.expert_labels
         if reg is None or labels is None or reg.coef(self.num_timesteps) <= 0 or not labels.valid.any():
             return
+        if not any(p.requires_grad for p in self.policy.action_net.parameters()):
+            return  # the critic warm-up holds the actor: nothing for the imitation phase to move
         self.policy.set_training_mode(True)
         buf = self.rollout_buffer
 
