@@ -553,3 +553,52 @@ def test_every_shipped_policy_loads_weights_only_and_acts(path):
     with torch.no_grad():
         action = policy._predict(obs, deterministic=True)
     assert torch.isfinite(action).all() and action.shape[-1] == 2
+
+
+@pytest.mark.parametrize("kind", ["gat", "gat_mean", "gcn", "sage"])
+def test_dense_layers_are_torch_geometrics_bit_for_bit(kind):
+    """``policy.dense_layers`` repeats torch-geometric 2.8.1's dense layers (which the
+    shipped checkpoints were trained with): the same parameter names, the same draws from
+    the same seed, the same outputs and gradients, bit for bit."""
+    import torch_geometric.nn as pyg
+
+    from orr_drake.policy import dense_layers as ours
+
+    theirs_cls, ours_cls, kw = {
+        "gat": (pyg.DenseGATConv, ours.DenseGATConv, dict(heads=4, concat=True)),
+        "gat_mean": (pyg.DenseGATConv, ours.DenseGATConv, dict(heads=4, concat=False)),
+        "gcn": (pyg.DenseGCNConv, ours.DenseGCNConv, {}),
+        "sage": (pyg.DenseSAGEConv, ours.DenseSAGEConv, {}),
+    }[kind]
+    torch.manual_seed(3)
+    theirs = theirs_cls(F, 16, **kw)
+    torch.manual_seed(3)
+    mine = ours_cls(F, 16, **kw)
+    a, b = theirs.state_dict(), mine.state_dict()
+    assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
+    gen = torch.Generator().manual_seed(0)
+    x = torch.randn(5, 7, F, generator=gen, requires_grad=True)
+    adj = (torch.rand(5, 7, 7, generator=gen) > 0.5).float()
+    mask = (torch.rand(5, 7, generator=gen) > 0.2).float()
+    ya, yb = theirs(x, adj, mask), mine(x, adj, mask)
+    assert torch.equal(ya, yb)
+    ga = torch.autograd.grad(ya.square().sum(), [*theirs.parameters(), x])
+    gb = torch.autograd.grad(yb.square().sum(), [*mine.parameters(), x])
+    assert all(torch.equal(p, q) for p, q in zip(ga, gb, strict=True))
+
+
+def test_loading_and_running_a_policy_never_imports_torch_geometric():
+    # torch-geometric's package import pulls in torch._dynamo (~1.2 s of start-up).
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "from orr_drake.policy.checkpoint import load_policy\n"
+        "import torch\n"
+        f"policy, _ = load_policy({str(REPO / 'models' / 'orr_indoor_dynamic' / 'policy.pt')!r})\n"
+        "print(','.join(m for m in ('torch_geometric', 'torch._dynamo') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "", f"loading a policy imported {out.stdout.strip()}"

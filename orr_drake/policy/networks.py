@@ -34,8 +34,8 @@ from stable_baselines3.common.distributions import DiagGaussianDistribution
 from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, MlpExtractor
 from torch import Tensor, nn
-from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
 
+from orr_drake.policy.dense_layers import DenseGATConv, DenseGCNConv, DenseSAGEConv
 from orr_drake.policy.observation import OBS_KEYS, observation_space
 
 GRAPH_KINDS = ("gat", "gcn", "sage")
@@ -98,9 +98,10 @@ def trim_padding(nodes: Tensor, adj: Tensor, mask: Tensor) -> tuple[Tensor, Tens
 def gat_attention(conv: DenseGATConv, x: Tensor, adj: Tensor, add_loop: bool = True) -> Tensor:
     """The attention coefficients α_ij of a ``DenseGATConv`` layer, ``(B, N, N, H)``.
 
-    torch-geometric 2.8.1's ``DenseGATConv.forward`` has no ``return_attention_weights``
-    (the sparse ``GATConv`` has), so this repeats its computation from the layer's own
-    parameters (``lin``, ``att_src``, ``att_dst``) in eval semantics (no dropout):
+    ``DenseGATConv.forward`` (ours, as torch-geometric 2.8.1 defines it) has no
+    ``return_attention_weights`` (torch-geometric's sparse ``GATConv`` has), so this repeats
+    its computation from the layer's own parameters (``lin``, ``att_src``, ``att_dst``) in
+    eval semantics (no dropout):
     ``α[b, i, j, h]`` is how much node i attends to node j in head h; rows sum to 1
     over the neighbours (self-loop included when ``add_loop``).
     """
@@ -176,8 +177,9 @@ class GraphEncoder(nn.Module):
     ``kind="gat"``: ``n_layers`` DenseGATConv layers with ``heads`` heads of ``hidden``
     channels; hidden layers concatenate the heads (heads × hidden), the last averages them
     (hidden), as in the GAT paper. ``"gcn"`` / ``"sage"``: DenseGCNConv / DenseSAGEConv
-    layers of ``hidden`` channels (§4.2.2's ablation). The dense layers are 5–50× faster
-    than the sparse ones on padded batches (docs/design.md, measured facts). GCN uses A_ij's values as edge
+    layers of ``hidden`` channels (§4.2.2's ablation; ``policy.dense_layers``, torch-geometric's
+    definitions without its import). The dense layers are 5–50× faster than the sparse
+    ones on padded batches (docs/design.md, measured facts). GCN uses A_ij's values as edge
     weights; GAT uses A_ij only as the neighbourhood (attention supplies the weights);
     eq 6's readout uses the values in every case.
     """
@@ -388,8 +390,34 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
 # --------------------------------------------------------------------------------------
 
 
+class InferenceOnlyOptimizer:
+    """Stands in for the optimizer SB3 builds with every policy, where the policy only acts
+    (``build_policy``): it holds the parameter groups and never steps. Why: constructing a
+    ``torch.optim.Optimizer`` imports ``torch._dynamo`` (torch 2.13 wraps the constructor in
+    ``torch._disable_dynamo``), about 1.2 s of every ``orr-nav run --method orr`` start-up
+    (the fast-loop issue). Training builds its own optimizers (SB3's PPO, the DAgger fit)."""
+
+    def __init__(self, params: Any, lr: float = 0.0, **_: Any) -> None:
+        params = list(params)
+        groups = params if params and isinstance(params[0], dict) else [{"params": params}]
+        self.param_groups = [{"lr": lr, **g, "params": list(g["params"])} for g in groups]
+        self.defaults = {"lr": lr}
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for g in self.param_groups:
+            for p in g["params"]:
+                p.grad = None
+
+    def step(self, closure: Any = None) -> None:
+        raise RuntimeError("a policy from build_policy only acts: train it with its own optimizer")
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+
 def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
-    """Rebuild the (untrained) policy described by a checkpoint's ``config``.
+    """Rebuild the (untrained) policy described by a checkpoint's ``config``, with an
+    ``InferenceOnlyOptimizer`` (a caller that trains it brings its own optimizer).
 
     ``config`` holds plain types only (so ``torch.load(weights_only=True)`` reads it):
     ``policy`` ("orr" or "mlp" for SB3's stock MultiInputPolicy), ``sizes``
@@ -405,9 +433,11 @@ def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
     if config["policy"] == "orr":
         return OrrActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch,
                                     features_extractor_class=OrrFeaturesExtractor,
-                                    features_extractor_kwargs=dict(config.get("features_kwargs", {})))
+                                    features_extractor_kwargs=dict(config.get("features_kwargs", {})),
+                                    optimizer_class=InferenceOnlyOptimizer)
     if config["policy"] == "mlp":
-        return MultiInputActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch)
+        return MultiInputActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch,
+                                           optimizer_class=InferenceOnlyOptimizer)
     raise ValueError(f"unknown policy kind {config['policy']!r} (expected 'orr' or 'mlp')")
 
 
