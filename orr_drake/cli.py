@@ -480,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")
     be.add_argument("--sections", default="world,perception,planning,decision,training,loop",
-                    help="comma-separated subset of world,perception,planning,decision,training,loop")
+                    help="comma-separated subset of world,perception,planning,decision,loop,startup,training")
     be.add_argument("--training-steps", type=int, default=1024,
                     help="PPO steps of the training-throughput figure (uses 2 processes)")
     be.set_defaults(func=cmd_bench)

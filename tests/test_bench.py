@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from orr_drake.bench.decision import STAGES, bench_decision
 
 
@@ -55,3 +57,12 @@ def test_latency_pie_from_a_bench_json(tmp_path, capsys):
     assert pie.main([str(bad), str(tmp_path / "x.png")]) == 2
     assert "no decision figure at 60 objects" in capsys.readouterr().err
     assert not (tmp_path / "x.png").exists()
+
+
+def test_bench_startup_times_whole_processes():
+    from orr_drake.bench.startup import bench_startup
+
+    out = bench_startup("classical", runs=1, scenario="corridor")
+    assert out["runs"] == 1 and 0 < out["min_s"] == out["median_s"] == out["max_s"]
+    with pytest.raises(ValueError, match="runs must be >= 1"):
+        bench_startup("classical", runs=0)

@@ -42,7 +42,7 @@ def _growth(figures: dict, key: str = "median_ms") -> str:
     return f"x{ratio:.1f} from {lo} to {hi} objects (~N^{exponent:.2f})"
 
 
-SECTIONS = ("world", "perception", "planning", "decision", "loop", "training")
+SECTIONS = ("world", "perception", "planning", "decision", "loop", "startup", "training")
 
 
 def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
@@ -60,6 +60,8 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
         out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer)
     if "loop" in sections:
         out["loop"] = _run_loop_benchmark(printer, out.get("reference_tick"))
+    if "startup" in sections:
+        out["startup"] = _run_startup_benchmark(printer)
     if "training" in sections and training_steps > 0:
         if all_cpus is not None:
             os.sched_setaffinity(0, all_cpus)  # PPO's env workers need every core
@@ -106,6 +108,19 @@ def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None) -> dic
             f"{'met' if env['reset_median_ms'] <= 100 else 'NOT met'}); step {env['step_ms']:.2f} ms = "
             f"{env['steps_per_s']:.0f} env steps/s (target >= 800: "
             f"{'met' if env['steps_per_s'] >= 800 else 'NOT met'})")
+    return figures
+
+
+def _run_startup_benchmark(printer: Callable[[str], None]) -> dict:
+    from orr_drake.bench.startup import bench_startup
+
+    printer("start-up: orr-nav run indoor_dynamic up to and through the first tick, 3 fresh processes")
+    figures = {}
+    for method in ("classical", "orr"):
+        f = bench_startup(method)
+        figures[method] = f
+        printer(f"  {method:9s} min {f['min_s']:.2f} s, median {f['median_s']:.2f} s, max {f['max_s']:.2f} s"
+                f" | target <= 4 s: {'met' if f['median_s'] <= 4.0 else 'NOT met'}")
     return figures
 
 
