@@ -340,8 +340,8 @@ class NavigationConfig:
     * ``blocked_memory_s``: where the speed governor has held the robot for a second, the
       spot just ahead of it stays blocked in D* Lite's grid this long, so that the detour
       goes another way instead of back into a gap the governor will not pass
-      (``controllers.local_planner.DStarLitePlanner``); 0 (the default) is off. Not yet
-      evaluated on Table 1.
+      (``controllers.local_planner.DStarLitePlanner``); 0 (the default) is off: at 4 s it
+      changed nothing significant on Table 1's seeds (docs/results/robust_navigation/).
     * ``evasion_scan``: the evasion also predicts the moving objects only the LiDAR sees
       (returns the map does not explain, segmented and tracked all round:
       ``systems.scan_segments``), not only the detector's tracks (87° ahead).

@@ -56,6 +56,11 @@ FACING = math.radians(15.0)
 _PHASE, _SINCE, _AX, _AY, _AT, _W, _COUNT, _HEADING, _LX, _LY, _REPEAT = range(11)
 
 
+def _heading_error(target: float, heading: float) -> float:
+    """``target - heading`` wrapped to (-pi, pi] (the rotation and the drive steer by it)."""
+    return math.atan2(math.sin(target - heading), math.cos(target - heading))
+
+
 def stalled(pose: np.ndarray, anchor: np.ndarray, anchor_time: float, t: float, goal: np.ndarray,
             stall_distance: float, stall_window: float, goal_tolerance: float) -> bool:
     """Whether the robot at ``pose`` has stalled: within ``stall_distance`` of ``anchor``
@@ -190,7 +195,7 @@ class RecoveryBehavior(LeafSystem):
                 x[_PHASE], x[_W] = BACKUP, w
                 return x, (v, w)
         if phase == ROTATE:
-            err = math.atan2(math.sin(x[_HEADING] - pose[2]), math.cos(x[_HEADING] - pose[2]))
+            err = _heading_error(x[_HEADING], pose[2])
             if abs(err) <= FACING or t - x[_SINCE] >= self._rotate_t - 1e-9:
                 if x[_REPEAT] > 0 and self._drive_t > 0:
                     phase, x[_SINCE] = DRIVE, t
@@ -200,7 +205,7 @@ class RecoveryBehavior(LeafSystem):
                 x[_PHASE] = ROTATE
                 return x, (0.0, math.copysign(self._rotate_w, err))
         if phase == DRIVE:
-            err = math.atan2(math.sin(x[_HEADING] - pose[2]), math.cos(x[_HEADING] - pose[2]))
+            err = _heading_error(x[_HEADING], pose[2])
             v, w = drive_command(scan, self._angles, self._radius, self._range_max, self._drive_v, err)
             if v == 0.0 or t - x[_SINCE] >= x[_REPEAT] * self._drive_t - 1e-9:
                 return self._hand_back(x, pose, t), ref

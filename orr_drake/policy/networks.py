@@ -401,18 +401,9 @@ class InferenceOnlyOptimizer:
         params = list(params)
         groups = params if params and isinstance(params[0], dict) else [{"params": params}]
         self.param_groups = [{"lr": lr, **g, "params": list(g["params"])} for g in groups]
-        self.defaults = {"lr": lr}
-
-    def zero_grad(self, set_to_none: bool = True) -> None:
-        for g in self.param_groups:
-            for p in g["params"]:
-                p.grad = None
 
     def step(self, closure: Any = None) -> None:
         raise RuntimeError("a policy from build_policy only acts: train it with its own optimizer")
-
-    def state_dict(self) -> dict[str, Any]:
-        return {}
 
 
 def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
