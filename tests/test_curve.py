@@ -59,6 +59,47 @@ def test_curve_of_a_tiny_run(tmp_path):
     assert not any("steps" in str(s) for s in said)
 
 
+def test_pick_checkpoints_over_checkpoints_and_snapshots(tmp_path):
+    ckpts, snaps = tmp_path / "checkpoints", tmp_path / "snapshots"
+    ckpts.mkdir(), snaps.mkdir()
+    for steps in (10240, 30720):
+        (snaps / f"ppo_{steps}_steps.pt").write_bytes(b"")
+    for steps in (30720, 31744):
+        (ckpts / f"ppo_{steps}_steps.pt").write_bytes(b"")
+    picked = pick_checkpoints([ckpts, snaps], 10_000)
+    assert [s for s, _ in picked] == [10240, 30720]
+    assert picked[1][1].parent == ckpts  # the same steps in both: the full checkpoint
+
+
+def test_snapshots_keep_the_first_checkpoint_after_each_multiple_without_the_optimizer(tmp_path):
+    import torch
+
+    from orr_drake.learning.train import latest_checkpoint
+
+    run = tmp_path / "run"
+    kw = dict(seed=0, out_dir=run, n_envs=1, n_steps=64, batch_size=64, n_epochs=1, checkpoint_every=64,
+              snapshot_every=128, progress=False)
+    train(StubNavEnv, "orr", steps=256, **kw)
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == ["ppo_128_steps.pt", "ppo_256_steps.pt"]
+    snap = torch.load(run / "snapshots" / "ppo_128_steps.pt", weights_only=True)
+    full = torch.load(run / "checkpoints" / "ppo_128_steps.pt", weights_only=True)
+    assert "optimizer" not in snap and "optimizer" in full
+    assert all(torch.equal(snap["policy"][k], v) for k, v in full["policy"].items())
+    assert latest_checkpoint(run / "checkpoints").name == "ppo_256_steps.pt"
+    # Resumed, the multiples behind it are not taken again; the next one is.
+    train(StubNavEnv, "orr", steps=384, **kw)
+    assert sorted(p.name for p in (run / "snapshots").iterdir()) == [
+        "ppo_128_steps.pt", "ppo_256_steps.pt", "ppo_384_steps.pt"]
+    # A curve drawn after the checkpoints are gone reads the snapshots.
+    for p in (run / "checkpoints").iterdir():
+        p.unlink()
+    info = export_checkpoint_policy(run / "snapshots" / "ppo_256_steps.pt", tmp_path / "p.pt")
+    assert info["steps"] == 256 and info["wall_time_s"] > 0
+    load_policy(tmp_path / "p.pt")
+    picked = pick_checkpoints([run / "checkpoints", run / "snapshots"], 128)
+    assert [s for s, _ in picked] == [128, 256, 384]
+
+
 @pytest.mark.parametrize("argv,message", [
     (["curve", "RUN", "--method", "classical"], "--method: expected a learned method"),
     (["curve", "NO_SUCH_DIR"], "is not a training run directory"),

@@ -1,6 +1,7 @@
 """``orr-nav curve RUN``: a training run's learning curve.
 
-The run's checkpoints (``RUN/checkpoints/ppo_<steps>_steps.pt``) are taken every ``--every``
+The run's checkpoints (``RUN/checkpoints/ppo_<steps>_steps.pt``, and the optimizer-less
+snapshots ``orr-nav train`` keeps of them in ``RUN/snapshots/``) are taken every ``--every``
 environment steps (the first at or after each multiple), plus the warm start it began from
 (``--init``), exported as ``policy.pt`` files and evaluated like any method on a validation
 seed set (default seeds 10^9 on: never the evaluation seeds 0–99 of Table 1, nor the
@@ -17,6 +18,7 @@ import csv
 import io
 import json
 import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,14 +33,18 @@ from orr_drake.fileio import atomic_write_text, write_json_atomic
 VALIDATION_SEED = 1_000_000_000
 
 
-def pick_checkpoints(checkpoint_dir: Path, every: int) -> list[tuple[int, Path]]:
-    """``(steps, path)`` of the first checkpoint at or after each multiple of ``every``."""
-    found = []
-    for p in checkpoint_dir.glob("ppo_*_steps.pt"):
-        m = re.fullmatch(r"ppo_(\d+)_steps\.pt", p.name)
-        if m:
-            found.append((int(m.group(1)), p))
-    found.sort()
+def pick_checkpoints(checkpoint_dir: Path | Sequence[Path], every: int) -> list[tuple[int, Path]]:
+    """``(steps, path)`` of the first checkpoint at or after each multiple of ``every``, over
+    one directory or several (a run's ``checkpoints/`` and ``snapshots/``; where both hold
+    the same step count, the first directory's file)."""
+    dirs = [checkpoint_dir] if isinstance(checkpoint_dir, Path) else list(checkpoint_dir)
+    by_steps: dict[int, Path] = {}
+    for directory in dirs:
+        for p in sorted(directory.glob("ppo_*_steps.pt")):
+            m = re.fullmatch(r"ppo_(\d+)_steps\.pt", p.name)
+            if m:
+                by_steps.setdefault(int(m.group(1)), p)
+    found = sorted(by_steps.items())
     picked: list[tuple[int, Path]] = []
     target = every
     for steps, path in found:
@@ -58,11 +64,12 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise OrrError(f"--every: expected an integer >= 1, got {every!r}")
     run = Path(run_dir)
-    points = pick_checkpoints(run / "checkpoints", every)
+    points = pick_checkpoints([run / "checkpoints", run / "snapshots"], every)
     if init is not None and not Path(init).is_file():
         raise OrrError(f"--init: no policy checkpoint at '{init}'")
     if not points and init is None:
-        raise OrrError(f"{run / 'checkpoints'}: no ppo_<steps>_steps.pt checkpoint (and no --init)")
+        raise OrrError(f"{run / 'checkpoints'}: no ppo_<steps>_steps.pt checkpoint, none in snapshots/ "
+                       f"either (and no --init)")
     out = Path(out_dir)
     (out / "policies").mkdir(parents=True, exist_ok=True)
     rows = []

@@ -491,10 +491,18 @@ class WeightsCheckpoint(BaseCallback):
 
     def __init__(self, every: int, directory: str | Path, config: dict[str, Any],
                  prefix: str = "ppo", settings: dict[str, Any] | None = None,
-                 adaptive: AdaptiveCallback | None = None) -> None:
+                 adaptive: AdaptiveCallback | None = None, snapshot_every: int = 0,
+                 snapshot_dir: str | Path | None = None) -> None:
         super().__init__()
         self.every = max(int(every), 1)
         self.directory = Path(directory)
+        #: Learning-curve snapshots: the first checkpoint at or after each multiple of
+        #: ``snapshot_every`` is also kept as ``snapshot_dir/PREFIX_<steps>_steps.pt`` without
+        #: the optimizer (``snapshot_checkpoint``): small enough to commit, so a curve can be
+        #: drawn after the machine that trained is gone. 0: none.
+        self.snapshot_every = max(int(snapshot_every), 0)
+        self.snapshot_dir = Path(snapshot_dir) if snapshot_dir is not None else None
+        self._next_snapshot = self.snapshot_every
         self.config = config
         self.settings = settings or {}
         self.adaptive = adaptive
@@ -510,14 +518,20 @@ class WeightsCheckpoint(BaseCallback):
             if self.adaptive is not None:
                 lr = float(self.model.policy.optimizer.param_groups[0]["lr"])
                 state = [lr, float(self.adaptive.pending_eps)]
-            save_training_checkpoint(self.directory / f"{self.prefix}_{self.num_timesteps}_steps.pt",
-                                     self.model, self.config, self.settings, state,
+            path = self.directory / f"{self.prefix}_{self.num_timesteps}_steps.pt"
+            save_training_checkpoint(path, self.model, self.config, self.settings, state,
                                      wall_time_s=self.wall_prior + time.perf_counter() - self._t0)
             self._last = self.num_timesteps
+            due = self.snapshot_every and self.num_timesteps >= self._next_snapshot
+            if due and self.snapshot_dir is not None:
+                snapshot_checkpoint(path, self.snapshot_dir / path.name)
+                self._next_snapshot = (self.num_timesteps // self.snapshot_every + 1) * self.snapshot_every
 
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps  # a resumed run already has this one
         self._t0 = time.perf_counter()
+        if self.snapshot_every:  # a resumed run's multiples up to here are behind it
+            self._next_snapshot = (self.num_timesteps // self.snapshot_every + 1) * self.snapshot_every
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps - self._last >= self.every:
@@ -546,6 +560,24 @@ def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
                "policy": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()},
                "optimizer": model.policy.optimizer.state_dict()}
     atomic_torch_save(payload, path)
+
+
+def snapshot_checkpoint(checkpoint: str | Path, out: str | Path) -> None:
+    """Write a training checkpoint without its optimizer state (a third of its size for
+    Adam): what ``export_checkpoint_policy`` and the learning curve read (policy, steps,
+    wall time, network), not enough to resume from, which is why it lives apart from
+    ``checkpoints/`` (``latest_checkpoint`` never sees it)."""
+    path = Path(checkpoint)
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error
+        raise OrrError(f"{path}: cannot read training checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "policy" not in payload:
+        raise OrrError(f"{path}: not an orr_drake training checkpoint "
+                       f"(expected format {CHECKPOINT_FORMAT!r})")
+    payload.pop("optimizer", None)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    atomic_torch_save(payload, Path(out))
 
 
 def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
@@ -668,7 +700,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           adaptive: bool | None = None, exploration: str = "std_floor", ent_k: float = 0.1,
           n_steps: int = 512, batch_size: int = 64, n_epochs: int = 10, gamma: float = 0.99,
           net_arch: Any = None, features_kwargs: dict[str, Any] | None = None,
-          ppo_kwargs: dict[str, Any] | None = None, checkpoint_every: int = 10_000, resume: bool = True,
+          ppo_kwargs: dict[str, Any] | None = None, checkpoint_every: int = 10_000,
+          snapshot_every: int = 100_000, resume: bool = True,
           progress: bool = True, torch_threads: int | None = 1, verbose: int = 0,
           command: str | None = None, callbacks: list[BaseCallback] | None = None,
           init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None,
@@ -694,6 +727,9 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         net_arch: SB3 net_arch; default ``dict(pi=[], vf=[64, 64])`` for orr/no_orr (linear
             μ_a, σ_a on S: eq 9) and SB3's default for ppo.
         checkpoint_every: steps between checkpoints. resume: continue from the latest one.
+        snapshot_every: the first checkpoint at or after each multiple is also kept, without
+            its optimizer, as ``OUT/snapshots/ppo_<steps>_steps.pt`` (the learning curve's
+            points, small enough to commit); 0: none.
         torch_threads: torch threads in the learner (1 leaves the other core to the envs).
         update_threads: torch threads during the PPO updates, when the envs wait (default
             ``torch_threads``; ``UpdateThreads``).
@@ -770,7 +806,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                                    start=adaptive_start)
     stats_cb = EpisodeStatsCallback()
     ckpt_cb = WeightsCheckpoint(checkpoint_every, out / "checkpoints", net_config, settings=settings,
-                                adaptive=adaptive_cb)
+                                adaptive=adaptive_cb, snapshot_every=snapshot_every,
+                                snapshot_dir=out / "snapshots")
     ckpt_cb.wall_prior = float(getattr(model, "orr_wall_prior_s", 0.0))
     cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
     if critic_warmup > 0:
@@ -887,6 +924,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="stop a PPO update's epochs once the approximate KL exceeds this (SB3's target_kl)")
     ap.add_argument("--checkpoint-every", type=int, default=10_000,
                     help="env steps between training checkpoints (OUT/checkpoints/ppo_<steps>_steps.pt)")
+    ap.add_argument("--snapshot-every", type=int, default=100_000,
+                    help="keep the first checkpoint at or after each multiple of this many env steps, "
+                         "without its optimizer, as OUT/snapshots/ppo_<steps>_steps.pt (the learning "
+                         "curve's points; 0: none)")
     ap.add_argument("--gamma", type=float, default=0.99,
                     help="PPO's discount γ (default 0.99: a 5 s horizon at 20 Hz); also the shaping's")
     ap.add_argument("--critic", choices=("shared", "detached"), default="shared",
@@ -908,11 +949,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
     for name in ("steps", "n_envs", "dagger_rounds", "dagger_episodes", "dagger_grad_steps", "n_steps",
-                 "batch_size", "n_epochs", "checkpoint_every", "critic_warmup", "update_threads"):
+                 "batch_size", "n_epochs", "checkpoint_every", "snapshot_every", "critic_warmup",
+                 "update_threads"):
         if getattr(args, name) is None:
             continue
         low = 0 if name in ("steps", "dagger_rounds", "dagger_episodes", "dagger_grad_steps",
-                            "critic_warmup") else 1
+                            "critic_warmup", "snapshot_every") else 1
         if getattr(args, name) < low:
             ap.error(f"--{name.replace('_', '-')} must be >= {low}, got {getattr(args, name)}")
     import orr_drake.learning  # noqa: F401  (registers OrrNav-v0)
@@ -977,7 +1019,8 @@ def main(argv: list[str] | None = None) -> int:
                  f"({args.n_steps} x {args.n_envs} = {args.n_steps * args.n_envs}), or PPO drops samples")
     train(args.env, args.method, args.steps, args.seed, args.out, args.n_envs, graph=args.graph,
           n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-          checkpoint_every=args.checkpoint_every, lr0=args.lr0, eps0=args.eps0, gamma=args.gamma,
+          checkpoint_every=args.checkpoint_every, snapshot_every=args.snapshot_every, lr0=args.lr0,
+          eps0=args.eps0, gamma=args.gamma,
           critic=args.critic, critic_warmup=args.critic_warmup, critic_lr_scale=args.critic_lr_scale,
           update_threads=args.update_threads, imitation=imitation,
           ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
