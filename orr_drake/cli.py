@@ -338,6 +338,23 @@ def cmd_curve(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_transfer(args: argparse.Namespace) -> int:
+    """``orr-nav transfer``: DAgger on a scene from scratch against fine-tuning a policy of another."""
+    from orr_drake.config import load_scenario
+    from orr_drake.evaluation.transfer import transfer_experiment
+
+    if not Path(args.source).is_file():
+        raise OrrError(f"--source: no policy checkpoint at '{args.source}'")
+    load_scenario(args.scenario)  # one line for an unknown scenario, before any work
+    out = Path(args.out)
+    _check_writable("--out", str(out), directory=True)
+    transfer_experiment(args.source, args.scenario, args.method, out, args.rounds, args.episodes_per_round,
+                        args.episodes, args.seed, args.validation_seed, args.target_success, args.workers,
+                        progress=not args.no_progress)
+    print((out / "summary.md").read_text())
+    return 0
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     """``orr-nav report DIR``: rebuild summary.json / summary.md / plots from DIR/episodes.csv
     (or, with ``--partial``, from the episodes.partial.csv of a run still going or stopped)."""
@@ -467,6 +484,24 @@ def build_parser() -> argparse.ArgumentParser:
     cu.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores)")
     cu.add_argument("--no-progress", action="store_true", help="no progress bar")
     cu.set_defaults(func=cmd_curve)
+    tr = sub.add_parser("transfer", help="DAgger on a scene from scratch against fine-tuning a policy "
+                                         "trained on another (the paper's transfer experiment)")
+    tr.add_argument("--source", required=True, help="policy.pt trained on the source scene, e.g. "
+                                                    "models/orr_indoor_dynamic/policy.pt")
+    tr.add_argument("--scenario", required=True, help="target scenario name or YAML path (office, corridor)")
+    tr.add_argument("--method", default="orr", help="orr or no_orr (the source's network)")
+    tr.add_argument("--rounds", type=int, default=5, help="DAgger rounds per arm")
+    tr.add_argument("--episodes-per-round", type=int, default=16, help="episodes collected per round")
+    tr.add_argument("--episodes", type=int, default=50, help="validation episodes per point")
+    tr.add_argument("--seed", type=int, default=100_000, help="DAgger seed (its episodes' seeds follow)")
+    tr.add_argument("--validation-seed", type=int, default=1_000_000_000,
+                    help="first validation seed (10^9: beyond Table 1's 0-99 and every training seed)")
+    tr.add_argument("--target-success", type=float, default=None,
+                    help="success %% both arms are timed to (default: the scratch arm's best)")
+    tr.add_argument("--out", default="transfer", help="output directory")
+    tr.add_argument("--workers", type=int, default=2, help="worker processes")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.set_defaults(func=cmd_transfer)
     rp = sub.add_parser("report", help="rebuild the tables and plots of an evaluation directory")
     rp.add_argument("dir", help="directory holding episodes.csv")
     rp.add_argument("--partial", action="store_true",

@@ -83,7 +83,7 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
             policy = Path(init)  # type: ignore[arg-type]
         else:
             wall = export_checkpoint_policy(path, policy)["wall_time_s"]
-        if not _done(where, episodes, seed):
+        if not evaluation_done(where, episodes, seed):
             log(f"curve {run.name}: {steps} steps")
             evaluate([scenario], [MethodSpec(method, method, str(policy))], episodes, seed, where, workers,
                      progress, log)
@@ -127,7 +127,9 @@ def _at(series: list[tuple[int, float]], steps: int) -> float:
     return before[-1] if before and steps > 0 else float("nan")
 
 
-def _done(where: Path, episodes: int, seed: int) -> bool:
+def evaluation_done(where: Path, episodes: int, seed: int) -> bool:
+    """Whether ``where`` holds a finished evaluation of ``episodes`` episodes from ``seed``
+    (a rerun of a curve or a transfer experiment reuses it)."""
     summary = where / "summary.json"
     if not (where / "episodes.csv").is_file() or not summary.is_file():
         return False
@@ -182,4 +184,4 @@ def _tensorboard(where: Path, rows: list[dict[str, Any]]) -> None:
         writer.close()
 
 
-__all__ = ["VALIDATION_SEED", "learning_curve", "pick_checkpoints", "training_success"]
+__all__ = ["VALIDATION_SEED", "evaluation_done", "learning_curve", "pick_checkpoints", "training_success"]

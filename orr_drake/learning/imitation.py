@@ -35,6 +35,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from orr_drake.errors import OrrError
 from orr_drake.fileio import atomic_torch_save
 from orr_drake.learning.env import SEED_STRIDE, OrrNavEnv
 from orr_drake.policy.checkpoint import POLICY_FORMAT, load_policy
@@ -216,12 +217,20 @@ def _concat(chunks: list[dict[str, Any]]) -> dict[str, Any]:
 
 def run_dagger(config: dict[str, Any], env_kwargs: dict[str, Any], out_dir: str | Path, seed: int,
                cfg: DaggerConfig = DaggerConfig(), workers: int = 2, torch_threads: int = 2,
-               log: Any = print) -> dict[str, Any]:
+               log: Any = print, init_policy: str | Path | None = None,
+               keep_rounds: bool = False) -> dict[str, Any]:
     """DAgger rounds writing ``out_dir/policy.pt`` after each (so a stopped run keeps its
     last round). ``config`` is the policy config (``learning.train.policy_config_for``).
 
+    ``init_policy``: a ``policy.pt`` of the same network to start from (fine-tuning, e.g.
+    a policy trained on another scene); its own actions then drive round 0 too, mixed with
+    the expert's with probability ``beta0`` (without it round 0 has no learner and is pure
+    demonstration). ``keep_rounds``: also keep each round's policy as
+    ``out_dir/rounds/round_<k>.pt``.
+
     Returns the per-round history (data size, success rate of the round's rollouts, losses,
-    wall times) and the totals.
+    wall times; ``samples``, the env steps, and ``wall_s`` summed up to the round's end) and
+    the totals.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -229,6 +238,14 @@ def run_dagger(config: dict[str, Any], env_kwargs: dict[str, Any], out_dir: str 
     torch.manual_seed(seed)
     torch.set_num_threads(torch_threads)
     policy = _policy_from(config, None)
+    if init_policy is not None:
+        source, source_config = load_policy(init_policy)
+        if source_config != config:
+            raise OrrError(f"{init_policy}: field 'config': a network of another shape or method "
+                           f"({source_config.get('method')!r}, sizes {source_config.get('sizes')}) than this "
+                           f"DAgger run trains ({config.get('method')!r}, sizes {config.get('sizes')})")
+        policy.load_state_dict(source.state_dict(), strict=True)
+        save_policy_state(policy_path, config, policy)  # round 0's learner
     optimizer = torch.optim.Adam(policy.parameters(), lr=cfg.lr)
     generator = torch.Generator().manual_seed(seed)
     data: dict[str, Any] | None = None
@@ -239,7 +256,7 @@ def run_dagger(config: dict[str, Any], env_kwargs: dict[str, Any], out_dir: str 
         beta = cfg.beta0 * cfg.beta_decay**k
         seeds = imitation_seeds(seed, k * cfg.episodes, cfg.episodes)
         chunks = [seeds[i::workers] for i in range(workers) if seeds[i::workers]]
-        learner = str(policy_path) if k > 0 else None
+        learner = str(policy_path) if k > 0 or init_policy is not None else None
         t0 = time.perf_counter()
         with ProcessPoolExecutor(len(chunks), mp_context=ctx) as pool:
             parts = list(pool.map(collect_episodes, [env_kwargs] * len(chunks), chunks,
@@ -253,9 +270,12 @@ def run_dagger(config: dict[str, Any], env_kwargs: dict[str, Any], out_dir: str 
         losses = fit_policy(policy, data, returns, cfg, optimizer, generator)
         t_fit = time.perf_counter() - t0
         save_policy_state(policy_path, config, policy)
+        if keep_rounds:
+            (out / "rounds").mkdir(exist_ok=True)
+            save_policy_state(out / "rounds" / f"round_{k}.pt", config, policy)
         success = float(np.mean([o == "success" for o in new["outcomes"]]))
         row = {"round": k, "beta": beta, "episodes": len(new["outcomes"]),
-               "samples": int(len(data["reward"])),
+               "samples": int(len(data["reward"])), "wall_s": round(time.perf_counter() - t_start, 1),
                "rollout_success": success,
                "rollout_collision": float(np.mean([o == "collision" for o in new["outcomes"]])),
                "collect_s": round(t_collect, 1), "fit_s": round(t_fit, 1),
