@@ -54,3 +54,57 @@ def test_tiny_training_writes_a_loadable_policy(tmp_path):
     torch.save(payload, bad)
     with pytest.raises(OrrError, match="does not fit"):
         load_dqn_policy(bad)
+
+
+def _short_indoor(tmp_path):
+    from importlib import resources
+
+    text = resources.files("orr_drake").joinpath("scenarios/indoor_dynamic.yaml").read_text()
+    path = tmp_path / "short_indoor.yaml"
+    path.write_text(text.replace("time_limit_s: 60.0", "time_limit_s: 1.0"))
+    assert path.read_text() != text
+    return str(path)
+
+
+def test_dqn_checkpoints_resume_and_stop_cleanly(tmp_path):
+    import os
+    import signal
+
+    from orr_drake.errors import Stopped
+    from orr_drake.learning.checkpoints import latest_checkpoint
+
+    scen, out = _short_indoor(tmp_path), tmp_path / "run"
+    meta = train_dqn(scen, 128, 7, out, demo_episodes=1, progress=False, checkpoint_every=64)
+    names = sorted(p.name for p in (out / "checkpoints").iterdir())
+    assert names == ["dqn_128_steps.pt", "dqn_64_steps.pt"] and meta["resumed_from"] is None
+    first = torch.load(out / "checkpoints" / "dqn_128_steps.pt", weights_only=True)
+    assert first["num_timesteps"] == 128 and first["n_updates"] > 0
+    # Resumed: from the latest checkpoint's weights and counters on to 192 steps in all.
+    meta = train_dqn(scen, 192, 7, out, demo_episodes=1, progress=False, checkpoint_every=64)
+    assert meta["steps"] == 192 and meta["resumed_from"].endswith("dqn_128_steps.pt")
+    last = torch.load(latest_checkpoint(out / "checkpoints", "dqn"), weights_only=True)
+    assert last["num_timesteps"] == 192 and last["n_updates"] > first["n_updates"]
+    assert last["wall_time_s"] > first["wall_time_s"]
+    # Other settings refuse to resume, in one line naming them.
+    with pytest.raises(OrrError, match="field 'settings'.*demo_episodes"):
+        train_dqn(scen, 256, 7, out, demo_episodes=0, progress=False, checkpoint_every=64)
+    # A signal stops it at the next step, with a checkpoint there, and says how to resume.
+    from stable_baselines3.common.monitor import Monitor
+
+    original = Monitor.step
+    calls = []
+
+    def step(self, action):
+        calls.append(1)
+        if len(calls) == 10:
+            os.kill(os.getpid(), signal.SIGTERM)
+        return original(self, action)
+
+    Monitor.step = step
+    try:
+        with pytest.raises(Stopped, match="stopped by SIGTERM at 202 steps"):
+            train_dqn(scen, 1000, 7, out, demo_episodes=1, progress=False, checkpoint_every=10_000)
+    finally:
+        Monitor.step = original
+    assert latest_checkpoint(out / "checkpoints", "dqn").name == "dqn_202_steps.pt"
+    assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL

@@ -13,6 +13,8 @@
 
 from __future__ import annotations
 
+import json
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -23,7 +25,14 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
+from orr_drake.errors import OrrError, Stopped
 from orr_drake.fileio import atomic_torch_save, write_json_atomic
+from orr_drake.learning.checkpoints import (
+    RESUME_SEED_OFFSET,
+    StopSignals,
+    checkpoint_steps,
+    latest_checkpoint,
+)
 from orr_drake.learning.env import OrrNavEnv
 from orr_drake.policy.dqn import ACTIONS, DQN_FORMAT, MAP_CELL, MAP_SIZE, MapFeatures, nearest_action
 from orr_drake.provenance import git_commit
@@ -111,49 +120,177 @@ def collect_demonstrations(env: DqnSlamEnv, episode_seeds: list[int]) -> list[tu
     return out
 
 
-def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_episodes: int = 40,
-              command: str | None = None, progress: bool = True) -> dict[str, Any]:
-    """Demonstrations into the replay buffer, then SB3 DQN for ``steps`` env steps; writes
-    ``policy.pt`` and ``metadata.json`` into ``out_dir`` and returns the metadata."""
+#: DQN training checkpoints: tensors and plain values only, read with ``weights_only=True``.
+DQN_CHECKPOINT_FORMAT = "orr_drake.dqn_checkpoint/1"
+#: SB3 DQN's settings of this baseline (a resumed run must use the same).
+DQN_SETTINGS = {"learning_rate": 5e-4, "batch_size": 64, "gamma": 0.99, "train_freq": 4,
+                "target_update_interval": 2000, "exploration_fraction": 0.2,
+                "exploration_initial_eps": 0.3, "exploration_final_eps": 0.02}
+#: Replay transitions kept beyond the demonstrations (about 1.6 GB of map crops).
+REPLAY_CAP = 200_000
+
+
+def _dqn_model(env: gym.Env, steps: int, n_demos: int, seed: int):
     from stable_baselines3 import DQN
 
+    # Room for every transition up to REPLAY_CAP beyond the demonstrations (a map crop is 4 kB,
+    # twice per transition): a longer run's oldest transitions, demonstrations first, age out.
+    buffer_size = min(max(REPLAY_CAP, n_demos + steps), n_demos + REPLAY_CAP)
+    return DQN("MultiInputPolicy", env, buffer_size=buffer_size, learning_starts=0 if n_demos else 1000,
+               seed=seed, device="cpu", **DQN_SETTINGS,
+               policy_kwargs={"features_extractor_class": MapFeatures, "net_arch": [128, 128]})
+
+
+def save_dqn_checkpoint(path: Path, model: Any, settings: dict[str, Any], wall_time_s: float) -> None:
+    """The run's resumable state: both Q-networks, the optimizer, SB3's step, call and
+    update counters (the exploration schedule and the target-network period follow from
+    them), the run's settings and its training wall so far. Not the replay buffer (200k
+    map crops, hundreds of MB): a resumed run refills it with the same demonstrations."""
+    payload = {"format": DQN_CHECKPOINT_FORMAT, "settings": settings, "wall_time_s": float(wall_time_s),
+               "num_timesteps": int(model.num_timesteps), "n_calls": int(model._n_calls),
+               "n_updates": int(model._n_updates),
+               "q_net": {k: v.detach().cpu().clone() for k, v in model.q_net.state_dict().items()},
+               "q_net_target": {k: v.detach().cpu().clone()
+                                for k, v in model.q_net_target.state_dict().items()},
+               "optimizer": model.policy.optimizer.state_dict()}
+    atomic_torch_save(payload, path)
+
+
+def load_dqn_checkpoint(path: Path, model: Any, settings: dict[str, Any]) -> float:
+    """Restore ``save_dqn_checkpoint``'s file into a fresh ``model``; return its wall time.
+    One-line ``OrrError`` for an unreadable or foreign file, or one written with other
+    settings."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error
+        raise OrrError(f"{path}: cannot read DQN checkpoint ({type(e).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != DQN_CHECKPOINT_FORMAT:
+        raise OrrError(f"{path}: not an orr_drake DQN checkpoint (expected format {DQN_CHECKPOINT_FORMAT!r})")
+    theirs = payload.get("settings", {})
+    if theirs != json.loads(json.dumps(settings)):
+        changed = sorted(k for k in set(theirs) | set(settings) if theirs.get(k) != settings.get(k))
+        raise OrrError(f"{path}: field 'settings': written by a run with other {', '.join(changed)}; "
+                       "resume with the same options")
+    try:
+        model.q_net.load_state_dict(payload["q_net"], strict=True)
+        model.q_net_target.load_state_dict(payload["q_net_target"], strict=True)
+        model.policy.optimizer.load_state_dict(payload["optimizer"])
+        model.num_timesteps = int(payload["num_timesteps"])
+        model._n_calls = int(payload["n_calls"])
+        model._n_updates = int(payload["n_updates"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        raise OrrError(f"{path}: malformed DQN checkpoint ({type(e).__name__})") from None
+    return float(payload.get("wall_time_s", 0.0))
+
+
+class _DqnCheckpoints:
+    """An SB3 callback (built lazily: SB3 is imported inside ``train_dqn``) writing
+    ``DIR/dqn_<steps>_steps.pt`` every ``every`` env steps, and stopping at the next step
+    after a SIGINT / SIGTERM with a checkpoint there."""
+
+    @staticmethod
+    def make(every: int, directory: Path, settings: dict[str, Any], wall_prior: float):
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class Callback(BaseCallback):
+            def __init__(self) -> None:
+                super().__init__()
+                self.signals = StopSignals()
+                self.last = -1
+                self.t0 = time.perf_counter()
+
+            def wall(self) -> float:
+                return wall_prior + time.perf_counter() - self.t0
+
+            def save(self) -> None:
+                if self.model.num_timesteps != self.last:
+                    save_dqn_checkpoint(directory / f"dqn_{self.model.num_timesteps}_steps.pt", self.model,
+                                        settings, self.wall())
+                    self.last = self.model.num_timesteps
+
+            def _on_training_start(self) -> None:
+                self.last = self.model.num_timesteps
+                self.t0 = time.perf_counter()
+                self.signals.install()
+
+            def _on_step(self) -> bool:
+                if self.signals.signum is not None:
+                    self.save()
+                    return False
+                if self.model.num_timesteps - self.last >= every:
+                    self.save()
+                return True
+
+            def _on_training_end(self) -> None:
+                self.save()
+                self.signals.restore()
+
+        return Callback()
+
+
+def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_episodes: int = 40,
+              command: str | None = None, progress: bool = True, checkpoint_every: int = 10_000,
+              resume: bool = True) -> dict[str, Any]:
+    """Demonstrations into the replay buffer, then SB3 DQN up to ``steps`` env steps in all;
+    writes ``policy.pt`` and ``metadata.json`` into ``out_dir`` and returns the metadata.
+
+    Every ``checkpoint_every`` steps, ``OUT/checkpoints/dqn_<steps>_steps.pt``
+    (``save_dqn_checkpoint``); with ``resume`` a rerun continues from the latest one: the
+    same networks, optimizer and schedules, the replay buffer refilled with the same
+    demonstrations (the agent's own earlier transitions are not kept), its envs on new
+    seeds. SIGINT / SIGTERM stop it with a checkpoint (``Stopped``)."""
     from orr_drake.learning.imitation import imitation_seeds
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     torch.set_num_threads(1)
     commit = git_commit()  # at the start: the tree may move on while it trains
+    settings = {**DQN_SETTINGS, "scenario": scenario, "seed": int(seed), "demo_episodes": int(demo_episodes)}
+    ckpt = latest_checkpoint(out / "checkpoints", prefix="dqn") if resume else None
     t0 = time.perf_counter()
     demo_env = DqnSlamEnv(scenario=scenario, expert=True)
     demos = collect_demonstrations(demo_env, imitation_seeds(seed, 0, demo_episodes)) if demo_episodes else []
     t_demo = time.perf_counter() - t0
-    env = DqnSlamEnv(scenario=scenario, seed=seed)
-    model = DQN("MultiInputPolicy", env, learning_rate=5e-4, buffer_size=max(200_000, len(demos) + steps),
-                learning_starts=0 if demos else 1000, batch_size=64, gamma=0.99, train_freq=4,
-                target_update_interval=2000, exploration_fraction=0.2, exploration_initial_eps=0.3,
-                exploration_final_eps=0.02, seed=seed, device="cpu",
-                policy_kwargs={"features_extractor_class": MapFeatures, "net_arch": [128, 128]})
+    env_seed = seed if ckpt is None else seed + RESUME_SEED_OFFSET + checkpoint_steps(ckpt)
+    env = DqnSlamEnv(scenario=scenario, seed=env_seed)
+    model = _dqn_model(env, steps, len(demos), seed)
     for obs, a, r, nxt, term, info in demos:
         model.replay_buffer.add({k: v[None] for k, v in obs.items()}, {k: v[None] for k, v in nxt.items()},
                                 np.array([a]), np.array([r], dtype=np.float32), np.array([term]), [info])
-    if demos:
+    wall_prior = 0.0
+    if ckpt is not None:
+        wall_prior = load_dqn_checkpoint(ckpt, model, settings)
+        print(f"resuming from {ckpt} at {model.num_timesteps} steps")
+    elif demos:
         # Fit the demonstrations first (as many gradient steps as there are demo transitions / 4).
         model._setup_learn(0)
         model.train(gradient_steps=max(len(demos) // 4, 1), batch_size=64)
-    if steps > 0:
-        model.learn(steps, progress_bar=False)
+    start = model.num_timesteps
+    callback = _DqnCheckpoints.make(checkpoint_every, out / "checkpoints", settings, wall_prior)
+    if steps > start:
+        model.learn(steps - start, progress_bar=False, reset_num_timesteps=False, callback=callback)
     wall = time.perf_counter() - t0
     config = {"robot_dim": int(env.observation_space["robot"].shape[0]), "n_actions": len(ACTIONS),
               "net_arch": [128, 128], "actions": ACTIONS.tolist()}
     save_dqn_policy(out / "policy.pt", model.q_net, config)
-    meta = {"method": "dqn_slam", "scenario": scenario, "steps": int(steps), "seed": seed,
+    meta = {"method": "dqn_slam", "scenario": scenario, "steps": int(model.num_timesteps), "seed": seed,
             "demo_episodes": demo_episodes, "demo_transitions": len(demos), "demo_time_s": round(t_demo, 1),
             "dqn_time_s": round(wall - t_demo, 1), "wall_time_s": round(wall, 1),
+            # DQN's learning summed over every part (demonstrations and their fit excluded).
+            "dqn_wall_total_s": round(callback.wall() if steps > start else wall_prior, 1),
+            "resumed_from": None if ckpt is None else str(ckpt),
             "git_commit": commit, "command": command, "torch": torch.__version__}
+    signum = callback.signals.signum
+    if signum is not None:
+        meta["stopped_by"] = signal.Signals(signum).name
     write_json_atomic(out / "metadata.json", meta)
     print("dqn_slam training summary: " + ", ".join(f"{k}={v}" for k, v in meta.items()), flush=True)
+    if signum is not None:
+        raise Stopped(f"stopped by {meta['stopped_by']} at {model.num_timesteps} steps: the checkpoint, "
+                      f"policy.pt and metadata.json are in {out}; rerun the same command to resume", signum)
     return meta
 
 
-__all__ = ["DqnSlamEnv", "collect_demonstrations", "save_dqn_policy", "train_dqn"]
+__all__ = ["DQN_CHECKPOINT_FORMAT", "DqnSlamEnv", "collect_demonstrations", "load_dqn_checkpoint",
+           "save_dqn_checkpoint", "save_dqn_policy", "train_dqn"]

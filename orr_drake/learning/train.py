@@ -29,11 +29,9 @@ Eq 10, as implemented by ``AdaptiveCallback`` (for ``"orr"``):
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import math
 import os
-import re
 import shlex
 import sys
 import tempfile
@@ -57,6 +55,12 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 from orr_drake.config import brief
 from orr_drake.errors import OrrError, Stopped
 from orr_drake.fileio import atomic_torch_save, write_json_atomic
+from orr_drake.learning.checkpoints import (
+    RESUME_SEED_OFFSET,
+    StopSignals,
+    checkpoint_steps,
+    latest_checkpoint,
+)
 from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
 from orr_drake.policy.networks import OrrActorCriticPolicy, OrrFeaturesExtractor
 from orr_drake.policy.observation import space_sizes
@@ -359,18 +363,14 @@ class StopOnSignal(BaseCallback):
     def __init__(self, checkpoint: WeightsCheckpoint) -> None:
         super().__init__()
         self.checkpoint = checkpoint
-        self.signum: int | None = None
-        self._previous: dict[int, Any] = {}
+        self.signals = StopSignals()
+
+    @property
+    def signum(self) -> int | None:
+        return self.signals.signum
 
     def _on_training_start(self) -> None:
-        import signal
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            def note(signum: int, _frame: Any) -> None:
-                if self.signum is None:
-                    self.signum = signum
-            self._previous = {s: signal.signal(s, note) for s in (signal.SIGINT, signal.SIGTERM)}
+        self.signals.install()
 
     def _on_step(self) -> bool:
         if self.signum is None or self.model.rollout_buffer.pos != 0:
@@ -383,11 +383,7 @@ class StopOnSignal(BaseCallback):
         return False
 
     def _on_training_end(self) -> None:
-        import signal
-
-        for s, handler in self._previous.items():
-            signal.signal(s, handler)
-        self._previous = {}
+        self.signals.restore()
 
 
 class EpisodeStatsCallback(BaseCallback):
@@ -452,32 +448,6 @@ class TrainResult:
 
 #: Training checkpoints: tensors and plain values only, read with ``weights_only=True``.
 CHECKPOINT_FORMAT = "orr_drake.ppo_checkpoint/1"
-#: Added to the env seed of a resumed run (plus the steps done), so it meets new episodes.
-RESUME_SEED_OFFSET = 10**8
-
-
-def _checkpoint_steps(path: Path) -> int:
-    m = re.search(r"_(\d+)_steps\.pt$", str(path))
-    return int(m.group(1)) if m else 0
-
-
-def latest_checkpoint(ckpt_dir: str | Path, prefix: str = "ppo") -> Path | None:
-    """The training checkpoint (``PREFIX_<steps>_steps.pt``) with the most steps in ``ckpt_dir``.
-
-    SB3 ``.zip`` checkpoints of older runs are never loaded (SB3's loader unpickles, so a
-    checkpoint directory from someone else could run their code); a directory holding only
-    those starts afresh, with a warning."""
-    best, best_steps = None, -1
-    for p in glob.glob(os.path.join(str(ckpt_dir), f"{prefix}_*_steps.pt")):
-        m = re.search(r"_(\d+)_steps\.pt$", p)
-        if m and int(m.group(1)) > best_steps:
-            best, best_steps = Path(p), int(m.group(1))
-    if best is None and glob.glob(os.path.join(str(ckpt_dir), f"{prefix}_*_steps.zip")):
-        warnings.warn(f"{ckpt_dir}: only SB3 .zip checkpoints (pickled, never loaded); starting afresh",
-                      stacklevel=2)
-    return best
-
-
 class WeightsCheckpoint(BaseCallback):
     """Write ``DIR/PREFIX_<steps>_steps.pt`` atomically once at least ``every`` env steps
     have passed since the last one, and at the end of training: the policy's and the
@@ -768,7 +738,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     ckpt = latest_checkpoint(out / "checkpoints") if resume else None
     # A resumed run draws new episodes: its envs start from another base seed than the first
     # run's (which were seed, seed + 1000, ...), far beyond what that run could have reached.
-    env_seed = seed if ckpt is None else seed + RESUME_SEED_OFFSET + _checkpoint_steps(ckpt)
+    env_seed = seed if ckpt is None else seed + RESUME_SEED_OFFSET + checkpoint_steps(ckpt)
     # A resumed run appends to the monitor logs: they hold every part's episodes.
     venv = make_vec_env(factory, n_envs=n_envs, seed=env_seed, env_kwargs=kwargs,
                         monitor_dir=str(out / "monitor"), vec_env_cls=vec_cls,
@@ -968,7 +938,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.demo_episodes < 0:
             ap.error(f"--demo-episodes must be >= 0, got {args.demo_episodes}")
         train_dqn(args.scenario or "indoor_dynamic", args.steps, args.seed, args.out, args.demo_episodes,
-                  command=command)
+                  command=command, checkpoint_every=args.checkpoint_every, resume=not args.no_resume)
         return 0
     env_kwargs = {"scenario": args.scenario} if args.scenario else {}
     if args.progress_weight is not None:
