@@ -11,8 +11,10 @@ from orr_drake.config import LidarConfig
 from orr_drake.controllers.recovery import (
     BACKUP,
     DRIVE,
+    ESCAPE_SECTOR,
     NORMAL,
     ROTATE,
+    SECTOR,
     RecoveryBehavior,
     backup_command,
     drive_command,
@@ -86,6 +88,17 @@ def test_open_bearing_all_round_may_point_away_from_the_goal():
     wall_ahead = _scan(boxes=[[0.4, -5.0, 0.6, 5.0]])  # a wall across the way to the goal
     assert abs(open_bearing(wall_ahead, ANGLES, 0.0, 10.0)) <= np.pi / 2 + 1e-9
     assert abs(open_bearing(wall_ahead, ANGLES, 0.0, 10.0, within=np.pi)) > np.pi / 2  # behind: open
+
+
+def test_a_repeat_rates_openings_over_a_sector_wide_enough_to_drive_into():
+    deg = np.rad2deg(np.angle(np.exp(1j * ANGLES)))
+    scan = np.full(len(ANGLES), 0.6)
+    scan[(deg >= 80) & (deg <= 110)] = 10.0  # a 30° slot, deep: narrower than the footprint near by
+    scan[(deg >= -160) & (deg <= -80)] = 3.0  # an 80° opening, 3 m deep
+    slot = open_bearing(scan, ANGLES, 0.0, 10.0, sector=SECTOR, within=np.pi)
+    wide = open_bearing(scan, ANGLES, 0.0, 10.0, sector=ESCAPE_SECTOR, within=np.pi)
+    assert 80 <= np.rad2deg(slot) <= 110  # ±10°: the slot looks the most open
+    assert -160 <= np.rad2deg(wide) <= -80  # ±30°: the slot is blocked within it
 
 
 def test_drive_command_follows_the_heading_and_stops_where_blocked():

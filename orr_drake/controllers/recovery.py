@@ -13,7 +13,8 @@ Then, in order (each phase's command passes through the plain functions below):
    go farthest, checked like a forward arc (``safety.safe_velocity`` with
    ``guard_reverse``), for ``backup_s`` or until the arc is blocked;
 2. **rotate in place** toward the most open direction of the scan that lies within 90° of
-   the goal (``open_bearing``; all round for a repeat, see 3), until facing it or
+   the goal (``open_bearing``: the largest smallest range over ±10°; for a repeat, see 3,
+   all round and over ±30°, an opening wide enough to drive into), until facing it or
    ``rotate_s`` has passed;
 3. only when this recovery repeats one that started within ``REPEAT_RADIUS`` of here
    (the last one did not get the robot anywhere): **drive on** toward that open bearing,
@@ -52,6 +53,11 @@ MAX_ESCALATION = 3
 BACKUP_TURNS = (0.0, 0.6, -0.6)
 #: Facing the open bearing within this (rad) ends the rotation.
 FACING = math.radians(15.0)
+#: Width (rad) of the sector whose smallest range rates a direction as open (``open_bearing``):
+#: a first recovery only turns toward it; a repeat drives into it, and ±10° is narrower than
+#: the footprint 0.5–1 m ahead (a drive into such a slot ended in a pocket that blocked
+#: backing, driving and the governor), so a repeat asks for ±30°.
+SECTOR, ESCAPE_SECTOR = math.radians(20.0), math.radians(60.0)
 
 _PHASE, _SINCE, _AX, _AY, _AT, _W, _COUNT, _HEADING, _LX, _LY, _REPEAT = range(11)
 
@@ -97,7 +103,7 @@ def drive_command(scan: np.ndarray, angles: np.ndarray, radius: float, range_max
 
 
 def open_bearing(scan: np.ndarray, angles: np.ndarray, goal_bearing: float, range_max: float,
-                 sector: float = math.radians(20.0), within: float = math.pi / 2) -> float:
+                 sector: float = SECTOR, within: float = math.pi / 2) -> float:
     """The robot-frame bearing of the most open direction within ``within`` (default 90°) of
     ``goal_bearing``: the beam whose smallest range over ±``sector`` / 2 around it is largest
     (invalid beams count as blocked), ties to the one nearest the goal bearing."""
@@ -187,9 +193,12 @@ class RecoveryBehavior(LeafSystem):
             v, w = backup_command(scan, self._angles, self._radius, self._range_max, self._backup_v)
             if v == 0.0 or t - x[_SINCE] >= escalation * self._backup_t - 1e-9:
                 goal_bearing = math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0]) - pose[2]
-                # A repeat looks all round: toward the goal is where the robot keeps stopping.
-                within = math.pi if x[_REPEAT] > 0 else math.pi / 2
-                bearing = open_bearing(scan, self._angles, goal_bearing, self._range_max, within=within)
+                # A repeat looks all round (toward the goal is where the robot keeps stopping)
+                # for an opening wide enough to drive into.
+                repeat = x[_REPEAT] > 0
+                bearing = open_bearing(scan, self._angles, goal_bearing, self._range_max,
+                                       sector=ESCAPE_SECTOR if repeat else SECTOR,
+                                       within=math.pi if repeat else math.pi / 2)
                 phase, x[_SINCE], x[_HEADING] = ROTATE, t, pose[2] + bearing
             else:
                 x[_PHASE], x[_W] = BACKUP, w
@@ -235,5 +244,6 @@ class RecoveryBehavior(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[_COUNT])
 
 
-__all__ = ["BACKUP", "DRIVE", "MAX_ESCALATION", "NORMAL", "PHASE_NAMES", "REPEAT_RADIUS", "ROTATE",
-           "RecoveryBehavior", "backup_command", "drive_command", "open_bearing", "stalled"]
+__all__ = ["BACKUP", "DRIVE", "ESCAPE_SECTOR", "MAX_ESCALATION", "NORMAL", "PHASE_NAMES", "REPEAT_RADIUS",
+           "ROTATE", "SECTOR", "RecoveryBehavior", "backup_command", "drive_command", "open_bearing",
+           "stalled"]
