@@ -532,12 +532,9 @@ def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
     atomic_torch_save(payload, path)
 
 
-def snapshot_checkpoint(checkpoint: str | Path, out: str | Path) -> None:
-    """Write a training checkpoint without its optimizer state (a third of its size for
-    Adam): what ``export_checkpoint_policy`` and the learning curve read (policy, steps,
-    wall time, network), not enough to resume from, which is why it lives apart from
-    ``checkpoints/`` (``latest_checkpoint`` never sees it)."""
-    path = Path(checkpoint)
+def _read_training_checkpoint(path: Path) -> dict[str, Any]:
+    """A training checkpoint's payload (weights only), with at least its policy; one-line
+    ``OrrError`` for an unreadable file or one of another format."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # any unreadable file is the same user error
@@ -545,6 +542,15 @@ def snapshot_checkpoint(checkpoint: str | Path, out: str | Path) -> None:
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "policy" not in payload:
         raise OrrError(f"{path}: not an orr_drake training checkpoint "
                        f"(expected format {CHECKPOINT_FORMAT!r})")
+    return payload
+
+
+def snapshot_checkpoint(checkpoint: str | Path, out: str | Path) -> None:
+    """Write a training checkpoint without its optimizer state (a third of its size for
+    Adam): what ``export_checkpoint_policy`` and the learning curve read (policy, steps,
+    wall time, network), not enough to resume from, which is why it lives apart from
+    ``checkpoints/`` (``latest_checkpoint`` never sees it)."""
+    payload = _read_training_checkpoint(Path(checkpoint))
     payload.pop("optimizer", None)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     atomic_torch_save(payload, Path(out))
@@ -625,14 +631,7 @@ def export_checkpoint_policy(checkpoint: str | Path, out: str | Path) -> dict[st
     """Write the policy of a training checkpoint (``ppo_<steps>_steps.pt``) as a ``policy.pt``
     that ``orr-nav run --policy`` and the evaluation load (weights only, checked against the
     network it describes). Returns ``{"steps", "wall_time_s"}`` of the checkpoint."""
-    path = Path(checkpoint)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # any unreadable file is the same user error
-        raise OrrError(f"{path}: cannot read training checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "policy" not in payload:
-        raise OrrError(f"{path}: not an orr_drake training checkpoint "
-                       f"(expected format {CHECKPOINT_FORMAT!r})")
+    payload = _read_training_checkpoint(Path(checkpoint))
     atomic_torch_save({"format": POLICY_FORMAT, "config": payload["config"], "state_dict": payload["policy"]},
                       Path(out))
     load_policy(out)  # the network it describes must accept the weights
