@@ -90,6 +90,12 @@ def test_snapshots_keep_the_first_checkpoint_after_each_multiple_without_the_opt
     train(StubNavEnv, "orr", steps=384, **kw)
     assert sorted(p.name for p in (run / "snapshots").iterdir()) == [
         "ppo_128_steps.pt", "ppo_256_steps.pt", "ppo_384_steps.pt"]
+    # A multiple whose snapshot is missing (killed between the two writes) gets the resumed
+    # checkpoint as its point.
+    (run / "snapshots" / "ppo_384_steps.pt").unlink()
+    train(StubNavEnv, "orr", steps=448, **kw)
+    assert (run / "snapshots" / "ppo_384_steps.pt").is_file()
+    assert not (run / "snapshots" / "ppo_448_steps.pt").exists()
     # A curve drawn after the checkpoints are gone reads the snapshots.
     for p in (run / "checkpoints").iterdir():
         p.unlink()
@@ -97,7 +103,7 @@ def test_snapshots_keep_the_first_checkpoint_after_each_multiple_without_the_opt
     assert info["steps"] == 256 and info["wall_time_s"] > 0
     load_policy(tmp_path / "p.pt")
     picked = pick_checkpoints([run / "checkpoints", run / "snapshots"], 128)
-    assert [s for s, _ in picked] == [128, 256, 384]
+    assert [s for s, _ in picked] == [128, 256, 384]  # 448's checkpoint is gone with the others
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -70,6 +70,8 @@ def test_dqn_checkpoints_resume_and_stop_cleanly(tmp_path):
     import os
     import signal
 
+    from stable_baselines3.common.monitor import Monitor
+
     from orr_drake.errors import Stopped
     from orr_drake.learning.checkpoints import latest_checkpoint
 
@@ -78,21 +80,29 @@ def test_dqn_checkpoints_resume_and_stop_cleanly(tmp_path):
     names = sorted(p.name for p in (out / "checkpoints").iterdir())
     assert names == ["dqn_128_steps.pt", "dqn_64_steps.pt"] and meta["resumed_from"] is None
     first = torch.load(out / "checkpoints" / "dqn_128_steps.pt", weights_only=True)
-    assert first["num_timesteps"] == 128 and first["n_updates"] > 0
-    # Resumed: from the latest checkpoint's weights and counters on to 192 steps in all.
-    meta = train_dqn(scen, 192, 7, out, demo_episodes=1, progress=False, checkpoint_every=64)
-    assert meta["steps"] == 192 and meta["resumed_from"].endswith("dqn_128_steps.pt")
-    last = torch.load(latest_checkpoint(out / "checkpoints", "dqn"), weights_only=True)
-    assert last["num_timesteps"] == 192 and last["n_updates"] > first["n_updates"]
-    assert last["wall_time_s"] > first["wall_time_s"]
-    # Other settings refuse to resume, in one line naming them.
+    half = torch.load(out / "checkpoints" / "dqn_64_steps.pt", weights_only=True)
+    # At rollout boundaries: every stored step counted, its gradient step taken (one per 4).
+    assert first["num_timesteps"] == first["n_calls"] == 128 and half["n_calls"] == 64
+    assert first["n_updates"] - half["n_updates"] == 64 // 4
+    # The final checkpoint is the policy written at the end.
+    policy = torch.load(out / "policy.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(policy[k], v) for k, v in first["q_net"].items())
+    before = (out / "checkpoints" / "dqn_128_steps.pt").read_bytes()
+    # Rerun with the same settings and nothing left to do: the networks come back as saved.
+    meta = train_dqn(scen, 128, 7, out, demo_episodes=1, progress=False, checkpoint_every=64)
+    assert meta["resumed_from"].endswith("dqn_128_steps.pt") and meta["env_seed"] == 7 + 10**8 + 128
+    policy = torch.load(out / "policy.pt", weights_only=True)["state_dict"]
+    assert all(torch.equal(policy[k], v) for k, v in first["q_net"].items())
+    assert (out / "checkpoints" / "dqn_128_steps.pt").read_bytes() == before
+    # Other settings (the demonstrations, the total that ε's schedule spans) refuse to
+    # resume, in one line naming them, before any demonstration is collected.
     with pytest.raises(OrrError, match="field 'settings'.*demo_episodes"):
-        train_dqn(scen, 256, 7, out, demo_episodes=0, progress=False, checkpoint_every=64)
-    # A signal stops it at the next step, with a checkpoint there, and says how to resume.
-    from stable_baselines3.common.monitor import Monitor
-
-    original = Monitor.step
-    calls = []
+        train_dqn(scen, 128, 7, out, demo_episodes=0, progress=False, checkpoint_every=64)
+    with pytest.raises(OrrError, match="field 'settings'.*steps"):
+        train_dqn(scen, 256, 7, out, demo_episodes=1, progress=False, checkpoint_every=64)
+    # A signal stops it at the next rollout boundary (train_freq 4: the signal during step
+    # 10, the stop at 12), with a checkpoint there, and says how to resume.
+    original, calls = Monitor.step, []
 
     def step(self, action):
         calls.append(1)
@@ -102,9 +112,10 @@ def test_dqn_checkpoints_resume_and_stop_cleanly(tmp_path):
 
     Monitor.step = step
     try:
-        with pytest.raises(Stopped, match="stopped by SIGTERM at 202 steps"):
-            train_dqn(scen, 1000, 7, out, demo_episodes=1, progress=False, checkpoint_every=10_000)
+        with pytest.raises(Stopped, match="stopped by SIGTERM at 12 steps"):
+            train_dqn(scen, 1000, 7, tmp_path / "stopped", demo_episodes=1, progress=False)
     finally:
         Monitor.step = original
-    assert latest_checkpoint(out / "checkpoints", "dqn").name == "dqn_202_steps.pt"
+    last = torch.load(latest_checkpoint(tmp_path / "stopped" / "checkpoints", "dqn"), weights_only=True)
+    assert last["num_timesteps"] == last["n_calls"] == 12
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL

@@ -248,6 +248,31 @@ def test_tiny_training_changes_weights_and_round_trips(tmp_path):
     assert res2.summary["wall_time_total_s"] == pytest.approx(first + res2.summary["wall_time_s"], abs=0.02)
 
 
+class SeedRecordingEnv(StubNavEnv):
+    """StubNavEnv noting every seed its resets are given."""
+
+    seeds: list = []
+
+    def reset(self, *, seed=None, options=None):
+        SeedRecordingEnv.seeds.append(seed)
+        return super().reset(seed=seed, options=options)
+
+
+def test_a_resumed_run_meets_new_episodes(tmp_path):
+    from orr_drake.learning.checkpoints import RESUME_SEED_OFFSET
+
+    kw = dict(seed=5, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32, n_epochs=1, checkpoint_every=64,
+              progress=False)
+    SeedRecordingEnv.seeds = []
+    train(SeedRecordingEnv, "orr", steps=64, **kw)
+    assert [s for s in SeedRecordingEnv.seeds if s is not None] == [5]
+    SeedRecordingEnv.seeds = []
+    train(SeedRecordingEnv, "orr", steps=128, **kw)
+    # Not the first part's seed again (SB3 reseeds the envs with the run's seed when it
+    # builds the model): the resume seed.
+    assert [s for s in SeedRecordingEnv.seeds if s is not None] == [5 + RESUME_SEED_OFFSET + 64]
+
+
 def test_resume_refuses_a_checkpoint_of_another_network(tmp_path):
     train(StubNavEnv, "orr", steps=128, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
           n_epochs=1, checkpoint_every=64, progress=False)

@@ -65,13 +65,29 @@ def test_transfer_experiment_times_both_arms_to_the_target(tmp_path):
     transfer_experiment(SOURCE, scen, "orr", out, rounds=1, episodes_per_round=1, validation_episodes=1,
                         workers=1, progress=False, log=again.append, dagger_overrides=TINY)
     assert not again
-    # A given target: an arm that never gets there is "not reached" and nothing is saved.
+    # A given target: each arm is timed to its first point at or above it, or not reached.
     summary = transfer_experiment(SOURCE, scen, "orr", out, rounds=1, episodes_per_round=1,
                                   validation_episodes=1, workers=1, progress=False, log=again.append,
                                   dagger_overrides=TINY, target_success=100.0)
-    if points["scratch"][0]["success_pct"]["mean"] < 100.0:
-        assert summary["reached"]["scratch"] is None and summary["saved"]["env_steps"] is None
-        assert "not reached" in (out / "summary.md").read_text()
+    assert not again  # the same arms: only the target changed
+    for arm in ("scratch", "fine-tune"):
+        hit = [p for p in points[arm] if p["success_pct"]["mean"] >= 100.0]
+        assert summary["reached"][arm] == (None if not hit else {"env_steps": hit[0]["env_steps"],
+                                                                 "wall_s": hit[0]["wall_s"]})
+    if summary["reached"]["scratch"] is None:
+        assert summary["saved"]["env_steps"] is None and "not reached" in (out / "summary.md").read_text()
+    # Another source is another fine-tune arm: rerun, its old points gone; scratch reused.
+    other = tmp_path / "other.pt"
+    torch.save({**torch.load(SOURCE, weights_only=True), "note": "another file"}, other)  # same weights
+    said = []
+    transfer_experiment(other, scen, "orr", out, rounds=1, episodes_per_round=1, validation_episodes=1,
+                        workers=1, progress=False, log=said.append, dagger_overrides=TINY)
+    assert any("fine-tune arm, 1 DAgger rounds" in str(s) for s in said)
+    assert not any("scratch arm" in str(s) for s in said)
+    (out / "scratch" / "dagger.json").write_text("{not json")
+    with pytest.raises(OrrError, match="dagger.json: not a JSON record"):
+        transfer_experiment(SOURCE, scen, "orr", out, rounds=1, episodes_per_round=1, validation_episodes=1,
+                            workers=1, progress=False, log=said.append, dagger_overrides=TINY)
 
 
 @pytest.mark.parametrize("argv,message", [

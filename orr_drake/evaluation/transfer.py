@@ -21,15 +21,18 @@ fine-tune / scratch``. One training run per arm: the savings carry no interval; 
 point's success has its 95% interval.
 
 Writes ``transfer.csv`` (one row per arm and point), ``summary.json``, ``summary.md`` and
-``transfer.png``; a rerun reuses the arms and points already done.
+``transfer.png``; a rerun reuses the arms and points already done where nothing they
+depend on changed (the schedule, seeds, scenario, method, workers, the source's bytes).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import math
+import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -78,16 +81,28 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     points: dict[str, list[dict[str, Any]]] = {}
+    source_hash = hashlib.sha256(source.read_bytes()).hexdigest()
     for arm in ARMS:
         where = out / arm.replace("-", "_")
         cfg = schedules[arm]
+        # What an arm's result depends on (the workers too: DAgger's data order follows them).
+        identity = {"config": asdict(cfg), "seed": seed, "scenario": str(scenario), "method": method,
+                    "workers": workers, "source_sha256": source_hash if arm == "fine-tune" else None}
         record_path = where / "dagger.json"
-        record = json.loads(record_path.read_text()) if record_path.is_file() else None
-        if record is None or record.get("config") != asdict(cfg) or record.get("seed") != seed:
+        record = None
+        if record_path.is_file():
+            try:
+                record = json.loads(record_path.read_text(encoding="utf-8"))
+            except (json.JSONDecodeError, UnicodeDecodeError):
+                raise OrrError(f"{record_path}: not a JSON record of a DAgger arm (delete it to rerun "
+                               "the arm)") from None
+        if not isinstance(record, dict) or record.get("identity") != identity:
+            for stale in ("points", "rounds"):  # an earlier arm's policies and evaluations
+                shutil.rmtree(where / stale, ignore_errors=True)
             log(f"transfer: {arm} arm, {rounds} DAgger rounds on {scenario}")
             record = run_dagger(config, env_kwargs, where, seed, cfg, workers=workers, log=log,
                                 init_policy=source if arm == "fine-tune" else None, keep_rounds=True)
-            record["seed"] = seed
+            record["identity"] = identity
             write_json_atomic(record_path, record)
         todo = [(0, 0.0, source)] if arm == "fine-tune" else []
         todo += [(row["samples"], row["wall_s"], where / "rounds" / f"round_{row['round']}.pt")

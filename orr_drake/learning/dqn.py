@@ -156,21 +156,27 @@ def save_dqn_checkpoint(path: Path, model: Any, settings: dict[str, Any], wall_t
     atomic_torch_save(payload, path)
 
 
-def load_dqn_checkpoint(path: Path, model: Any, settings: dict[str, Any]) -> float:
-    """Restore ``save_dqn_checkpoint``'s file into a fresh ``model``; return its wall time.
-    One-line ``OrrError`` for an unreadable or foreign file, or one written with other
-    settings."""
+def read_dqn_checkpoint(path: Path, settings: dict[str, Any]) -> dict[str, Any]:
+    """``save_dqn_checkpoint``'s payload, checked before any work is done: one-line
+    ``OrrError`` for an unreadable or foreign file, or one written with other settings."""
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # any unreadable file is the same user error
         raise OrrError(f"{path}: cannot read DQN checkpoint ({type(e).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != DQN_CHECKPOINT_FORMAT:
         raise OrrError(f"{path}: not an orr_drake DQN checkpoint (expected format {DQN_CHECKPOINT_FORMAT!r})")
-    theirs = payload.get("settings", {})
-    if theirs != json.loads(json.dumps(settings)):
-        changed = sorted(k for k in set(theirs) | set(settings) if theirs.get(k) != settings.get(k))
+    theirs, ours = payload.get("settings", {}), json.loads(json.dumps(settings))
+    if theirs != ours:
+        changed = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
         raise OrrError(f"{path}: field 'settings': written by a run with other {', '.join(changed)}; "
                        "resume with the same options")
+    return payload
+
+
+def restore_dqn_checkpoint(path: Path, payload: dict[str, Any], model: Any, steps: int) -> float:
+    """Load ``read_dqn_checkpoint``'s payload into a fresh ``model`` (the networks, the
+    optimizer, the step, call and update counters, and ε where the schedule has it after
+    that many of ``steps``); return the training wall so far."""
     try:
         model.q_net.load_state_dict(payload["q_net"], strict=True)
         model.q_net_target.load_state_dict(payload["q_net_target"], strict=True)
@@ -180,13 +186,19 @@ def load_dqn_checkpoint(path: Path, model: Any, settings: dict[str, Any]) -> flo
         model._n_updates = int(payload["n_updates"])
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         raise OrrError(f"{path}: malformed DQN checkpoint ({type(e).__name__})") from None
+    # SB3 sets ε after each step from the progress; the first resumed step needs it already.
+    model.exploration_rate = model.exploration_schedule(1.0 - model.num_timesteps / max(steps, 1))
     return float(payload.get("wall_time_s", 0.0))
 
 
 class _DqnCheckpoints:
     """An SB3 callback (built lazily: SB3 is imported inside ``train_dqn``) writing
-    ``DIR/dqn_<steps>_steps.pt`` every ``every`` env steps, and stopping at the next step
-    after a SIGINT / SIGTERM with a checkpoint there."""
+    ``DIR/dqn_<steps>_steps.pt`` once ``every`` env steps have passed, at the start of a
+    rollout (``train_freq`` steps): the last rollout's transitions are stored and its
+    gradient step taken, so SB3's call counter equals the step count and a resume continues
+    at that boundary. After a SIGINT / SIGTERM it stops at the first step of the next
+    rollout, which is discarded and not counted, with a checkpoint at the boundary (as
+    ``learning.train.StopOnSignal`` does for PPO); and at the end of training."""
 
     @staticmethod
     def make(every: int, directory: Path, settings: dict[str, Any], wall_prior: float):
@@ -213,13 +225,16 @@ class _DqnCheckpoints:
                 self.t0 = time.perf_counter()
                 self.signals.install()
 
-            def _on_step(self) -> bool:
-                if self.signals.signum is not None:
-                    self.save()
-                    return False
+            def _on_rollout_start(self) -> None:
                 if self.model.num_timesteps - self.last >= every:
                     self.save()
-                return True
+
+            def _on_step(self) -> bool:
+                if self.signals.signum is None or self.locals.get("num_collected_steps") != 1:
+                    return True
+                self.model.num_timesteps -= self.model.n_envs  # this step is not stored: not counted
+                self.save()
+                return False
 
             def _on_training_end(self) -> None:
                 self.save()
@@ -235,19 +250,24 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     writes ``policy.pt`` and ``metadata.json`` into ``out_dir`` and returns the metadata.
 
     Every ``checkpoint_every`` steps, ``OUT/checkpoints/dqn_<steps>_steps.pt``
-    (``save_dqn_checkpoint``); with ``resume`` a rerun continues from the latest one: the
-    same networks, optimizer and schedules, the replay buffer refilled with the same
-    demonstrations (the agent's own earlier transitions are not kept), its envs on new
-    seeds. SIGINT / SIGTERM stop it with a checkpoint (``Stopped``)."""
+    (``save_dqn_checkpoint``, at a rollout boundary); with ``resume`` a rerun with the same
+    settings (``steps`` among them: ε's schedule spans them) continues from the latest one:
+    the same networks, optimizer, counters and ε, the replay buffer refilled with the same
+    demonstrations (the agent's own earlier transitions are not kept), its env on new
+    episode seeds. SIGINT / SIGTERM stop it with a checkpoint (``Stopped``)."""
     from orr_drake.learning.imitation import imitation_seeds
 
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every < 1:
+        raise OrrError(f"--checkpoint-every: expected an integer >= 1, got {checkpoint_every!r}")
     out = Path(out_dir)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     torch.set_num_threads(1)
     commit = git_commit()  # at the start: the tree may move on while it trains
-    settings = {**DQN_SETTINGS, "scenario": scenario, "seed": int(seed), "demo_episodes": int(demo_episodes)}
+    settings = {**DQN_SETTINGS, "scenario": scenario, "seed": int(seed), "demo_episodes": int(demo_episodes),
+                "steps": int(steps)}
     ckpt = latest_checkpoint(out / "checkpoints", prefix="dqn") if resume else None
+    payload = read_dqn_checkpoint(ckpt, settings) if ckpt is not None else None  # before any work
     t0 = time.perf_counter()
     demo_env = DqnSlamEnv(scenario=scenario, expert=True)
     demos = collect_demonstrations(demo_env, imitation_seeds(seed, 0, demo_episodes)) if demo_episodes else []
@@ -260,7 +280,10 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
                                 np.array([a]), np.array([r], dtype=np.float32), np.array([term]), [info])
     wall_prior = 0.0
     if ckpt is not None:
-        wall_prior = load_dqn_checkpoint(ckpt, model, settings)
+        wall_prior = restore_dqn_checkpoint(ckpt, payload, model, steps)
+        # SB3 seeded the env with the run's seed when it built the model: a resumed part
+        # would meet the first part's episodes again.
+        model.set_random_seed(env_seed)
         print(f"resuming from {ckpt} at {model.num_timesteps} steps")
     elif demos:
         # Fit the demonstrations first (as many gradient steps as there are demo transitions / 4).
@@ -269,7 +292,12 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     start = model.num_timesteps
     callback = _DqnCheckpoints.make(checkpoint_every, out / "checkpoints", settings, wall_prior)
     if steps > start:
-        model.learn(steps - start, progress_bar=False, reset_num_timesteps=False, callback=callback)
+        try:
+            # A fresh run resets its counters and env as before checkpoints existed.
+            model.learn(steps - start, progress_bar=False, reset_num_timesteps=ckpt is None,
+                        callback=callback)
+        finally:
+            callback.signals.restore()  # also when learn raises (SB3 then skips on_training_end)
     wall = time.perf_counter() - t0
     config = {"robot_dim": int(env.observation_space["robot"].shape[0]), "n_actions": len(ACTIONS),
               "net_arch": [128, 128], "actions": ACTIONS.tolist()}
@@ -279,7 +307,7 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
             "dqn_time_s": round(wall - t_demo, 1), "wall_time_s": round(wall, 1),
             # DQN's learning summed over every part (demonstrations and their fit excluded).
             "dqn_wall_total_s": round(callback.wall() if steps > start else wall_prior, 1),
-            "resumed_from": None if ckpt is None else str(ckpt),
+            "resumed_from": None if ckpt is None else str(ckpt), "env_seed": int(env_seed),
             "git_commit": commit, "command": command, "torch": torch.__version__}
     signum = callback.signals.signum
     if signum is not None:
@@ -292,5 +320,5 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     return meta
 
 
-__all__ = ["DQN_CHECKPOINT_FORMAT", "DqnSlamEnv", "collect_demonstrations", "load_dqn_checkpoint",
-           "save_dqn_checkpoint", "save_dqn_policy", "train_dqn"]
+__all__ = ["DQN_CHECKPOINT_FORMAT", "DqnSlamEnv", "collect_demonstrations", "read_dqn_checkpoint",
+           "restore_dqn_checkpoint", "save_dqn_checkpoint", "save_dqn_policy", "train_dqn"]

@@ -501,7 +501,16 @@ class WeightsCheckpoint(BaseCallback):
         self._last = self.num_timesteps  # a resumed run already has this one
         self._t0 = time.perf_counter()
         if self.snapshot_every:  # a resumed run's multiples up to here are behind it
-            self._next_snapshot = (self.num_timesteps // self.snapshot_every + 1) * self.snapshot_every
+            n, every = self.num_timesteps, self.snapshot_every
+            behind = (n // every) * every
+            resumed_from = self.directory / f"{self.prefix}_{n}_steps.pt"
+            kept = [] if self.snapshot_dir is None else self.snapshot_dir.glob(f"{self.prefix}_*_steps.pt")
+            if (behind > 0 and self.snapshot_dir is not None and resumed_from.is_file()
+                    and not any(behind <= checkpoint_steps(p) <= n for p in kept)):
+                # The multiple just behind has no point (a run killed between its checkpoint
+                # and the snapshot, or started before snapshots): the resumed one stands in.
+                snapshot_checkpoint(resumed_from, self.snapshot_dir / resumed_from.name)
+            self._next_snapshot = (n // every + 1) * every
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps - self._last >= self.every:
@@ -765,6 +774,10 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     adaptive_start = None
     if ckpt is not None:
         adaptive_start = load_training_checkpoint(ckpt, model, net_config, settings)
+        # SB3 seeded the envs with the run's seed when it built the model (``set_random_seed``),
+        # which would start a resumed part on the first part's episodes again; the resume
+        # seed takes over (envs, action space and the global RNGs).
+        model.set_random_seed(env_seed)
         print(f"resuming from {ckpt} at {model.num_timesteps} steps")
     elif init_policy is not None:
         _load_init_policy(model, init_policy)
@@ -795,8 +808,11 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     t0 = time.perf_counter()
     remaining = steps - start_steps
     if remaining > 0:
-        model.learn(remaining, callback=CallbackList(cbs), tb_log_name=method,
-                    reset_num_timesteps=False)
+        try:
+            model.learn(remaining, callback=CallbackList(cbs), tb_log_name=method,
+                        reset_num_timesteps=False)
+        finally:
+            stopper.signals.restore()  # also when learn raises (SB3 then skips on_training_end)
     wall = time.perf_counter() - t0
     venv.close()
 
