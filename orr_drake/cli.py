@@ -350,8 +350,9 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     _check_writable("--out", str(out), directory=True)
     transfer_experiment(args.source, args.scenario, args.method, out, args.rounds, args.episodes_per_round,
                         args.episodes, args.seed, args.validation_seed, args.target_success, args.workers,
-                        progress=not args.no_progress)
-    print((out / "summary.md").read_text())
+                        progress=not args.no_progress, evaluate_as=args.evaluate_as)
+    tag = "" if args.evaluate_as in (None, args.method) else f"_{args.evaluate_as}"
+    print((out / f"summary{tag}.md").read_text())
     return 0
 
 
@@ -496,6 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=100_000, help="DAgger seed (its episodes' seeds follow)")
     tr.add_argument("--validation-seed", type=int, default=1_000_000_000,
                     help="first validation seed (10^9: beyond Table 1's 0-99 and every training seed)")
+    tr.add_argument("--evaluate-as", default=None,
+                    help="method the round policies are evaluated as (default --method; e.g. orr_raw, the "
+                         "policy alone, without orr's governor and planner fallback)")
     tr.add_argument("--target-success", type=float, default=None,
                     help="success %% both arms are timed to (default: the scratch arm's best)")
     tr.add_argument("--out", default="transfer", help="output directory")

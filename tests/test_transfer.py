@@ -76,6 +76,17 @@ def test_transfer_experiment_times_both_arms_to_the_target(tmp_path):
                                                                  "wall_s": hit[0]["wall_s"]})
     if summary["reached"]["scratch"] is None:
         assert summary["saved"]["env_steps"] is None and "not reached" in (out / "summary.md").read_text()
+    # Evaluated as another method: new points and files of their own, the arms reused.
+    said = []
+    raw = transfer_experiment(SOURCE, scen, "orr", out, rounds=1, episodes_per_round=1, validation_episodes=1,
+                              workers=1, progress=False, log=said.append, dagger_overrides=TINY,
+                              evaluate_as="orr_raw")
+    assert not any("DAgger rounds" in str(s) for s in said) and raw["meta"]["evaluated_as"] == "orr_raw"
+    assert (out / "scratch" / "points_orr_raw" / "0" / "episodes.csv").is_file()
+    for name in ("summary_orr_raw.md", "summary_orr_raw.json", "transfer_orr_raw.csv",
+                 "transfer_orr_raw.png"):
+        assert (out / name).is_file()
+    assert "evaluated as `orr_raw`" in (out / "summary_orr_raw.md").read_text()
     # Another source is another fine-tune arm: rerun, its old points gone; scratch reused.
     other = tmp_path / "other.pt"
     torch.save({**torch.load(SOURCE, weights_only=True), "note": "another file"}, other)  # same weights
@@ -97,6 +108,7 @@ def test_transfer_experiment_times_both_arms_to_the_target(tmp_path):
     (["--source", str(SOURCE), "--scenario", "office", "--method", "no_orr"], "field 'config'"),
     (["--source", str(SOURCE), "--scenario", "office", "--rounds", "0"], "--rounds: expected an"),
     (["--source", str(SOURCE), "--scenario", "office", "--target-success", "150"], "--target-success"),
+    (["--source", str(SOURCE), "--scenario", "office", "--evaluate-as", "classical"], "--evaluate-as"),
 ])
 def test_transfer_bad_input_is_one_line(tmp_path, capsys, argv, message):
     assert main(["transfer", *argv, "--out", str(tmp_path / "o")]) == 2

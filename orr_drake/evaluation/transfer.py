@@ -51,11 +51,18 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
                         rounds: int = 5, episodes_per_round: int = 16, validation_episodes: int = 50,
                         seed: int = 100_000, validation_seed: int = VALIDATION_SEED,
                         target_success: float | None = None, workers: int = 2, progress: bool = True,
-                        log: Any = print, dagger_overrides: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Run both arms (see the module docstring) and return the summary it writes."""
+                        log: Any = print, dagger_overrides: dict[str, Any] | None = None,
+                        evaluate_as: str | None = None) -> dict[str, Any]:
+    """Run both arms (see the module docstring) and return the summary it writes.
+
+    ``evaluate_as``: the method the round policies are evaluated as (default ``method``);
+    e.g. ``orr_raw``, the policy driving alone, where ``orr``'s speed governor and planner
+    fallback would reach the goal whatever the policy does. Its points and files are kept
+    apart (``points_<evaluate_as>/``, ``summary_<evaluate_as>.md``, ...), the arms shared."""
     from orr_drake.learning.env import OrrNavEnv
     from orr_drake.learning.imitation import DaggerConfig, run_dagger
     from orr_drake.learning.train import METHOD_ENV_KWARGS, policy_config_for, space_sizes
+    from orr_drake.methods.registry import learned_method_names
     from orr_drake.policy.checkpoint import load_policy
 
     check_episodes_and_seed(validation_episodes, validation_seed)
@@ -67,6 +74,11 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
         raise OrrError(f"--target-success: expected a percentage in (0, 100], got {target_success!r}")
     if method not in METHOD_ENV_KWARGS or method == "ppo":
         raise OrrError(f"--method: expected orr or no_orr (the DAgger-trained networks), got '{method}'")
+    evaluated = method if evaluate_as is None else evaluate_as
+    if evaluated not in learned_method_names():
+        raise OrrError(f"--evaluate-as: expected a learned method ({', '.join(learned_method_names())}), "
+                       f"got '{evaluated}'")
+    tag = "" if evaluated == method else f"_{evaluated}"
     source = Path(source)
     _, source_config = load_policy(source)  # one line if it is not a policy
     env_kwargs = {**METHOD_ENV_KWARGS[method], "scenario": scenario}
@@ -97,8 +109,8 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
                 raise OrrError(f"{record_path}: not a JSON record of a DAgger arm (delete it to rerun "
                                "the arm)") from None
         if not isinstance(record, dict) or record.get("identity") != identity:
-            for stale in ("points", "rounds"):  # an earlier arm's policies and evaluations
-                shutil.rmtree(where / stale, ignore_errors=True)
+            for stale in [where / "rounds", *where.glob("points*")]:  # an earlier arm's results
+                shutil.rmtree(stale, ignore_errors=True)
             log(f"transfer: {arm} arm, {rounds} DAgger rounds on {scenario}")
             record = run_dagger(config, env_kwargs, where, seed, cfg, workers=workers, log=log,
                                 init_policy=source if arm == "fine-tune" else None, keep_rounds=True)
@@ -109,12 +121,12 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
                  for row in record["history"]]
         points[arm] = []
         for k, (steps, wall, policy) in enumerate(todo):
-            at = where / "points" / str(k)
+            at = where / f"points{tag}" / str(k)
             if not evaluation_done(at, validation_episodes, validation_seed):
                 log(f"transfer: {arm} arm, validation at {steps} env steps")
-                evaluate([scenario], [MethodSpec(method, method, str(policy))], validation_episodes,
+                evaluate([scenario], [MethodSpec(evaluated, evaluated, str(policy))], validation_episodes,
                          validation_seed, at, workers, progress, log)
-            stats = next(iter(summarize(read_episodes(at / "episodes.csv")).values()))["methods"][method]
+            stats = next(iter(summarize(read_episodes(at / "episodes.csv")).values()))["methods"][evaluated]
             points[arm].append({"arm": arm, "env_steps": int(steps), "wall_s": float(wall),
                                 "success_pct": stats["success_pct"], "collision_pct": stats["collision_pct"]})
     target = (target_success if target_success is not None
@@ -125,7 +137,8 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
     for key in ("env_steps", "wall_s"):
         a, b = reached["scratch"], reached["fine-tune"]
         saved[key] = (1.0 - b[key] / a[key]) if a is not None and b is not None and a[key] > 0 else None
-    summary = {"meta": {"source": str(source), "scenario": scenario, "method": method, "rounds": rounds,
+    summary = {"meta": {"source": str(source), "scenario": scenario, "method": method,
+                        "evaluated_as": evaluated, "rounds": rounds,
                         "episodes_per_round": episodes_per_round, "validation_episodes": validation_episodes,
                         "validation_seed": validation_seed, "seed": seed,
                         "target_given": target_success is not None,
@@ -134,10 +147,10 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
                "reached": {arm: (None if r is None else {"env_steps": r["env_steps"], "wall_s": r["wall_s"]})
                            for arm, r in reached.items()},
                "saved": saved}
-    write_json_atomic(out / "summary.json", json_safe(summary))
-    atomic_write_text(out / "transfer.csv", _csv(points))
-    atomic_write_text(out / "summary.md", _markdown(summary))
-    _plot(summary, out / "transfer.png")
+    write_json_atomic(out / f"summary{tag}.json", json_safe(summary))
+    atomic_write_text(out / f"transfer{tag}.csv", _csv(points))
+    atomic_write_text(out / f"summary{tag}.md", _markdown(summary))
+    _plot(summary, out / f"transfer{tag}.png")
     return summary
 
 
@@ -158,7 +171,8 @@ def _markdown(summary: dict[str, Any]) -> str:
     meta = summary["meta"]
     how = "given" if meta["target_given"] else "the scratch arm's best"
     lines = ["# Transfer", "",
-             f"`{meta['method']}` on {meta['scenario']}: DAgger from random weights (scratch) against "
+             f"`{meta['method']}` on {meta['scenario']}, evaluated as `{meta['evaluated_as']}`: "
+             "DAgger from random weights (scratch) against "
              f"DAgger from `{meta['source']}` (fine-tune), {meta['rounds']} rounds of "
              f"{meta['episodes_per_round']} episodes, seed {meta['seed']}; each point on "
              f"{meta['validation_episodes']} validation episodes from seed {meta['validation_seed']} "
@@ -204,8 +218,8 @@ def _plot(summary: dict[str, Any], path: Path) -> None:
         ax.grid(alpha=0.3)
     axes[0].legend()
     meta = summary["meta"]
-    fig.suptitle(f"{meta['method']} on {meta['scenario']}: from scratch vs fine-tuned from "
-                 f"{Path(meta['source']).parent.name}")
+    fig.suptitle(f"{meta['method']} (evaluated as {meta['evaluated_as']}) on {meta['scenario']}: scratch vs "
+                 f"fine-tuned from {Path(meta['source']).parent.name}")
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
