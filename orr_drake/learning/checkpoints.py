@@ -1,10 +1,12 @@
 """Training checkpoint files shared by the PPO (``learning.train``) and DQN
-(``learning.dqn``) trainers: finding the latest, the seed offset of a resumed run, and
-catching the signals that stop a run at a clean boundary."""
+(``learning.dqn``) trainers: reading one, finding the latest, checking that a resume
+continues the same run, the seed offset of a resumed run, and catching the signals that
+stop a run at a clean boundary."""
 
 from __future__ import annotations
 
 import glob
+import json
 import os
 import re
 import signal
@@ -12,6 +14,11 @@ import threading
 import warnings
 from pathlib import Path
 from typing import Any
+
+import torch
+
+from orr_drake.config import brief
+from orr_drake.errors import OrrError
 
 #: Added to the env seed of a resumed run (plus the steps done), so it meets new episodes.
 RESUME_SEED_OFFSET = 10**8
@@ -40,6 +47,31 @@ def latest_checkpoint(ckpt_dir: str | Path, prefix: str = "ppo") -> Path | None:
     return best
 
 
+def read_checkpoint(path: str | Path, fmt: str, what: str, required: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The payload of a checkpoint of format ``fmt`` (``torch.load`` with ``weights_only=True``:
+    no code runs from the file); one-line ``OrrError`` naming the file and ``what`` it should
+    be when it is unreadable, of another format, or lacks a ``required`` key."""
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # any unreadable file is the same user error
+        raise OrrError(f"{path}: cannot read {what} ({type(e).__name__})") from None
+    ours = isinstance(payload, dict) and payload.get("format") == fmt
+    if not (ours and all(k in payload for k in required)):
+        raise OrrError(f"{path}: not an orr_drake {what} (expected format {fmt!r})")
+    return payload
+
+
+def check_resume_settings(path: str | Path, theirs: Any, settings: dict[str, Any]) -> None:
+    """One-line ``OrrError`` unless the checkpoint's settings ``theirs`` are ``settings`` (as
+    JSON would store them): a resume must continue the same run."""
+    ours = json.loads(json.dumps(settings))
+    theirs = theirs if isinstance(theirs, dict) else {}
+    if theirs != ours:
+        changed = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        raise OrrError(f"{path}: field 'settings': written by a run with other {', '.join(changed)} "
+                       f"({brief({k: theirs.get(k) for k in changed})}); resume with the same options")
+
+
 class StopSignals:
     """Notes the first SIGINT or SIGTERM instead of dying (``signum``), so a trainer can
     stop at its next clean boundary; ``restore`` puts the previous handlers back. Only on
@@ -62,4 +94,5 @@ class StopSignals:
         self._previous = {}
 
 
-__all__ = ["RESUME_SEED_OFFSET", "StopSignals", "checkpoint_steps", "latest_checkpoint"]
+__all__ = ["RESUME_SEED_OFFSET", "StopSignals", "check_resume_settings", "checkpoint_steps",
+           "latest_checkpoint", "read_checkpoint"]

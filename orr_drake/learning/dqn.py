@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import json
 import signal
 import time
 from pathlib import Path
@@ -30,8 +29,10 @@ from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.learning.checkpoints import (
     RESUME_SEED_OFFSET,
     StopSignals,
+    check_resume_settings,
     checkpoint_steps,
     latest_checkpoint,
+    read_checkpoint,
 )
 from orr_drake.learning.env import OrrNavEnv
 from orr_drake.policy.dqn import ACTIONS, DQN_FORMAT, MAP_CELL, MAP_SIZE, MapFeatures, nearest_action
@@ -159,17 +160,8 @@ def save_dqn_checkpoint(path: Path, model: Any, settings: dict[str, Any], wall_t
 def read_dqn_checkpoint(path: Path, settings: dict[str, Any]) -> dict[str, Any]:
     """``save_dqn_checkpoint``'s payload, checked before any work is done: one-line
     ``OrrError`` for an unreadable or foreign file, or one written with other settings."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # any unreadable file is the same user error
-        raise OrrError(f"{path}: cannot read DQN checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != DQN_CHECKPOINT_FORMAT:
-        raise OrrError(f"{path}: not an orr_drake DQN checkpoint (expected format {DQN_CHECKPOINT_FORMAT!r})")
-    theirs, ours = payload.get("settings", {}), json.loads(json.dumps(settings))
-    if theirs != ours:
-        changed = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-        raise OrrError(f"{path}: field 'settings': written by a run with other {', '.join(changed)}; "
-                       "resume with the same options")
+    payload = read_checkpoint(path, DQN_CHECKPOINT_FORMAT, "DQN checkpoint")
+    check_resume_settings(path, payload.get("settings", {}), settings)
     return payload
 
 

@@ -58,8 +58,10 @@ from orr_drake.fileio import atomic_torch_save, write_json_atomic
 from orr_drake.learning.checkpoints import (
     RESUME_SEED_OFFSET,
     StopSignals,
+    check_resume_settings,
     checkpoint_steps,
     latest_checkpoint,
+    read_checkpoint,
 )
 from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
 from orr_drake.policy.networks import OrrActorCriticPolicy, OrrFeaturesExtractor
@@ -470,8 +472,8 @@ class WeightsCheckpoint(BaseCallback):
         #: ``snapshot_every`` is also kept as ``snapshot_dir/PREFIX_<steps>_steps.pt`` without
         #: the optimizer (``snapshot_checkpoint``): small enough to commit, so a curve can be
         #: drawn after the machine that trained is gone. 0: none.
-        self.snapshot_every = max(int(snapshot_every), 0)
         self.snapshot_dir = Path(snapshot_dir) if snapshot_dir is not None else None
+        self.snapshot_every = max(int(snapshot_every), 0) if snapshot_dir is not None else 0
         self._next_snapshot = self.snapshot_every
         self.config = config
         self.settings = settings or {}
@@ -492,25 +494,27 @@ class WeightsCheckpoint(BaseCallback):
             save_training_checkpoint(path, self.model, self.config, self.settings, state,
                                      wall_time_s=self.wall_prior + time.perf_counter() - self._t0)
             self._last = self.num_timesteps
-            due = self.snapshot_every and self.num_timesteps >= self._next_snapshot
-            if due and self.snapshot_dir is not None:
+            if self.snapshot_every and self.num_timesteps >= self._next_snapshot:
                 snapshot_checkpoint(path, self.snapshot_dir / path.name)
-                self._next_snapshot = (self.num_timesteps // self.snapshot_every + 1) * self.snapshot_every
+                self._next_snapshot = self._multiple_after(self.num_timesteps)
+
+    def _multiple_after(self, steps: int) -> int:
+        """The first multiple of ``snapshot_every`` beyond ``steps``."""
+        return (steps // self.snapshot_every + 1) * self.snapshot_every
 
     def _on_training_start(self) -> None:
         self._last = self.num_timesteps  # a resumed run already has this one
         self._t0 = time.perf_counter()
         if self.snapshot_every:  # a resumed run's multiples up to here are behind it
-            n, every = self.num_timesteps, self.snapshot_every
-            behind = (n // every) * every
+            n = self.num_timesteps
+            behind = self._multiple_after(n) - self.snapshot_every
             resumed_from = self.directory / f"{self.prefix}_{n}_steps.pt"
-            kept = [] if self.snapshot_dir is None else self.snapshot_dir.glob(f"{self.prefix}_*_steps.pt")
-            if (behind > 0 and self.snapshot_dir is not None and resumed_from.is_file()
-                    and not any(behind <= checkpoint_steps(p) <= n for p in kept)):
+            kept = [checkpoint_steps(p) for p in self.snapshot_dir.glob(f"{self.prefix}_*_steps.pt")]
+            if behind > 0 and resumed_from.is_file() and not any(behind <= k <= n for k in kept):
                 # The multiple just behind has no point (a run killed between its checkpoint
                 # and the snapshot, or started before snapshots): the resumed one stands in.
                 snapshot_checkpoint(resumed_from, self.snapshot_dir / resumed_from.name)
-            self._next_snapshot = (n // every + 1) * every
+            self._next_snapshot = self._multiple_after(n)
 
     def _on_rollout_start(self) -> None:
         if self.num_timesteps - self._last >= self.every:
@@ -541,25 +545,12 @@ def save_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
     atomic_torch_save(payload, path)
 
 
-def _read_training_checkpoint(path: Path) -> dict[str, Any]:
-    """A training checkpoint's payload (weights only), with at least its policy; one-line
-    ``OrrError`` for an unreadable file or one of another format."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # any unreadable file is the same user error
-        raise OrrError(f"{path}: cannot read training checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT or "policy" not in payload:
-        raise OrrError(f"{path}: not an orr_drake training checkpoint "
-                       f"(expected format {CHECKPOINT_FORMAT!r})")
-    return payload
-
-
 def snapshot_checkpoint(checkpoint: str | Path, out: str | Path) -> None:
     """Write a training checkpoint without its optimizer state (a third of its size for
     Adam): what ``export_checkpoint_policy`` and the learning curve read (policy, steps,
     wall time, network), not enough to resume from, which is why it lives apart from
     ``checkpoints/`` (``latest_checkpoint`` never sees it)."""
-    payload = _read_training_checkpoint(Path(checkpoint))
+    payload = read_checkpoint(checkpoint, CHECKPOINT_FORMAT, "training checkpoint", required=("policy",))
     payload.pop("optimizer", None)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     atomic_torch_save(payload, Path(out))
@@ -573,21 +564,12 @@ def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
     Reads with ``weights_only=True``; one-line ``OrrError`` when the file is unreadable or
     malformed, of another format, written for another network than ``config`` describes,
     or by a run with other PPO / eq 10 ``settings`` (a resume must continue the same run)."""
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # any unreadable file is the same user error
-        raise OrrError(f"{path}: cannot read training checkpoint ({type(e).__name__})") from None
-    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise OrrError(f"{path}: not an orr_drake training checkpoint "
-                       f"(expected format {CHECKPOINT_FORMAT!r})")
+    payload = read_checkpoint(path, CHECKPOINT_FORMAT, "training checkpoint")
     if payload.get("config") != config:
         raise OrrError(f"{path}: field 'config': written for network {brief(payload.get('config'))}, "
                        f"this run builds {brief(config)}")
-    if settings is not None and payload.get("settings", {}) != json.loads(json.dumps(settings)):
-        theirs, ours = payload.get("settings", {}), json.loads(json.dumps(settings))
-        changed = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
-        raise OrrError(f"{path}: field 'settings': written by a run with other {', '.join(changed)} "
-                       f"({brief({k: theirs.get(k) for k in changed})}); resume with the same options")
+    if settings is not None:
+        check_resume_settings(path, payload.get("settings", {}), settings)
     try:
         check_state_dict(path, model.policy, payload["policy"], config)
         model.policy.load_state_dict(payload["policy"], strict=True)
@@ -640,7 +622,7 @@ def export_checkpoint_policy(checkpoint: str | Path, out: str | Path) -> dict[st
     """Write the policy of a training checkpoint (``ppo_<steps>_steps.pt``) as a ``policy.pt``
     that ``orr-nav run --policy`` and the evaluation load (weights only, checked against the
     network it describes). Returns ``{"steps", "wall_time_s"}`` of the checkpoint."""
-    payload = _read_training_checkpoint(Path(checkpoint))
+    payload = read_checkpoint(checkpoint, CHECKPOINT_FORMAT, "training checkpoint", required=("policy",))
     atomic_torch_save({"format": POLICY_FORMAT, "config": payload["config"], "state_dict": payload["policy"]},
                       Path(out))
     load_policy(out)  # the network it describes must accept the weights
@@ -1016,7 +998,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def _dagger_stage(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
     """Run (or reuse, when already complete) the DAgger warm start into ``OUT/imitation``."""
-    import json
 
     from orr_drake.learning.env import OrrNavEnv
     from orr_drake.learning.imitation import DaggerConfig, run_dagger
