@@ -18,7 +18,6 @@ from orr_drake.controllers.recovery import (
     RecoveryBehavior,
     backup_command,
     drive_command,
-    escape_bearing,
     open_bearing,
     stalled,
 )
@@ -100,26 +99,6 @@ def test_a_repeat_rates_openings_over_a_sector_wide_enough_to_drive_into():
     wide = open_bearing(scan, ANGLES, 0.0, 10.0, sector=ESCAPE_SECTOR, within=np.pi)
     assert 80 <= np.rad2deg(slot) <= 110  # ±10°: the slot looks the most open
     assert -160 <= np.rad2deg(wide) <= -80  # ±30°: the slot is blocked within it
-
-
-def test_a_repeat_escapes_away_from_the_nearest_return_not_along_it():
-    """A vehicle waiting south-east of the robot leaves its lane open to the north; a repeat
-    backs off to the north-west, away from it, where the way is open just as far."""
-    vehicle = _scan(boxes=[[0.3, -1.2, 1.1, -0.4]])  # south-east, 0.5 m away; all else open
-    deg = np.rad2deg(escape_bearing(vehicle, ANGLES, 0.0, 10.0, need=1.6))
-    nearest = np.rad2deg(ANGLES[np.argmin(vehicle)])
-    away = (nearest + 180 + 180) % 360 - 180
-    assert abs(deg - away) <= 1.0  # straight away from it
-    old = open_bearing(vehicle, ANGLES, 0.0, 10.0, sector=ESCAPE_SECTOR, within=np.pi)
-    assert abs(np.rad2deg(old)) < 45  # the most open direction nearest the goal: past the vehicle's nose
-    # Deeper openings win over shallower ones, wherever the nearest return is.
-    scan = np.full(len(ANGLES), 0.8)
-    deg_all = np.rad2deg(np.angle(np.exp(1j * ANGLES)))
-    scan[(deg_all >= -20) & (deg_all <= 60)] = 5.0  # the one opening deep enough, ahead-left
-    scan[(deg_all >= 170) | (deg_all <= -170)] = 0.5  # nearest return behind
-    assert -20 <= np.rad2deg(escape_bearing(scan, ANGLES, np.pi, 10.0, need=1.6)) <= 60
-    # Nothing in range at all: toward the goal.
-    assert abs(escape_bearing(_scan(), ANGLES, 0.4, 10.0, need=1.6) - 0.4) < np.deg2rad(1.5)
 
 
 def test_drive_command_follows_the_heading_and_stops_where_blocked():

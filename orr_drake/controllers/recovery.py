@@ -14,9 +14,8 @@ Then, in order (each phase's command passes through the plain functions below):
    ``guard_reverse``), for ``backup_s`` or until the arc is blocked;
 2. **rotate in place** toward the most open direction of the scan that lies within 90° of
    the goal (``open_bearing``: the largest smallest range over ±10°; for a repeat, see 3,
-   ``escape_bearing``: all round, an opening over ±30° deep enough for the drive that
-   follows, the one pointing most directly away from the nearest return), until facing it
-   or ``rotate_s`` has passed;
+   all round and over ±30°, an opening wide enough to drive into), until facing it or
+   ``rotate_s`` has passed;
 3. only when this recovery repeats one that started within ``REPEAT_RADIUS`` of here
    (the last one did not get the robot anywhere): **drive on** toward that open bearing,
    checked like any forward arc (``safety.safe_velocity``), for ``drive_s`` × the number of
@@ -103,22 +102,16 @@ def drive_command(scan: np.ndarray, angles: np.ndarray, radius: float, range_max
     return float(v), float(w_safe)
 
 
-def _sector_ranges(scan: np.ndarray, sector: float, range_max: float) -> np.ndarray:
-    """Per beam, the smallest range over ±``sector`` / 2 around it (invalid beams count as
-    blocked, ranges capped at ``range_max``): how far the robot could drive that way."""
-    r = np.where(np.isfinite(scan), np.minimum(scan, range_max), 0.0)
-    n = len(r)
-    half = max(1, int(round(sector / 2 / (2 * math.pi / n))))
-    padded = np.concatenate([r[-half:], r, r[:half]])
-    return np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).min(axis=1)
-
-
 def open_bearing(scan: np.ndarray, angles: np.ndarray, goal_bearing: float, range_max: float,
                  sector: float = SECTOR, within: float = math.pi / 2) -> float:
     """The robot-frame bearing of the most open direction within ``within`` (default 90°) of
     ``goal_bearing``: the beam whose smallest range over ±``sector`` / 2 around it is largest
     (invalid beams count as blocked), ties to the one nearest the goal bearing."""
-    window = _sector_ranges(scan, sector, range_max)
+    r = np.where(np.isfinite(scan), np.minimum(scan, range_max), 0.0)
+    n = len(r)
+    half = max(1, int(round(sector / 2 / (2 * math.pi / n))))
+    padded = np.concatenate([r[-half:], r, r[:half]])
+    window = np.lib.stride_tricks.sliding_window_view(padded, 2 * half + 1).min(axis=1)
     off = np.abs(np.angle(np.exp(1j * (angles - goal_bearing))))
     ok = off <= within + 1e-9
     if not ok.any():
@@ -127,27 +120,6 @@ def open_bearing(scan: np.ndarray, angles: np.ndarray, goal_bearing: float, rang
     best = score.max()
     cand = np.flatnonzero(score >= best - 1e-9)
     return float(angles[cand[np.argmin(off[cand])]])
-
-
-def escape_bearing(scan: np.ndarray, angles: np.ndarray, goal_bearing: float, range_max: float,
-                   need: float, sector: float = ESCAPE_SECTOR) -> float:
-    """Where a repeated recovery drives (robot frame): among the directions all round whose
-    smallest range over ±``sector`` / 2 lets the robot drive ``need`` m (or, if none does,
-    the most open ones), the one pointing most directly away from the nearest return.
-
-    Away from what the robot keeps stopping at, not merely toward the most open space: a
-    vehicle that waits for a robot ahead of it in its lane leaves open road ahead of itself,
-    and driving up that road kept the two waiting for each other (``outdoor_semistructured``
-    seed 22); backing off sideways clears its lane. Without any return it is ``open_bearing``
-    toward the goal."""
-    r = np.where(np.isfinite(scan), np.minimum(scan, range_max), np.inf)
-    if not np.isfinite(r).any() or r.min() >= range_max:
-        return open_bearing(scan, angles, goal_bearing, range_max, sector=sector, within=math.pi)
-    away = float(angles[int(np.argmin(r))]) + math.pi
-    score = np.minimum(_sector_ranges(scan, sector, range_max), need)
-    cand = np.flatnonzero(score >= score.max() - 1e-9)
-    off = np.abs(np.angle(np.exp(1j * (angles[cand] - away))))
-    return float(angles[cand[np.argmin(off)]])
 
 
 class RecoveryBehavior(LeafSystem):
@@ -222,12 +194,11 @@ class RecoveryBehavior(LeafSystem):
             if v == 0.0 or t - x[_SINCE] >= escalation * self._backup_t - 1e-9:
                 goal_bearing = math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0]) - pose[2]
                 # A repeat looks all round (toward the goal is where the robot keeps stopping)
-                # for an opening wide enough to drive into, away from what stops it.
-                if x[_REPEAT] > 0:
-                    need = x[_REPEAT] * self._drive_t * self._drive_v + self._radius
-                    bearing = escape_bearing(scan, self._angles, goal_bearing, self._range_max, need)
-                else:
-                    bearing = open_bearing(scan, self._angles, goal_bearing, self._range_max)
+                # for an opening wide enough to drive into.
+                repeat = x[_REPEAT] > 0
+                bearing = open_bearing(scan, self._angles, goal_bearing, self._range_max,
+                                       sector=ESCAPE_SECTOR if repeat else SECTOR,
+                                       within=math.pi if repeat else math.pi / 2)
                 phase, x[_SINCE], x[_HEADING] = ROTATE, t, pose[2] + bearing
             else:
                 x[_PHASE], x[_W] = BACKUP, w
@@ -274,5 +245,5 @@ class RecoveryBehavior(LeafSystem):
 
 
 __all__ = ["BACKUP", "DRIVE", "ESCAPE_SECTOR", "MAX_ESCALATION", "NORMAL", "PHASE_NAMES", "REPEAT_RADIUS",
-           "ROTATE", "SECTOR", "RecoveryBehavior", "backup_command", "drive_command", "escape_bearing",
-           "open_bearing", "stalled"]
+           "ROTATE", "SECTOR", "RecoveryBehavior", "backup_command", "drive_command", "open_bearing",
+           "stalled"]
