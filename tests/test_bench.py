@@ -66,3 +66,22 @@ def test_bench_startup_times_whole_processes():
     assert out["runs"] == 1 and 0 < out["min_s"] == out["median_s"] == out["max_s"]
     with pytest.raises(ValueError, match="runs must be >= 1"):
         bench_startup("classical", runs=0)
+
+
+def test_rollout_forward_times_three_batches_and_rejects_bad_flags(tmp_path, capsys):
+    import importlib.util
+    import json as _json
+
+    spec = importlib.util.spec_from_file_location(
+        "rollout_forward", Path(__file__).resolve().parents[1] / "benchmarks" / "rollout_forward.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    policy = str(Path(__file__).resolve().parents[1] / "models" / "no_orr_indoor_dynamic" / "policy.pt")
+    assert bench.main(["--policy", policy, "--repeats", "1"]) == 0
+    rows = [_json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["batch"] for r in rows] == [1, 2, 4] and all(r["forward_ms_median"] > 0 for r in rows)
+    missing = str(tmp_path / "none.pt")
+    for argv, flag in ((["--repeats", "0"], "--repeats"), (["--policy", missing], "--policy")):
+        with pytest.raises(SystemExit) as stop:
+            bench.main(argv)
+        assert stop.value.code == 2 and flag in capsys.readouterr().err
