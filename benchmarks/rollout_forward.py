@@ -11,12 +11,20 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 import time
 from pathlib import Path
 
 import torch
 
+from orr_drake.errors import OrrError
 from orr_drake.policy.checkpoint import load_policy
+
+
+def _bad_input(message: str) -> int:
+    """One line on stderr, exit status 2, before any timing is done."""
+    print(f"rollout_forward: {message}", file=sys.stderr)
+    return 2
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -25,11 +33,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=200)
     args = ap.parse_args(argv)
     if args.repeats < 1:
-        ap.error(f"--repeats must be >= 1, got {args.repeats}")
+        return _bad_input(f"--repeats: expected an integer >= 1, got {args.repeats}")
     if not Path(args.policy).is_file():
-        ap.error(f"--policy: no policy checkpoint at '{args.policy}'")
+        return _bad_input(f"--policy: no policy checkpoint at '{args.policy}'")
+    try:
+        policy, _ = load_policy(args.policy)
+    except OrrError as e:
+        return _bad_input(str(e))
     torch.set_num_threads(1)
-    policy, _ = load_policy(args.policy)
     for batch in (1, 2, 4):
         obs = {k: torch.zeros((batch, *s.shape)) for k, s in policy.observation_space.spaces.items()}
         times = []

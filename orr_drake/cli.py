@@ -341,7 +341,7 @@ def cmd_curve(args: argparse.Namespace) -> int:
 def cmd_transfer(args: argparse.Namespace) -> int:
     """``orr-nav transfer``: DAgger on a scene from scratch against fine-tuning a policy of another."""
     from orr_drake.config import load_scenario
-    from orr_drake.evaluation.transfer import transfer_experiment
+    from orr_drake.evaluation.transfer import file_tag, transfer_experiment
 
     if not Path(args.source).is_file():
         raise OrrError(f"--source: no policy checkpoint at '{args.source}'")
@@ -351,8 +351,7 @@ def cmd_transfer(args: argparse.Namespace) -> int:
     transfer_experiment(args.source, args.scenario, args.method, out, args.rounds, args.episodes_per_round,
                         args.episodes, args.seed, args.validation_seed, args.target_success, args.workers,
                         progress=not args.no_progress, evaluate_as=args.evaluate_as)
-    tag = "" if args.evaluate_as in (None, args.method) else f"_{args.evaluate_as}"
-    print((out / f"summary{tag}.md").read_text())
+    print((out / f"summary{file_tag(args.method, args.evaluate_as)}.md").read_text())
     return 0
 
 

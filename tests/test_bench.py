@@ -80,8 +80,10 @@ def test_rollout_forward_times_three_batches_and_rejects_bad_flags(tmp_path, cap
     assert bench.main(["--policy", policy, "--repeats", "1"]) == 0
     rows = [_json.loads(line) for line in capsys.readouterr().out.splitlines()]
     assert [r["batch"] for r in rows] == [1, 2, 4] and all(r["forward_ms_median"] > 0 for r in rows)
-    missing = str(tmp_path / "none.pt")
-    for argv, flag in ((["--repeats", "0"], "--repeats"), (["--policy", missing], "--policy")):
-        with pytest.raises(SystemExit) as stop:
-            bench.main(argv)
-        assert stop.value.code == 2 and flag in capsys.readouterr().err
+    missing, foreign = tmp_path / "none.pt", tmp_path / "foreign.pt"
+    foreign.write_text("not a checkpoint")
+    for argv, what in ((["--repeats", "0"], "--repeats"), (["--policy", str(missing)], "--policy"),
+                       (["--policy", str(foreign)], "foreign.pt")):
+        assert bench.main(argv) == 2
+        captured = capsys.readouterr()
+        assert what in captured.err and "\n" not in captured.err.strip() and captured.out == ""

@@ -47,6 +47,12 @@ from orr_drake.fileio import atomic_write_text, write_json_atomic
 ARMS = ("scratch", "fine-tune")
 
 
+def file_tag(method: str, evaluate_as: str | None) -> str:
+    """What the files of an evaluation as another method carry in their names
+    (``summary<tag>.md``, ``points<tag>/``, ...): empty when evaluated as ``method`` itself."""
+    return "" if evaluate_as in (None, method) else f"_{evaluate_as}"
+
+
 def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir: str | Path,
                         rounds: int = 5, episodes_per_round: int = 16, validation_episodes: int = 50,
                         seed: int = 100_000, validation_seed: int = VALIDATION_SEED,
@@ -78,7 +84,7 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
     if evaluated not in learned_method_names():
         raise OrrError(f"--evaluate-as: expected a learned method ({', '.join(learned_method_names())}), "
                        f"got '{evaluated}'")
-    tag = "" if evaluated == method else f"_{evaluated}"
+    tag = file_tag(method, evaluated)
     source = Path(source)
     _, source_config = load_policy(source)  # one line if it is not a policy
     env_kwargs = {**METHOD_ENV_KWARGS[method], "scenario": scenario}
@@ -225,4 +231,4 @@ def _plot(summary: dict[str, Any], path: Path) -> None:
     plt.close(fig)
 
 
-__all__ = ["ARMS", "transfer_experiment"]
+__all__ = ["ARMS", "file_tag", "transfer_experiment"]
