@@ -345,6 +345,10 @@ class NavigationConfig:
     * ``evasion_scan``: the evasion also predicts the moving objects only the LiDAR sees
       (returns the map does not explain, segmented and tracked all round:
       ``systems.scan_segments``), not only the detector's tracks (87° ahead).
+    * ``dstar_on_demand``: D* Lite searches only on the ticks whose decision reads its path
+      (the global path blocked ahead, the robot held, a detour or a committed local route
+      running: ``PathSelector``'s ``local_demand``); false searches every tick
+      (``controllers.local_planner.DStarLitePlanner``).
     """
 
     reverse_guard: bool = True
@@ -358,6 +362,7 @@ class NavigationConfig:
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
+    dstar_on_demand: bool = False
 
 
 @dataclass

@@ -532,3 +532,100 @@ def test_navigation_blocked_memory_wires_the_governor_into_d_star_lite():
     assert local.HasInputPort("blocked_time")
     default = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
     assert not default.GetSubsystemByName("local_planner").HasInputPort("blocked_time")
+
+
+# ----------------------------------------------------------------------------- on demand
+
+
+def _moving(k: int) -> Tracks:
+    return make_tracks([[1.0 + 0.1 * k, 7.0], [8.0 - 0.1 * k, 9.0], [5.0, 2.0 + 0.05 * k]],
+                       [[1.0, 0.0], [-1.0, 0.0], [0.0, 0.5]])
+
+
+def test_on_demand_skips_ticks_without_demand_and_catches_up_exactly(layout):
+    assert not DStarLitePlanner(layout).HasInputPort("demand")  # off by default
+    h = Harness(DStarLitePlanner(layout, on_demand=True))
+    demand = h.sys.GetInputPort("demand")
+    static = static_cost_grid(layout)
+    radius = layout.scenario.robot.radius
+    start = np.asarray(layout.start, dtype=float)
+    full_costs = []
+    for k in range(40):
+        want = k in (7, 8) or k >= 30
+        demand.FixValue(h.ctx, [1.0 if want else 0.0])
+        # The robot moves along the way, so the search also has its start moved.
+        pose = start + np.array([0.02 * k, 0.01 * k, 0.0])
+        path, stats = h.step(pose, _moving(k))
+        if not want:
+            assert path.shape == (0, 2) and np.isnan(stats[0]) and stats[1] == 0 and stats[2] == 0
+            if k < 7:
+                assert h.sys.planner(h.ctx) is None  # never searched yet: nothing built
+            continue
+        # After any run of skipped ticks the path costs what a full search on this tick's
+        # inputs gives (D* Lite's incremental update is exact).
+        _, fresh_path, fresh_stats = planner_step(None, static, layout.goal, pose, _moving(k), RES, radius)
+        assert stats[2] == 1.0 and same_cost(stats[0], fresh_stats[0])
+        full_costs.append(fresh_stats[0])
+        np.testing.assert_allclose(path[0], pose[:2])
+        np.testing.assert_allclose(path[-1], layout.goal)
+        assert np.all(layout.static_clearance(sampled(path)) >= radius)
+        if k == 31:  # consecutive ticks with demand are cheap incremental ticks again
+            assert stats[1] < 400
+    assert len(full_costs) == 12
+
+
+def test_on_demand_unconnected_plans_every_tick_as_before(layout):
+    a, b = Harness(DStarLitePlanner(layout)), Harness(DStarLitePlanner(layout, on_demand=True))
+    for k in range(6):
+        pa, sa = a.step(layout.start, _moving(k))
+        pb, sb = b.step(layout.start, _moving(k))
+        np.testing.assert_array_equal(pa, pb)
+        np.testing.assert_array_equal(sa, sb)
+
+
+def test_on_demand_keeps_the_refused_spots_up_to_date_on_skipped_ticks(layout):
+    h = Harness(DStarLitePlanner(layout, blocked_memory_s=1.0, blocked_after_s=0.5, on_demand=True))
+    h.sys.GetInputPort("demand").FixValue(h.ctx, [0.0])
+    h.sys.GetInputPort("blocked_time").FixValue(h.ctx, [0.5])
+    h.step(np.array([*layout.start[:2], 0.3]), Tracks.empty())
+    assert len(h.ctx.get_abstract_state(0).get_value().refused) == 1
+    assert h.sys.planner(h.ctx) is None
+
+
+class _Recording(DStarLitePlanner):
+    """D* Lite that records the demand at each evaluation of its path."""
+
+    def __init__(self, layout, **kw) -> None:
+        super().__init__(layout, **kw)
+        self.reads: list[float] = []
+
+    def _calc_path(self, context, output) -> None:
+        self.reads.append(float(self.GetInputPort("demand").Eval(context)[0]))
+        super()._calc_path(context, output)
+
+
+@pytest.mark.parametrize("commitment", [0.0, 2.0])
+def test_classical_reads_d_star_lite_only_on_demand(commitment):
+    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.methods.classical import make_classical
+    from orr_drake.methods.registry import register_method
+    from orr_drake.runner import simulate
+
+    cfg = load_scenario("indoor_dynamic", {"navigation.dstar_on_demand": True,
+                                           "navigation.route_commitment_s": commitment,
+                                           "task.time_limit_s": 12.0})
+    default = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
+    assert not default.GetSubsystemByName("local_planner").HasInputPort("demand")
+    recorder = {}
+
+    def method(layout):
+        recorder["local"] = local = _Recording(layout, on_demand=True)
+        return make_classical(layout, local_planner=local)
+
+    register_method("test_recording_classical", method, "test only")
+    simulate(build_navigation_diagram(cfg, "test_recording_classical", seed=4))
+    reads = np.array(recorder["local"].reads)
+    assert len(reads) > 0 and np.all(reads == 1.0)  # never read on a tick without demand
+    # The stack's own wiring: the selector's demand feeds the planner.
+    ondemand = build_navigation_diagram(cfg, "classical", seed=0).system("method")
+    assert ondemand.GetSubsystemByName("local_planner").HasInputPort("demand")

@@ -299,6 +299,13 @@ def refused_discs(refused: np.ndarray) -> np.ndarray | None:
 
 
 
+#: The outputs of a tick on which D* Lite was not asked to plan (read-only, shared).
+_NO_PATH = np.zeros((0, 2))
+_NO_PATH.flags.writeable = False
+_SKIPPED = np.array([np.nan, 0.0, 0.0])
+_SKIPPED.flags.writeable = False
+
+
 class HeldPlanner:
     """The search state in the Context's abstract state.
 
@@ -360,20 +367,30 @@ class DStarLitePlanner(LeafSystem):
     the detour the path selector then takes does not lead back into the gap the governor
     will not pass. The spots are part of the held search state.
 
+    On demand (``on_demand=True``, ``navigation.dstar_on_demand``): a ``demand`` input
+    (``PathSelector``'s ``local_demand``) says whether anything will read this tick's path.
+    On a tick without demand the search state is kept as it is (no copy, no search) and the
+    outputs are an empty path and ``[nan, 0, 0]``; the next tick with demand hands D* Lite
+    every cost change since the last search at once (its incremental update is exact for
+    any number of changed cells and any start move, so the path cost equals a full search's;
+    among paths of equal cost the choice may differ from planning every tick). The refused
+    spots are kept up to date every tick either way. Unconnected ``demand`` plans every tick.
+
     Input ports:
         pose_estimate: ``[x, y, theta]`` of the robot (world frame).
         tracks: ``Tracks`` (world frame); unconnected means none.
         blocked_time: (only with ``blocked_memory_s`` > 0) the governor's ``blocked_time``.
+        demand: (only with ``on_demand``) ``[1]`` to plan this tick, ``[0]`` to skip.
     Output ports:
         local_path: ``(K, 2)`` world waypoints from the robot to the goal; ``(0, 2)`` when
-            no path exists or the pose is not finite.
+            no path exists, the pose is not finite or the tick was skipped.
         planner_stats: ``[path_cost, expansions_this_tick, path_found]`` (path_cost inf
-            when no path).
+            when no path, nan on a skipped tick).
     """
 
     def __init__(self, layout: Layout, dt: float = 0.05, resolution: float = 0.1, horizon_s: float = 1.0,
                  sweep_cost: float = 5.0, margin: float | None = None, blocked_memory_s: float = 0.0,
-                 blocked_after_s: float = STUCK_AFTER_S) -> None:
+                 blocked_after_s: float = STUCK_AFTER_S, on_demand: bool = False) -> None:
         super().__init__()
         if not (blocked_memory_s >= 0 and blocked_after_s > 0):
             raise ValueError(f"DStarLitePlanner: expected blocked_memory_s >= 0 and blocked_after_s > 0; "
@@ -399,6 +416,7 @@ class DStarLitePlanner(LeafSystem):
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._tracks = self.DeclareAbstractInputPort("tracks", AbstractValue.Make(Tracks.empty()))
         self._blocked = self.DeclareVectorInputPort("blocked_time", 1) if self._memory > 0 else None
+        self._demand = self.DeclareVectorInputPort("demand", 1) if on_demand else None
         self._state = self.DeclareAbstractState(AbstractValue.Make(HeldPlanner(None)))
         empty = _TickResult(HeldPlanner(None), np.zeros((0, 2)), np.array([np.inf, 0.0, 0.0]))
         self._step = self.DeclareCacheEntry(
@@ -434,10 +452,16 @@ class DStarLitePlanner(LeafSystem):
             value.set_value(_TickResult(held, held.path, held.stats))
             return
         prev = held.planner
-        work = None if prev is None else self._copy_planner(prev)
-        tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         refused = self._refused(context, held.refused, pose)
+        if (self._demand is not None and self._demand.HasValue(context)
+                and not float(self._demand.Eval(context)[0]) > 0.5):
+            # Nobody reads this tick's path: keep the search state (shared, never mutated).
+            value.set_value(_TickResult(HeldPlanner(prev, tick, _NO_PATH, _SKIPPED, refused),
+                                        _NO_PATH, _SKIPPED))
+            return
+        work = None if prev is None else self._copy_planner(prev)
+        tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
                                          self._radius, self._horizon, self._sweep, self._scratch,
                                          refused_discs(refused))

@@ -11,7 +11,7 @@ import math
 import numpy as np
 from numba import njit
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import Context, LeafSystem
+from pydrake.systems.framework import Context, LeafSystem, ValueProducer
 
 from orr_drake.geometry import (
     points_at_nb,
@@ -206,6 +206,11 @@ class PathSelector(LeafSystem):
     the current detour, the route followed at the last tick, since when the other one has
     been preferred, and the number of route switches).
 
+    ``local_demand`` says whether this tick's decision reads ``local_path`` at all: while
+    the global path is clear, the robot is not held and no detour or committed local route
+    is running, it does not, and ``DStarLitePlanner(on_demand=True)`` need not plan. It
+    depends on every input but ``local_path``, so it can feed the planner without a loop.
+
     Input ports:
         pose_estimate: ``[x, y, theta]``.
         tracks: abstract Tracks.
@@ -216,6 +221,7 @@ class PathSelector(LeafSystem):
         path: abstract ``(K, 2)``.
         selection: ``[1]`` while the local path is followed, else ``[0]``.
         route_switches: ``[n]`` times the followed route changed, as of the last tick.
+        local_demand: ``[1]`` when this tick's decision reads ``local_path``, else ``[0]``.
     """
 
     def __init__(self, clearance: float, distance: float = 3.0, horizon_s: float = 1.0,
@@ -246,6 +252,18 @@ class PathSelector(LeafSystem):
             "route_switches", 1,
             lambda c, o: o.SetFromVector([c.get_discrete_state(self._route).get_value()[2]]),
             {self.xd_ticket()})
+        # Everything the decision reads but the local path (the demand must not depend on it).
+        without_local = {self.input_port_ticket(port.get_index())
+                         for port in (self._pose, self._tracks, self._global, self._blocked)}
+        without_local |= {self.xd_ticket(), self.time_ticket()}
+        self._wish = self.DeclareCacheEntry(
+            "the local path preferred, were there one",
+            ValueProducer(allocate=lambda: AbstractValue.Make(False),
+                          calc=lambda c, v: v.set_value(self._wants_local(c))),
+            without_local)
+        self.DeclareVectorOutputPort("local_demand", 1,
+                                     lambda c, o: o.SetFromVector([float(self._local_demand(c))]),
+                                     {self._wish.ticket(), self.xd_ticket()})
 
     def _stuck(self, context: Context) -> bool:
         return self._blocked.HasValue(context) and float(self._blocked.Eval(context)[0]) >= self._stuck_after
@@ -257,11 +275,8 @@ class PathSelector(LeafSystem):
         last, _, switches = context.get_discrete_state(self._route).get_value()
         state.set_value(self._route, [float(use), pending, switches + float(use != bool(last))])
 
-    def _prefers_local(self, context: Context) -> bool:
-        """The selection rule without commitment."""
-        local = self._local.Eval(context)
-        if len(local) == 0:
-            return False
+    def _wants_local(self, context: Context) -> bool:
+        """The selection rule without commitment, were there a local path."""
         # Held back by the speed governor for a while: detour on D* Lite's path, which is
         # planned from where the robot is and keeps to the middle of gaps.
         if self._stuck(context) or context.get_time() < context.get_discrete_state(
@@ -269,6 +284,17 @@ class PathSelector(LeafSystem):
             return True
         return path_ahead_blocked(self._pose.Eval(context), self._global.Eval(context),
                                   self._tracks.Eval(context), self._clearance, self._distance, self._horizon)
+
+    def _local_demand(self, context: Context) -> bool:
+        """Whether ``_decide`` reads the local path this tick: when the rule wants it, or
+        when commitment keeps the local route followed at the last tick."""
+        if self._wish.Eval(context):
+            return True
+        return self._commit > 0.0 and bool(context.get_discrete_state(self._route).get_value()[0])
+
+    def _prefers_local(self, context: Context) -> bool:
+        """The selection rule without commitment."""
+        return self._wish.Eval(context) and len(self._local.Eval(context)) > 0
 
     def _decide(self, context: Context) -> tuple[bool, float]:
         """``(follow the local path, since when the other route has been preferred)``."""

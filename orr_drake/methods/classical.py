@@ -40,7 +40,7 @@ def add_dstar_chain(
     dt = cfg.control_period_s
     memory = cfg.navigation.blocked_memory_s
     local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(
-        layout, dt=dt, blocked_memory_s=memory))
+        layout, dt=dt, blocked_memory_s=memory, on_demand=cfg.navigation.dstar_on_demand))
     follow = b.AddNamedSystem(follower_name, PathFollower(layout))
     governor = b.AddNamedSystem("speed_governor", SpeedGovernor(
         cfg.sensors.lidar, cfg.robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard))
@@ -124,6 +124,8 @@ def make_classical(layout: Layout, local_planner: LeafSystem | None = None,
         switch_margin=nav.route_switch_margin))
     b.Connect(glob.GetOutputPort("waypoints"), select.GetInputPort("global_path"))
     b.Connect(local.GetOutputPort("local_path"), select.GetInputPort("local_path"))
+    if local.HasInputPort("demand"):
+        b.Connect(select.GetOutputPort("local_demand"), local.GetInputPort("demand"))
     b.Connect(select.GetOutputPort("path"), follow.GetInputPort("path"))
     b.ExportInput(governor.GetInputPort("scan"), "scan")
     b.Connect(governor.GetOutputPort("blocked_time"), select.GetInputPort("blocked_time"))
