@@ -370,6 +370,9 @@ def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
         (["--lr0", "0"], "--lr0 must be a finite number > 0"),
         (["--eps0", "-0.1"], "--eps0 must be a finite number >= 0"),
         (["--target-kl", "inf"], "--target-kl must be"),
+        (["--imitation-floor", "0.1"], "--imitation-floor needs --imitation-coef"),
+        (["--imitation-coef", "1", "--imitation-floor", "2"], "--imitation-floor must be"),
+        (["--imitation-coef", "1", "--imitation-floor", "nan"], "--imitation-floor must be"),
         (["--n-epochs", "0"], "--n-epochs must be >= 1"),
         (["--batch-size", "100"], "must divide --n-steps x --n-envs"),
     ]
@@ -484,6 +487,17 @@ class _BufferCopy(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
+
+
+def test_imitation_weight_decays_to_its_floor():
+    from orr_drake.learning.train import ImitationRegularizer
+
+    plain = ImitationRegularizer(1.0, 1000)
+    assert [plain.coef(t) for t in (0, 500, 1000, 5000)] == [1.0, 0.5, 0.0, 0.0]
+    assert "floor" not in plain.settings()  # the runs from before the floor resume unchanged
+    held = ImitationRegularizer(1.0, 1000, floor=0.1)
+    assert [held.coef(t) for t in (0, 500, 950, 5000)] == [1.0, 0.5, 0.1, 0.1]
+    assert held.settings()["floor"] == 0.1
 
 
 def test_expert_labels_line_up_with_the_rollout_rows_across_episode_ends(tmp_path):

@@ -125,16 +125,27 @@ class ImitationRegularizer:
     """An imitation phase after each PPO update (not in the paper; kickstarting, Schmitt et
     al. 2018, with the ``classical`` planner as the teacher): ``epochs`` passes over the
     rollout in minibatches of ``batch_size``, minimising ``coef(t) · ||μ_a(S) - a_expert||²``
-    with ``coef(t) = coef0 · max(0, 1 - t / decay_steps)`` at env step t, so the policy is
-    held near the planner it was imitated from at first and left to PPO later."""
+    with ``coef(t) = max(floor, coef0 · max(0, 1 - t / decay_steps))`` at env step t, so the
+    policy is held near the planner it was imitated from at first and left to PPO later
+    (``floor`` > 0: never wholly; a behaviour-regularised policy gradient)."""
 
     coef0: float
     decay_steps: int
     epochs: int = 1
     batch_size: int = 128
+    floor: float = 0.0
 
     def coef(self, steps: int) -> float:
-        return self.coef0 * max(0.0, 1.0 - steps / self.decay_steps) if self.decay_steps > 0 else 0.0
+        decayed = self.coef0 * max(0.0, 1.0 - steps / self.decay_steps) if self.decay_steps > 0 else 0.0
+        return max(self.floor, decayed)
+
+    def settings(self) -> dict[str, Any]:
+        """The fields a resumed run must match (``floor`` only where set, so the runs made
+        before it existed resume as they were)."""
+        out = dataclasses_asdict(self)
+        if not self.floor:
+            out.pop("floor")
+        return out
 
 
 class OrrPPO(PPO):
@@ -748,7 +759,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                 "n_envs": n_envs, "seed": seed, "ppo_kwargs": repr(sorted((ppo_kwargs or {}).items())),
                 "critic": critic, "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale}
     if imitation is not None:  # only then: runs without it resume from their checkpoints as before
-        settings["imitation"] = dataclasses_asdict(imitation)
+        settings["imitation"] = imitation.settings()
     model = OrrPPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
@@ -912,6 +923,8 @@ def main(argv: list[str] | None = None) -> int:
                          "toward the classical planner's command (kickstarting; not in the paper; 0: off)")
     ap.add_argument("--imitation-decay-steps", type=int, default=200_000,
                     help="env steps over which --imitation-coef falls linearly to 0")
+    ap.add_argument("--imitation-floor", type=float, default=0.0,
+                    help="the imitation weight never falls below this (0: it falls to 0)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
@@ -959,13 +972,18 @@ def main(argv: list[str] | None = None) -> int:
     if args.dagger_rounds > 0:
         init_policy, extra = _dagger_stage(args, env_kwargs)
     imitation = None
+    if args.imitation_floor != 0.0 and args.imitation_coef == 0.0:
+        ap.error("--imitation-floor needs --imitation-coef (the imitation phase is off without it)")
     if args.imitation_coef != 0.0:
         if not (math.isfinite(args.imitation_coef) and args.imitation_coef > 0):
             ap.error(f"--imitation-coef must be a finite number >= 0, got {args.imitation_coef}")
         if args.imitation_decay_steps < 1:
             ap.error(f"--imitation-decay-steps must be >= 1, got {args.imitation_decay_steps}")
+        if not (math.isfinite(args.imitation_floor) and 0.0 <= args.imitation_floor <= args.imitation_coef):
+            ap.error(f"--imitation-floor must be a finite number in [0, --imitation-coef], "
+                     f"got {args.imitation_floor}")
         imitation = ImitationRegularizer(args.imitation_coef, args.imitation_decay_steps,
-                                         batch_size=args.batch_size)
+                                         batch_size=args.batch_size, floor=args.imitation_floor)
         env_kwargs["expert"] = True
     if not (math.isfinite(args.critic_lr_scale) and args.critic_lr_scale > 0):
         ap.error(f"--critic-lr-scale must be a finite number > 0, got {args.critic_lr_scale}")
