@@ -489,6 +489,24 @@ class _BufferCopy(BaseCallback):
         return True
 
 
+def test_phase_timer_logs_each_rollout_and_the_update_after_it():
+    from orr_drake.learning.train import PhaseTimer
+
+    records: list[tuple[str, float]] = []
+
+    class Recorder(PhaseTimer):
+        logger = type("L", (), {"record": staticmethod(lambda k, v: records.append((k, v)))})()
+
+    timer = Recorder()
+    for _ in range(3):
+        timer.on_rollout_start()
+        timer.on_rollout_end()
+    keys = [k for k, _ in records]
+    assert keys.count("time/rollout_s") == 3 and keys.count("time/update_s") == 2  # none before the first
+    assert all(v >= 0 for _, v in records)
+    assert all(0 <= v <= 1 for k, v in records if k == "time/update_share")
+
+
 def test_imitation_weight_decays_to_its_floor():
     from orr_drake.learning.train import ImitationRegularizer
 

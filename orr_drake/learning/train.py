@@ -303,6 +303,35 @@ class AdaptiveCallback(BaseCallback):
         self.logger.record("adaptive/epsilon", eps)
 
 
+class PhaseTimer(BaseCallback):
+    """Logs the wall time of each rollout (env stepping and the policy's forward passes) and
+    of the update that follows it (``time/rollout_s``, ``time/update_s`` per iteration,
+    ``time/update_share``), so a run's TensorBoard says where its throughput goes. Wall
+    clock only: nothing the training computes depends on it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._rollout_start = self._rollout_end = None
+        self._last_rollout = 0.0
+
+    def _on_rollout_start(self) -> None:
+        now = time.perf_counter()
+        if self._rollout_end is not None:  # the update between the last rollout and this one
+            update = now - self._rollout_end
+            self.logger.record("time/update_s", update)
+            if self._last_rollout > 0:
+                self.logger.record("time/update_share", update / (update + self._last_rollout))
+        self._rollout_start = now
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._rollout_end = time.perf_counter()
+        self._last_rollout = self._rollout_end - self._rollout_start
+        self.logger.record("time/rollout_s", self._last_rollout)
+
+
 class CriticWarmup(BaseCallback):
     """Train only the critic for the first ``steps`` environment steps (not in the paper).
 
@@ -784,7 +813,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                                 adaptive=adaptive_cb, snapshot_every=snapshot_every,
                                 snapshot_dir=out / "snapshots")
     ckpt_cb.wall_prior = float(getattr(model, "orr_wall_prior_s", 0.0))
-    cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, *(callbacks or [])]
+    cbs: list[BaseCallback] = [adaptive_cb, stats_cb, ckpt_cb, PhaseTimer(), *(callbacks or [])]
     if critic_warmup > 0:
         cbs.insert(0, CriticWarmup(critic_warmup))
     if imitation is not None:
