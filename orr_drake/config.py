@@ -348,7 +348,8 @@ class NavigationConfig:
     * ``dstar_on_demand``: D* Lite searches only on the ticks whose decision reads its path
       (the global path blocked ahead, the robot held, a detour or a committed local route
       running: ``PathSelector``'s ``local_demand``); false searches every tick
-      (``controllers.local_planner.DStarLitePlanner``).
+      (``controllers.local_planner.DStarLitePlanner``). On by default: on Table 1's seeds it
+      changed no trajectory (docs/results/dstar_on_demand/).
     """
 
     reverse_guard: bool = True
@@ -362,7 +363,7 @@ class NavigationConfig:
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
-    dstar_on_demand: bool = False
+    dstar_on_demand: bool = True
 
 
 @dataclass

@@ -611,11 +611,11 @@ def test_classical_reads_d_star_lite_only_on_demand(commitment):
     from orr_drake.methods.registry import register_method
     from orr_drake.runner import simulate
 
-    cfg = load_scenario("indoor_dynamic", {"navigation.dstar_on_demand": True,
-                                           "navigation.route_commitment_s": commitment,
+    cfg = load_scenario("indoor_dynamic", {"navigation.route_commitment_s": commitment,
                                            "task.time_limit_s": 12.0})
-    default = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
-    assert not default.GetSubsystemByName("local_planner").HasInputPort("demand")
+    every_tick = load_scenario("indoor_dynamic", {"navigation.dstar_on_demand": False})
+    off = build_navigation_diagram(every_tick, "classical", seed=0).system("method")
+    assert not off.GetSubsystemByName("local_planner").HasInputPort("demand")
     recorder = {}
 
     def method(layout):
@@ -626,6 +626,6 @@ def test_classical_reads_d_star_lite_only_on_demand(commitment):
     simulate(build_navigation_diagram(cfg, "test_recording_classical", seed=4))
     reads = np.array(recorder["local"].reads)
     assert len(reads) > 0 and np.all(reads == 1.0)  # never read on a tick without demand
-    # The stack's own wiring: the selector's demand feeds the planner.
-    ondemand = build_navigation_diagram(cfg, "classical", seed=0).system("method")
+    # The stack's own wiring (the default): the selector's demand feeds the planner.
+    ondemand = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
     assert ondemand.GetSubsystemByName("local_planner").HasInputPort("demand")
