@@ -629,3 +629,22 @@ def test_classical_reads_d_star_lite_only_on_demand(commitment):
     # The stack's own wiring (the default): the selector's demand feeds the planner.
     ondemand = build_navigation_diagram("indoor_dynamic", "classical", seed=0).system("method")
     assert ondemand.GetSubsystemByName("local_planner").HasInputPort("demand")
+
+
+def test_on_demand_plans_for_a_reader_whose_demand_rose_after_the_update(layout):
+    """Skipped at the tick's update, asked for later in the same tick (the governor's hold
+    crossing the threshold in the discrete updates): the reader gets a real path, and the
+    stored state stays the skipped one."""
+    h = Harness(DStarLitePlanner(layout, on_demand=True))
+    demand = h.sys.GetInputPort("demand")
+    demand.FixValue(h.ctx, [0.0])
+    path, stats = h.step(layout.start, _moving(0))  # stores the skip of tick 0
+    assert path.shape == (0, 2) and h.sys.planner(h.ctx) is None
+    h.ctx.SetTime(0.0)  # the same tick, after its update
+    demand.FixValue(h.ctx, [1.0])
+    late = np.array(h.sys.GetOutputPort("local_path").Eval(h.ctx))
+    late_stats = np.array(h.sys.GetOutputPort("planner_stats").Eval(h.ctx))
+    _, _, fresh = planner_step(None, static_cost_grid(layout), layout.goal, layout.start, _moving(0), RES,
+                               layout.scenario.robot.radius)
+    assert late_stats[2] == 1.0 and same_cost(late_stats[0], fresh[0]) and len(late) >= 2
+    assert h.sys.planner(h.ctx) is None  # nothing stored by the reader

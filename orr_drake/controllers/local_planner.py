@@ -446,27 +446,45 @@ class DStarLitePlanner(LeafSystem):
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
         held: HeldPlanner = context.get_abstract_state(self._state).get_value()
         tick = tick_of(context.get_time(), self._dt)
+        pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         if held.tick >= 0 and tick <= held.tick:
             # Drake applies this update before the discrete updates of the same tick read
             # the path: the tick is already planned, so return it instead of planning again.
+            if held.stats is _SKIPPED and self._demanded(context):
+                # Skipped at the update, asked for since (a state the demand reads changed
+                # in this tick's discrete updates): plan for this reader from the stored
+                # state, which stays as stored, so the next tick plans as it would have.
+                work, path, stats = self._plan(context, held.planner, pose, held.refused)
+                value.set_value(_TickResult(held, path, stats))
+                return
             value.set_value(_TickResult(held, held.path, held.stats))
             return
         prev = held.planner
-        pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         refused = self._refused(context, held.refused, pose)
-        if (self._demand is not None and self._demand.HasValue(context)
-                and not float(self._demand.Eval(context)[0]) > 0.5):
+        if not self._demanded(context):
             # Nobody reads this tick's path: keep the search state (shared, never mutated).
             value.set_value(_TickResult(HeldPlanner(prev, tick, _NO_PATH, _SKIPPED, refused),
                                         _NO_PATH, _SKIPPED))
             return
+        work, path, stats = self._plan(context, prev, pose, refused)
+        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused), path, stats))
+
+    def _demanded(self, context: Context) -> bool:
+        """Whether this tick's path is asked for (always, without a ``demand`` input)."""
+        if self._demand is None or not self._demand.HasValue(context):
+            return True
+        return float(self._demand.Eval(context)[0]) > 0.5
+
+    def _plan(self, context: Context, prev: DStarLite | None, pose: np.ndarray,
+              refused: np.ndarray) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
+        """One search on a copy of ``prev`` with this tick's tracks (``planner_step``)."""
         work = None if prev is None else self._copy_planner(prev)
         tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
                                          self._radius, self._horizon, self._sweep, self._scratch,
                                          refused_discs(refused))
         path.flags.writeable = False
-        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused), path, stats))
+        return work, path, stats
 
     def _refused(self, context: Context, refused: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """The refused spots in force after this tick: the held ones not yet expired, plus
