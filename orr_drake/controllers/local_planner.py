@@ -446,7 +446,6 @@ class DStarLitePlanner(LeafSystem):
     def _calc_step(self, context: Context, value: AbstractValue) -> None:
         held: HeldPlanner = context.get_abstract_state(self._state).get_value()
         tick = tick_of(context.get_time(), self._dt)
-        pose = self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
         if held.tick >= 0 and tick <= held.tick:
             # Drake applies this update before the discrete updates of the same tick read
             # the path: the tick is already planned, so return it instead of planning again.
@@ -454,12 +453,13 @@ class DStarLitePlanner(LeafSystem):
                 # Skipped at the update, asked for since (a state the demand reads changed
                 # in this tick's discrete updates): plan for this reader from the stored
                 # state, which stays as stored, so the next tick plans as it would have.
-                work, path, stats = self._plan(context, held.planner, pose, held.refused)
+                work, path, stats = self._plan(context, held.planner, self._pose_of(context), held.refused)
                 value.set_value(_TickResult(held, path, stats))
                 return
             value.set_value(_TickResult(held, held.path, held.stats))
             return
         prev = held.planner
+        pose = self._pose_of(context)
         refused = self._refused(context, held.refused, pose)
         if not self._demanded(context):
             # Nobody reads this tick's path: keep the search state (shared, never mutated).
@@ -468,6 +468,9 @@ class DStarLitePlanner(LeafSystem):
             return
         work, path, stats = self._plan(context, prev, pose, refused)
         value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused), path, stats))
+
+    def _pose_of(self, context: Context) -> np.ndarray:
+        return self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
 
     def _demanded(self, context: Context) -> bool:
         """Whether this tick's path is asked for (always, without a ``demand`` input)."""
