@@ -323,6 +323,49 @@ def grid_astar_nb(occ, penalty, si, sj, gi, gj):  # pragma: no cover
 # of a numpy reference (docs/design.md, determinism): one home for every module's kernels.
 
 
+@njit(cache=True, fastmath=False)
+def occupancy_grid_nb(xs, ys, w, h, boxes, circles, inflate, inflate2, rr, rr2):  # pragma: no cover
+    """``geometry.occupancy_grid_reference``'s loops: the wall bands, then each box's and
+    each circle's window of cells (``np.searchsorted`` bounds) marked where the squared
+    distance is below the squared radius (``inflate2``, ``rr2`` computed by the caller)."""
+    nx, ny = xs.shape[0], ys.shape[0]
+    occ = np.zeros((nx, ny), np.bool_)
+    x_hi, y_hi = w - inflate, h - inflate
+    for i in range(nx):
+        band = xs[i] < inflate or xs[i] > x_hi
+        for j in range(ny):
+            occ[i, j] = band or ys[j] < inflate or ys[j] > y_hi
+    for b in range(boxes.shape[0]):
+        x0, y0, x1, y1 = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]
+        i0 = searchsorted_left_nb(xs, x0 - inflate, 0, nx)
+        i1 = searchsorted_left_nb(xs, x1 + inflate, 0, nx)
+        j0 = searchsorted_left_nb(ys, y0 - inflate, 0, ny)
+        j1 = searchsorted_left_nb(ys, y1 + inflate, 0, ny)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        for i in range(i0, i1):
+            cx = max(max(x0 - xs[i], xs[i] - x1), 0.0)
+            for j in range(j0, j1):
+                cy = max(max(y0 - ys[j], ys[j] - y1), 0.0)
+                if cx * cx + cy * cy < inflate2:
+                    occ[i, j] = True
+    for c in range(circles.shape[0]):
+        px, py, r = circles[c, 0], circles[c, 1], rr[c]
+        i0 = searchsorted_left_nb(xs, px - r, 0, nx)
+        i1 = searchsorted_left_nb(xs, px + r, 0, nx)
+        j0 = searchsorted_left_nb(ys, py - r, 0, ny)
+        j1 = searchsorted_left_nb(ys, py + r, 0, ny)
+        if i0 >= i1 or j0 >= j1:
+            continue
+        for i in range(i0, i1):
+            dx = xs[i] - px
+            for j in range(j0, j1):
+                dy = ys[j] - py
+                if dx * dx + dy * dy < rr2[c]:
+                    occ[i, j] = True
+    return occ
+
+
 @njit(cache=True, error_model="numpy")
 def np_minimum_nb(a, b):  # pragma: no cover
     """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""

@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from orr_drake._kernels import ray_cast_nb, searchsorted_right_nb
+from orr_drake._kernels import occupancy_grid_nb, ray_cast_nb, searchsorted_right_nb
 
 _EMPTY4 = np.zeros((0, 4))
 _EMPTY3 = np.zeros((0, 3))
@@ -202,7 +202,31 @@ def occupancy_grid(
 ) -> np.ndarray:
     """Boolean grid ``(nx, ny)``: True where a cell centre lies within ``inflate`` of a
     shape or of the walls. Cell ``(i, j)`` has centre ``((i + .5) res, (j + .5) res)``.
+
+    Compiled version of ``occupancy_grid_reference`` (the same grid, cell for cell; a reset
+    builds several of them, 3.4 ms each in numpy at ~50 shapes). The squared radii are
+    taken here with the reference's own expressions, so every comparison sees its bits.
     """
+    w, h = size
+    nx, ny = max(int(np.ceil(w / resolution)), 1), max(int(np.ceil(h / resolution)), 1)
+    xs = (np.arange(nx) + 0.5) * resolution
+    ys = (np.arange(ny) + 0.5) * resolution
+    boxes = np.ascontiguousarray(boxes, dtype=float).reshape(-1, 4)
+    circles = np.ascontiguousarray(circles, dtype=float).reshape(-1, 3)
+    rr = np.array([c[2] + inflate for c in circles], dtype=float)
+    rr2 = np.array([r**2 for r in rr], dtype=float)
+    return occupancy_grid_nb(xs, ys, float(w), float(h), boxes, circles, float(inflate),
+                             float(inflate**2), rr, rr2)
+
+
+def occupancy_grid_reference(
+    size: tuple[float, float],
+    boxes: np.ndarray,
+    circles: np.ndarray,
+    inflate: float,
+    resolution: float = 0.1,
+) -> np.ndarray:
+    """``occupancy_grid`` in plain numpy: the reference the compiled one is tested against."""
     w, h = size
     nx, ny = max(int(np.ceil(w / resolution)), 1), max(int(np.ceil(h / resolution)), 1)
     xs = (np.arange(nx) + 0.5) * resolution

@@ -14,6 +14,7 @@ from orr_drake.geometry import (
     grid_cell,
     moving_circle_clearance,
     occupancy_grid,
+    occupancy_grid_reference,
     point_box_distance,
     point_segment_distance,
     ray_cast,
@@ -313,6 +314,32 @@ def test_occupancy_grid_matches_clearance_at_cell_centres(bx, cs, inflate):
     # Cells within rounding of the inflation boundary may go either way.
     near = (np.abs(clear - inflate) < 1e-9).reshape(occ.shape)
     assert np.array_equal(occ[~near], expect[~near])
+
+
+@FAST
+@given(bx=boxes(0, 6), cs=circles(0, 6), inflate=st.floats(0.0, 0.8),
+       res=st.sampled_from([0.05, 0.1, 0.25]), size=st.sampled_from([(10.0, 8.0), (7.3, 12.0), (3, 2)]))
+def test_compiled_occupancy_grid_is_the_reference_cell_for_cell(bx, cs, inflate, res, size):
+    fast = occupancy_grid(size, bx, cs, inflate, res)
+    ref = occupancy_grid_reference(size, bx, cs, inflate, res)
+    assert fast.dtype == ref.dtype and fast.shape == ref.shape
+    assert np.array_equal(fast, ref)
+
+
+def test_compiled_occupancy_grid_matches_on_generated_layouts():
+    # The grids the planners build at a reset, on real layouts: every cell the same.
+    from orr_drake.config import load_scenario
+    from orr_drake.plants.layout import generate_layout
+
+    for name in ("indoor_dynamic", "outdoor_semistructured", "office"):
+        cfg = load_scenario(name)
+        for seed in range(3):
+            lay = generate_layout(cfg, seed)
+            for inflate in (0.0, cfg.robot.radius, cfg.robot.radius + 0.05, np.float64(0.37)):
+                for res in (0.1, 0.2):
+                    fast = occupancy_grid(lay.size, lay.boxes, lay.circles, inflate, res)
+                    assert np.array_equal(fast, occupancy_grid_reference(lay.size, lay.boxes, lay.circles,
+                                                                         inflate, res))
 
 
 def test_occupancy_grid_marks_walls_and_a_box():

@@ -365,6 +365,41 @@ def test_one_point_clearance_is_the_vector_formula_bit_for_bit(name):
     assert one.tobytes() == many.tobytes()
 
 
+def test_region_sample_draws_what_choice_and_uniform_draw():
+    # _sample_in replaces rng.choice(R, p=...) and rng.uniform(lo, hi) by their arithmetic;
+    # the points and the generator's stream must stay bit for bit (layouts, recorded runs).
+    meta = np.random.default_rng(3)
+    for seed in range(300):
+        n = int(meta.integers(2, 7))
+        lo = meta.uniform(-5.0, 5.0, (n, 2))
+        regions = np.hstack([lo, lo + meta.uniform(0.0, 4.0, (n, 2))])
+        margin = float(meta.choice([0.0, 0.1, 0.3]))
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(20):
+            p = layout_module._sample_in(a, regions, margin=margin)
+            areas = np.prod(np.maximum(regions[:, 2:] - regions[:, :2] - 2 * margin, 1e-9), axis=1)
+            k = b.choice(n, p=areas / areas.sum())
+            lo_k = regions[k, :2] + margin
+            q = b.uniform(lo_k, np.maximum(regions[k, 2:] - margin, lo_k))
+            assert p.tobytes() == q.tobytes()
+        assert a.random() == b.random()
+
+
+def test_choice_index_draws_what_rng_choice_draws():
+    # The furniture kind and region draws: rng.choice(n, p=p) replaced, zero weights included.
+    meta = np.random.default_rng(5)
+    for seed in range(400):
+        n = int(meta.integers(1, 8))
+        w = meta.uniform(0.0, 3.0, n) * (meta.random(n) < 0.8)
+        if w.sum() == 0:
+            w[0] = 1.0
+        p = w / w.sum()
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(10):
+            assert layout_module._choice_index(a, p.tolist()) == b.choice(n, p=p)
+        assert a.random() == b.random()
+
+
 def test_one_region_sample_keeps_the_generator_stream():
     # _sample_in skips rng.choice for a single region but must draw what it draws.
     regions = np.array([[0.0, 0.0, 4.0, 3.0]])

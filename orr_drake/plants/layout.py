@@ -8,6 +8,7 @@ scenario and seed always give the same layout, whatever ran before in the proces
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass, field
 
@@ -145,17 +146,51 @@ def regions_or_room(regions: list[Box], size: tuple[float, float]) -> np.ndarray
 
 
 def _sample_in(rng: np.random.Generator, regions: np.ndarray, margin: float = 0.0) -> np.ndarray:
+    """A uniform point in one of ``regions`` (``(R, 4)`` boxes), the region drawn in
+    proportion to its area after ``margin``: the draws of ``rng.choice(R, p=areas / sum)``
+    then ``rng.uniform(lo, hi)``, bit for bit, without their per-call checks (they were
+    ~85 us of a sample's ~95 at every reset; tests/test_layout.py compares the streams)."""
     if len(regions) == 1:
-        # What rng.choice(1, p=[1.0]) does, without its checks (~40 us a call at reset):
-        # it draws one uniform double and returns 0. Drawing it keeps the stream as it was.
+        # rng.choice(1, p=[1.0]) draws one uniform double and returns 0.
         rng.random()
         k = 0
     else:
-        areas = np.prod(np.maximum(regions[:, 2:] - regions[:, :2] - 2 * margin, 1e-9), axis=1)
-        k = rng.choice(len(regions), p=areas / areas.sum())
+        k = _choice_index(rng, _region_shares(regions, margin))
     lo = regions[k, :2] + margin
     hi = np.maximum(regions[k, 2:] - margin, lo)
-    return rng.uniform(lo, hi)
+    # rng.uniform(lo, hi) is lo + (hi - lo) * one double per element, in order.
+    return lo + (hi - lo) * rng.random(2)
+
+
+#: ``_region_shares`` by (regions' bytes, margin): a reset samples the same few region sets
+#: hundreds of times. Bounded: cleared when it grows past ``_SHARES_MAX`` entries.
+_SHARES: dict[tuple[bytes, str, tuple[int, ...], float], list[float]] = {}
+_SHARES_MAX = 256
+
+
+def _region_shares(regions: np.ndarray, margin: float) -> list[float]:
+    """Each region's share of the total area after ``margin`` (``p`` of the region draw)."""
+    key = (regions.tobytes(), regions.dtype.str, regions.shape, float(margin))
+    shares = _SHARES.get(key)
+    if shares is None:
+        areas = np.prod(np.maximum(regions[:, 2:] - regions[:, :2] - 2 * margin, 1e-9), axis=1)
+        shares = (areas / areas.sum()).tolist()
+        if len(_SHARES) >= _SHARES_MAX:
+            _SHARES.clear()
+        _SHARES[key] = shares
+    return shares
+
+
+def _choice_index(rng: np.random.Generator, p: list[float]) -> int:
+    """``rng.choice(len(p), p=p)`` for a valid ``p``: the first index whose normalised
+    cumulative sum exceeds one uniform double (numpy's own cumsum, normalisation and
+    right-sided search, in Python floats: the same IEEE operations in the same order)."""
+    cdf, acc = [], 0.0
+    for x in p:
+        acc += x
+        cdf.append(acc)
+    total = cdf[-1]
+    return bisect.bisect_right([c / total for c in cdf], rng.random())
 
 
 def _box_array(boxes: list[Box]) -> np.ndarray:
@@ -218,7 +253,7 @@ def _place_furniture(
         if misses >= SATURATED:
             break  # the regions are full: the rest would only burn tries (minutes at high density)
         misses += 1
-        kind = st.kinds[rng.choice(len(st.kinds), p=weights)]
+        kind = st.kinds[_choice_index(rng, weights.tolist())]  # rng.choice(len(kinds), p=weights)
         # Overlap tests use bounding circles for circles and exact boxes for boxes.
         all_boxes = np.vstack([fixed_boxes, *boxes]) if boxes else fixed_boxes
         all_circles = np.vstack([fixed_circles, *circles]) if circles else fixed_circles
