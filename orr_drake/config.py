@@ -336,7 +336,11 @@ class NavigationConfig:
       ``evasion_margin`` m of the robot in the next ``evasion_horizon_s`` s, even when they
       do not yield (``controllers.evasion``); in ``orr`` a threat also hands over to the
       fallback. ``evasion_uncertainty``: each prediction's disc widens by that many σ of
-      the object's tracked velocity per second ahead.
+      the object's tracked velocity per second ahead. ``evasion_restart``: it also widens
+      by this many m/s per m/s that the object moves slower than a walking pace (1 m/s,
+      ``controllers.evasion.WALK_SPEED``): a person who slows down at a goal or stands may
+      set off in any direction, which a constant-velocity prediction cannot see; 0 (the
+      default) is off.
     * ``blocked_memory_s``: where the speed governor has held the robot for a second, the
       spot just ahead of it stays blocked in D* Lite's grid this long, so that the detour
       goes another way instead of back into a gap the governor will not pass
@@ -360,6 +364,7 @@ class NavigationConfig:
     evasion_horizon_s: float = 2.0
     evasion_margin: float = 0.15
     evasion_uncertainty: float = 1.0
+    evasion_restart: float = 0.0
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
@@ -403,7 +408,7 @@ _NON_NEGATIVE = {
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
     "jitter", "guard_margin", "route_commitment_s", "route_switch_margin", "evasion_margin",
-    "evasion_uncertainty", "blocked_memory_s",
+    "evasion_uncertainty", "evasion_restart", "blocked_memory_s",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -563,7 +568,8 @@ LIMITS: dict[str, float] = {
     "fleet.deadlock_window_s": 600.0,
     "navigation.route_commitment_s": 600.0, "navigation.route_switch_margin": 100.0,
     "navigation.evasion_horizon_s": 10.0, "navigation.evasion_margin": 5.0,
-    "navigation.evasion_uncertainty": 10.0, "navigation.blocked_memory_s": 600.0,
+    "navigation.evasion_uncertainty": 10.0, "navigation.evasion_restart": 10.0,
+    "navigation.blocked_memory_s": 600.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1,

@@ -7,7 +7,13 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 
 from orr_drake.config import LidarConfig, load_scenario
-from orr_drake.controllers.evasion import EvasionGuard, evasive_command, predicted_gap
+from orr_drake.controllers.evasion import (
+    WALK_SPEED,
+    EvasionGuard,
+    evasive_command,
+    predicted_gap,
+    restart_growth,
+)
 from orr_drake.objects import DYNAMIC, STATIC, Tracks, kind_code
 from orr_drake.systems.lidar import beam_angles, simulate_scan
 
@@ -94,6 +100,42 @@ def test_an_uncertain_velocity_widens_the_prediction_into_a_threat():
     assert vague[2]
     assert predicted_gap(POSE, 0.0, 0.0, person, vel, r, 0.25, TIMES, np.array([0.3])) < predicted_gap(
         POSE, 0.0, 0.0, person, vel, r, 0.25, TIMES)
+
+
+def test_restart_growth_widens_slow_objects_only():
+    vel = np.array([[0.0, 0.0], [0.3, 0.0], [0.0, WALK_SPEED], [1.2, 0.0]])
+    expect = [0.5 * WALK_SPEED, 0.5 * (WALK_SPEED - 0.3), 0.0, 0.0]
+    np.testing.assert_allclose(restart_growth(vel, 0.5), expect)
+    assert restart_growth(np.zeros((0, 2)), 0.5).shape == (0,)
+    assert not restart_growth(vel, 0.0).any()
+
+
+def _guard_threat(restart: float) -> float:
+    """The guard's threat flag for a person standing 1 m to the left of a standing robot."""
+    cfg = load_scenario("office")
+    guard = EvasionGuard(cfg, restart=restart)
+    ctx = guard.CreateDefaultContext()
+    guard.GetInputPort("velocity_reference").FixValue(ctx, [0.0, 0.0])
+    guard.GetInputPort("pose_estimate").FixValue(ctx, [0.0, 0.0, 0.0])
+    guard.GetInputPort("scan").FixValue(ctx, np.full(cfg.sensors.lidar.beams, np.inf))
+    tracks = Tracks(np.array([1]), np.array([DYNAMIC]), np.array([kind_code("pedestrian")]),
+                    np.array([[0.0, 1.0]]), np.array([[0.05, 0.0]]), np.zeros((1, 2)), np.full((1, 2), 0.25),
+                    np.zeros((1, 6, 6)), np.ones(1), np.array([1]))
+    guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
+    return float(guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[1])
+
+
+def test_a_standing_person_is_a_threat_only_with_restart():
+    # 1 m to the left and barely moving: no threat on a constant-velocity prediction; with
+    # restart, the disc of someone who may set off anywhere reaches the robot in the horizon.
+    assert _guard_threat(0.0) == 0.0
+    assert _guard_threat(0.5) == 1.0
+    try:
+        EvasionGuard(load_scenario("office"), restart=-0.1)
+    except ValueError as e:
+        assert "restart" in str(e)
+    else:
+        raise AssertionError("a negative restart must be refused")
 
 
 def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():

@@ -55,6 +55,19 @@ SWITCH_COST = 0.3
 REVERSAL_TIME = 0.3
 
 
+#: A person's usual walking pace (m/s; CrowdNav's preferred speed): an object moving slower
+#: may set off in any direction (``EvasionGuard``'s ``restart``).
+WALK_SPEED = 1.0
+
+
+def restart_growth(velocities: np.ndarray, restart: float, walk_speed: float = WALK_SPEED) -> np.ndarray:
+    """How fast (m/s) each predicted disc widens because its object moves slower than
+    ``walk_speed``: ``restart · max(0, walk_speed − |v|)`` (a standing person may walk off
+    anywhere; a walking one keeps to its line)."""
+    speed = np.hypot(velocities[:, 0], velocities[:, 1]) if len(velocities) else np.zeros(0)
+    return restart * np.maximum(walk_speed - speed, 0.0)
+
+
 #: Escape headings tried, relative to the robot's heading (rad): every 30°.
 ESCAPE_HEADINGS = np.deg2rad(np.arange(-150.0, 181.0, 30.0))
 #: Gain (1/s) of the turn toward an escape heading: ``w = clip(gain · error, ±w_max)``.
@@ -271,7 +284,8 @@ def scan_movers(scan_tracks: Tracks, tracks: Tracks, min_speed: float = MIN_SCAN
 
 class EvasionGuard(LeafSystem):
     """``evasive_command`` on the method's command each tick, each object's predicted disc
-    widened by ``uncertainty`` σ of its tracked velocity per second ahead. Direct feedthrough.
+    widened by ``uncertainty`` σ of its tracked velocity per second ahead, and by
+    ``restart_growth`` where it moves slower than a walking pace. Direct feedthrough.
 
     Input ports:
         velocity_reference: ``[v, w]``.
@@ -289,13 +303,15 @@ class EvasionGuard(LeafSystem):
     """
 
     def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15,
-                 uncertainty: float = 1.0, layout: Layout | None = None) -> None:
+                 uncertainty: float = 1.0, layout: Layout | None = None, restart: float = 0.0) -> None:
         super().__init__()
         # The static map the driven paths must keep off (``evasive_command``'s map_clearance).
         self._map_clearance = layout.static_clearance if layout is not None else None
-        if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0):
-            raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin and uncertainty >= 0")
+        if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0 and restart >= 0):
+            raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin, uncertainty and "
+                             f"restart >= 0")
         self._uncertainty = float(uncertainty)
+        self._restart = float(restart)
         robot = cfg.robot
         self._radius, self._w_max = float(robot.radius), float(robot.w_max)
         self._v_limits = (float(robot.v_min), float(robot.v_max))
@@ -339,10 +355,13 @@ class EvasionGuard(LeafSystem):
             if len(spos):
                 pos, vel = np.vstack([pos, spos]), np.vstack([vel, svel])
                 radii, sig = np.concatenate([radii, sradii]), np.concatenate([sig, ssig])
+        growth = self._uncertainty * sig
+        if self._restart > 0.0:
+            growth = growth + restart_growth(vel, self._restart)
         v2, w2, now = evasive_command(
             v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
-            self._w_max, self._horizon, self._margin, self._uncertainty * sig, float(turn) if threat else 0.0,
+            self._w_max, self._horizon, self._margin, growth, float(turn) if threat else 0.0,
             self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance,
             float(v_out) if threat else 0.0)
         value.set_value(np.array([v2, w2, float(now)]))
@@ -376,6 +395,6 @@ class EvasionGuard(LeafSystem):
 
 
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST",
-           "EvasionGuard", "driven_paths", "evasive_command", "gap_profile", "gaps_along",
+           "WALK_SPEED", "EvasionGuard", "driven_paths", "evasive_command", "gap_profile", "gaps_along",
            "moving_tracks",
-           "predicted_gap", "scan_movers"]
+           "predicted_gap", "restart_growth", "scan_movers"]
