@@ -323,6 +323,14 @@ def grid_astar_nb(occ, penalty, si, sj, gi, gj):  # pragma: no cover
 # of a numpy reference (docs/design.md, determinism): one home for every module's kernels.
 
 
+@njit(cache=True, inline="always")
+def _cell_window_nb(xs, ys, x_lo, x_hi, y_lo, y_hi):  # pragma: no cover
+    """``np.searchsorted`` (left) of the window's bounds in the sorted cell centres."""
+    nx, ny = xs.shape[0], ys.shape[0]
+    return (searchsorted_left_nb(xs, x_lo, 0, nx), searchsorted_left_nb(xs, x_hi, 0, nx),
+            searchsorted_left_nb(ys, y_lo, 0, ny), searchsorted_left_nb(ys, y_hi, 0, ny))
+
+
 @njit(cache=True, fastmath=False)
 def occupancy_grid_nb(xs, ys, w, h, boxes, circles, inflate, inflate2, rr, rr2):  # pragma: no cover
     """``geometry.occupancy_grid_reference``'s loops: the wall bands, then each box's and
@@ -337,10 +345,7 @@ def occupancy_grid_nb(xs, ys, w, h, boxes, circles, inflate, inflate2, rr, rr2):
             occ[i, j] = band or ys[j] < inflate or ys[j] > y_hi
     for b in range(boxes.shape[0]):
         x0, y0, x1, y1 = boxes[b, 0], boxes[b, 1], boxes[b, 2], boxes[b, 3]
-        i0 = searchsorted_left_nb(xs, x0 - inflate, 0, nx)
-        i1 = searchsorted_left_nb(xs, x1 + inflate, 0, nx)
-        j0 = searchsorted_left_nb(ys, y0 - inflate, 0, ny)
-        j1 = searchsorted_left_nb(ys, y1 + inflate, 0, ny)
+        i0, i1, j0, j1 = _cell_window_nb(xs, ys, x0 - inflate, x1 + inflate, y0 - inflate, y1 + inflate)
         if i0 >= i1 or j0 >= j1:
             continue
         for i in range(i0, i1):
@@ -351,10 +356,7 @@ def occupancy_grid_nb(xs, ys, w, h, boxes, circles, inflate, inflate2, rr, rr2):
                     occ[i, j] = True
     for c in range(circles.shape[0]):
         px, py, r = circles[c, 0], circles[c, 1], rr[c]
-        i0 = searchsorted_left_nb(xs, px - r, 0, nx)
-        i1 = searchsorted_left_nb(xs, px + r, 0, nx)
-        j0 = searchsorted_left_nb(ys, py - r, 0, ny)
-        j1 = searchsorted_left_nb(ys, py + r, 0, ny)
+        i0, i1, j0, j1 = _cell_window_nb(xs, ys, px - r, px + r, py - r, py + r)
         if i0 >= i1 or j0 >= j1:
             continue
         for i in range(i0, i1):

@@ -193,6 +193,13 @@ def moving_circle_clearance(
     return np.linalg.norm(p + s[:, None] * q, axis=1)
 
 
+def grid_centres(size: tuple[float, float], resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cell-centre coordinates ``xs (nx,)``, ``ys (ny,)`` of the grid over ``size`` at
+    ``resolution`` (at least one cell a side): ``(i + 0.5) · resolution``."""
+    nx, ny = max(int(np.ceil(size[0] / resolution)), 1), max(int(np.ceil(size[1] / resolution)), 1)
+    return (np.arange(nx) + 0.5) * resolution, (np.arange(ny) + 0.5) * resolution
+
+
 def occupancy_grid(
     size: tuple[float, float],
     boxes: np.ndarray,
@@ -208,9 +215,7 @@ def occupancy_grid(
     taken here with the reference's own expressions, so every comparison sees its bits.
     """
     w, h = size
-    nx, ny = max(int(np.ceil(w / resolution)), 1), max(int(np.ceil(h / resolution)), 1)
-    xs = (np.arange(nx) + 0.5) * resolution
-    ys = (np.arange(ny) + 0.5) * resolution
+    xs, ys = grid_centres(size, resolution)
     boxes = np.ascontiguousarray(boxes, dtype=float).reshape(-1, 4)
     circles = np.ascontiguousarray(circles, dtype=float).reshape(-1, 3)
     rr = np.array([c[2] + inflate for c in circles], dtype=float)
@@ -228,9 +233,7 @@ def occupancy_grid_reference(
 ) -> np.ndarray:
     """``occupancy_grid`` in plain numpy: the reference the compiled one is tested against."""
     w, h = size
-    nx, ny = max(int(np.ceil(w / resolution)), 1), max(int(np.ceil(h / resolution)), 1)
-    xs = (np.arange(nx) + 0.5) * resolution
-    ys = (np.arange(ny) + 0.5) * resolution
+    xs, ys = grid_centres(size, resolution)
     occ = (xs[:, None] < inflate) | (xs[:, None] > w - inflate)
     occ = occ | (ys[None, :] < inflate) | (ys[None, :] > h - inflate)
     for bx in boxes:
