@@ -4,6 +4,7 @@ evasive command against an object that does not yield."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from pydrake.common.value import AbstractValue
 
 from orr_drake.config import LidarConfig, load_scenario
@@ -130,12 +131,8 @@ def test_a_standing_person_is_a_threat_only_with_restart():
     # restart, the disc of someone who may set off anywhere reaches the robot in the horizon.
     assert _guard_threat(0.0) == 0.0
     assert _guard_threat(0.5) == 1.0
-    try:
+    with pytest.raises(ValueError, match="restart"):
         EvasionGuard(load_scenario("office"), restart=-0.1)
-    except ValueError as e:
-        assert "restart" in str(e)
-    else:
-        raise AssertionError("a negative restart must be refused")
 
 
 def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():
