@@ -368,6 +368,56 @@ def occupancy_grid_nb(xs, ys, w, h, boxes, circles, inflate, inflate2, rr, rr2):
     return occ
 
 
+@njit(cache=True, inline="always")
+def _grid_free_nb(free, inv, x, y):  # pragma: no cover
+    """The planner's state check: the cell under ``(x, y)`` (truncated, as ``int()``) is free."""
+    i, j = int(x * inv), int(y * inv)
+    return 0 <= i < free.shape[0] and 0 <= j < free.shape[1] and free[i, j]
+
+
+@njit(cache=True, fastmath=False)
+def grid_motion_free_nb(free, inv, x1, y1, x2, y2, longest):  # pragma: no cover
+    """OMPL's ``DiscreteMotionValidator::checkMotion(s1, s2)`` in R² over a free-cell grid:
+    ``s2`` and the interpolated states ``s1 + (s2 - s1)·k/n``, ``k = 1 … n − 1``, with
+    ``n = ceil(|s2 − s1| / longest)`` (``validSegmentCount``), all free. ``s1`` is assumed
+    valid, as OMPL does. The same states and the same floating-point steps as OMPL's, so the
+    same answer; one call per motion instead of one Python callback per state."""
+    if not _grid_free_nb(free, inv, x2, y2):
+        return False
+    dx, dy = x2 - x1, y2 - y1
+    n = int(math.ceil(math.sqrt(dx * dx + dy * dy) / longest))
+    for k in range(1, n):
+        t = k / n
+        if not _grid_free_nb(free, inv, x1 + dx * t, y1 + dy * t):
+            return False
+    return True
+
+
+@njit(cache=True)
+def grid_reachable_nb(free, si, sj, gi, gj, reach):  # pragma: no cover
+    """Whether free cell ``(gi, gj)`` is reachable from free cell ``(si, sj)`` by steps of at
+    most ``reach`` cells in each axis, every cell on the way free (a breadth-first fill)."""
+    nx, ny = free.shape
+    if not (free[si, sj] and free[gi, gj]):
+        return False
+    seen = np.zeros((nx, ny), np.bool_)
+    queue = np.empty(nx * ny, np.int64)
+    seen[si, sj] = True
+    queue[0], head, tail = si * ny + sj, 0, 1
+    while head < tail:
+        ci, cj = queue[head] // ny, queue[head] % ny
+        head += 1
+        if ci == gi and cj == gj:
+            return True
+        for ni in range(max(ci - reach, 0), min(ci + reach + 1, nx)):
+            for nj in range(max(cj - reach, 0), min(cj + reach + 1, ny)):
+                if free[ni, nj] and not seen[ni, nj]:
+                    seen[ni, nj] = True
+                    queue[tail] = ni * ny + nj
+                    tail += 1
+    return False
+
+
 @njit(cache=True, error_model="numpy")
 def np_minimum_nb(a, b):  # pragma: no cover
     """``np.minimum(a, b)``: NaN propagates; ``b`` on ties (signed zeros)."""

@@ -180,3 +180,82 @@ def test_points_at_is_point_at_bit_for_bit():
         ss = np.concatenate([[0.0, cum[-1], cum[1], -0.5, cum[-1] + 0.5], rng.uniform(0, cum[-1], 20)])
         expected = np.array([point_at(path, cum, x) for x in ss])
         np.testing.assert_array_equal(points_at(path, cum, ss), expected)
+
+
+def test_grid_motion_kernel_is_ompls_discrete_motion_validator(layouts):
+    """``grid_motion_free_nb`` gives the answer of OMPL's own ``DiscreteMotionValidator`` over
+    the same grid check, motion for motion, including motions that graze a blocked cell."""
+    ob = pytest.importorskip("ompl.base")
+    from orr_drake._kernels import grid_motion_free_nb
+    from orr_drake.geometry import occupancy_grid
+
+    layout = layouts[("indoor_dynamic", 3)]
+    res, lo = 0.05, 0.3
+    free = ~occupancy_grid(layout.size, layout.boxes, layout.circles, 0.3 + res * np.sqrt(0.5), res)
+    rows, inv, (nx, ny) = free.tolist(), 1.0 / res, free.shape
+    space = ob.RealVectorStateSpace(2)
+    bounds = ob.RealVectorBounds(2)
+    for k in range(2):
+        bounds.setLow(k, lo)
+        bounds.setHigh(k, layout.size[k] - lo)
+    space.setBounds(bounds)
+    si = ob.SpaceInformation(space)
+
+    def valid(s) -> bool:  # the planner's own check
+        i, j = int(s[0] * inv), int(s[1] * inv)
+        return 0 <= i < nx and 0 <= j < ny and rows[i][j]
+
+    si.setStateValidityChecker(valid)
+    si.setStateValidityCheckingResolution(res / max(layout.size))
+    si.setup()
+    longest = space.getLongestValidSegmentLength()
+    rng = np.random.default_rng(0)
+    s1, s2 = space.allocState(), space.allocState()
+    answers = {True: 0, False: 0}
+    for _ in range(3000):
+        a = rng.uniform(lo, np.asarray(layout.size) - lo)
+        while not free[int(a[0] * inv), int(a[1] * inv)]:
+            a = rng.uniform(lo, np.asarray(layout.size) - lo)
+        b = np.clip(a + rng.normal(0.0, 1.0, 2), lo, np.asarray(layout.size) - lo)
+        s1[0], s1[1], s2[0], s2[1] = float(a[0]), float(a[1]), float(b[0]), float(b[1])
+        expected = si.checkMotion(s1, s2)
+        assert grid_motion_free_nb(free, inv, a[0], a[1], b[0], b[1], longest) == expected, (a, b)
+        answers[expected] += 1
+    assert min(answers.values()) > 300  # both answers well exercised
+
+
+@pytest.mark.parametrize("name,seeds", [("indoor_dynamic", (0, 1, 2, 9)), ("office", (0, 1, 2)),
+                                        ("outdoor_semistructured", (0, 4))])
+def test_fast_ompl_plans_the_same_paths(layouts, name, seeds):
+    """RRT* and the simplifier with the compiled motion validator return OMPL's default
+    validator's paths exactly (every answer is the same, so every random draw is too), and
+    the reachability fill skips only searches that find nothing (most indoor layouts)."""
+    pytest.importorskip("ompl")
+    from orr_drake.controllers.global_planner import DEFAULT_MARGIN, _ompl_path
+
+    planned = 0
+    for seed in seeds:
+        layout = layouts[(name, seed)]
+        clear = layout.scenario.robot.radius + DEFAULT_MARGIN
+        start, goal = np.asarray(layout.start[:2], float), np.asarray(layout.goal, float)
+        paths = [_ompl_path(layout, start, goal, clear, seed, 1.2, 4000, 300, 0.05, "rrtstar",
+                            fast=f) for f in (False, True)]
+        if paths[0] is None:
+            assert paths[1] is None, (name, seed)
+            continue
+        planned += 1
+        assert np.array_equal(paths[0], paths[1]), (name, seed)
+    assert planned >= (1 if name == "indoor_dynamic" else 2)
+
+
+@pytest.mark.parametrize("thickness,reach,expected", [(1, 1, False), (1, 2, True), (2, 2, False),
+                                                      (2, 3, True), (0, 1, True)])
+def test_grid_reachable_steps_over_walls_thinner_than_its_reach(thickness, reach, expected):
+    from orr_drake._kernels import grid_reachable_nb
+
+    free = np.ones((12, 9), dtype=bool)
+    free[5:5 + thickness, :] = False  # a wall across the grid, ``thickness`` cells thick
+    assert grid_reachable_nb(free, 1, 4, 10, 4, reach) == expected
+    assert grid_reachable_nb(free, 1, 4, 1, 8, 1)  # same side: always
+    free[10, 4] = False
+    assert not grid_reachable_nb(free, 1, 4, 10, 4, 5)  # a blocked goal cell: never

@@ -18,7 +18,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem
 
-from orr_drake._kernels import grid_astar_nb
+from orr_drake._kernels import grid_astar_nb, grid_motion_free_nb, grid_reachable_nb
 from orr_drake.geometry import grid_cell, occupancy_grid
 from orr_drake.plants.layout import Layout
 
@@ -165,10 +165,54 @@ def grid_astar_path(
                           radius if shortcut_radius is None else shortcut_radius)
 
 
+def _may_connect(free: np.ndarray, inv: float, start: np.ndarray, goal: np.ndarray,
+                 longest: float) -> bool:
+    """False only when no OMPL path over the free cells ``free`` can join start and goal.
+
+    Every path OMPL accepts is a chain of checked states, each in a free cell and each at
+    most ``longest`` from the next (a motion of length d is checked every d / ceil(d /
+    longest)). Two points at most ``longest`` apart lie in cells at most
+    ``floor(longest / res) + 1`` apart in each axis, so when the fill with steps of that many
+    cells never meets the goal's cell, neither can RRT*: it would spend its whole iteration
+    budget and return nothing (most indoor layouts at the full margin, which the grid
+    fallback then plans with smaller margins). True otherwise, when OMPL decides."""
+    reach = int(longest * inv + 1e-9) + 1
+    si_, sj_ = int(start[0] * inv), int(start[1] * inv)
+    gi_, gj_ = int(goal[0] * inv), int(goal[1] * inv)
+    nx, ny = free.shape
+    if not (0 <= si_ < nx and 0 <= sj_ < ny and 0 <= gi_ < nx and 0 <= gj_ < ny):
+        return True  # outside the grid: leave it to OMPL
+    return bool(grid_reachable_nb(free, si_, sj_, gi_, gj_, reach))
+
+
+_MOTION_VALIDATOR_CLASS: list[type] = []
+
+
+def _grid_motion_validator(ob, si, free: np.ndarray, inv: float):
+    """An OMPL ``MotionValidator`` whose ``checkMotion(s1, s2)`` is one compiled call
+    (``_kernels.grid_motion_free_nb``) instead of one Python validity callback per
+    interpolated state: the same states checked as OMPL's ``DiscreteMotionValidator``, so
+    the same answers and the same plans (tests compare both), at a fraction of the cost."""
+    if not _MOTION_VALIDATOR_CLASS:
+        class GridMotionValidator(ob.MotionValidator):
+            def __init__(self, si, free: np.ndarray, inv: float) -> None:
+                super().__init__(si)
+                self.free, self.inv, self.longest = free, inv, 0.0
+
+            def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 (OMPL's name)
+                if last_valid:  # the overload reporting the last valid state: not used here
+                    raise NotImplementedError("checkMotion with lastValid")
+                return grid_motion_free_nb(self.free, self.inv, s1[0], s1[1], s2[0], s2[1],
+                                           self.longest)
+
+        _MOTION_VALIDATOR_CLASS.append(GridMotionValidator)
+    return _MOTION_VALIDATOR_CLASS[0](si, free, inv)
+
+
 def _ompl_path(
     layout: Layout, start: np.ndarray, goal: np.ndarray, radius: float, seed: int,
     cost_factor: float, max_iterations: int, extra_iterations: int, check_resolution: float,
-    planner_name: str,
+    planner_name: str, fast: bool = True,
 ) -> np.ndarray | None:
     from ompl import base as ob
     from ompl import geometric as og
@@ -203,7 +247,16 @@ def _ompl_path(
         si.setStateValidityChecker(valid)
         extent = max(layout.size)
         si.setStateValidityCheckingResolution(check_resolution / extent)
+        # ``fast=False``: OMPL's own motion checks and no fill, the reference tests compare with.
+        motions = _grid_motion_validator(ob, si, free, inv) if fast else None
+        if motions is not None:
+            si.setMotionValidator(motions)
         si.setup()
+        longest = space.getLongestValidSegmentLength()  # known after setup
+        if motions is not None:
+            motions.longest = longest
+        if fast and not _may_connect(free, inv, start, goal, longest):
+            return None  # what RRT* would return after its whole iteration budget
         s = space.allocState()
         s[0], s[1] = float(start[0]), float(start[1])
         g = space.allocState()
