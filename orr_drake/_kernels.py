@@ -396,25 +396,26 @@ def grid_motion_free_nb(free, inv, x1, y1, x2, y2, longest):  # pragma: no cover
 @njit(cache=True)
 def grid_reachable_nb(free, si, sj, gi, gj, reach):  # pragma: no cover
     """Whether free cell ``(gi, gj)`` is reachable from free cell ``(si, sj)`` by steps of at
-    most ``reach`` cells in each axis, every cell on the way free (a breadth-first fill)."""
+    most ``reach`` cells in each axis, every cell on the way free.
+
+    A greedy best-first search (nearest to the goal first): exact, as any complete search of
+    the component is, and quick both ways here: in open scenes it runs nearly straight to
+    the goal, and where the goal is cut off the start's component is small."""
     nx, ny = free.shape
     if not (free[si, sj] and free[gi, gj]):
         return False
     seen = np.zeros((nx, ny), np.bool_)
-    queue = np.empty(nx * ny, np.int64)
     seen[si, sj] = True
-    queue[0], head, tail = si * ny + sj, 0, 1
-    while head < tail:
-        ci, cj = queue[head] // ny, queue[head] % ny
-        head += 1
+    heap = [(float((si - gi) ** 2 + (sj - gj) ** 2), si, sj)]
+    while len(heap) > 0:
+        _, ci, cj = heapq.heappop(heap)
         if ci == gi and cj == gj:
             return True
         for ni in range(max(ci - reach, 0), min(ci + reach + 1, nx)):
             for nj in range(max(cj - reach, 0), min(cj + reach + 1, ny)):
                 if free[ni, nj] and not seen[ni, nj]:
                     seen[ni, nj] = True
-                    queue[tail] = ni * ny + nj
-                    tail += 1
+                    heapq.heappush(heap, (float((ni - gi) ** 2 + (nj - gj) ** 2), ni, nj))
     return False
 
 
