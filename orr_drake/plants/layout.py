@@ -156,10 +156,14 @@ def _sample_in(rng: np.random.Generator, regions: np.ndarray, margin: float = 0.
         k = 0
     else:
         k = _choice_index(rng, _region_shares(regions, margin))
-    lo = regions[k, :2] + margin
-    hi = np.maximum(regions[k, 2:] - margin, lo)
+    # In Python floats: the same IEEE operations as the arrays' (np.maximum is ``max`` here,
+    # no NaN), at a fraction of the per-call cost (a reset samples ~700 points).
+    x0, y0, x1, y1 = regions[k].tolist()
+    lx, ly = x0 + margin, y0 + margin
+    hx, hy = max(x1 - margin, lx), max(y1 - margin, ly)
     # rng.uniform(lo, hi) is lo + (hi - lo) * one double per element, in order.
-    return lo + (hi - lo) * rng.random(2)
+    u, v = rng.random(2).tolist()
+    return np.array([lx + (hx - lx) * u, ly + (hy - ly) * v])
 
 
 #: ``_region_shares`` by (regions' bytes, margin): a reset samples the same few region sets
