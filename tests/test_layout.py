@@ -410,3 +410,28 @@ def test_one_region_sample_keeps_the_generator_stream():
         q = b.uniform(regions[k, :2] + 0.2, np.maximum(regions[k, 2:] - 0.2, regions[k, :2] + 0.2))
         assert p.tobytes() == q.tobytes()
     assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("scenario", ["indoor_dynamic", "outdoor_semistructured", "campus"])
+def test_compiled_free_points_are_the_python_loops_points(scenario):
+    # The world's candidate goals: one compiled call for n sample_free_point calls. The same
+    # points and the same generator stream (numba's Generator draws numpy's doubles), with
+    # one region and several, found and not found (a radius too wide for some tries).
+    from orr_drake.seeding import episode_rng
+
+    cfg = load_scenario(scenario)
+    misses = 0
+    for seed in range(4):
+        lay = generate_layout(cfg, seed)
+        room = layout_module.regions_or_room([], lay.size)
+        walkways = layout_module.regions_or_room(cfg.pedestrians.regions, lay.size)
+        two = np.array([[0.0, 0.0, 3.0, 3.0], [4.0, 4.0, 9.0, 6.0]])
+        for regions, radius, tries in [(room, 0.3, 10), (walkways, 0.3, 10), (two, 1.2, 2)]:
+            a, b = episode_rng(seed, 9, 1), episode_rng(seed, 9, 1)
+            fast = layout_module.sample_free_points(a, lay, radius, regions, 64, tries)
+            slow = [layout_module.sample_free_point(b, lay, radius, regions, tries=tries) for _ in range(64)]
+            slow = np.array([p for p in slow if p is not None]).reshape(-1, 2)
+            assert fast.tobytes() == slow.tobytes(), (scenario, seed, radius)
+            assert a.random() == b.random()
+            misses += 64 - len(slow)
+    assert misses > 0  # the not-found branch ran too

@@ -197,6 +197,62 @@ def _choice_index(rng: np.random.Generator, p: list[float]) -> int:
     return bisect.bisect_right([c / total for c in cdf], rng.random())
 
 
+@njit(cache=True)
+def _sample_in_nb(rng, regions, shares, margin):  # pragma: no cover - compiled
+    """``_sample_in`` compiled: numba's ``Generator.random`` draws numpy's own doubles from
+    the same bit generator, so the stream and every operation are the reference's."""
+    if regions.shape[0] == 1:
+        rng.random()
+        k = 0
+    else:
+        acc, total = 0.0, 0.0
+        for x in shares:
+            total += x
+        u = rng.random()
+        k = shares.shape[0]
+        for i in range(shares.shape[0]):  # bisect_right over the normalised cumulative sum
+            acc += shares[i]
+            if acc / total > u:
+                k = i
+                break
+    lx, ly = regions[k, 0] + margin, regions[k, 1] + margin
+    hx, hy = max(regions[k, 2] - margin, lx), max(regions[k, 3] - margin, ly)
+    u = rng.random()
+    v = rng.random()
+    return lx + (hx - lx) * u, ly + (hy - ly) * v
+
+
+@njit(cache=True)
+def sample_free_points_nb(rng, n, regions, shares, radius, tries, w, h, boxes, circles
+                          ):  # pragma: no cover - compiled
+    """``n`` calls of ``sample_free_point(rng, layout, radius, regions, tries=tries)`` in one:
+    the points ``(n, 2)`` and which of them were found (the rest are None there)."""
+    out = np.zeros((n, 2))
+    found = np.zeros(n, np.bool_)
+    for i in range(n):
+        for _ in range(tries):
+            x, y = _sample_in_nb(rng, regions, shares, radius)
+            if point_clearance_nb(x, y, w, h, boxes, circles) < radius:
+                continue
+            out[i, 0], out[i, 1] = x, y
+            found[i] = True
+            break
+    return out, found
+
+
+def sample_free_points(rng: np.random.Generator, layout: Layout, radius: float, regions: np.ndarray,
+                       n: int, tries: int) -> np.ndarray:
+    """The points ``(K, 2)`` of ``n`` calls of ``sample_free_point(rng, layout, radius,
+    regions, tries=tries)`` that found one, in order, drawn from ``rng`` as those calls draw
+    (compiled: one call instead of ``n`` × ``tries`` samples in Python)."""
+    regions = np.ascontiguousarray(regions, dtype=float)
+    shares = np.array(_region_shares(regions, radius)) if len(regions) > 1 else np.ones(1)
+    w, h = layout.size
+    pts, found = sample_free_points_nb(rng, int(n), regions, shares, float(radius), int(tries),
+                                       float(w), float(h), layout.boxes, layout.circles)
+    return pts[found]
+
+
 def _box_array(boxes: list[Box]) -> np.ndarray:
     return regions_or_room(boxes, (0, 0)) if boxes else np.zeros((0, 4))
 

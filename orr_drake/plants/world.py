@@ -13,7 +13,7 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 from orr_drake._kernels import np_clip_nb, np_maximum_nb, np_minimum_nb
 from orr_drake.config import AT_GOAL
 from orr_drake.objects import BOX, CIRCLE, DYNAMIC, STATIC, TARGET, ObjectSet, kind_code
-from orr_drake.plants.layout import Layout, RouteTable, regions_or_room, sample_free_point
+from orr_drake.plants.layout import Layout, RouteTable, regions_or_room, sample_free_points
 from orr_drake.seeding import (
     STREAM_AGENT_GOALS,
     STREAM_GOAL_CANDIDATES,
@@ -185,9 +185,7 @@ class ObstacleWorld(LeafSystem):
         if len(radii) == 0:
             return np.zeros((0, 2))
         rng = episode_rng(self._seed, STREAM_GOAL_CANDIDATES, 0 if kind == "pedestrian" else 1)
-        pts = [sample_free_point(rng, self._layout, float(radii.max()) + 0.05, regions, tries=10)
-               for _ in range(n)]
-        return np.array([p for p in pts if p is not None]).reshape(-1, 2)
+        return sample_free_points(rng, self._layout, float(radii.max()) + 0.05, regions, n, tries=10)
 
     def _new_goal(self, i: int, position: np.ndarray, step: int) -> np.ndarray | None:
         """A candidate goal visible from ``position`` (any candidate if none is)."""
