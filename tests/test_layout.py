@@ -435,3 +435,42 @@ def test_compiled_free_points_are_the_python_loops_points(scenario):
             assert a.random() == b.random()
             misses += 64 - len(slow)
     assert misses > 0  # the not-found branch ran too
+
+
+def test_compiled_furniture_is_the_reference_placement(monkeypatch):
+    # Every placement generate_layout asks for, compiled and in Python from copies of the
+    # same generator: the same boxes, circles and kinds bit for bit, and the same stream
+    # after (every built-in scene and the examples, boxes and circles, full regions too).
+    import copy
+    from pathlib import Path
+
+    calls = {"n": 0, "pieces": 0}
+    compiled = layout_module._place_furniture
+
+    def both(rng, cfg, *args):
+        twin = copy.deepcopy(rng)
+        got = compiled(rng, cfg, *args)
+        want = layout_module._place_furniture_reference(twin, cfg, *args)
+        assert [len(x) for x in got] == [len(x) for x in want]
+        for g, w in zip(got, want, strict=True):
+            assert all((a == b) if isinstance(a, str) else a.tobytes() == b.tobytes()
+                       for a, b in zip(g, w, strict=True))
+        assert rng.random() == twin.random()
+        calls["n"] += 1
+        calls["pieces"] += len(got[0]) + len(got[2])
+        return compiled(copy.deepcopy(twin), cfg, *args)  # any result: the stream was checked
+
+    monkeypatch.setattr(layout_module, "_place_furniture", both)
+    examples = sorted(Path(__file__).resolve().parents[1].glob("examples/scenarios/*.yaml"))
+    for name in [*builtin_scenario_names(), *map(str, examples)]:
+        cfg = load_scenario(name)
+        for seed in range(6):
+            try:
+                generate_layout(cfg, seed)
+            except LayoutError:
+                pass  # a layout that failed its route check still placed furniture first
+    dense = load_scenario("indoor_dynamic", {"static.density": [3.0, 3.0]})  # the regions fill up
+    for seed in range(3):
+        both(np.random.default_rng(seed), dense, np.zeros((0, 4)), np.zeros((0, 3)),
+             np.array([[2.0, 2.0], [8.0, 13.0]]), 0.55)
+    assert calls["n"] > 60 and calls["pieces"] > 1000

@@ -197,24 +197,43 @@ def _choice_index(rng: np.random.Generator, p: list[float]) -> int:
     return bisect.bisect_right([c / total for c in cdf], rng.random())
 
 
+#: Regions the compiled samplers handle: numpy sums fewer than 8 numbers in order (its
+#: pairwise sum unrolls 8 accumulators beyond), so their region shares are numpy's bits.
+MAX_COMPILED_REGIONS = 7
+
+
 @njit(cache=True)
-def _sample_in_nb(rng, regions, shares, margin):  # pragma: no cover - compiled
+def _choice_nb(rng, p):  # pragma: no cover - compiled
+    """``_choice_index`` compiled: the first index whose normalised cumulative sum exceeds
+    one uniform double (the same adds and divisions in the same order)."""
+    total = 0.0
+    for x in p:
+        total += x
+    u = rng.random()
+    acc = 0.0
+    for i in range(p.shape[0]):
+        acc += p[i]
+        if acc / total > u:
+            return i
+    return p.shape[0] - 1  # not reached: the last share divides to 1.0
+
+
+@njit(cache=True)
+def _sample_in_nb(rng, regions, margin):  # pragma: no cover - compiled
     """``_sample_in`` compiled: numba's ``Generator.random`` draws numpy's own doubles from
-    the same bit generator, so the stream and every operation are the reference's."""
+    the same bit generator, so the stream and every operation are the reference's
+    (``_region_shares``' areas and their in-order sum for up to ``MAX_COMPILED_REGIONS``)."""
     if regions.shape[0] == 1:
         rng.random()
         k = 0
     else:
-        acc, total = 0.0, 0.0
-        for x in shares:
-            total += x
-        u = rng.random()
-        k = shares.shape[0]
-        for i in range(shares.shape[0]):  # bisect_right over the normalised cumulative sum
-            acc += shares[i]
-            if acc / total > u:
-                k = i
-                break
+        areas = np.empty(regions.shape[0])
+        total = 0.0
+        for i in range(regions.shape[0]):
+            areas[i] = (max(regions[i, 2] - regions[i, 0] - 2 * margin, 1e-9)
+                        * max(regions[i, 3] - regions[i, 1] - 2 * margin, 1e-9))
+            total += areas[i]
+        k = _choice_nb(rng, areas / total)
     lx, ly = regions[k, 0] + margin, regions[k, 1] + margin
     hx, hy = max(regions[k, 2] - margin, lx), max(regions[k, 3] - margin, ly)
     u = rng.random()
@@ -223,15 +242,14 @@ def _sample_in_nb(rng, regions, shares, margin):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def sample_free_points_nb(rng, n, regions, shares, radius, tries, w, h, boxes, circles
-                          ):  # pragma: no cover - compiled
+def sample_free_points_nb(rng, n, regions, radius, tries, w, h, boxes, circles):  # pragma: no cover
     """``n`` calls of ``sample_free_point(rng, layout, radius, regions, tries=tries)`` in one:
     the points ``(n, 2)`` and which of them were found (the rest are None there)."""
     out = np.zeros((n, 2))
     found = np.zeros(n, np.bool_)
     for i in range(n):
         for _ in range(tries):
-            x, y = _sample_in_nb(rng, regions, shares, radius)
+            x, y = _sample_in_nb(rng, regions, radius)
             if point_clearance_nb(x, y, w, h, boxes, circles) < radius:
                 continue
             out[i, 0], out[i, 1] = x, y
@@ -245,11 +263,13 @@ def sample_free_points(rng: np.random.Generator, layout: Layout, radius: float, 
     """The points ``(K, 2)`` of ``n`` calls of ``sample_free_point(rng, layout, radius,
     regions, tries=tries)`` that found one, in order, drawn from ``rng`` as those calls draw
     (compiled: one call instead of ``n`` × ``tries`` samples in Python)."""
-    regions = np.ascontiguousarray(regions, dtype=float)
-    shares = np.array(_region_shares(regions, radius)) if len(regions) > 1 else np.ones(1)
+    if len(regions) > MAX_COMPILED_REGIONS:
+        pts = [sample_free_point(rng, layout, radius, regions, tries=tries) for _ in range(n)]
+        return np.array([p for p in pts if p is not None]).reshape(-1, 2)
     w, h = layout.size
-    pts, found = sample_free_points_nb(rng, int(n), regions, shares, float(radius), int(tries),
-                                       float(w), float(h), layout.boxes, layout.circles)
+    pts, found = sample_free_points_nb(rng, int(n), np.ascontiguousarray(regions, dtype=float),
+                                       float(radius), int(tries), float(w), float(h),
+                                       layout.boxes, layout.circles)
     return pts[found]
 
 
@@ -286,7 +306,7 @@ def sample_free_point(
     return None
 
 
-def _place_furniture(
+def _place_furniture_reference(
     rng: np.random.Generator,
     cfg: ScenarioConfig,
     fixed_boxes: np.ndarray,
@@ -354,6 +374,129 @@ def _place_furniture(
                 bkinds.append(kind.name)
             misses = 0
             break
+    return boxes, bkinds, circles, ckinds
+
+
+@njit(cache=True)
+def _place_furniture_nb(rng, n, weights, is_circle, size_lo, size_hi, regions, w, h, fixed_boxes,
+                        fixed_circles, keep_out, keep_out_radius, gap, saturated
+                        ):  # pragma: no cover - compiled
+    """``_place_furniture_reference``'s loops: rows ``(P, 4)`` of what was placed, in order
+    (a box ``[x0, y0, x1, y1]`` or a circle ``[x, y, r, 0]``), each one's kind index and
+    whether it is a circle. The same draws, tests and arithmetic (``rng.uniform(lo, hi)`` is
+    ``lo + (hi − lo)·u``; ``np.clip`` is max then min; ``np.hypot`` is C's ``hypot``)."""
+    placed = np.zeros((n, 4))
+    kinds = np.zeros(n, np.int64)
+    circle_of = np.zeros(n, np.bool_)
+    count = 0
+    # The fixed shapes, then the placed ones of each shape (the reference's vstacks).
+    nb, nc = fixed_boxes.shape[0], fixed_circles.shape[0]
+    boxes = np.zeros((nb + n, 4))
+    boxes[:nb] = fixed_boxes
+    circles = np.zeros((nc + n, 3))
+    circles[:nc] = fixed_circles
+    misses = 0
+    for _ in range(n):
+        if misses >= saturated:
+            break
+        misses += 1
+        kind = _choice_nb(rng, weights)
+        for _try in range(25):
+            if is_circle[kind]:
+                r = size_lo[kind] + (size_hi[kind] - size_lo[kind]) * rng.random()
+                cx, cy = _sample_in_nb(rng, regions, r)
+                hx, hy = r, r
+            else:
+                span = size_hi[kind] - size_lo[kind]
+                hx = (size_lo[kind] + span * rng.random()) / 2
+                hy = (size_lo[kind] + span * rng.random()) / 2
+                cx, cy = _sample_in_nb(rng, regions, 0.0)
+                cx, cy = min(max(cx, hx), w - hx), min(max(cy, hy), h - hy)
+                r = math.hypot(hx, hy)
+            near = math.inf
+            for k in range(keep_out.shape[0]):
+                dx, dy = keep_out[k, 0] - cx, keep_out[k, 1] - cy
+                near = min(near, math.sqrt(dx * dx + dy * dy))
+            if near < keep_out_radius + r:
+                continue
+            blocked = False
+            if is_circle[kind]:
+                for k in range(nb):
+                    dx = max(max(boxes[k, 0] - cx, cx - boxes[k, 2]), 0.0)
+                    dy = max(max(boxes[k, 1] - cy, cy - boxes[k, 3]), 0.0)
+                    if math.hypot(dx, dy) < r + gap:
+                        blocked = True
+                        break
+                for k in range(0 if blocked else nc):
+                    dx, dy = circles[k, 0] - cx, circles[k, 1] - cy
+                    if math.sqrt(dx * dx + dy * dy) - circles[k, 2] < r + gap:
+                        blocked = True
+                        break
+                if blocked:
+                    continue
+                circles[nc, 0], circles[nc, 1], circles[nc, 2] = cx, cy, r
+                nc += 1
+                placed[count, 0], placed[count, 1], placed[count, 2] = cx, cy, r
+            else:
+                x0, y0, x1, y1 = cx - hx, cy - hy, cx + hx, cy + hy
+                g0, g1, g2, g3 = x0 + (-gap), y0 + (-gap), x1 + gap, y1 + gap
+                for k in range(nb):
+                    if g0 < boxes[k, 2] and g2 > boxes[k, 0] and g1 < boxes[k, 3] and g3 > boxes[k, 1]:
+                        blocked = True
+                        break
+                for k in range(0 if blocked else nc):
+                    dx = max(max(x0 - circles[k, 0], circles[k, 0] - x1), 0.0)
+                    dy = max(max(y0 - circles[k, 1], circles[k, 1] - y1), 0.0)
+                    if math.hypot(dx, dy) - circles[k, 2] < gap:
+                        blocked = True
+                        break
+                if blocked:
+                    continue
+                boxes[nb, 0], boxes[nb, 1], boxes[nb, 2], boxes[nb, 3] = x0, y0, x1, y1
+                nb += 1
+                placed[count, 0], placed[count, 1], placed[count, 2], placed[count, 3] = x0, y0, x1, y1
+            kinds[count] = kind
+            circle_of[count] = is_circle[kind]
+            count += 1
+            misses = 0
+            break
+    return placed[:count], kinds[:count], circle_of[:count]
+
+
+def _place_furniture(
+    rng: np.random.Generator,
+    cfg: ScenarioConfig,
+    fixed_boxes: np.ndarray,
+    fixed_circles: np.ndarray,
+    keep_out: np.ndarray,
+    keep_out_radius: float,
+) -> tuple[list[np.ndarray], list[str], list[np.ndarray], list[str]]:
+    """The scenario's furniture around the fixed shapes, clear of ``keep_out`` by
+    ``keep_out_radius``: boxes, their kinds, circles, their kinds. Compiled
+    (``_place_furniture_nb``), bit for bit ``_place_furniture_reference`` (tested)."""
+    st = cfg.static
+    regions = regions_or_room(st.regions, cfg.world.size)
+    if len(regions) > MAX_COMPILED_REGIONS or not st.kinds:
+        return _place_furniture_reference(rng, cfg, fixed_boxes, fixed_circles, keep_out, keep_out_radius)
+    area = float(np.prod(regions[:, 2:] - regions[:, :2], axis=1).sum())
+    density = rng.uniform(*st.density)
+    n = int(round(density * area))
+    weights = np.array([k.weight for k in st.kinds], dtype=float)
+    if n == 0 or weights.sum() <= 0:
+        return [], [], [], []
+    weights /= weights.sum()
+    placed, kinds, circle_of = _place_furniture_nb(
+        rng, n, weights, np.array([k.shape == "circle" for k in st.kinds]),
+        np.array([float(k.size[0]) for k in st.kinds]), np.array([float(k.size[1]) for k in st.kinds]),
+        np.ascontiguousarray(regions, dtype=float), float(cfg.world.size[0]), float(cfg.world.size[1]),
+        np.asarray(fixed_boxes, dtype=float).reshape(-1, 4),
+        np.asarray(fixed_circles, dtype=float).reshape(-1, 3),
+        np.asarray(keep_out, dtype=float), float(keep_out_radius), float(st.min_gap), SATURATED)
+    names = [k.name for k in st.kinds]
+    boxes = [row.copy() for row, c in zip(placed, circle_of, strict=True) if not c]
+    circles = [row[:3].copy() for row, c in zip(placed, circle_of, strict=True) if c]
+    bkinds = [names[k] for k, c in zip(kinds, circle_of, strict=True) if not c]
+    ckinds = [names[k] for k, c in zip(kinds, circle_of, strict=True) if c]
     return boxes, bkinds, circles, ckinds
 
 
