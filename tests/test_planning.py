@@ -259,3 +259,16 @@ def test_grid_reachable_steps_over_walls_thinner_than_its_reach(thickness, reach
     assert grid_reachable_nb(free, 1, 4, 1, 8, 1)  # same side: always
     free[10, 4] = False
     assert not grid_reachable_nb(free, 1, 4, 10, 4, 5)  # a blocked goal cell: never
+
+
+def test_fast_ompl_plans_the_same_bitstar_paths(layouts):
+    pytest.importorskip("ompl")
+    from orr_drake.controllers.global_planner import DEFAULT_MARGIN, _ompl_path
+
+    for name, seed in [("office", 0), ("outdoor_semistructured", 1)]:
+        layout = layouts[(name, seed)]
+        clear = layout.scenario.robot.radius + DEFAULT_MARGIN
+        start, goal = np.asarray(layout.start[:2], float), np.asarray(layout.goal, float)
+        paths = [_ompl_path(layout, start, goal, clear, seed, 1.2, 1500, 100, 0.05, "bitstar", fast=f)
+                 for f in (False, True)]
+        assert paths[0] is not None and np.array_equal(paths[0], paths[1]), (name, seed)
