@@ -24,6 +24,22 @@ KIND_NAMES = (
 )
 
 
+class SharedOnCopy:
+    """Values that copies may share: pydrake clones a port's or an abstract state's Python
+    value with ``copy.deepcopy`` whenever it allocates or updates one (every diagram build
+    and, for abstract state, every update), which for arrays of tracks, graphs or planner
+    state costs more than the work itself. A value of such a class is never mutated once
+    built (this module's contract: build a new one instead), so its copy is the value."""
+
+    __slots__ = ()
+
+    def __copy__(self):  # noqa: ANN204 (the subclass's own type)
+        return self
+
+    def __deepcopy__(self, memo: dict):  # noqa: ANN204
+        return self
+
+
 def kind_code(name: str) -> int:
     """Integer code of an object kind name (``other`` for unknown names)."""
     try:
@@ -33,7 +49,7 @@ def kind_code(name: str) -> int:
 
 
 @dataclass(frozen=True, eq=False)
-class ObjectSet:
+class ObjectSet(SharedOnCopy):
     """Ground-truth objects of the world at one tick (world frame, SI units).
 
     Rows are ordered static obstacles, then dynamic obstacles, then the target.
@@ -65,7 +81,7 @@ class ObjectSet:
 
 
 @dataclass(frozen=True, eq=False)
-class Detections:
+class Detections(SharedOnCopy):
     """Output of the object detector at one tick.
 
     Positions and velocities are expressed in the robot frame (x forward, y left);
@@ -94,7 +110,7 @@ class Detections:
 
 
 @dataclass(frozen=True, eq=False)
-class Observations:
+class Observations(SharedOnCopy):
     """Fused observations (detector + LiDAR) at one tick, in the robot frame.
 
     ``position_sigmas`` is the 1-σ position uncertainty (m) after fusion, per row;
@@ -124,7 +140,7 @@ class Observations:
 
 
 @dataclass(frozen=True, eq=False)
-class Tracks:
+class Tracks(SharedOnCopy):
     """Confirmed object tracks at one tick, in the world frame.
 
     ``covariances`` are the 6×6 covariances of ``[px, py, vx, vy, ax, ay]``.
@@ -154,7 +170,7 @@ class Tracks:
 
 
 @dataclass(frozen=True, eq=False)
-class RelationGraphState:
+class RelationGraphState(SharedOnCopy):
     """The dynamic relation graph at one tick (paper section 3.2).
 
     Node 0 is the robot, node 1 the goal, nodes 2.. the tracked objects (``node_ids``

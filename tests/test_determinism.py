@@ -85,3 +85,46 @@ def test_methods_see_the_estimate_not_the_truth():
     np.testing.assert_array_equal(seen, est)
     assert not np.array_equal(est, truth)  # noisy sensors: the estimate is not the truth...
     assert np.linalg.norm(est[:2] - truth[:2]) < 0.1  # ...but close to it
+
+
+def _array_bytes(value) -> bytes:
+    import dataclasses
+
+    fields = dataclasses.fields(value) if dataclasses.is_dataclass(value) else []
+    parts = [np.asarray(getattr(value, f.name)).tobytes() for f in fields
+             if isinstance(getattr(value, f.name), np.ndarray)]
+    return b"|".join(parts)
+
+
+def test_tick_values_are_shared_by_copies_and_never_mutated():
+    # pydrake deep-copies Python values when it allocates ports and updates abstract state;
+    # the tick values share themselves instead (objects.SharedOnCopy), which is sound only
+    # because nothing mutates them: every value an `orr` episode's abstract outputs handed
+    # out must hold the same bytes at the end as when it was handed out.
+    import copy
+
+    from pydrake.systems.framework import PortDataType
+
+    from orr_drake.objects import ObjectSet, SharedOnCopy
+
+    value = ObjectSet.empty()
+    assert copy.deepcopy(value) is value and copy.copy(value) is value
+
+    nav = build_navigation_diagram(_short("indoor_dynamic"), method="orr", seed=2)
+    sim = Simulator(nav.diagram)
+    ctx = sim.get_context()
+    ports = [(sub, sub.get_output_port(k)) for sub in nav.diagram.GetSystems()
+             for k in range(sub.num_output_ports())
+             if sub.get_output_port(k).get_data_type() == PortDataType.kAbstractValued]
+    seen: dict[int, tuple[object, bytes]] = {}
+    kinds: set[str] = set()
+    for tick in range(1, 61):
+        sim.AdvanceTo(tick * 0.05)
+        for sub, port in ports:
+            v = port.Eval(nav.diagram.GetSubsystemContext(sub, ctx))
+            if isinstance(v, SharedOnCopy) and id(v) not in seen:
+                seen[id(v)] = (v, _array_bytes(v))
+                kinds.add(type(v).__name__)
+    assert {"ObjectSet", "Detections", "Tracks", "RelationGraphState"} <= kinds
+    changed = [type(v).__name__ for v, before in seen.values() if _array_bytes(v) != before]
+    assert not changed

@@ -34,7 +34,7 @@ from orr_drake.controllers.dstar_lite import DStarLite
 from orr_drake.controllers.path_selector import STUCK_AFTER_S
 from orr_drake.controllers.safety import GOVERNOR_MARGIN
 from orr_drake.geometry import grid_cell, occupancy_grid
-from orr_drake.objects import DYNAMIC, Tracks
+from orr_drake.objects import DYNAMIC, SharedOnCopy, Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
@@ -306,7 +306,7 @@ _SKIPPED = np.array([np.nan, 0.0, 0.0])
 _SKIPPED.flags.writeable = False
 
 
-class HeldPlanner:
+class HeldPlanner(SharedOnCopy):
     """The search state in the Context's abstract state.
 
     pydrake deep-copies abstract state values on every update; the D* Lite arrays are
@@ -325,26 +325,14 @@ class HeldPlanner:
         # Spots the speed governor refused, [x, y, blocked until (s)] (never mutated).
         self.refused = np.zeros((0, 3)) if refused is None else refused
 
-    def __deepcopy__(self, memo: dict) -> HeldPlanner:
-        return self
 
-    def __copy__(self) -> HeldPlanner:
-        return self
-
-
-class _TickResult:
+class _TickResult(SharedOnCopy):
     __slots__ = ("held", "path", "stats")
 
     def __init__(self, held: HeldPlanner, path: np.ndarray, stats: np.ndarray) -> None:
         self.held = held
         self.path = path
         self.stats = stats
-
-    def __deepcopy__(self, memo: dict) -> _TickResult:
-        return self
-
-    def __copy__(self) -> _TickResult:
-        return self
 
 
 class DStarLitePlanner(LeafSystem):

@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from orr_drake._kernels import relation_core_nb
-from orr_drake.objects import DYNAMIC, TARGET, RelationGraphState, Tracks
+from orr_drake.objects import DYNAMIC, TARGET, RelationGraphState, SharedOnCopy, Tracks
 from orr_drake.reasoning.relations import (
     ROBOT,
     RelationParams,
@@ -47,7 +47,7 @@ _ZERO2 = np.zeros((1, 2))
 
 
 @dataclass(frozen=True, eq=False)
-class NodeAttention:
+class NodeAttention(SharedOnCopy):
     """An attention matrix over graph nodes supplied from outside, e.g. the policy's GAT
     attention of the previous tick, for eq 4's Attn.
 

@@ -6,7 +6,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Context, LeafSystem, State
 
-from orr_drake.objects import RelationGraphState, Tracks
+from orr_drake.objects import RelationGraphState, SharedOnCopy, Tracks
 from orr_drake.reasoning.pipeline import (
     NodeAttention,
     empty_graph,
@@ -18,7 +18,7 @@ from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
 
-class HeldGraph:
+class HeldGraph(SharedOnCopy):
     """The previous graph, as held in the abstract state.
 
     pydrake deep-copies a Python value in abstract state twice per update (measured);
@@ -31,12 +31,6 @@ class HeldGraph:
     def __init__(self, graph: RelationGraphState, tick: int = -1) -> None:
         self.graph = graph
         self.tick = tick  # the tick this graph was built at (-1: none yet)
-
-    def __deepcopy__(self, memo: dict) -> HeldGraph:
-        return self
-
-    def __copy__(self) -> HeldGraph:
-        return self
 
 
 def _freeze(graph: RelationGraphState) -> RelationGraphState:

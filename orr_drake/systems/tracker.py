@@ -39,7 +39,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from orr_drake.geometry import frame_rotation
-from orr_drake.objects import STATIC, Observations, Tracks
+from orr_drake.objects import STATIC, Observations, SharedOnCopy, Tracks
 from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
@@ -89,7 +89,7 @@ class TrackerParams:
 
 
 @dataclass(frozen=True, eq=False)
-class TrackState:
+class TrackState(SharedOnCopy):
     """All tracks (tentative and confirmed) after the update of tick ``tick``; rows sorted
     by id. Held in the tracker's abstract state; never mutated once built."""
 
@@ -110,14 +110,6 @@ class TrackState:
 
     def __len__(self) -> int:
         return len(self.ids)
-
-    def __copy__(self) -> TrackState:
-        return self
-
-    def __deepcopy__(self, memo: dict) -> TrackState:
-        # Immutable by contract, so a copy may share it: Drake clones abstract state values
-        # (via deepcopy) on every unrestricted update, which would cost more than the filter.
-        return self
 
     @staticmethod
     def empty() -> TrackState:
