@@ -355,7 +355,39 @@ def test_policy_system_trace_matches_eager_network(tmp_path, method):
         a, b = traced.action(obs), eager.action(obs)
         np.testing.assert_allclose(a, b, atol=1e-6)
         np.testing.assert_array_equal(a, traced.action(obs))  # the same input, the same action
-    assert isinstance(traced._fast, torch.jit.ScriptModule)
+    assert isinstance(traced._network[2], torch.jit.ScriptModule)
+
+
+def test_policy_systems_of_one_file_share_its_traced_network(tmp_path):
+    # One load and one trace per checkpoint and process (an evaluation builds a diagram per
+    # episode): a reused network gives a freshly traced one's bits, and other bytes are
+    # another network, even at the same path.
+    import shutil
+
+    from orr_drake.policy import system as policy_system
+
+    res = train(StubNavEnv, "orr", steps=64, seed=0, out_dir=tmp_path / "a", n_envs=1, n_steps=64,
+                batch_size=32, n_epochs=1, progress=False)
+    env = StubNavEnv()
+    seq = [env.reset(seed=s)[0] for s in range(6)]
+    policy_system._NETWORKS.clear()
+    fresh = [a.tobytes() for a in map(policy_system.PolicySystem(res.policy_path).action, seq)]
+    policy_system._NETWORKS.clear()
+    first = policy_system.PolicySystem(res.policy_path)
+    for o in reversed(seq):  # traced on another input, and used a while
+        first.action(o)
+    again = policy_system.PolicySystem(res.policy_path)
+    assert again._network is first._network and again._network[2] is not None
+    assert [a.tobytes() for a in map(again.action, seq)] == fresh
+    other = train(StubNavEnv, "orr", steps=64, seed=1, out_dir=tmp_path / "b", n_envs=1, n_steps=64,
+                  batch_size=32, n_epochs=1, progress=False)
+    copied = tmp_path / "copy.pt"
+    shutil.copyfile(other.policy_path, copied)
+    b = policy_system.PolicySystem(copied)
+    shutil.copyfile(res.policy_path, copied)  # new bytes at the same path
+    c = policy_system.PolicySystem(copied)
+    assert b._network is not first._network and c._network is first._network
+    assert len(policy_system._NETWORKS) <= policy_system._NETWORKS_MAX
 
 
 def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):

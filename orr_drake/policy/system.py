@@ -18,6 +18,8 @@ policy adds no tick of delay to the sensor → wheel chain (docs/design.md, timi
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
@@ -63,6 +65,32 @@ def _compile_actor(policy: torch.nn.Module, example: list[torch.Tensor]) -> torc
         return eager
 
 
+#: Networks by (the checkpoint's SHA-256, trace): ``[policy, config, traced or None]``.
+#: An evaluation builds a diagram per episode, and loading plus tracing cost ~0.45 s of each
+#: (this project's 2-core VM); a traced actor is a pure function of its inputs, so a reused
+#: one gives a fresh one's bits (tests/test_policy.py). The oldest goes past ``_NETWORKS_MAX``.
+_NETWORKS: OrderedDict[tuple[str, bool], list[Any]] = OrderedDict()
+_NETWORKS_MAX = 4
+
+
+def _network_entry(path: Path, trace: bool) -> list[Any]:
+    """The cached ``[policy, config, traced]`` of the checkpoint at ``path``."""
+    try:
+        key = (hashlib.sha256(path.read_bytes()).hexdigest(), trace)
+    except OSError:
+        key = None  # unreadable: load_policy raises the one-line error
+    if key is not None and key in _NETWORKS:
+        _NETWORKS.move_to_end(key)
+        return _NETWORKS[key]
+    policy, config = load_policy(path)
+    entry = [policy, config, None]
+    if key is not None:
+        _NETWORKS[key] = entry
+        while len(_NETWORKS) > _NETWORKS_MAX:
+            _NETWORKS.popitem(last=False)
+    return entry
+
+
 class PolicySystem(LeafSystem):
     """Deterministic action of a ``policy.pt`` checkpoint written by ``learning.train``.
 
@@ -72,7 +100,8 @@ class PolicySystem(LeafSystem):
         v_min, v_max, w_max: the robot's limits (``RobotConfig``), as the env uses them.
         threads: torch intra-op threads for the forward pass (1: deterministic and fast
             for a single sample).
-        trace: run the actor mean as a frozen TorchScript trace (built at the first tick):
+        trace: run the actor mean as a frozen TorchScript trace (built at the first tick of
+            the first system of this file in the process, then shared):
             about 2x faster for one sample than eager PyTorch, which spends most of a
             forward pass of this small network in Python dispatch. It agrees with the eager
             network to ~1e-8, not bit for bit; either is deterministic run to run.
@@ -82,9 +111,10 @@ class PolicySystem(LeafSystem):
                  w_max: float = 1.5, threads: int | None = 1, trace: bool = True) -> None:
         super().__init__()
         self._trace = bool(trace)
-        self._fast: torch.nn.Module | None = None
         self._path = Path(checkpoint_path)
-        self._policy, self.config = load_policy(self._path)
+        # Shared with every PolicySystem of the same file in this process (never mutated).
+        self._network = _network_entry(self._path, self._trace)
+        self._policy, self.config = self._network[0], self._network[1]
         if threads:
             torch.set_num_threads(threads)
         sizes = self.config["sizes"]
@@ -127,9 +157,11 @@ class PolicySystem(LeafSystem):
         """μ_a(S) of eq 9 for one observation, clipped to the action box [-1, 1]²."""
         with torch.inference_mode():
             t = [torch.as_tensor(obs[k]).unsqueeze(0) for k in OBS_KEYS]
-            if self._fast is None:
-                self._fast = _compile_actor(self._policy, t) if self._trace else _ActorMean(self._policy)
-            mean = self._fast(*t)
+            fast = self._network[2]
+            if fast is None:  # the first action of this network in the process
+                fast = _compile_actor(self._policy, t) if self._trace else _ActorMean(self._policy)
+                self._network[2] = fast
+            mean = fast(*t)
         return np.clip(mean.squeeze(0).numpy().astype(float), -1.0, 1.0)
 
     @timed("policy")
