@@ -20,6 +20,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State, ValueProducer
 
+from orr_drake.objects import SharedOnCopy
 from orr_drake.seeding import tick_of
 from orr_drake.timing import timed
 
@@ -112,7 +113,7 @@ def local_crop(log_odds: np.ndarray, pose: np.ndarray, resolution: float, size: 
     return p
 
 
-class _HeldGrid:
+class _HeldGrid(SharedOnCopy):
     """The map in abstract state; not deep-copied by pydrake (each update stores a new grid)."""
 
     __slots__ = ("grid", "tick")
@@ -120,12 +121,6 @@ class _HeldGrid:
     def __init__(self, grid: np.ndarray, tick: int = -1) -> None:
         self.grid = grid
         self.tick = tick
-
-    def __deepcopy__(self, memo: dict) -> _HeldGrid:
-        return self
-
-    def __copy__(self) -> _HeldGrid:
-        return self
 
 
 class OccupancyMapper(LeafSystem):
