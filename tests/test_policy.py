@@ -691,3 +691,20 @@ def test_loading_and_running_a_policy_never_imports_torch_geometric():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "", f"loading a policy imported {out.stdout.strip()}"
+
+
+@pytest.mark.parametrize("path", [p for p in SHIPPED if "dqn_slam" not in p][:3])
+def test_loading_without_initialisation_is_the_same_network(path):
+    # PolicySystem skips SB3's orthogonal initialisation (every weight is loaded after it):
+    # the same parameters and buffers, bit for bit, and the same actions.
+    from orr_drake.policy.checkpoint import load_policy
+
+    full = REPO / path
+    reference, fast = load_policy(full)[0], load_policy(full, init_weights=False)[0]
+    a, b = reference.state_dict(), fast.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    obs = {k: torch.rand((4, *space.shape), generator=torch.Generator().manual_seed(3))
+           for k, space in reference.observation_space.spaces.items()}
+    with torch.no_grad():
+        want, got = reference._predict(obs, deterministic=True), fast._predict(obs, deterministic=True)
+    assert torch.equal(want, got)

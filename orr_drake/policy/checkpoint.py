@@ -44,8 +44,11 @@ def resolve_policy(layout: Layout, policy: str | Path | None = None, method: str
 POLICY_FORMAT = "orr_drake.policy/1"
 
 
-def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
+def load_policy(path: str | Path, init_weights: bool = True) -> tuple[ActorCriticPolicy, dict[str, Any]]:
     """Load a ``policy.pt`` written by ``train`` into a fresh network, in eval mode.
+
+    ``init_weights``: ``build_policy``'s (False: skip the initialisation the loaded weights
+    replace, for inference; the result is the same network, bit for bit).
 
     Reads with ``torch.load(map_location="cpu", weights_only=True)`` (no code runs from the
     file). Raises ``OrrError`` with one line naming the file and what did not fit: an
@@ -67,7 +70,7 @@ def load_policy(path: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
         raise OrrError(f"{path}: policy checkpoint lacks 'config' or 'state_dict'")
     check_config(path, config)  # before anything is allocated from the file's sizes
     try:
-        policy = build_policy(config)
+        policy = build_policy(config, init_weights=init_weights)
     except (KeyError, TypeError, ValueError) as e:
         raise OrrError(f"{path}: field 'config': cannot build the network ({e})") from None
     check_state_dict(path, policy, state, config)

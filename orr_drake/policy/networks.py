@@ -406,9 +406,14 @@ class InferenceOnlyOptimizer:
         raise RuntimeError("a policy from build_policy only acts: train it with its own optimizer")
 
 
-def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
+def build_policy(config: dict[str, Any], init_weights: bool = True) -> ActorCriticPolicy:
     """Rebuild the (untrained) policy described by a checkpoint's ``config``, with an
     ``InferenceOnlyOptimizer`` (a caller that trains it brings its own optimizer).
+
+    ``init_weights=False`` skips SB3's orthogonal initialisation, for a network whose every
+    weight is loaded next: its QR decompositions cost ~0.9 s at a process's first load (this
+    project's VM), and they draw from torch's generator, which loading for inference then
+    leaves alone (training keeps the default, so its random stream is what it was).
 
     ``config`` holds plain types only (so ``torch.load(weights_only=True)`` reads it):
     ``policy`` ("orr" or "mlp" for SB3's stock MultiInputPolicy), ``sizes``
@@ -425,10 +430,10 @@ def build_policy(config: dict[str, Any]) -> ActorCriticPolicy:
         return OrrActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch,
                                     features_extractor_class=OrrFeaturesExtractor,
                                     features_extractor_kwargs=dict(config.get("features_kwargs", {})),
-                                    optimizer_class=InferenceOnlyOptimizer)
+                                    optimizer_class=InferenceOnlyOptimizer, ortho_init=init_weights)
     if config["policy"] == "mlp":
         return MultiInputActorCriticPolicy(obs_space, act_space, lr, net_arch=net_arch,
-                                           optimizer_class=InferenceOnlyOptimizer)
+                                           optimizer_class=InferenceOnlyOptimizer, ortho_init=init_weights)
     raise ValueError(f"unknown policy kind {config['policy']!r} (expected 'orr' or 'mlp')")
 
 

@@ -82,7 +82,7 @@ def _network_entry(path: Path, trace: bool) -> list[Any]:
     if key is not None and key in _NETWORKS:
         _NETWORKS.move_to_end(key)
         return _NETWORKS[key]
-    policy, config = load_policy(path)
+    policy, config = load_policy(path, init_weights=False)  # every weight is loaded
     entry = [policy, config, None]
     if key is not None:
         _NETWORKS[key] = entry
