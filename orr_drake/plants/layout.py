@@ -306,6 +306,20 @@ def sample_free_point(
     return None
 
 
+def _furniture_draw(rng: np.random.Generator, cfg: ScenarioConfig) -> tuple[np.ndarray, int, np.ndarray]:
+    """The placement's regions, its count (density drawn from ``rng`` × the regions' area)
+    and the kinds' normalised weights (count 0 when there is nothing to place)."""
+    st = cfg.static
+    regions = regions_or_room(st.regions, cfg.world.size)
+    area = float(np.prod(regions[:, 2:] - regions[:, :2], axis=1).sum())
+    density = rng.uniform(*st.density)
+    n = int(round(density * area))
+    weights = np.array([k.weight for k in st.kinds], dtype=float)
+    if n == 0 or weights.sum() <= 0:
+        return regions, 0, weights
+    return regions, n, weights / weights.sum()
+
+
 def _place_furniture_reference(
     rng: np.random.Generator,
     cfg: ScenarioConfig,
@@ -314,19 +328,16 @@ def _place_furniture_reference(
     keep_out: np.ndarray,
     keep_out_radius: float,
 ) -> tuple[list[np.ndarray], list[str], list[np.ndarray], list[str]]:
+    """``_place_furniture`` in Python and numpy: the reference the compiled one is tested
+    against, and the path for more than ``MAX_COMPILED_REGIONS`` regions."""
     st = cfg.static
-    regions = regions_or_room(st.regions, cfg.world.size)
-    area = float(np.prod(regions[:, 2:] - regions[:, :2], axis=1).sum())
-    density = rng.uniform(*st.density)
-    n = int(round(density * area))
-    weights = np.array([k.weight for k in st.kinds], dtype=float)
+    regions, n, weights = _furniture_draw(rng, cfg)
     boxes: list[np.ndarray] = []
     bkinds: list[str] = []
     circles: list[np.ndarray] = []
     ckinds: list[str] = []
-    if n == 0 or weights.sum() <= 0:
+    if n == 0:
         return boxes, bkinds, circles, ckinds
-    weights /= weights.sum()
     gap = st.min_gap
     misses = 0  # consecutive obstacles that found no free spot
     for _ in range(n):
@@ -475,16 +486,11 @@ def _place_furniture(
     ``keep_out_radius``: boxes, their kinds, circles, their kinds. Compiled
     (``_place_furniture_nb``), bit for bit ``_place_furniture_reference`` (tested)."""
     st = cfg.static
-    regions = regions_or_room(st.regions, cfg.world.size)
-    if len(regions) > MAX_COMPILED_REGIONS or not st.kinds:
+    if len(st.regions) > MAX_COMPILED_REGIONS or not st.kinds:
         return _place_furniture_reference(rng, cfg, fixed_boxes, fixed_circles, keep_out, keep_out_radius)
-    area = float(np.prod(regions[:, 2:] - regions[:, :2], axis=1).sum())
-    density = rng.uniform(*st.density)
-    n = int(round(density * area))
-    weights = np.array([k.weight for k in st.kinds], dtype=float)
-    if n == 0 or weights.sum() <= 0:
+    regions, n, weights = _furniture_draw(rng, cfg)
+    if n == 0:
         return [], [], [], []
-    weights /= weights.sum()
     placed, kinds, circle_of = _place_furniture_nb(
         rng, n, weights, np.array([k.shape == "circle" for k in st.kinds]),
         np.array([float(k.size[0]) for k in st.kinds]), np.array([float(k.size[1]) for k in st.kinds]),
