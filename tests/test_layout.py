@@ -474,3 +474,18 @@ def test_compiled_furniture_is_the_reference_placement(monkeypatch):
         both(np.random.default_rng(seed), dense, np.zeros((0, 4)), np.zeros((0, 3)),
              np.array([[2.0, 2.0], [8.0, 13.0]]), 0.55)
     assert calls["n"] > 60 and calls["pieces"] > 1000
+
+
+def test_compiled_region_sample_is_the_python_sample_up_to_seven_regions():
+    # _sample_in_nb recomputes the region shares (numpy's in-order sum holds below 8 numbers).
+    meta = np.random.default_rng(11)
+    for seed in range(200):
+        n = int(meta.integers(1, layout_module.MAX_COMPILED_REGIONS + 1))
+        lo = meta.uniform(-5.0, 5.0, (n, 2))
+        regions = np.hstack([lo, lo + meta.uniform(0.0, 4.0, (n, 2)) * meta.choice([1e-3, 1.0, 30.0])])
+        margin = float(meta.choice([0.0, 0.1, 0.3, meta.uniform(0.0, 1.0)]))
+        a, b = np.random.default_rng(seed), np.random.default_rng(seed)
+        for _ in range(10):
+            x, y = layout_module._sample_in_nb(a, regions, margin)
+            assert np.array([x, y]).tobytes() == layout_module._sample_in(b, regions, margin=margin).tobytes()
+        assert a.random() == b.random()
