@@ -36,6 +36,7 @@ def test_bench_env_reports_resets_and_steps():
 
     out = bench_env(steps=5, resets=1, scenario="corridor")
     assert out["steps"] == 5 and out["steps_per_s"] > 0 and out["reset_median_ms"] > 0
+    assert out["reset_layout_median_ms"] > 0 and out["reset_plan_median_ms"] > 0
 
 
 def test_latency_pie_from_a_bench_json(tmp_path, capsys):
@@ -87,3 +88,18 @@ def test_rollout_forward_times_three_batches_and_rejects_bad_flags(tmp_path, cap
         assert bench.main(argv) == 2
         captured = capsys.readouterr()
         assert what in captured.err and "\n" not in captured.err.strip() and captured.out == ""
+
+
+def test_loop_report_prints_the_reset_split(monkeypatch):
+    from orr_drake.bench import loop, report
+
+    episode = {"steps": 10, "tick_ms": 5.0, "first_tick_ms": 300.0, "build_s": 0.1}
+    monkeypatch.setattr(loop, "bench_episode", lambda method: dict(episode))
+    monkeypatch.setattr(loop, "bench_env", lambda: {"reset_median_ms": 70.0, "reset_layout_median_ms": 12.0,
+                                                    "reset_plan_median_ms": 8.0, "step_ms": 6.0,
+                                                    "steps_per_s": 166.7})
+    lines: list[str] = []
+    report._run_loop_benchmark(lines.append, {"median_ms": 0.03})
+    env_line = next(line for line in lines if "gym env" in line)
+    assert "reset median 70 ms (target <= 100 ms: met; layout 12 ms, global plan 8 ms" in env_line
+    assert "diagram and first observation ~50 ms" in env_line

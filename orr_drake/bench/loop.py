@@ -12,8 +12,10 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import EventStatus
 
 from orr_drake.config import load_scenario
+from orr_drake.controllers.global_planner import plan_global_path
 from orr_drake.diagram import build_navigation_diagram
 from orr_drake.learning.env import OrrNavEnv
+from orr_drake.plants.layout import generate_layout
 from orr_drake.systems.monitor import RUNNING
 
 
@@ -58,13 +60,23 @@ def bench_env(steps: int = 300, resets: int = 5, scenario: str = "indoor_dynamic
               relation_features: bool = True) -> dict[str, Any]:
     """``OrrNavEnv``: the median reset (diagram build, global plan, first observation) over
     ``resets`` episode seeds, and env steps per second over ``steps`` steps of a fixed
-    action (forward at half speed, a gentle left turn), resets on termination excluded."""
+    action (forward at half speed, a gentle left turn), resets on termination excluded. The
+    reset's split: the medians of its layout and of its global plan, each timed on its own
+    (the rest is the diagram build and the first observation)."""
     env = OrrNavEnv(scenario, relation_features=relation_features)
-    reset_s = []
+    reset_s, layout_s, plan_s = [], [], []
     for k in range(resets):
+        seed = 92 + 1000 * k
+        # The reset's first two stages on their own (the reset then repeats them): its split.
         t0 = time.perf_counter()
-        env.reset(options={"episode_seed": 92 + 1000 * k})
-        reset_s.append(time.perf_counter() - t0)
+        layout = generate_layout(env.cfg, seed)
+        t1 = time.perf_counter()
+        plan_global_path(layout, seed)
+        t2 = time.perf_counter()
+        env.reset(options={"episode_seed": seed})
+        reset_s.append(time.perf_counter() - t2)
+        layout_s.append(t1 - t0)
+        plan_s.append(t2 - t1)
     env.reset(options={"episode_seed": 92})
     action = np.array([0.5, 0.1], dtype=np.float32)
     env.step(action)  # the first step evaluates every port once
@@ -77,6 +89,8 @@ def bench_env(steps: int = 300, resets: int = 5, scenario: str = "indoor_dynamic
         if term or trunc:
             env.reset(options={"episode_seed": 92 + 1000 * done_steps})
     return {"scenario": scenario, "resets": resets, "reset_median_ms": float(np.median(reset_s)) * 1e3,
+            "reset_layout_median_ms": float(np.median(layout_s)) * 1e3,
+            "reset_plan_median_ms": float(np.median(plan_s)) * 1e3,
             "steps": done_steps, "step_ms": stepping * 1e3 / done_steps,
             "steps_per_s": done_steps / stepping}
 

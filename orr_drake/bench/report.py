@@ -104,8 +104,11 @@ def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None) -> dic
                 f"reference), first tick {f['first_tick_ms']:.0f} ms, build {f['build_s']:.2f} s{goal}")
     env = bench_env()
     figures["env"] = env
+    rest = env["reset_median_ms"] - env["reset_layout_median_ms"] - env["reset_plan_median_ms"]
     printer(f"  gym env: reset median {env['reset_median_ms']:.0f} ms (target <= 100 ms: "
-            f"{'met' if env['reset_median_ms'] <= 100 else 'NOT met'}); step {env['step_ms']:.2f} ms = "
+            f"{'met' if env['reset_median_ms'] <= 100 else 'NOT met'}; layout "
+            f"{env['reset_layout_median_ms']:.0f} ms, global plan {env['reset_plan_median_ms']:.0f} ms, "
+            f"diagram and first observation ~{rest:.0f} ms); step {env['step_ms']:.2f} ms = "
             f"{env['steps_per_s']:.0f} env steps/s (target >= 800: "
             f"{'met' if env['steps_per_s'] >= 800 else 'NOT met'})")
     return figures
