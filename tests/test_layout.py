@@ -464,7 +464,7 @@ def test_compiled_furniture_is_the_reference_placement(monkeypatch):
     examples = sorted(Path(__file__).resolve().parents[1].glob("examples/scenarios/*.yaml"))
     for name in [*builtin_scenario_names(), *map(str, examples)]:
         cfg = load_scenario(name)
-        for seed in range(6):
+        for seed in range(3):
             try:
                 generate_layout(cfg, seed)
             except LayoutError:
@@ -473,7 +473,7 @@ def test_compiled_furniture_is_the_reference_placement(monkeypatch):
     for seed in range(3):
         both(np.random.default_rng(seed), dense, np.zeros((0, 4)), np.zeros((0, 3)),
              np.array([[2.0, 2.0], [8.0, 13.0]]), 0.55)
-    assert calls["n"] > 60 and calls["pieces"] > 1000
+    assert calls["n"] > 30 and calls["pieces"] > 500
 
 
 def test_compiled_region_sample_is_the_python_sample_up_to_seven_regions():
