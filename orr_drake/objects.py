@@ -7,6 +7,7 @@ Both are frozen dataclasses of numpy arrays, one row per object. Systems read th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -33,10 +34,10 @@ class SharedOnCopy:
 
     __slots__ = ()
 
-    def __copy__(self):  # noqa: ANN204 (the subclass's own type)
+    def __copy__(self) -> Self:
         return self
 
-    def __deepcopy__(self, memo: dict):  # noqa: ANN204
+    def __deepcopy__(self, memo: dict) -> Self:
         return self
 
 

@@ -12,6 +12,7 @@ on machine speed.
 
 from __future__ import annotations
 
+import functools
 import heapq
 
 import numpy as np
@@ -185,28 +186,25 @@ def _may_connect(free: np.ndarray, inv: float, start: np.ndarray, goal: np.ndarr
     return bool(grid_reachable_nb(free, si_, sj_, gi_, gj_, reach))
 
 
-_MOTION_VALIDATOR_CLASS: list[type] = []
-
-
-def _grid_motion_validator(ob, si, free: np.ndarray, inv: float):
+@functools.cache
+def _grid_motion_validator_class(ob) -> type:
     """An OMPL ``MotionValidator`` whose ``checkMotion(s1, s2)`` is one compiled call
     (``_kernels.grid_motion_free_nb``) instead of one Python validity callback per
     interpolated state: the same states checked as OMPL's ``DiscreteMotionValidator``, so
-    the same answers and the same plans (tests compare both), at a fraction of the cost."""
-    if not _MOTION_VALIDATOR_CLASS:
-        class GridMotionValidator(ob.MotionValidator):
-            def __init__(self, si, free: np.ndarray, inv: float) -> None:
-                super().__init__(si)
-                self.free, self.inv, self.longest = free, inv, 0.0
+    the same answers and the same plans (tests compare both). Built once, as OMPL is
+    imported only when a plan needs it."""
 
-            def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 (OMPL's name)
-                if last_valid:  # the overload reporting the last valid state: not used here
-                    raise NotImplementedError("checkMotion with lastValid")
-                return grid_motion_free_nb(self.free, self.inv, s1[0], s1[1], s2[0], s2[1],
-                                           self.longest)
+    class GridMotionValidator(ob.MotionValidator):
+        def __init__(self, si, free: np.ndarray, inv: float) -> None:
+            super().__init__(si)
+            self.free, self.inv, self.longest = free, inv, 0.0
 
-        _MOTION_VALIDATOR_CLASS.append(GridMotionValidator)
-    return _MOTION_VALIDATOR_CLASS[0](si, free, inv)
+        def checkMotion(self, s1, s2, *last_valid) -> bool:  # noqa: N802 (OMPL's name)
+            if last_valid:  # the overload reporting the last valid state: not used here
+                raise NotImplementedError("checkMotion with lastValid")
+            return grid_motion_free_nb(self.free, self.inv, s1[0], s1[1], s2[0], s2[1], self.longest)
+
+    return GridMotionValidator
 
 
 def _ompl_path(
@@ -248,7 +246,7 @@ def _ompl_path(
         extent = max(layout.size)
         si.setStateValidityCheckingResolution(check_resolution / extent)
         # ``fast=False``: OMPL's own motion checks and no fill, the reference tests compare with.
-        motions = _grid_motion_validator(ob, si, free, inv) if fast else None
+        motions = _grid_motion_validator_class(ob)(si, free, inv) if fast else None
         if motions is not None:
             si.setMotionValidator(motions)
         si.setup()

@@ -411,9 +411,10 @@ def build_policy(config: dict[str, Any], init_weights: bool = True) -> ActorCrit
     ``InferenceOnlyOptimizer`` (a caller that trains it brings its own optimizer).
 
     ``init_weights=False`` skips SB3's orthogonal initialisation, for a network whose every
-    weight is loaded next: its QR decompositions cost ~0.9 s at a process's first load (this
-    project's VM), and they draw from torch's generator, which loading for inference then
-    leaves alone (training keeps the default, so its random stream is what it was).
+    weight is loaded next: its QR decompositions are about half of a load
+    (``benchmarks/policy_load.py``), and they draw from torch's generator, which loading for
+    inference then leaves alone (training keeps the default, so its random stream is what it
+    was).
 
     ``config`` holds plain types only (so ``torch.load(weights_only=True)`` reads it):
     ``policy`` ("orr" or "mlp" for SB3's stock MultiInputPolicy), ``sizes``

@@ -66,9 +66,10 @@ def _compile_actor(policy: torch.nn.Module, example: list[torch.Tensor]) -> torc
 
 
 #: Networks by (the checkpoint's SHA-256, trace): ``[policy, config, traced or None]``.
-#: An evaluation builds a diagram per episode, and loading plus tracing cost ~0.45 s of each
-#: (this project's 2-core VM); a traced actor is a pure function of its inputs, so a reused
-#: one gives a fresh one's bits (tests/test_policy.py). The oldest goes past ``_NETWORKS_MAX``.
+#: An evaluation builds a diagram per episode, and loading plus tracing cost ~0.47 s of each
+#: (``benchmarks/policy_load.py``, this project's 2-core VM); a traced actor is a pure
+#: function of its inputs, so a reused one gives a fresh one's bits (tests/test_policy.py).
+#: The oldest goes past ``_NETWORKS_MAX``.
 _NETWORKS: OrderedDict[tuple[str, bool], list[Any]] = OrderedDict()
 _NETWORKS_MAX = 4
 
