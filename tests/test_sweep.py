@@ -35,6 +35,8 @@ def test_sweep_runs_every_value_on_the_same_seeds_and_report_rebuilds_it(tmp_pat
     assert len(summary["methods"]["classical"]["success_pct"]) == 2
     assert (out / "sweep.png").stat().st_size > 1000
     assert "pedestrians.see_robot" in (out / "summary.md").read_text()
+    assert "Tests across the values" in (out / "summary.md").read_text()
+    assert set(summary["tests"]["classical"]) == {"success_pct", "collision_pct", "nav_time_s"}
     (out / "sweep.csv").unlink()
     assert main(["report", str(out)]) == 0
     assert (out / "sweep.csv").is_file()
@@ -60,3 +62,23 @@ def test_sweep_bad_input_is_one_line(tmp_path, capsys):
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1
     assert not (tmp_path / "sw").exists()
+
+
+def test_value_tests_compare_each_value_with_the_first():
+    from orr_drake.evaluation.stats import compare_methods
+    from orr_drake.evaluation.sweep import value_tests
+
+    def rows(successes):
+        return [{"method": "m", "success": s, "collision": 1 - s, "nav_time": 10.0 + k if s else None}
+                for k, s in enumerate(successes)]
+
+    first, second = [0, 1, 0, 1], [1, 1, 1, 0]
+    tests = value_tests([0.1, 0.2], [rows(first), rows(second)], ["m"])["m"]
+    assert tests["success_pct"]["vs_first"][0] is None
+    pair = tests["success_pct"]["vs_first"][1]
+    assert pair["diff"] == 25.0 and pair["lo"] < 25.0 < pair["hi"]  # value − first, in points
+    reference = compare_methods({"a": [100.0 * s for s in first], "b": [100.0 * s for s in second]})
+    assert pair["p"] == reference["tukey"]["a vs b"]["p"]
+    assert tests["success_pct"]["anova"] == reference["anova"]
+    # Navigation time counts successful episodes only: 10, 11, 12 against 11, 13.
+    assert tests["nav_time_s"]["vs_first"][1]["diff"] == 11.0 - 12.0

@@ -83,7 +83,8 @@ def ci_cell(s: dict[str, float], digits: int = 1) -> str:
     return f"{s['mean']:.{digits}f} ± {(s['hi'] - s['lo']) / 2:.{digits}f}"
 
 
-def _p(p: float) -> str:
+def format_p(p: float) -> str:
+    """A p-value for a table: three decimals, ``< 0.001`` below that, ``–`` for NaN."""
     if math.isnan(p):
         return "–"
     return "< 0.001" if p < 1e-3 else f"{p:.3f}"
@@ -129,10 +130,12 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
             cells = []
             for n in names[1:]:
                 t = test["tukey"].get(f"{first} vs {n}")
-                cells.append("–" if t is None else f"{t['diff']:+.2f} ({_p(t['p'])})")
+                cells.append("–" if t is None else f"{t['diff']:+.2f} ({format_p(t['p'])})")
             f = test["anova"]["F"]
-            lines.append(f"| {key} | {'–' if math.isnan(f) else f'{f:.2f}'} | {_p(test['anova']['p'])} | "
-                         + " | ".join(cells) + " |" + (f" {test['note']}" if test.get("note") else ""))
+            f_cell = "–" if math.isnan(f) else f"{f:.2f}"
+            note = f" {test['note']}" if test.get("note") else ""
+            lines.append(f"| {key} | {f_cell} | {format_p(test['anova']['p'])} | "
+                         + " | ".join(cells) + " |" + note)
         lines.append("")
     comfort = [(scen, m, s) for scen, block in summary.items() for m, s in block["methods"].items()
                if s["min_pedestrian_gap_m"]["n"] > 0]
@@ -263,4 +266,5 @@ def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str
     return summary
 
 
-__all__ = ["METRICS", "ci_cell", "json_safe", "plot_summary", "render_markdown", "summarize", "write_report"]
+__all__ = ["METRICS", "ci_cell", "format_p", "json_safe", "plot_summary", "render_markdown", "summarize",
+           "write_report"]

@@ -14,13 +14,15 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from orr_drake.config import brief, load_scenario
 from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import COLUMNS, MethodSpec, check_episodes_and_seed, evaluate, read_episodes
-from orr_drake.evaluation.report import ci_cell, json_safe, summarize
+from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe, summarize
+from orr_drake.evaluation.stats import compare_methods
 from orr_drake.fileio import atomic_write_text, write_json_atomic
 
 #: The metrics the sweep tables and plots (key in ``summarize``'s output, axis label).
@@ -80,6 +82,7 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(("value", *COLUMNS))
     per_value = []
+    rows_by_value = []
     for k, v in enumerate(values):
         path = out / "values" / str(k) / "episodes.csv"
         if not path.is_file():
@@ -88,17 +91,46 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
         with path.open(newline="") as f:
             for row in csv.DictReader(f):
                 w.writerow((json.dumps(v), *(row[c] for c in COLUMNS)))
-        per_value.append(summarize(read_episodes(path)))
+        rows = read_episodes(path)
+        rows_by_value.append(rows)
+        per_value.append(summarize(rows))
     atomic_write_text(out / "sweep.csv", buf.getvalue())
     name = next(iter(per_value[0])) if per_value and per_value[0] else meta["scenario"]
     labels = [m["label"] for m in meta["methods"]]
     table = {label: {key: [pv.get(name, {}).get("methods", {}).get(label, {}).get(key) for pv in per_value]
                      for key, _ in SWEEP_METRICS} for label in labels}
-    summary = {"meta": meta, "scenario": name, "values": values, "methods": table}
+    summary = {"meta": meta, "scenario": name, "values": values, "methods": table,
+               "tests": value_tests(values, rows_by_value, labels)}
     write_json_atomic(out / "summary.json", json_safe(summary))
     atomic_write_text(out / "summary.md", _markdown(summary))
     plot_lines(summary, out / "sweep.png")
     return summary
+
+
+def value_tests(values: list[Any], rows_by_value: list[list[dict[str, Any]]],
+                labels: list[str]) -> dict[str, dict[str, Any]]:
+    """Per method and metric, one-way ANOVA across the values and Tukey's HSD of every value
+    against the first (the baseline the figure measures a drop from, e.g. noise-free):
+    ``{label: {metric: {"anova": {"F", "p"}, "vs_first": [{"diff", "p", "lo", "hi"} | None]}}}``,
+    ``diff`` being mean(value) − mean(first value)."""
+    columns = {key: (col, scale, succ) for key, col, scale, succ in METRICS}
+    keys = [str(k) for k in range(len(values))]
+    out: dict[str, dict[str, Any]] = {}
+    for label in labels:
+        out[label] = {}
+        for key, _ in SWEEP_METRICS:
+            col, scale, succ = columns[key]
+            groups = {k: [float(r[col]) * scale for r in rows if r["method"] == label
+                          and r.get(col) is not None and (not succ or r.get("success"))]
+                      for k, rows in zip(keys, rows_by_value, strict=True)}
+            test = compare_methods(groups)
+            vs_first = []
+            for k in keys:
+                pair = test["tukey"].get(f"{keys[0]} vs {k}")
+                vs_first.append(None if pair is None else
+                                {"diff": -pair["diff"], "p": pair["p"], "lo": -pair["hi"], "hi": -pair["lo"]})
+            out[label][key] = {"anova": test["anova"], "vs_first": vs_first, "note": test["note"]}
+    return out
 
 
 def _markdown(summary: dict[str, Any]) -> str:
@@ -114,6 +146,24 @@ def _markdown(summary: dict[str, Any]) -> str:
         for method, metrics in summary["methods"].items():
             lines.append(f"| {method} | " + " | ".join(ci_cell(s) if s else "–" for s in metrics[key]) + " |")
         lines.append("")
+    tests = summary.get("tests")
+    if tests:
+        first = json.dumps(summary["values"][0])
+        lines += ["## Tests across the values", "",
+                  f"Per method, one-way ANOVA across the values, and Tukey's HSD of each value against "
+                  f"the first ({first}): the difference of the means (value − first) and its p-value.", ""]
+        for key, label in SWEEP_METRICS:
+            header = " | ".join(json.dumps(v) for v in summary["values"][1:])
+            lines += [f"### {label}", "", f"| method | ANOVA F | ANOVA p | {header} |",
+                      "|---|---|---|" + "---|" * (len(summary["values"]) - 1)]
+            for method, metrics in tests.items():
+                t = metrics[key]
+                cells = ["–" if c is None else f"{c['diff']:+.1f} ({format_p(c['p'])})"
+                         for c in t["vs_first"][1:]]
+                f_cell = "–" if math.isnan(t["anova"]["F"]) else f"{t['anova']['F']:.2f}"
+                lines.append(f"| {method} | {f_cell} | {format_p(t['anova']['p'])} | "
+                             + " | ".join(cells) + " |")
+            lines.append("")
     return "\n".join(lines)
 
 
