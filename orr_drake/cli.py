@@ -391,6 +391,19 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 1 if diffs else 0
 
 
+def cmd_conditions(args: argparse.Namespace) -> int:
+    """``orr-nav conditions INPUT...``: evaluated conditions side by side against a baseline."""
+    from orr_drake.evaluation.conditions import load_conditions, parse_input, write_conditions_report
+
+    inputs = [parse_input(text) for text in args.inputs]
+    load_conditions(inputs)  # every input readable before anything is written
+    out = Path(args.out)
+    _check_writable("--out", str(out), directory=True)
+    write_conditions_report(inputs, out, match_values=args.match_values)
+    print((out / "summary.md").read_text())
+    return 0
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """argparse whose usage errors are one line (``orr-nav: error: ...``), exit status 2."""
 
@@ -514,6 +527,15 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("a", help="an episodes.csv (or episodes.partial.csv)")
     cp.add_argument("b", help="another one")
     cp.set_defaults(func=cmd_compare)
+    co = sub.add_parser("conditions", help="evaluations or sweep values side by side, each against a "
+                                           "baseline (the paper's noise and sim-to-real figures)")
+    co.add_argument("inputs", nargs="+", metavar="[LABEL=]DIR",
+                    help="evaluation directories (episodes.csv) or sweep directories (a condition per value)")
+    co.add_argument("--out", required=True, help="output directory")
+    co.add_argument("--match-values", action="store_true",
+                    help="compare each sweep value with the first input's same value (default: every "
+                         "condition with the first)")
+    co.set_defaults(func=cmd_conditions)
     be = sub.add_parser("bench", help="run the benchmarks and print their figures")
     be.add_argument("--ticks", type=int, default=400, help="ticks per timing")
     be.add_argument("--json", metavar="FILE", help="also write the figures as JSON")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -68,4 +69,29 @@ def compare_methods(groups: dict[str, Sequence[float]]) -> dict[str, object]:
     return out
 
 
-__all__ = ["compare_methods", "mean_ci"]
+def difference_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95) -> dict[str, float]:
+    """mean(a) − mean(b) with Welch's t interval and p-value (unequal variances).
+
+    Returns ``{"diff", "lo", "hi", "p"}`` over the finite values; NaN where either side has
+    fewer than 2 values, and a zero-width interval with p = 1 (equal means) or 0 when
+    neither side varies.
+    """
+    x = np.asarray([v for v in a if v is not None and math.isfinite(v)], dtype=float)
+    y = np.asarray([v for v in b if v is not None and math.isfinite(v)], dtype=float)
+    nan = float("nan")
+    if len(x) < 2 or len(y) < 2:
+        diff = float(x.mean() - y.mean()) if len(x) and len(y) else nan
+        return {"diff": diff, "lo": nan, "hi": nan, "p": nan}
+    diff = float(x.mean() - y.mean())
+    if np.ptp(x) == 0 and np.ptp(y) == 0:  # no variance: the difference is exact
+        return {"diff": diff, "lo": diff, "hi": diff, "p": 1.0 if diff == 0 else 0.0}
+    with warnings.catch_warnings():
+        # One side without variance (say 100% success) is fine for Welch's test; scipy's
+        # moment check still warns that the values are "nearly identical".
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = stats.ttest_ind(x, y, equal_var=False)
+        ci = res.confidence_interval(level)
+    return {"diff": diff, "lo": float(ci.low), "hi": float(ci.high), "p": float(res.pvalue)}
+
+
+__all__ = ["compare_methods", "difference_ci", "mean_ci"]
