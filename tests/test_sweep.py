@@ -64,6 +64,23 @@ def test_sweep_bad_input_is_one_line(tmp_path, capsys):
     assert not (tmp_path / "sw").exists()
 
 
+def test_a_value_without_layouts_stops_before_any_work(tmp_path, capsys):
+    # indoor_dynamic's furniture at 1.0 per m² blocks every route for every seed tried: the
+    # sweep names the value and the episode before it runs even the values that would work.
+    out = tmp_path / "sw"
+    assert main(["sweep", "indoor_dynamic", "--param", "static.density", "--values", "0.3,1.0",
+                 "--methods", "classical", "--episodes", "2", "--workers", "1", "--no-progress",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "static.density = 1.0" in err and "episode 0 (seed 0)" in err and "lower density" in err
+    assert not out.exists()
+    assert main(["evaluate", "indoor_dynamic", "--set", "static.density=1.0", "--methods", "classical",
+                 "--episodes", "1", "--workers", "1", "--no-progress", "--out", str(out)]) == 2
+    assert "episode 0 (seed 0)" in capsys.readouterr().err
+    assert not out.exists()
+
+
 def test_value_tests_compare_each_value_with_the_first():
     from orr_drake.evaluation.stats import compare_methods
     from orr_drake.evaluation.sweep import value_tests

@@ -419,6 +419,24 @@ def check_episodes_and_seed(episodes: Any, seed: Any) -> None:
         raise OrrError(f"--seed: expected an integer in [0, 2^63 - EPISODES], got {str(seed)[:40]}")
 
 
+def check_layouts(scenarios: list[str], overrides: dict[str, Any] | None, episodes: int, seed: int) -> None:
+    """One-line ``OrrError`` unless every scenario makes a layout for every episode seed
+    ``seed .. seed + episodes - 1`` (a density whose furniture blocks every route, say), so
+    that an evaluation or a sweep stops before any work rather than at the first such
+    episode. Drawing a layout costs milliseconds; an episode draws the same one again."""
+    from orr_drake.config import load_scenario
+    from orr_drake.errors import LayoutError
+    from orr_drake.plants.layout import generate_layout
+
+    for name in scenarios:
+        cfg = load_scenario(name, overrides)
+        for i in range(episodes):
+            try:
+                generate_layout(cfg, seed + i)
+            except LayoutError as e:
+                raise OrrError(f"episode {i} (seed {seed + i}): {e}") from None
+
+
 def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, seed: int, out_dir: str | Path,
              workers: int | None = None, progress: bool = True, log: Any = print,
              resume: bool = False, overrides: dict[str, Any] | None = None, backend: str = "process",
@@ -438,6 +456,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
         raise OrrError("--address: names a Ray cluster; it needs --backend ray")
     # Bad names and overrides fail here, before any worker starts.
     names = [load_scenario(s, overrides).name for s in scenarios]
+    check_layouts(scenarios, overrides, episodes, seed)
     labels = [m.label for m in methods]
     if len(set(labels)) != len(labels):
         raise OrrError(f"--methods: labels must be unique, got {', '.join(labels)}")
@@ -570,5 +589,6 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
 
 
 __all__ = ["COLUMNS", "FLEET_COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "check_episodes_and_seed",
+           "check_layouts",
            "compare_episode_files", "evaluate",
            "format_cell", "read_episodes", "read_partial_rows", "rows_to_csv", "run_one"]

@@ -18,9 +18,16 @@ import math
 from pathlib import Path
 from typing import Any
 
-from orr_drake.config import brief, load_scenario
+from orr_drake.config import brief
 from orr_drake.errors import OrrError
-from orr_drake.evaluation.harness import COLUMNS, MethodSpec, check_episodes_and_seed, evaluate, read_episodes
+from orr_drake.evaluation.harness import (
+    COLUMNS,
+    MethodSpec,
+    check_episodes_and_seed,
+    check_layouts,
+    evaluate,
+    read_episodes,
+)
 from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe, summarize
 from orr_drake.evaluation.stats import compare_methods
 from orr_drake.fileio import atomic_write_text, write_json_atomic
@@ -41,8 +48,11 @@ def sweep(scenario: str, field: str, values: list[Any], methods: list[MethodSpec
     if not isinstance(field, str) or not field or field in (overrides or {}):
         raise OrrError("--param: expected a dotted scenario field not also given with --set, "
                        f"got {brief(field)}")
-    for v in values:  # every value must make a valid scenario before anything runs
-        load_scenario(scenario, {**(overrides or {}), field: v})
+    for v in values:  # every value must make a valid scenario and its layouts before anything runs
+        try:
+            check_layouts([scenario], {**(overrides or {}), field: v}, episodes, seed)
+        except OrrError as e:
+            raise OrrError(f"--values: {field} = {brief(v)}: {e}") from None
     out = Path(out_dir)
     meta = {"scenario": scenario, "param": field, "values": values, "episodes": episodes, "seed": seed,
             "methods": [m.__dict__ for m in methods], "overrides": dict(overrides or {})}
