@@ -99,3 +99,15 @@ def test_value_tests_compare_each_value_with_the_first():
     assert tests["success_pct"]["anova"] == reference["anova"]
     # Navigation time counts successful episodes only: 10, 11, 12 against 11, 13.
     assert tests["nav_time_s"]["vs_first"][1]["diff"] == 11.0 - 12.0
+
+
+def test_plotted_intervals_stay_within_what_the_metric_can_take():
+    import numpy as np
+
+    from orr_drake.evaluation.report import plotted_interval
+
+    # A share of 1 in 30 has a Student-t interval below 0; a time's below 0 s with two episodes.
+    lo, hi = plotted_interval("success_pct", np.array([-3.5, 40.0, np.nan]), np.array([10.2, 104.0, np.nan]))
+    assert lo.tolist()[:2] == [0.0, 40.0] and hi.tolist()[:2] == [10.2, 100.0] and np.isnan(lo[2])
+    assert plotted_interval("nav_time_s", -44.0, 99.0) == (0.0, 99.0)
+    assert plotted_interval("min_pedestrian_gap_m", -0.1, 0.5) == (-0.1, 0.5)  # a gap can be negative

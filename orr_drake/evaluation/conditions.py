@@ -23,7 +23,7 @@ from typing import Any
 
 from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import read_episodes
-from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe
+from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe, plotted_interval
 from orr_drake.evaluation.stats import difference_ci, mean_ci
 from orr_drake.fileio import atomic_write_text, write_json_atomic
 
@@ -198,6 +198,8 @@ def plot_conditions(summary: dict[str, Any], path: Path) -> None:
                 lo.append(np.nan if d is None else d["lo"])
                 hi.append(np.nan if d is None else d["hi"])
             mean_a, lo_a, hi_a = (np.asarray(a, dtype=float) for a in (mean, lo, hi))
+            if not change:
+                lo_a, hi_a = plotted_interval(key, lo_a, hi_a)
             err = np.nan_to_num(np.vstack([mean_a - lo_a, hi_a - mean_a]))
             ax.bar(x + j * width, mean_a, width, yerr=err, capsize=2, label=m)
         ax.set_xticks(x + 0.4 - width / 2, [e["label"] for e in conds], rotation=30, ha="right", fontsize=8)
@@ -207,8 +209,9 @@ def plot_conditions(summary: dict[str, Any], path: Path) -> None:
             ax.set_ylim(0, 105)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, axis="y")
-    axes[0].legend(fontsize=8)
-    fig.tight_layout()
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 6), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)

@@ -200,12 +200,31 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+#: The values a metric can take (the Student-t interval of a share near 0 or 100%, or of a
+#: time from two episodes, reaches past them); plots draw the interval within this range.
+METRIC_RANGE = {"success_pct": (0.0, 100.0), "collision_pct": (0.0, 100.0), "discomfort_pct": (0.0, 100.0),
+                "robot_success_pct": (0.0, 100.0), "nav_time_s": (0.0, math.inf),
+                "path_length_m": (0.0, math.inf), "path_ratio": (0.0, math.inf),
+                "fallback_switches": (0.0, math.inf), "relation_ms": (0.0, math.inf),
+                "decision_ms": (0.0, math.inf)}
+
+
+def plotted_interval(key: str, lo: Any, hi: Any) -> tuple[Any, Any]:
+    """``(lo, hi)`` clipped to ``METRIC_RANGE[key]`` (unchanged for other metrics); works
+    on floats and numpy arrays, NaN stays NaN. The tables keep the unclipped interval."""
+    import numpy as np
+
+    low, high = METRIC_RANGE.get(key, (-math.inf, math.inf))
+    return np.clip(lo, low, high), np.clip(hi, low, high)
+
+
 def plot_summary(summary: dict[str, Any], out_dir: Path) -> list[Path]:
     """One PNG per scenario: success, collision, navigation time and path length per method."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import numpy as np
 
     paths = []
     panels = (("success_pct", "success (%)"), ("collision_pct", "collision (%)"),
@@ -214,11 +233,12 @@ def plot_summary(summary: dict[str, Any], out_dir: Path) -> list[Path]:
         names = list(block["methods"])
         fig, axes = plt.subplots(1, 4, figsize=(14, 3.4))
         for ax, (key, title) in zip(axes, panels, strict=True):
-            means = [block["methods"][n][key]["mean"] for n in names]
-            errs = [0.0 if math.isnan(block["methods"][n][key]["lo"]) else
-                    (block["methods"][n][key]["hi"] - block["methods"][n][key]["lo"]) / 2 for n in names]
-            ax.bar(range(len(names)), [0 if math.isnan(v) else v for v in means], yerr=errs, capsize=3,
-                   color="#4c72b0")
+            means = np.array([block["methods"][n][key]["mean"] for n in names], dtype=float)
+            lo, hi = plotted_interval(
+                key, np.array([block["methods"][n][key]["lo"] for n in names], dtype=float),
+                np.array([block["methods"][n][key]["hi"] for n in names], dtype=float))
+            errs = np.nan_to_num(np.vstack([means - lo, hi - means]))
+            ax.bar(range(len(names)), np.nan_to_num(means), yerr=errs, capsize=3, color="#4c72b0")
             ax.set_xticks(range(len(names)), names, rotation=30, ha="right", fontsize=8)
             ax.set_title(title, fontsize=10)
         fig.suptitle(f"{scen}: means with 95% confidence intervals", fontsize=11)
@@ -266,5 +286,5 @@ def write_report(out_dir: str | Path, rows: list[dict[str, Any]], meta: dict[str
     return summary
 
 
-__all__ = ["METRICS", "ci_cell", "format_p", "json_safe", "plot_summary", "render_markdown", "summarize",
-           "write_report"]
+__all__ = ["METRICS", "METRIC_RANGE", "ci_cell", "format_p", "json_safe", "plot_summary", "plotted_interval",
+           "render_markdown", "summarize", "write_report"]

@@ -28,7 +28,7 @@ from orr_drake.evaluation.harness import (
     evaluate,
     read_episodes,
 )
-from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe, summarize
+from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe, plotted_interval, summarize
 from orr_drake.evaluation.stats import compare_methods
 from orr_drake.fileio import atomic_write_text, write_json_atomic
 
@@ -196,6 +196,7 @@ def plot_lines(summary: dict[str, Any], path: Path) -> None:
             mean = np.array([s["mean"] if s else np.nan for s in stats], dtype=float)
             lo = np.array([s["lo"] if s else np.nan for s in stats], dtype=float)
             hi = np.array([s["hi"] if s else np.nan for s in stats], dtype=float)
+            lo, hi = plotted_interval(key, lo, hi)
             if numeric:
                 x = np.asarray(values, dtype=float)
                 ax.plot(x, mean, marker="o", label=method)
@@ -211,9 +212,11 @@ def plot_lines(summary: dict[str, Any], path: Path) -> None:
         ax.set_xlabel(summary["meta"]["param"])
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    axes[0].legend()
+    # One legend below the panels: inside one it hides the lines it names.
+    handles, names = axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 6), frameon=False)
     fig.suptitle(f"{summary['scenario']}: {summary['meta']['param']} sweep")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
