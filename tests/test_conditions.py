@@ -55,7 +55,7 @@ def test_every_condition_against_the_first(tmp_path, capsys):
     assert "# Conditions" in capsys.readouterr().out
     summary = json.loads((out / "summary.json").read_text())
     labels = [c["label"] for c in summary["conditions"]]
-    assert labels == ["clean", "noise sensors.lidar.sigma=0.1", "noise sensors.lidar.sigma=0.2"]
+    assert labels == ["clean", "noise sigma=0.1", "noise sigma=0.2"]
     assert summary["methods"] == ["m", "k"]
     first, second, third = summary["conditions"]
     assert first["methods"]["m"]["success_pct"]["vs_baseline"] is None
@@ -70,6 +70,25 @@ def test_every_condition_against_the_first(tmp_path, capsys):
     assert len(rows) == (2 + 1 + 1) * 3
     assert (out / "conditions.png").stat().st_size > 1000
     assert "-50.0, p" in (out / "summary.md").read_text()
+    assert "a sweep of `sensors.lidar.sigma`" in (out / "summary.md").read_text()
+    # A sweep copied without its per-value directories (sweep.json and sweep.csv, as in
+    # docs/results) gives the same conditions.
+    copied = tmp_path / "copied"
+    copied.mkdir()
+    (copied / "sweep.json").write_text((tmp_path / "noise" / "sweep.json").read_text())
+    with (copied / "sweep.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        for k, value in enumerate(("0.1", "0.2")):
+            with (tmp_path / "noise" / "values" / str(k) / "episodes.csv").open(newline="") as g:
+                reader = csv.reader(g)
+                header = next(reader)
+                if k == 0:
+                    w.writerow(("value", *header))
+                w.writerows((value, *row) for row in reader)
+    assert main(["conditions", f"clean={tmp_path / 'clean'}", f"noise={copied}",
+                 "--out", str(tmp_path / "o2")]) == 0
+    again = json.loads((tmp_path / "o2" / "summary.json").read_text())
+    assert again["conditions"] == summary["conditions"]
 
 
 def test_match_values_compares_each_scene_with_the_reference_scene_at_the_same_value(tmp_path):
@@ -81,7 +100,7 @@ def test_match_values_compares_each_scene_with_the_reference_scene_at_the_same_v
     assert main(["conditions", str(tmp_path / "indoor"), str(tmp_path / "campus"), "--match-values",
                  "--out", str(out)]) == 0
     conds = json.loads((out / "summary.json").read_text())["conditions"]
-    assert [c["baseline"] for c in conds] == ["indoor robot.pid_kp=0", "indoor robot.pid_kp=1.5"] * 2
+    assert [c["baseline"] for c in conds] == ["indoor pid_kp=0", "indoor pid_kp=1.5"] * 2
     assert conds[2]["methods"]["m"]["success_pct"]["vs_baseline"]["diff"] == 50.0 - 100.0
     assert conds[3]["methods"]["m"]["success_pct"]["vs_baseline"]["diff"] == 0.0 - 50.0
 

@@ -2,7 +2,8 @@
 (the paper's noise bars of Fig 5 and the scene gaps of Fig 6).
 
 A condition is one evaluation directory (``episodes.csv``) or one value of a sweep directory
-(``sweep.json``, its ``values/<k>/episodes.csv``). Every condition is compared, method by
+(``sweep.json`` and its ``values/<k>/episodes.csv``, or its ``sweep.csv`` where those are not
+kept: a sweep's files copied into ``docs/results``). Every condition is compared, method by
 method, with a baseline: the first condition (the noise-free run the noise figure measures
 drops from), or, with ``match_values``, the first input's condition at the same value (a
 sweep of ``robot.pid_kp`` per scene, each scene against the reference scene with the same
@@ -60,9 +61,15 @@ def load_conditions(inputs: list[tuple[str, Path]]) -> list[Condition]:
         meta_path = where / "sweep.json"
         if meta_path.is_file():
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            # A copied sweep (docs/results) keeps sweep.csv, not the per-value directories.
+            flat = (read_episodes(where / "sweep.csv", text_columns=("value",))
+                    if not (where / "values").is_dir() and (where / "sweep.csv").is_file() else None)
             for k, v in enumerate(meta["values"]):
-                rows = read_episodes(where / "values" / str(k) / "episodes.csv")
-                out.append(Condition(f"{label} {meta['param']}={json.dumps(v)}", label, v, rows))
+                rows = (read_episodes(where / "values" / str(k) / "episodes.csv") if flat is None else
+                        [r for r in flat if r["value"] == json.dumps(v)])
+                # The field's last name is enough beside the label (the summary names the field).
+                name = str(meta["param"]).rsplit(".", 1)[-1]
+                out.append(Condition(f"{label} {name}={json.dumps(v)}", label, v, rows))
         elif (where / "episodes.csv").is_file():
             out.append(Condition(label, label, None, read_episodes(where / "episodes.csv")))
         else:
@@ -117,12 +124,18 @@ def compare_conditions(conditions: list[Condition], match_values: bool = False) 
     return {"methods": methods, "match_values": match_values, "conditions": table}
 
 
+def _swept_field(where: Path) -> str | None:
+    """The field a sweep directory swept (None for an evaluation directory)."""
+    meta = where / "sweep.json"
+    return str(json.loads(meta.read_text(encoding="utf-8"))["param"]) if meta.is_file() else None
+
+
 def write_conditions_report(inputs: list[tuple[str, Path]], out_dir: str | Path,
                             match_values: bool = False) -> dict[str, Any]:
     """Compare the inputs' conditions and write ``conditions.csv``, ``summary.json``,
     ``summary.md`` and ``conditions.png`` into ``out_dir``."""
     summary = compare_conditions(load_conditions(inputs), match_values)
-    summary["inputs"] = [[label, str(path)] for label, path in inputs]
+    summary["inputs"] = [[label, str(path), _swept_field(path)] for label, path in inputs]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     buf = io.StringIO()
@@ -148,7 +161,8 @@ def _markdown(summary: dict[str, Any]) -> str:
     base = ("the first input's condition of the same value" if summary["match_values"]
             else f"the first condition ({summary['conditions'][0]['label']})")
     lines = ["# Conditions", "",
-             "Inputs: " + ", ".join(f"{label} = `{path}`" for label, path in summary["inputs"]) + ".",
+             "Inputs: " + ", ".join(f"{label} = `{path}`" + (f" (a sweep of `{field}`)" if field else "")
+                                    for label, path, field in summary["inputs"]) + ".",
              f"Each cell: mean ± the 95% confidence half-width; below it the difference from {base} "
              "(condition − baseline, Welch's t) and its p-value.", ""]
     for key, label in CONDITION_METRICS:

@@ -267,8 +267,9 @@ def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def read_episodes(path: str | Path) -> list[dict[str, Any]]:
-    """Rows of an ``episodes.csv`` with numbers parsed (empty → None)."""
+def read_episodes(path: str | Path, text_columns: tuple[str, ...] = ()) -> list[dict[str, Any]]:
+    """Rows of an ``episodes.csv`` with numbers parsed (empty → None); ``text_columns`` are
+    kept as text besides the usual ones (a sweep.csv's JSON ``value``)."""
     path = Path(path)
     if not path.is_file():
         raise OrrError(f"{path}: no such episodes.csv (run `orr-nav evaluate ... --out DIR` first)")
@@ -282,7 +283,7 @@ def read_episodes(path: str | Path) -> list[dict[str, Any]]:
         for row in reader:
             parsed: dict[str, Any] = {}
             for k, v in row.items():
-                if k in TEXT_COLUMNS:
+                if k in TEXT_COLUMNS or k in text_columns:
                     parsed[k] = v
                 elif v == "":
                     parsed[k] = None
