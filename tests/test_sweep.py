@@ -40,6 +40,14 @@ def test_sweep_runs_every_value_on_the_same_seeds_and_report_rebuilds_it(tmp_pat
     (out / "sweep.csv").unlink()
     assert main(["report", str(out)]) == 0
     assert (out / "sweep.csv").is_file()
+    # Its files copied without the per-value directories (as in docs/results) rebuild the same.
+    copied = tmp_path / "copied"
+    copied.mkdir()
+    for name in ("sweep.json", "sweep.csv"):
+        (copied / name).write_text((out / name).read_text())
+    assert main(["report", str(copied)]) == 0
+    assert json.loads((copied / "summary.json").read_text()) == json.loads((out / "summary.json").read_text())
+    assert (copied / "sweep.csv").read_text() == (out / "sweep.csv").read_text()
     # --resume reuses every finished value.
     capsys.readouterr()
     assert main([*argv, "--resume"]) == 0
