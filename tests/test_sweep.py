@@ -36,7 +36,7 @@ def test_sweep_runs_every_value_on_the_same_seeds_and_report_rebuilds_it(tmp_pat
     assert (out / "sweep.png").stat().st_size > 1000
     assert "pedestrians.see_robot" in (out / "summary.md").read_text()
     assert "Tests across the values" in (out / "summary.md").read_text()
-    assert set(summary["tests"]["classical"]) == {"success_pct", "collision_pct", "nav_time_s"}
+    assert set(summary["tests"]["classical"]) == {"success_pct", "collision_pct", "nav_time_s", "decision_ms"}
     (out / "sweep.csv").unlink()
     assert main(["report", str(out)]) == 0
     assert (out / "sweep.csv").is_file()

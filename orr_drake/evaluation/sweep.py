@@ -34,7 +34,7 @@ from orr_drake.fileio import atomic_write_text, write_json_atomic
 
 #: The metrics the sweep tables and plots (key in ``summarize``'s output, axis label).
 SWEEP_METRICS = (("success_pct", "success %"), ("collision_pct", "collision %"),
-                 ("nav_time_s", "nav time (s)"))
+                 ("nav_time_s", "nav time (s)"), ("decision_ms", "decision (ms per tick, wall)"))
 
 
 def sweep(scenario: str, field: str, values: list[Any], methods: list[MethodSpec], episodes: int, seed: int,
@@ -199,7 +199,7 @@ def plot_lines(summary: dict[str, Any], path: Path) -> None:
 
     values = summary["values"]
     numeric = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
-    fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(5 * len(SWEEP_METRICS), 3.8))
+    fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(4.5 * len(SWEEP_METRICS), 3.8))
     methods = list(summary["methods"])
     for ax, (key, label) in zip(axes, SWEEP_METRICS, strict=True):
         for j, method in enumerate(methods):
