@@ -354,6 +354,11 @@ class NavigationConfig:
       running: ``PathSelector``'s ``local_demand``); false searches every tick
       (``controllers.local_planner.DStarLitePlanner``). On by default: on Table 1's seeds it
       changed no trajectory (docs/results/dstar_on_demand/).
+    * ``scan_median``: the speed governor (``classical``'s, and ``orr``'s shield) checks its
+      arcs against the scan median-filtered over this many neighbouring beams (odd; 1, the
+      default, is the raw scan; ``controllers.safety.median_scan``). Range noise makes the raw
+      scan's nearest returns come closer than the furniture is, so a noisy LiDAR holds the
+      robot beside what it passes (docs/results/figures/, Fig 5).
     """
 
     reverse_guard: bool = True
@@ -369,6 +374,7 @@ class NavigationConfig:
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
     dstar_on_demand: bool = True
+    scan_median: int = 1
 
 
 @dataclass
@@ -399,7 +405,7 @@ _POSITIVE = {
     "control_period_s", "size", "radius", "track_width", "v_max", "w_max", "a_motor",
     "alpha_motor", "beams", "range_max", "fov_deg", "time_limit_s", "goal_tolerance",
     "glare_lux", "circle_radius", "square_width", "min_separation", "guard_horizon_s",
-    "deadlock_window_s", "evasion_horizon_s",
+    "deadlock_window_s", "evasion_horizon_s", "scan_median",
 }
 _NON_NEGATIVE = {
     "density", "count", "speed", "friction", "illumination_lux", "illumination_period_s",
@@ -569,7 +575,7 @@ LIMITS: dict[str, float] = {
     "navigation.route_commitment_s": 600.0, "navigation.route_switch_margin": 100.0,
     "navigation.evasion_horizon_s": 10.0, "navigation.evasion_margin": 5.0,
     "navigation.evasion_uncertainty": 10.0, "navigation.evasion_restart": 10.0,
-    "navigation.blocked_memory_s": 600.0,
+    "navigation.blocked_memory_s": 600.0, "navigation.scan_median": 31,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1,
@@ -694,6 +700,10 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
                             f"got {brief(cfg.relation.omega_rule)}")
     if not 0 < cfg.sensors.lidar.fov_deg <= 360:
         raise ScenarioError(source, "sensors.lidar.fov_deg", "expected a value in (0, 360]")
+    if cfg.navigation.scan_median % 2 == 0:
+        raise ScenarioError(source, "navigation.scan_median",
+                            "expected an odd number of beams (1: the raw scan), "
+                            f"got {cfg.navigation.scan_median}")
     if cfg.sensors.lidar.range_min >= cfg.sensors.lidar.range_max:
         raise ScenarioError(source, "sensors.lidar.range_min", "expected a value < range_max")
 

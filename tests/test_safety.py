@@ -99,3 +99,65 @@ def test_with_the_reverse_guard_a_robot_touching_an_obstacle_may_move_away():
     assert safe_velocity(0.5, 0.0, post, ANGLES, R, CFG.range_max, **guarded)[0] > 0.3  # past it
     assert safe_velocity(-0.3, 0.0, post, ANGLES, R, CFG.range_max, **guarded)[0] < -0.2  # back past it
     assert safe_velocity(0.3, -1.5, post, ANGLES, R, CFG.range_max, **guarded)[0] < 0.1  # curling into it
+
+
+def test_median_scan_is_its_numpy_reference():
+    from orr_drake.controllers.safety import median_scan, median_scan_reference
+
+    rng = np.random.default_rng(3)
+    for n, k in ((360, 5), (360, 3), (87, 7), (10, 9), (5, 31)):
+        scan = rng.uniform(0.1, 10.0, n)
+        scan[rng.random(n) < 0.1] = np.inf  # nothing within range is a reading
+        scan[rng.random(n) < 0.15] = np.nan  # stray invalid beams are left out of a window
+        scan[: min(12, n)] = np.nan  # a blind sector wider than the window stays NaN
+        for wrap in (True, False):
+            got, ref = median_scan(scan, k, wrap), median_scan_reference(scan, k, wrap)
+            assert np.array_equal(got, ref, equal_nan=True), (n, k, wrap)
+    assert median_scan(scan, 1, True) is scan
+
+
+def test_a_median_filtered_scan_keeps_obstacles_and_lets_the_robot_pass_a_noisy_wall():
+    from orr_drake.controllers.safety import median_scan
+
+    # A wall 0.12 m beside the footprint's edge, parallel to the heading: driving along it is
+    # free, but with 0.1 m range noise the raw scan's nearest returns touch the footprint.
+    noisy = LidarConfig(beams=360, range_max=10.0, sigma=0.1)
+    rng = np.random.default_rng(0)
+    wall = [[-5.0, R + 0.03 + 0.12, 5.0, 3.0]]
+    held = filtered = 0
+    for _ in range(50):
+        scan = simulate_scan(np.array([0.0, 0.0, 0.0]), noisy, None, np.array(wall), np.zeros((0, 3)), rng)
+        held += safe_velocity(0.6, 0.0, scan, ANGLES, R, CFG.range_max, turn_offsets=())[0] < 0.3
+        filtered += safe_velocity(0.6, 0.0, median_scan(scan, 5, True), ANGLES, R, CFG.range_max,
+                                  turn_offsets=())[0] < 0.3
+    assert held > 25 and filtered < held / 2
+    # A post ahead brakes the robot as much on the filtered scan as on the raw one (within
+    # the governor's reach it spans many beams), down to a stop when it is at the footprint.
+    for x in (0.4, 0.45, 0.5, 0.55):
+        post = _scan(circles=[[x, 0.05, 0.1]])
+        raw = safe_velocity(0.6, 0.0, post, ANGLES, R, CFG.range_max, turn_offsets=())[0]
+        med = safe_velocity(0.6, 0.0, median_scan(post, 5, True), ANGLES, R, CFG.range_max,
+                            turn_offsets=())[0]
+        assert raw < 0.6 and abs(med - raw) < 0.02, (x, raw, med)
+    touching = _scan(circles=[[0.36, 0.0, 0.1]])
+    assert safe_velocity(0.6, 0.0, median_scan(touching, 5, True), ANGLES, R, CFG.range_max)[0] == 0.0
+
+
+def test_the_governor_filters_its_scan_when_asked():
+    from orr_drake.controllers.safety import median_scan
+
+    noisy = LidarConfig(beams=360, range_max=10.0, sigma=0.1)
+    rng = np.random.default_rng(1)
+    wall = np.array([[-5.0, R + 0.03 + 0.12, 5.0, 3.0]])
+    seen = set()
+    for _ in range(10):
+        scan = simulate_scan(np.array([0.0, 0.0, 0.0]), noisy, None, wall, np.zeros((0, 3)), rng)
+        for k in (1, 5):
+            gov = SpeedGovernor(CFG, R, dt=0.05, scan_median=k)
+            ctx = gov.CreateDefaultContext()
+            gov.GetInputPort("velocity_reference").FixValue(ctx, [0.6, 0.0])
+            gov.GetInputPort("scan").FixValue(ctx, scan)
+            got = tuple(gov.GetOutputPort("velocity_reference").Eval(ctx))
+            assert got == safe_velocity(0.6, 0.0, median_scan(scan, k, True), ANGLES, R, CFG.range_max)
+            seen.add((k, got))
+    assert len({g for k, g in seen if k == 1} ^ {g for k, g in seen if k == 5}) > 0  # it changed something

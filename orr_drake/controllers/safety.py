@@ -10,6 +10,7 @@ deceleration ``a_brake``. Rotation in place is always allowed.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 from numba import njit
@@ -159,6 +160,69 @@ def _returns_within(scan: np.ndarray, angles: np.ndarray, range_max: float, reac
 GOVERNOR_MARGIN = 0.03
 
 
+def median_scan_reference(scan: np.ndarray, k: int, wrap: bool) -> np.ndarray:
+    """Each beam's range as the median of the ``k`` beams centred on it (odd ``k``; invalid
+    NaN beams left out of each window, NaN where a window holds none; +inf, nothing within
+    range, is a reading like any other). ``wrap``: the scan is a full circle (a 360° LiDAR),
+    else a window stops at the scan's ends. The plain-numpy reference of ``median_scan``.
+
+    Why: with range noise σ the nearest of the returns off a surface lies about 2–3σ short of
+    it; the median of neighbours, which at the governor's reach (≤ 1.5 m, beams ~2.6 cm apart
+    at 1°) see the same surface, cuts that bias, while anything the robot could hit (≥ 0.2 m
+    across) spans many beams and stays.
+    """
+    scan = np.asarray(scan, dtype=float)
+    n, h = len(scan), k // 2
+    idx = np.arange(n)[:, None] + np.arange(-h, h + 1)[None, :]
+    if wrap:
+        windows = scan[idx % n]
+    else:
+        windows = np.where((idx >= 0) & (idx < n), scan[np.clip(idx, 0, n - 1)], np.nan)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: NaN, on purpose
+        return np.nanmedian(windows, axis=1)
+
+
+@njit(cache=True)
+def _median_scan_nb(scan, k, wrap):  # pragma: no cover - compiled; tested against the reference
+    n = scan.shape[0]
+    h = k // 2
+    out = np.empty(n)
+    buf = np.empty(k)
+    for i in range(n):
+        m = 0
+        for j in range(i - h, i + h + 1):
+            if wrap:
+                jj = j % n
+            elif j < 0 or j >= n:
+                continue
+            else:
+                jj = j
+            x = scan[jj]
+            if x == x:  # not NaN
+                # insertion into the sorted prefix
+                p = m
+                while p > 0 and buf[p - 1] > x:
+                    buf[p] = buf[p - 1]
+                    p -= 1
+                buf[p] = x
+                m += 1
+        if m == 0:
+            out[i] = np.nan
+        elif m % 2 == 1:
+            out[i] = buf[m // 2]
+        else:
+            out[i] = (buf[m // 2 - 1] + buf[m // 2]) / 2.0
+    return out
+
+
+def median_scan(scan: np.ndarray, k: int, wrap: bool) -> np.ndarray:
+    """``median_scan_reference`` compiled (the same values; ``k`` 1 returns ``scan``)."""
+    if k <= 1:
+        return scan
+    return _median_scan_nb(np.ascontiguousarray(scan, dtype=np.float64), int(k), bool(wrap))
+
+
 def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
     margin: float = GOVERNOR_MARGIN, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
@@ -257,10 +321,13 @@ class SpeedGovernor(LeafSystem):
 
     def __init__(self, lidar: LidarConfig, radius: float, margin: float = GOVERNOR_MARGIN,
                  horizon: float = 1.5, a_brake: float = 1.0, dt: float = 0.05,
-                 guard_reverse: bool = False) -> None:
-        """``guard_reverse``: check reversing arcs too (``safe_velocity``)."""
+                 guard_reverse: bool = False, scan_median: int = 1) -> None:
+        """``guard_reverse``: check reversing arcs too (``safe_velocity``); ``scan_median``:
+        check them against the scan median-filtered over that many beams (``median_scan``)."""
         super().__init__()
         self._guard_reverse = bool(guard_reverse)
+        self._median = int(scan_median)
+        self._wrap = float(lidar.fov_deg) >= 360.0
         self._dt = float(dt)
         self._blocked = self.DeclareDiscreteState(1)
         self._holds = self.DeclareDiscreteState(1)  # times it brought the robot to a hold
@@ -280,8 +347,11 @@ class SpeedGovernor(LeafSystem):
 
     def _safe(self, context: Context) -> tuple[float, float]:
         v, w = np.asarray(self._ref.Eval(context), dtype=float).tolist()
+        scan = np.asarray(self._scan.Eval(context))
+        if self._median > 1:
+            scan = median_scan(scan, self._median, self._wrap)
         return safe_velocity(
-            v, w, np.asarray(self._scan.Eval(context)), self._angles, self._radius,
+            v, w, scan, self._angles, self._radius,
             self._range_max, self._margin, self._horizon, self._a_brake, guard_reverse=self._guard_reverse)
 
     @timed("speed_governor")

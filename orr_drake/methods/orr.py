@@ -85,7 +85,8 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     pid = b.AddNamedSystem("pid", PidTracker(robot, layout.friction, dt))
     if shield:
         guard = b.AddNamedSystem("policy_shield", SpeedGovernor(
-            cfg.sensors.lidar, robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard))
+            cfg.sensors.lidar, robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard,
+            scan_median=cfg.navigation.scan_median))
         b.Connect(pol.GetOutputPort("policy_command"), guard.GetInputPort("velocity_reference"))
         b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
         b.ConnectInput("scan", guard.GetInputPort("scan"))
