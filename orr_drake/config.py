@@ -358,8 +358,8 @@ class NavigationConfig:
       arcs against the scan median-filtered over this many neighbouring beams (odd; 1, the
       default, is the raw scan; ``controllers.safety.median_scan``). Range noise makes the raw
       scan's nearest returns come closer than the furniture is, so a noisy LiDAR holds the
-      robot beside what it passes (docs/results/figures/, Fig 5). Off by default: that short
-      bias is also a margin, and without it `orr` once touched furniture under mixed noise.
+      robot beside what it passes (docs/results/figures/, Fig 5). Off by default: under mixed
+      noise `orr` once touched furniture with it (the filtered verdict flickers tick to tick).
     """
 
     reverse_guard: bool = True
