@@ -199,7 +199,9 @@ def plot_conditions(summary: dict[str, Any], path: Path) -> None:
     width = 0.8 / max(len(methods), 1)
     panels = (("success_pct", "success %", False), ("collision_pct", "collision %", False),
               ("success_pct", "success change from baseline (points)", True))
-    fig, axes = plt.subplots(1, len(panels), figsize=(max(12.0, 1.2 * len(conds) * len(panels)), 4.4))
+    # Panels stacked: a row of several conditions × methods grows wide, not tall.
+    fig, axes = plt.subplots(len(panels), 1, figsize=(max(8.0, 1.1 * len(conds) + 2.0), 3.0 * len(panels)),
+                             sharex=True)
     for ax, (key, label, change) in zip(axes, panels, strict=True):
         for j, m in enumerate(methods):
             mean, lo, hi = [], [], []
@@ -216,16 +218,17 @@ def plot_conditions(summary: dict[str, Any], path: Path) -> None:
                 lo_a, hi_a = plotted_interval(key, lo_a, hi_a)
             err = np.nan_to_num(np.vstack([mean_a - lo_a, hi_a - mean_a]))
             ax.bar(x + j * width, mean_a, width, yerr=err, capsize=2, label=m)
-        ax.set_xticks(x + 0.4 - width / 2, [e["label"] for e in conds], rotation=30, ha="right", fontsize=8)
+        ax.set_xticks(x + 0.4 - width / 2)
         if change:
             ax.axhline(0.0, color="black", lw=0.8)
         else:
             ax.set_ylim(0, 105)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3, axis="y")
+    axes[-1].set_xticklabels([e["label"] for e in conds], rotation=30, ha="right", fontsize=8)
     handles, names = axes[0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="lower center", ncol=min(len(methods), 6), fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    axes[0].legend(handles, names, loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
+    fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
