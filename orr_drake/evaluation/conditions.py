@@ -26,6 +26,7 @@ from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import read_episodes
 from orr_drake.evaluation.report import METRICS, ci_cell, format_p, json_safe, plotted_interval
 from orr_drake.evaluation.stats import difference_ci, mean_ci
+from orr_drake.evaluation.sweep import sweep_value_rows
 from orr_drake.fileio import atomic_write_text, write_json_atomic
 
 #: The metrics compared (key in ``report.METRICS``, axis label).
@@ -61,12 +62,7 @@ def load_conditions(inputs: list[tuple[str, Path]]) -> list[Condition]:
         meta_path = where / "sweep.json"
         if meta_path.is_file():
             meta = json.loads(meta_path.read_text(encoding="utf-8"))
-            # A copied sweep (docs/results) keeps sweep.csv, not the per-value directories.
-            flat = (read_episodes(where / "sweep.csv", text_columns=("value",))
-                    if not (where / "values").is_dir() and (where / "sweep.csv").is_file() else None)
-            for k, v in enumerate(meta["values"]):
-                rows = (read_episodes(where / "values" / str(k) / "episodes.csv") if flat is None else
-                        [r for r in flat if r["value"] == json.dumps(v)])
+            for v, rows in zip(meta["values"], sweep_value_rows(where, meta["values"]), strict=True):
                 # The field's last name is enough beside the label (the summary names the field).
                 name = str(meta["param"]).rsplit(".", 1)[-1]
                 out.append(Condition(f"{label} {name}={json.dumps(v)}", label, v, rows))

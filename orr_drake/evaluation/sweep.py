@@ -79,6 +79,29 @@ def _finished(where: Path, overrides: dict[str, Any], episodes: int, seed: int) 
             and meta.get("seed") == seed)
 
 
+def sweep_value_rows(out: Path, values: list[Any]) -> list[list[dict[str, Any]]]:
+    """Each value's episode rows of the sweep in ``out``: from ``values/<k>/episodes.csv``, or,
+    for a sweep kept without those (its files copied into ``docs/results``), from its
+    ``sweep.csv``."""
+    if not (out / "values").is_dir() and (out / "sweep.csv").is_file():
+        flat = read_episodes(out / "sweep.csv", text_columns=("value",))
+        by_value = []
+        for v in values:
+            rows = [r for r in flat if r["value"] == json.dumps(v)]
+            if not rows:
+                raise OrrError(f"{out / 'sweep.csv'}: no episodes of value {brief(v)}")
+            by_value.append(rows)
+        return by_value
+    by_value = []
+    for k, v in enumerate(values):
+        path = out / "values" / str(k) / "episodes.csv"
+        if not path.is_file():
+            raise OrrError(f"{path}: missing (the sweep stopped before value {brief(v)}; "
+                           "rerun it with --resume)")
+        by_value.append(read_episodes(path))
+    return by_value
+
+
 def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
     """(Re)build ``sweep.csv``, ``summary.json``, ``summary.md`` and ``sweep.png`` of a sweep
     directory from ``sweep.json`` and each value's ``episodes.csv``; a sweep kept without its
@@ -90,31 +113,16 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
         raise OrrError(f"{meta_path}: no such file (not an orr-nav sweep directory)")
     meta = json.loads(meta_path.read_text(encoding="utf-8"))
     values = meta["values"]
-    per_value = []
-    rows_by_value = []
-    if not (out / "values").is_dir() and (out / "sweep.csv").is_file():
-        flat = read_episodes(out / "sweep.csv", text_columns=("value",))
-        for v in values:
-            rows = [r for r in flat if r["value"] == json.dumps(v)]
-            if not rows:
-                raise OrrError(f"{out / 'sweep.csv'}: no episodes of value {brief(v)}")
-            rows_by_value.append(rows)
-            per_value.append(summarize(rows))
-    else:
+    rows_by_value = sweep_value_rows(out, values)
+    per_value = [summarize(rows) for rows in rows_by_value]
+    if (out / "values").is_dir():
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(("value", *COLUMNS))
         for k, v in enumerate(values):
-            path = out / "values" / str(k) / "episodes.csv"
-            if not path.is_file():
-                raise OrrError(f"{path}: missing (the sweep stopped before value {brief(v)}; "
-                               "rerun it with --resume)")
-            with path.open(newline="") as f:
+            with (out / "values" / str(k) / "episodes.csv").open(newline="") as f:
                 for row in csv.DictReader(f):
                     w.writerow((json.dumps(v), *(row[c] for c in COLUMNS)))
-            rows = read_episodes(path)
-            rows_by_value.append(rows)
-            per_value.append(summarize(rows))
         atomic_write_text(out / "sweep.csv", buf.getvalue())
     name = next(iter(per_value[0])) if per_value and per_value[0] else meta["scenario"]
     labels = [m["label"] for m in meta["methods"]]
