@@ -359,7 +359,14 @@ class NavigationConfig:
       default, is the raw scan; ``controllers.safety.median_scan``). Range noise makes the raw
       scan's nearest returns come closer than the furniture is, so a noisy LiDAR holds the
       robot beside what it passes (docs/results/figures/, Fig 5). Off by default: under mixed
-      noise `orr` once touched furniture with it (the filtered verdict flickers tick to tick).
+      noise `orr` once touched furniture with it (see ``keep_footprint``).
+    * ``keep_footprint``: with ``reverse_guard``, a robot already inside the governor's margin
+      may move along or away as long as it gets no closer to any return than the nearest
+      one is now; with range noise the nearest return reads short (by 2–3σ of what the
+      governor sees), so that allowance shrinks the footprint by the noise, and under mixed
+      noise the robot drove into a table with it. ``keep_footprint`` bounds the allowance
+      below by the footprint's radius: the margin may be eaten into, the footprint never
+      (``controllers.safety.safe_velocity``). Off by default (the recorded results).
     """
 
     reverse_guard: bool = True
@@ -376,6 +383,7 @@ class NavigationConfig:
     blocked_memory_s: float = 0.0
     dstar_on_demand: bool = True
     scan_median: int = 1
+    keep_footprint: bool = False
 
 
 @dataclass

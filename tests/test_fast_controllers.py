@@ -190,7 +190,9 @@ def recorded():
         return tuple(np.array(a, copy=True) if isinstance(a, np.ndarray) else a for a in args)
 
     def safe_rec(*args, **kwargs):
-        rec["safe"].append((copy(args), kwargs))
+        # The old reference predates keep_footprint; off, it is the old behaviour.
+        rec["safe"].append((copy(args), {k: v for k, v in kwargs.items()
+                                         if not (k == "keep_footprint" and v is False)}))
         return safe_fn(*args, **kwargs)
 
     def arc_rec(*args):

@@ -161,3 +161,36 @@ def test_the_governor_filters_its_scan_when_asked():
             assert got == safe_velocity(0.6, 0.0, median_scan(scan, k, True), ANGLES, R, CFG.range_max)
             seen.add((k, got))
     assert len({g for k, g in seen if k == 1} ^ {g for k, g in seen if k == 5}) > 0  # it changed something
+
+
+def test_keep_footprint_never_lets_a_short_return_shrink_the_footprint():
+    # A wall 0.27 m to the right (inside footprint + margin, outside the footprint) and one
+    # stray return 0.15 m behind, as range noise makes them. "No closer than the nearest
+    # return" then lets the robot curl into the wall until it is 0.15 m from it, inside its
+    # own radius; keep_footprint stops it while the wall is still outside the footprint.
+    from orr_drake.controllers.safety import _arc_free_length_reference, _returns_within_reference
+
+    scan = _scan(boxes=[[-5.0, -0.37, 5.0, -0.27]])
+    wall = _returns_within_reference(scan, ANGLES, CFG.range_max, 2.0)
+    scan[0] = 0.15  # the beam straight behind (angles start at -180°)
+    guarded = {"turn_offsets": (), "guard_reverse": True}
+    v_loose, _ = safe_velocity(0.5, -1.5, scan, ANGLES, R, CFG.range_max, **guarded)
+    v_kept, _ = safe_velocity(0.5, -1.5, scan, ANGLES, R, CFG.range_max, keep_footprint=True, **guarded)
+    free_at_radius = _arc_free_length_reference(0.5, -1.5, wall, R, 1.5, 16)
+    assert v_kept < v_loose
+    assert v_kept <= np.sqrt(2.0 * 1.0 * free_at_radius) + 1e-9 < v_loose
+    # Along the wall, or away from it, the robot still moves (the margin may be eaten into).
+    assert safe_velocity(0.5, 0.0, scan, ANGLES, R, CFG.range_max, keep_footprint=True, **guarded)[0] == 0.5
+    assert safe_velocity(0.5, 0.8, scan, ANGLES, R, CFG.range_max, keep_footprint=True, **guarded)[0] == 0.5
+    # Nothing inside the margin: the option changes nothing.
+    clear = _scan(boxes=[[-5.0, -0.6, 5.0, -0.5]])
+    for w in (-1.5, 0.0, 1.5):
+        assert (safe_velocity(0.5, w, clear, ANGLES, R, CFG.range_max, keep_footprint=True, **guarded)
+                == safe_velocity(0.5, w, clear, ANGLES, R, CFG.range_max, **guarded))
+    # The system takes it from the scenario (navigation.keep_footprint) through its argument.
+    for keep, expected in ((False, v_loose), (True, v_kept)):
+        gov = SpeedGovernor(CFG, R, dt=0.05, guard_reverse=True, keep_footprint=keep)
+        ctx = gov.CreateDefaultContext()
+        gov.GetInputPort("velocity_reference").FixValue(ctx, [0.5, -1.5])
+        gov.GetInputPort("scan").FixValue(ctx, scan)
+        assert gov.GetOutputPort("velocity_reference").Eval(ctx)[0] == expected

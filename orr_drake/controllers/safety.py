@@ -98,6 +98,26 @@ def _arc_free_length(v: float, w: float, pts: np.ndarray, radius: float, horizon
     return _arc_free_length_reference(v, w, pts, radius, horizon, steps)
 
 
+def _arc_receding_length(v: float, w: float, pts: np.ndarray, limits: np.ndarray, horizon: float,
+                         steps: int) -> float:
+    """Arc length along ``(v, w)`` (the samples of ``_arc_free_length``) before the robot's
+    centre comes closer to any point of ``pts`` than that point's ``limits``: the governor's
+    check for returns already inside the footprint, which the robot may only move away
+    from. ``pts`` (n >= 1, 2) finite, as the scan's returns are."""
+    s = np.linspace(0.0, v * horizon, steps)
+    if abs(w) > 1e-6:
+        r = v / w
+        th = s / r
+        arc = np.column_stack([r * np.sin(th), r * (1.0 - np.cos(th))])
+    else:
+        arc = np.column_stack([s, np.zeros_like(s)])
+    d2 = ((arc[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
+    hit = np.flatnonzero((d2 < limits[None, :] ** 2).any(axis=1))
+    if len(hit) == 0:
+        return float(s[-1])
+    return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
+
+
 def _returns_within_reference(scan: np.ndarray, angles: np.ndarray, range_max: float,
                               reach: float) -> np.ndarray:
     """The scan's valid returns (finite, short of ``range_max``) as robot-frame points, those
@@ -227,6 +247,7 @@ def safe_velocity(
     v: float, w: float, scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
     margin: float = GOVERNOR_MARGIN, horizon: float = 1.5, a_brake: float = 1.0, steps: int = 16,
     w_max: float = 1.5, turn_offsets: tuple[float, ...] = (0.3, 0.6, 1.0), guard_reverse: bool = False,
+    keep_footprint: bool = False,
 ) -> tuple[float, float]:
     """Limit ``v`` so that the arc of ``(v, w)`` stays clear of the scan's returns.
 
@@ -248,7 +269,10 @@ def safe_velocity(
         robot already closer to a return than its footprint + margin (parked against an
         obstacle) may move as long as it gets no closer to any return than it is now,
         instead of being held on every arc: the governor checks every direction and lets
-        the robot move along or away.
+        the robot move along or away. ``keep_footprint`` bounds that allowance below by the
+        footprint itself: an arc may eat into the margin, never bring a return inside
+        ``radius`` (with range noise the nearest return reads short, and "no closer than
+        the nearest" then shrinks the footprint by the noise: ``navigation.keep_footprint``).
     """
     if type(v) is float and type(w) is float:
         finite = math.isfinite(v) and math.isfinite(w)
@@ -268,7 +292,8 @@ def safe_velocity(
         # back. (With a clean scan and no ``guard_reverse``, reversing stays unguarded, as
         # the built-in scenes' results were measured.)
         back, w_back = safe_velocity(-v, -w, scan, np.pi - angles, radius, range_max, margin, horizon,
-                                     a_brake, steps, w_max, (), guard_reverse=guard_reverse)
+                                     a_brake, steps, w_max, (), guard_reverse=guard_reverse,
+                                     keep_footprint=keep_footprint)
         return -back, -w_back
     if v <= 0.0:
         return float(v), float(w)
@@ -278,14 +303,24 @@ def safe_velocity(
         return float(v), float(w)
 
     touch = foot
+    inside = None  # returns already inside the footprint (keep_footprint): may get no closer
     if guard_reverse:
-        nearest = float(np.sqrt(np.einsum("ij,ij->i", pts, pts).min()))
+        dist = np.sqrt(np.einsum("ij,ij->i", pts, pts))
+        nearest = float(dist.min())
         if nearest < foot:
             # Already inside the margin: what counts as touching is coming any closer.
             touch = max(nearest - 1e-6, 0.0)
+            if keep_footprint and touch < radius:
+                # ... but not closer than the footprint to any return that is outside it now;
+                # those inside it (by range noise, or a real touch) may only be moved away from.
+                touch = float(radius)
+                close = dist < touch
+                inside, pts = (pts[close], dist[close] - 1e-6), pts[~close]
 
     def speed_on(wc: float) -> float:
-        free = _arc_free_length(v, wc, pts, touch, horizon, steps)
+        free = _arc_free_length(v, wc, pts, touch, horizon, steps) if len(pts) else v * horizon
+        if inside is not None:
+            free = min(free, _arc_receding_length(v, wc, *inside, horizon, steps))
         x = 2.0 * a_brake * max(free, 0.0)
         return min(v, math.sqrt(x) if type(x) is float and x >= 0.0 else float(np.sqrt(x)))
 
@@ -321,11 +356,14 @@ class SpeedGovernor(LeafSystem):
 
     def __init__(self, lidar: LidarConfig, radius: float, margin: float = GOVERNOR_MARGIN,
                  horizon: float = 1.5, a_brake: float = 1.0, dt: float = 0.05,
-                 guard_reverse: bool = False, scan_median: int = 1) -> None:
+                 guard_reverse: bool = False, scan_median: int = 1, keep_footprint: bool = False) -> None:
         """``guard_reverse``: check reversing arcs too (``safe_velocity``); ``scan_median``:
-        check them against the scan median-filtered over that many beams (``median_scan``)."""
+        check them against the scan median-filtered over that many beams (``median_scan``);
+        ``keep_footprint``: never let an arc bring a return inside the footprint, even when
+        the robot is already inside the margin (``safe_velocity``)."""
         super().__init__()
         self._guard_reverse = bool(guard_reverse)
+        self._keep_footprint = bool(keep_footprint)
         self._median = int(scan_median)
         self._wrap = float(lidar.fov_deg) >= 360.0
         self._dt = float(dt)
@@ -352,7 +390,8 @@ class SpeedGovernor(LeafSystem):
             scan = median_scan(scan, self._median, self._wrap)
         return safe_velocity(
             v, w, scan, self._angles, self._radius,
-            self._range_max, self._margin, self._horizon, self._a_brake, guard_reverse=self._guard_reverse)
+            self._range_max, self._margin, self._horizon, self._a_brake, guard_reverse=self._guard_reverse,
+            keep_footprint=self._keep_footprint)
 
     @timed("speed_governor")
     def _calc(self, context: Context, output: BasicVector) -> None:

@@ -44,7 +44,8 @@ def add_dstar_chain(
     follow = b.AddNamedSystem(follower_name, PathFollower(layout))
     governor = b.AddNamedSystem("speed_governor", SpeedGovernor(
         cfg.sensors.lidar, cfg.robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard,
-        scan_median=cfg.navigation.scan_median))
+        scan_median=cfg.navigation.scan_median,
+        keep_footprint=cfg.navigation.keep_footprint))
     b.Connect(follow.GetOutputPort("velocity_reference"), governor.GetInputPort("velocity_reference"))
     if memory > 0 and local.HasInputPort("blocked_time"):
         # The spots where the governor holds the robot stay blocked for D* Lite a while.

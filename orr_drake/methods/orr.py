@@ -86,7 +86,8 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     if shield:
         guard = b.AddNamedSystem("policy_shield", SpeedGovernor(
             cfg.sensors.lidar, robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard,
-            scan_median=cfg.navigation.scan_median))
+            scan_median=cfg.navigation.scan_median,
+            keep_footprint=cfg.navigation.keep_footprint))
         b.Connect(pol.GetOutputPort("policy_command"), guard.GetInputPort("velocity_reference"))
         b.Connect(guard.GetOutputPort("velocity_reference"), arbiter.GetInputPort("policy_command"))
         b.ConnectInput("scan", guard.GetInputPort("scan"))
