@@ -22,10 +22,9 @@ from orr_drake.systems.lidar import beam_angles, fill_invalid_beams
 from orr_drake.timing import timed
 
 
-def _arc_free_length_reference(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
-                               steps: int) -> float:
-    """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``: the
-    numpy reference of ``_arc_free_length_nb`` (and the path for inputs it does not take)."""
+def _arc_samples(v: float, w: float, horizon: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``steps`` arc lengths ``s`` from 0 to ``v · horizon`` and the robot-frame points of the
+    arc of ``(v, w)`` at them: the samples every arc check of the governor uses."""
     s = np.linspace(0.0, v * horizon, steps)
     if abs(w) > 1e-6:
         r = v / w
@@ -33,6 +32,14 @@ def _arc_free_length_reference(v: float, w: float, pts: np.ndarray, radius: floa
         arc = np.column_stack([r * np.sin(th), r * (1.0 - np.cos(th))])
     else:
         arc = np.column_stack([s, np.zeros_like(s)])
+    return s, arc
+
+
+def _arc_free_length_reference(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
+                               steps: int) -> float:
+    """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``: the
+    numpy reference of ``_arc_free_length_nb`` (and the path for inputs it does not take)."""
+    s, arc = _arc_samples(v, w, horizon, steps)
     d2 = ((arc[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2).min(axis=1)
     hit = np.flatnonzero(d2 < radius * radius)
     if len(hit) == 0:
@@ -104,13 +111,7 @@ def _arc_receding_length(v: float, w: float, pts: np.ndarray, limits: np.ndarray
     centre comes closer to any point of ``pts`` than that point's ``limits``: the governor's
     check for returns already inside the footprint, which the robot may only move away
     from. ``pts`` (n >= 1, 2) finite, as the scan's returns are."""
-    s = np.linspace(0.0, v * horizon, steps)
-    if abs(w) > 1e-6:
-        r = v / w
-        th = s / r
-        arc = np.column_stack([r * np.sin(th), r * (1.0 - np.cos(th))])
-    else:
-        arc = np.column_stack([s, np.zeros_like(s)])
+    s, arc = _arc_samples(v, w, horizon, steps)
     d2 = ((arc[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
     hit = np.flatnonzero((d2 < limits[None, :] ** 2).any(axis=1))
     if len(hit) == 0:
