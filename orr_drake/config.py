@@ -196,6 +196,11 @@ class RobotConfig:
     #: The velocity PID's proportional gain: 0 adapts it to the ground friction (§4.3: 1.2 at
     #: μ 0.28 to 1.8 at μ 0.45); a positive value fixes it (the fixed-gain baseline).
     pid_kp: float = 0.0
+    #: A reference of exactly 0 in a channel (the speed governor's hold, a turn in place)
+    #: drops the PID's integral there, so a held robot stops instead of creeping on the
+    #: integral (``controllers.pid.PidGains.stop_at_zero``). Off by default (the recorded
+    #: results).
+    pid_stop: bool = False
 
 
 @dataclass

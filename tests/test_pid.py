@@ -7,6 +7,8 @@ integral term or a missing anti-windup; these cases do.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -77,3 +79,55 @@ def test_scenario_fixes_or_adapts_the_gain() -> None:
     for bad in (-1.0, float("nan"), 50.0):
         with pytest.raises(ScenarioError, match="robot.pid_kp"):
             load_scenario("campus", {"robot.pid_kp": bad})
+
+
+def _creep(stop: bool, ticks: int = 40) -> tuple[list[float], np.ndarray]:
+    """A robot held (reference [0, 0]) with an integral left from tracking: the commands
+    over ``ticks``, the body following each command at once (the plant's wheels do)."""
+    gains = replace(G, stop_at_zero=stop)
+    meas, integral, out = np.array([0.02, 0.0]), np.array([0.04, 0.0]), []
+    for _ in range(ticks):
+        u, integral = step([0.0, 0.0], meas, integral, gains)
+        out.append(float(u[0]))
+        meas = u
+    return out, integral
+
+
+def test_a_stop_does_not_creep_on_the_integral_with_stop_at_zero() -> None:
+    # Without it the integral holds the wheels near y = ki ∫e / kp, decaying over ~kp / ki = 3 s:
+    # still ~0.7 cm/s after 2 s, 2 cm crept in all.
+    kept, _ = _creep(False)
+    assert kept[-1] > 0.006 and sum(kept) * DT > 0.019
+    stopped, integral = _creep(True)
+    assert integral.tolist() == [0.0, 0.0]
+    assert stopped[0] == pytest.approx(0.02 * (1 - DT * G.bandwidth * G.kp))  # no integral term
+    assert all(b <= a for a, b in zip(stopped, stopped[1:], strict=False)) and stopped[-1] < 1e-5
+    assert sum(stopped) * DT < 0.004  # under 4 mm in all
+    # Any reference but exactly 0 keeps the integral (tracking is unchanged).
+    u_on, i_on = step([0.3, 0.1], [0.29, 0.1], [0.04, 0.01], replace(G, stop_at_zero=True))
+    u_off, i_off = step([0.3, 0.1], [0.29, 0.1], [0.04, 0.01])
+    assert u_on.tolist() == u_off.tolist() and i_on.tolist() == i_off.tolist()
+
+
+def test_stop_at_zero_is_the_same_on_the_array_path_and_in_the_system() -> None:
+    from orr_drake.config import RobotConfig
+    from orr_drake.controllers.pid import PidTracker, _pid_command_arrays
+
+    gains = replace(G, stop_at_zero=True)
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        ref = rng.choice([0.0, 0.3, -0.1], 2)
+        meas, integral, prev = rng.uniform(-0.2, 0.5, 2), rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.2, 0.5, 2)
+        fast = pid_command(ref, meas, integral, prev, gains.kp, gains, LO, HI, DT, first=False)
+        slow = _pid_command_arrays(ref, meas, integral, prev, gains.kp, gains, LO, HI, DT, first=False)
+        assert np.array_equal(fast[0], slow[0]) and np.array_equal(fast[1], slow[1])
+    robot = RobotConfig(pid_stop=True, pid_kp=1.5)
+    for stop in (False, True):
+        tracker = PidTracker(replace(robot, pid_stop=stop), friction=0.4, dt=DT)
+        ctx = tracker.CreateDefaultContext()
+        ctx.SetDiscreteState(np.array([0.04, 0.0, 0.02, 0.0, 1.0]))
+        tracker.GetInputPort("velocity_reference").FixValue(ctx, [0.0, 0.0])
+        tracker.GetInputPort("velocity_estimate").FixValue(ctx, [0.02, 0.0])
+        u = tracker.GetOutputPort("command").Eval(ctx)[0]
+        integral = tracker.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[0]
+        assert (integral == 0.0) == stop and (u < 0.02 * (1 - DT * 4.0 * 1.5) + 1e-12) == stop

@@ -45,6 +45,11 @@ class PidGains:
     kd: float = 0.0
     integral_limit: float = 0.3
     integral_band: float = 0.05
+    #: A channel whose reference is exactly 0 (a stop: the speed governor's hold, a turn in
+    #: place) drops its integral, so the wheels settle to the stop instead of creeping on
+    #: it: with the integral kept, the steady state ``y = ki ∫e / kp`` left a held robot
+    #: driving ~1 cm/s for seconds (traced into a table; ``robot.pid_stop``).
+    stop_at_zero: bool = False
 
 
 
@@ -57,12 +62,16 @@ def _clip_array_bounds(x: float, lo: float, hi: float) -> float:
 
 def _pid_channel(r: float, m: float, integral: float, prev: float, kp: float, gain: float,
                  ki: float, kd: float, band: float, i_lo: float, i_hi: float, lo: float, hi: float,
-                 dt: float, first: bool) -> tuple[float, float]:
+                 dt: float, first: bool, stop: bool = False) -> tuple[float, float]:
     """``pid_command`` for one channel on Python floats: the same operations in the same
-    order as the array formula, so the same bits (no numpy call overhead on 2 elements)."""
+    order as the array formula, so the same bits (no numpy call overhead on 2 elements).
+    ``stop``: ``PidGains.stop_at_zero``."""
     ref = _clip_array_bounds(r if math.isfinite(r) else 0.0, lo, hi)
     y = m if math.isfinite(m) else ref
     e = ref - y
+    if stop and ref == 0.0:
+        integral = 0.0
+        band = 0.0  # no integration either: the integral stays 0 while the stop lasts
     if first:
         dy = 0.0
     elif dt != 0.0:
@@ -117,8 +126,9 @@ def pid_command(
     (lo0, lo1), (hi0, hi1) = lo.tolist(), hi.tolist()
     scalars = _float_scalars(kp, gains, dt)
     dt, first = float(dt), bool(first)
-    u0, n0 = _pid_channel(r0, m0, i0, p0, *scalars, lo0, hi0, dt, first)
-    u1, n1 = _pid_channel(r1, m1, i1, p1, *scalars, lo1, hi1, dt, first)
+    stop = bool(gains.stop_at_zero)
+    u0, n0 = _pid_channel(r0, m0, i0, p0, *scalars, lo0, hi0, dt, first, stop)
+    u1, n1 = _pid_channel(r1, m1, i1, p1, *scalars, lo1, hi1, dt, first, stop)
     return np.array([u0, u1], dtype=np.float64), np.array([n0, n1], dtype=np.float64)
 
 
@@ -133,9 +143,13 @@ def _pid_command_arrays(
     e = ref - y
     dy = np.zeros(2) if first else (y - prev_measured) / dt
     gain = dt * gains.bandwidth
+    if gains.stop_at_zero:  # a stop drops the channel's integral (PidGains.stop_at_zero)
+        integral = np.where(ref == 0.0, 0.0, integral)
     # Integral separation: the large errors of a traction-limited ramp are not bias, and
     # integrating them would overshoot once the body catches up.
     near = np.abs(e) < gains.integral_band
+    if gains.stop_at_zero:
+        near = near & (ref != 0.0)
     new_integral = np.clip(integral + near * e * dt, -gains.integral_limit, gains.integral_limit)
     raw = y + gain * (kp * e + gains.ki * new_integral) - gains.kd * dy
     winding = ((raw > hi) & (e > 0)) | ((raw < lo) & (e < 0))
@@ -161,7 +175,8 @@ class PidTracker(LeafSystem):
     def __init__(self, robot_cfg: RobotConfig, friction: float, dt: float = 0.05,
                  gains: PidGains | None = None) -> None:
         super().__init__()
-        self._gains = gains or PidGains()
+        self._gains = gains or PidGains(stop_at_zero=bool(robot_cfg.pid_stop))
+        self._stop = bool(self._gains.stop_at_zero)
         if self._gains.kp is not None:
             self._kp = float(self._gains.kp)
         elif robot_cfg.pid_kp > 0:  # the scenario fixes the gain (robot.pid_kp)
@@ -190,8 +205,8 @@ class PidTracker(LeafSystem):
         r0, r1 = np.asarray(self._ref.Eval(context), dtype=float).tolist()
         scalars = _float_scalars(self._kp, self._gains, self._dt)
         dt, first = self._dt, started < 0.5
-        u0, n0 = _pid_channel(r0, m0, i0, p0, *scalars, self._lo0, self._hi0, dt, first)
-        u1, n1 = _pid_channel(r1, m1, i1, p1, *scalars, self._lo1, self._hi1, dt, first)
+        u0, n0 = _pid_channel(r0, m0, i0, p0, *scalars, self._lo0, self._hi0, dt, first, self._stop)
+        u1, n1 = _pid_channel(r1, m1, i1, p1, *scalars, self._lo1, self._hi1, dt, first, self._stop)
         y0 = m0 if math.isfinite(m0) else 0.0
         y1 = m1 if math.isfinite(m1) else 0.0
         return [u0, u1], [n0, n1, y0, y1, 1.0]
