@@ -371,7 +371,9 @@ class NavigationConfig:
       governor sees), so that allowance shrinks the footprint by the noise, and under mixed
       noise the robot drove into a table with it. ``keep_footprint`` bounds the allowance
       below by the footprint's radius: the margin may be eaten into, the footprint never
-      (``controllers.safety.safe_velocity``). Off by default (the recorded results).
+      (``controllers.safety.safe_velocity``), in every check that uses the allowance: the
+      speed governors, the recovery's back-up and drive, the evasion's candidates. Off by
+      default (the recorded results).
     """
 
     reverse_guard: bool = True

@@ -108,6 +108,22 @@ def test_drive_command_follows_the_heading_and_stops_where_blocked():
     assert drive_command(wall_ahead, ANGLES, 0.25, 10.0, 0.3, heading_error=0.0) == (0.0, 0.0)
 
 
+def test_recovery_commands_keep_the_footprint_when_asked():
+    # A wall 0.27 m to the right and a stray return 0.15 m behind (range noise): curling
+    # toward the wall is allowed down to 0.15 m of it without keep_footprint, and cut short
+    # of the footprint with it; driving straight on, away from the stray return, is free.
+    scan = _scan(boxes=[[-5.0, -0.37, 5.0, -0.27]])
+    scan[0] = 0.15  # the beam straight behind
+    loose = drive_command(scan, ANGLES, 0.25, 10.0, 1.0, heading_error=-1.0)
+    kept = drive_command(scan, ANGLES, 0.25, 10.0, 1.0, heading_error=-1.0, keep_footprint=True)
+    assert loose[0] > kept[0]
+    assert drive_command(scan, ANGLES, 0.25, 10.0, 0.3, heading_error=0.0, keep_footprint=True)[0] == 0.3
+    # Backing away from a return inside the footprint (here straight ahead) stays allowed.
+    ahead = _scan(boxes=[[-5.0, -0.37, 5.0, -0.27]])
+    ahead[180] = 0.15
+    assert backup_command(ahead, ANGLES, 0.25, 10.0, 0.15, keep_footprint=True)[0] < 0.0
+
+
 def test_a_recovery_repeated_at_the_same_spot_escalates():
     """The robot never moves (the pose is fixed): the second recovery starts where the
     first did, so it backs up twice as long and then drives on; without escalation every

@@ -159,7 +159,7 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                     previous_turn: float = 0.0, velocity: tuple[float, float] | None = None,
                     motor_limits: tuple[float, float] = (2.0, 4.0),
                     map_clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-                    previous_v: float = 0.0) -> tuple[float, float, bool]:
+                    previous_v: float = 0.0, keep_footprint: bool = False) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
     Candidates: arcs — the command's speed, half of it, stopped, backing at
@@ -202,7 +202,7 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
         for wc in dict.fromkeys((w, w + 0.8, w - 0.8, w_max, -w_max, 0.0)):
             wc = float(np.clip(wc, -w_max, w_max))
             vs, ws = safe_velocity(float(vc), wc, scan, angles, radius, range_max, turn_offsets=(),
-                                   guard_reverse=True)
+                                   guard_reverse=True, keep_footprint=keep_footprint)
             if math.isfinite(vs) and math.isfinite(ws):
                 commands.append((float(vs), float(ws)))
     speeds = np.tile(np.array([v_hi, 0.5 * v_hi, v_lo]), len(ESCAPE_HEADINGS))
@@ -214,7 +214,7 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     escape, first = driven_paths(pose, velocity, times, motor_limits, w_max, speeds, headings=heads)
     for path, (ve, we) in zip(escape, first, strict=True):
         vs, ws = safe_velocity(float(ve), float(we), scan, angles, radius, range_max, turn_offsets=(),
-                               guard_reverse=True)
+                               guard_reverse=True, keep_footprint=keep_footprint)
         if math.isfinite(vs) and abs(vs - ve) < 1e-9 and ws == we:
             commands.append((float(ve), float(we)))
             paths.append(path)
@@ -313,6 +313,7 @@ class EvasionGuard(LeafSystem):
         self._uncertainty = float(uncertainty)
         self._restart = float(restart)
         robot = cfg.robot
+        self._keep_footprint = bool(cfg.navigation.keep_footprint)  # the governor's rule
         self._radius, self._w_max = float(robot.radius), float(robot.w_max)
         self._v_limits = (float(robot.v_min), float(robot.v_max))
         self._angles = beam_angles(cfg.sensors.lidar)
@@ -363,7 +364,7 @@ class EvasionGuard(LeafSystem):
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
             self._w_max, self._horizon, self._margin, growth, float(turn) if threat else 0.0,
             self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance,
-            float(v_out) if threat else 0.0)
+            float(v_out) if threat else 0.0, self._keep_footprint)
         value.set_value(np.array([v2, w2, float(now)]))
 
     def _velocity_now(self, context: Context, v_out: float, w_out: float) -> tuple[float, float]:

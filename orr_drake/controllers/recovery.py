@@ -79,24 +79,28 @@ def stalled(pose: np.ndarray, anchor: np.ndarray, anchor_time: float, t: float, 
 
 
 def backup_command(scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float,
-                   speed: float) -> tuple[float, float]:
+                   speed: float, keep_footprint: bool = False) -> tuple[float, float]:
     """The backward ``(v, w)`` (v <= 0) along the arc of ``BACKUP_TURNS`` that the scan lets
-    back fastest (``safe_velocity`` with ``guard_reverse``); ``(0, 0)`` if all are blocked."""
+    back fastest (``safe_velocity`` with ``guard_reverse`` and ``keep_footprint``); ``(0, 0)``
+    if all are blocked."""
     best = (0.0, 0.0)
     for w in BACKUP_TURNS:
-        v, _ = safe_velocity(-speed, w, scan, angles, radius, range_max, turn_offsets=(), guard_reverse=True)
+        v, _ = safe_velocity(-speed, w, scan, angles, radius, range_max, turn_offsets=(), guard_reverse=True,
+                             keep_footprint=keep_footprint)
         if np.isfinite(v) and v < best[0] - 1e-9:
             best = (float(v), float(w))
     return best
 
 
 def drive_command(scan: np.ndarray, angles: np.ndarray, radius: float, range_max: float, speed: float,
-                  heading_error: float, w_max: float = 1.5) -> tuple[float, float]:
+                  heading_error: float, w_max: float = 1.5,
+                  keep_footprint: bool = False) -> tuple[float, float]:
     """Forward ``(v, w)`` toward a heading ``heading_error`` rad off the robot's, limited by
     the scan like any forward arc (``safe_velocity`` without its turn alternatives, so it
     never swerves off the heading it was given); ``(0, 0)`` when blocked."""
     w = float(np.clip(2.0 * heading_error, -w_max, w_max))
-    v, w_safe = safe_velocity(speed, w, scan, angles, radius, range_max, turn_offsets=(), guard_reverse=True)
+    v, w_safe = safe_velocity(speed, w, scan, angles, radius, range_max, turn_offsets=(), guard_reverse=True,
+                              keep_footprint=keep_footprint)
     if not (np.isfinite(v) and v > 1e-9):
         return 0.0, 0.0
     return float(v), float(w_safe)
@@ -140,8 +144,9 @@ class RecoveryBehavior(LeafSystem):
                  dt: float = 0.05, stall_distance: float = 0.15, stall_window_s: float = 4.0,
                  backup_speed: float = 0.15, backup_s: float = 1.5, rotate_s: float = 2.5,
                  rotate_rate: float = 0.8, drive_speed: float = 0.3, drive_s: float = 1.5,
-                 escalate: bool = True) -> None:
+                 escalate: bool = True, keep_footprint: bool = False) -> None:
         super().__init__()
+        self._keep_footprint = bool(keep_footprint)  # the governor's rule (safe_velocity)
         if not (stall_distance > 0 and stall_window_s > 0 and backup_speed > 0 and rotate_rate > 0
                 and drive_speed > 0 and drive_s >= 0):
             raise ValueError("RecoveryBehavior: stall_distance, stall_window_s, backup_speed, "
@@ -190,7 +195,8 @@ class RecoveryBehavior(LeafSystem):
             x[_LX], x[_LY] = pose[0], pose[1]
         escalation = 1.0 + x[_REPEAT]
         if phase == BACKUP:
-            v, w = backup_command(scan, self._angles, self._radius, self._range_max, self._backup_v)
+            v, w = backup_command(scan, self._angles, self._radius, self._range_max, self._backup_v,
+                                  self._keep_footprint)
             if v == 0.0 or t - x[_SINCE] >= escalation * self._backup_t - 1e-9:
                 goal_bearing = math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0]) - pose[2]
                 # A repeat looks all round (toward the goal is where the robot keeps stopping)
@@ -215,7 +221,8 @@ class RecoveryBehavior(LeafSystem):
                 return x, (0.0, math.copysign(self._rotate_w, err))
         if phase == DRIVE:
             err = _heading_error(x[_HEADING], pose[2])
-            v, w = drive_command(scan, self._angles, self._radius, self._range_max, self._drive_v, err)
+            v, w = drive_command(scan, self._angles, self._radius, self._range_max, self._drive_v, err,
+                                 keep_footprint=self._keep_footprint)
             if v == 0.0 or t - x[_SINCE] >= x[_REPEAT] * self._drive_t - 1e-9:
                 return self._hand_back(x, pose, t), ref
             x[_PHASE] = DRIVE

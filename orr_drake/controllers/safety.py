@@ -35,16 +35,21 @@ def _arc_samples(v: float, w: float, horizon: float, steps: int) -> tuple[np.nda
     return s, arc
 
 
+def _length_before(s: np.ndarray, hit: np.ndarray) -> float:
+    """The free arc length of samples ``s`` whose indices ``hit`` touch: the last sample
+    before the first one that does (0 when the first sample does), all of it when none."""
+    if len(hit) == 0:
+        return float(s[-1])
+    return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
+
+
 def _arc_free_length_reference(v: float, w: float, pts: np.ndarray, radius: float, horizon: float,
                                steps: int) -> float:
     """Arc length the footprint can travel along ``(v, w)`` before touching ``pts``: the
     numpy reference of ``_arc_free_length_nb`` (and the path for inputs it does not take)."""
     s, arc = _arc_samples(v, w, horizon, steps)
     d2 = ((arc[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2).min(axis=1)
-    hit = np.flatnonzero(d2 < radius * radius)
-    if len(hit) == 0:
-        return float(s[-1])
-    return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
+    return _length_before(s, np.flatnonzero(d2 < radius * radius))
 
 
 @njit(cache=True, error_model="numpy")
@@ -113,10 +118,7 @@ def _arc_receding_length(v: float, w: float, pts: np.ndarray, limits: np.ndarray
     from. ``pts`` (n >= 1, 2) finite, as the scan's returns are."""
     s, arc = _arc_samples(v, w, horizon, steps)
     d2 = ((arc[:, None, :] - pts[None, :, :]) ** 2).sum(axis=2)
-    hit = np.flatnonzero((d2 < limits[None, :] ** 2).any(axis=1))
-    if len(hit) == 0:
-        return float(s[-1])
-    return float(s[hit[0]] - (s[1] - s[0] if hit[0] > 0 else 0.0))
+    return _length_before(s, np.flatnonzero((d2 < limits[None, :] ** 2).any(axis=1)))
 
 
 def _returns_within_reference(scan: np.ndarray, angles: np.ndarray, range_max: float,

@@ -57,7 +57,8 @@ def make_recovery(layout: Layout) -> RecoveryBehavior:
     """The ``RecoveryBehavior`` for ``layout``'s robot, goal and LiDAR."""
     cfg = layout.scenario
     return RecoveryBehavior(cfg.sensors.lidar, cfg.robot.radius, layout.goal, cfg.task.goal_tolerance,
-                            dt=cfg.control_period_s, escalate=cfg.navigation.recovery_escalation)
+                            dt=cfg.control_period_s, escalate=cfg.navigation.recovery_escalation,
+                            keep_footprint=cfg.navigation.keep_footprint)
 
 
 def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference,
