@@ -14,6 +14,7 @@ from orr_drake.controllers.evasion import (
     evasive_command,
     predicted_gap,
     restart_growth,
+    turned_predictions,
 )
 from orr_drake.objects import DYNAMIC, STATIC, Tracks, kind_code
 from orr_drake.systems.lidar import beam_angles, simulate_scan
@@ -133,6 +134,43 @@ def test_a_standing_person_is_a_threat_only_with_restart():
     assert _guard_threat(0.5) == 1.0
     with pytest.raises(ValueError, match="restart"):
         EvasionGuard(load_scenario("office"), restart=-0.1)
+
+
+def test_turned_predictions_add_both_courses_at_the_same_speed():
+    pos, vel = np.array([[1.0, 2.0], [3.0, 4.0]]), np.array([[1.0, 0.0], [0.0, -0.5]])
+    radii, growth = np.array([0.25, 0.3]), np.array([0.1, 0.2])
+    p3, v3, r3, g3 = turned_predictions(pos, vel, radii, growth, 90.0)
+    np.testing.assert_array_equal(p3, np.vstack([pos] * 3))
+    np.testing.assert_array_equal(r3, np.concatenate([radii] * 3))
+    np.testing.assert_array_equal(g3, np.concatenate([growth] * 3))
+    np.testing.assert_array_equal(v3[:2], vel)  # the constant-velocity prediction first
+    np.testing.assert_allclose(v3[2:], [[0.0, 1.0], [0.5, 0.0], [0.0, -1.0], [-0.5, 0.0]], atol=1e-12)
+    same = turned_predictions(pos, vel, radii, growth, 0.0)
+    assert all(a is b for a, b in zip(same, (pos, vel, radii, growth), strict=True))
+
+
+def _turn_guard_threat(turn_deg: float) -> float:
+    """The guard's threat flag for a person 1.2 m ahead-left walking past the standing robot
+    (its line clears the robot's disc by 0.4 m): a threat only if it may turn toward it."""
+    cfg = load_scenario("office")
+    guard = EvasionGuard(cfg, turn_deg=turn_deg)
+    ctx = guard.CreateDefaultContext()
+    guard.GetInputPort("velocity_reference").FixValue(ctx, [0.0, 0.0])
+    guard.GetInputPort("pose_estimate").FixValue(ctx, [0.0, 0.0, 0.0])
+    guard.GetInputPort("scan").FixValue(ctx, np.full(cfg.sensors.lidar.beams, np.inf))
+    tracks = Tracks(np.array([1]), np.array([DYNAMIC]), np.array([kind_code("pedestrian")]),
+                    np.array([[0.0, 0.9]]), np.array([[1.0, 0.0]]), np.zeros((1, 2)), np.full((1, 2), 0.25),
+                    np.zeros((1, 6, 6)), np.ones(1), np.array([1]))
+    guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
+    return float(guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[1])
+
+
+def test_a_passing_person_is_a_threat_only_if_it_may_turn():
+    assert _turn_guard_threat(0.0) == 0.0
+    assert _turn_guard_threat(30.0) == 0.0  # turned 30° right it still passes 0.28 m off
+    assert _turn_guard_threat(60.0) == 1.0  # turned 60° right it walks into the robot
+    with pytest.raises(ValueError, match="turn_deg"):
+        EvasionGuard(load_scenario("office"), turn_deg=200.0)
 
 
 def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():

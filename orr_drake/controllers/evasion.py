@@ -32,6 +32,7 @@ from pydrake.systems.framework import BasicVector, Context, DiscreteValues, Leaf
 from orr_drake.config import ScenarioConfig
 from orr_drake.controllers.safety import safe_velocity
 from orr_drake.controllers.separation import arc_positions
+from orr_drake.geometry import rotate_to_robot
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
 from orr_drake.seeding import tick_of
@@ -66,6 +67,23 @@ def restart_growth(velocities: np.ndarray, restart: float, walk_speed: float = W
     anywhere; a walking one keeps to its line)."""
     speed = np.hypot(velocities[:, 0], velocities[:, 1]) if len(velocities) else np.zeros(0)
     return restart * np.maximum(walk_speed - speed, 0.0)
+
+
+def turned_predictions(positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray, growth: np.ndarray,
+                       turn_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The objects again, each also walking at its speed turned by ``+turn_deg`` and by
+    ``-turn_deg`` (``(3K, 2)`` positions and velocities, ``(3K,)`` radii and growth; the
+    constant-velocity prediction first). A person changes course for a new goal or for
+    someone else in the way, which the constant-velocity prediction alone cannot see; the
+    candidates are then scored against every course (``gaps_along`` takes the nearest).
+    ``turn_deg`` 0 returns the inputs."""
+    if turn_deg == 0.0 or len(positions) == 0:
+        return positions, velocities, radii, growth
+    a = math.radians(turn_deg)
+    # rotate_to_robot(v, θ) expresses v in a frame turned by θ: the vector turned by -θ.
+    turned = [velocities, rotate_to_robot(velocities, -a), rotate_to_robot(velocities, a)]
+    return (np.vstack([positions] * 3), np.vstack(turned), np.concatenate([radii] * 3),
+            np.concatenate([growth] * 3))
 
 
 #: Escape headings tried, relative to the robot's heading (rad): every 30°.
@@ -285,7 +303,8 @@ def scan_movers(scan_tracks: Tracks, tracks: Tracks, min_speed: float = MIN_SCAN
 class EvasionGuard(LeafSystem):
     """``evasive_command`` on the method's command each tick, each object's predicted disc
     widened by ``uncertainty`` σ of its tracked velocity per second ahead, and by
-    ``restart_growth`` where it moves slower than a walking pace. Direct feedthrough.
+    ``restart_growth`` where it moves slower than a walking pace; with ``turn_deg`` each is
+    also predicted turned by ± that angle (``turned_predictions``). Direct feedthrough.
 
     Input ports:
         velocity_reference: ``[v, w]``.
@@ -303,13 +322,16 @@ class EvasionGuard(LeafSystem):
     """
 
     def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15,
-                 uncertainty: float = 1.0, layout: Layout | None = None, restart: float = 0.0) -> None:
+                 uncertainty: float = 1.0, layout: Layout | None = None, restart: float = 0.0,
+                 turn_deg: float = 0.0) -> None:
         super().__init__()
         # The static map the driven paths must keep off (``evasive_command``'s map_clearance).
         self._map_clearance = layout.static_clearance if layout is not None else None
-        if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0 and restart >= 0):
+        if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0 and restart >= 0
+                and 0 <= turn_deg <= 180):
             raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin, uncertainty and "
-                             f"restart >= 0")
+                             f"restart >= 0, turn_deg in [0, 180]")
+        self._turn_deg = float(turn_deg)
         self._uncertainty = float(uncertainty)
         self._restart = float(restart)
         robot = cfg.robot
@@ -359,6 +381,7 @@ class EvasionGuard(LeafSystem):
         growth = self._uncertainty * sig
         if self._restart > 0.0:
             growth = growth + restart_growth(vel, self._restart)
+        pos, vel, radii, growth = turned_predictions(pos, vel, radii, growth, self._turn_deg)
         v2, w2, now = evasive_command(
             v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
@@ -398,4 +421,4 @@ class EvasionGuard(LeafSystem):
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST",
            "WALK_SPEED", "EvasionGuard", "driven_paths", "evasive_command", "gap_profile", "gaps_along",
            "moving_tracks",
-           "predicted_gap", "restart_growth", "scan_movers"]
+           "predicted_gap", "restart_growth", "scan_movers", "turned_predictions"]
