@@ -354,6 +354,11 @@ class NavigationConfig:
       goes another way instead of back into a gap the governor will not pass
       (``controllers.local_planner.DStarLitePlanner``); 0 (the default) is off: at 4 s it
       changed nothing significant on Table 1's seeds (docs/results/robust_navigation/).
+    * ``track_memory_s``: D* Lite keeps a moving track slower than 1.5 m/s (a person,
+      not a vehicle) that has left the tracks (the detector sees 87° ahead; a moving
+      track unseen for 1 s is deleted) blocked where it was last seen for this long, so
+      that turning away from a person does not open the way through them and turn the
+      robot back (``controllers.local_planner.remember_tracks``); 0 (the default) is off.
     * ``evasion_scan``: the evasion also predicts the moving objects only the LiDAR sees
       (returns the map does not explain, segmented and tracked all round:
       ``systems.scan_segments``), not only the detector's tracks (87° ahead).
@@ -392,6 +397,7 @@ class NavigationConfig:
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
+    track_memory_s: float = 0.0
     dstar_on_demand: bool = True
     scan_median: int = 1
     keep_footprint: bool = False
@@ -435,6 +441,7 @@ _NON_NEGATIVE = {
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
     "jitter", "guard_margin", "route_commitment_s", "route_switch_margin", "evasion_margin",
     "evasion_uncertainty", "evasion_restart", "evasion_turn_deg", "blocked_memory_s",
+    "track_memory_s",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -596,7 +603,7 @@ LIMITS: dict[str, float] = {
     "navigation.evasion_horizon_s": 10.0, "navigation.evasion_margin": 5.0,
     "navigation.evasion_uncertainty": 10.0, "navigation.evasion_restart": 10.0,
     "navigation.evasion_turn_deg": 180.0,
-    "navigation.blocked_memory_s": 600.0, "navigation.scan_median": 31,
+    "navigation.blocked_memory_s": 600.0, "navigation.track_memory_s": 600.0, "navigation.scan_median": 31,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1,

@@ -648,3 +648,41 @@ def test_on_demand_plans_for_a_reader_whose_demand_rose_after_the_update(layout)
                                layout.scenario.robot.radius)
     assert late_stats[2] == 1.0 and same_cost(late_stats[0], fresh[0]) and len(late) >= 2
     assert h.sys.planner(h.ctx) is None  # nothing stored by the reader
+
+
+# ----------------------------------------------------------------------------- track memory
+
+
+def test_remember_tracks_keeps_slow_tracks_that_left_for_a_while():
+    from orr_drake.controllers.local_planner import REMEMBER_SPEED, remember_tracks, remembered_discs
+
+    both = make_tracks([[1.0, 1.0], [3.0, 3.0]], [[0.1, 0.0], [REMEMBER_SPEED + 0.1, 0.0]], radius=0.3)
+    mem = remember_tracks(np.zeros((0, 5)), both, 1.0, 2.0)
+    np.testing.assert_array_equal(mem, [[0.0, 1.0, 1.0, 0.3, 1.0]])  # the fast one is not kept
+    assert remembered_discs(mem, both).shape == (0, 3)  # still tracked: in the grid already
+    # Gone from the tracks: a standing disc where it was, until 2 s after it was last seen.
+    mem = remember_tracks(mem, Tracks.empty(), 2.5, 2.0)
+    np.testing.assert_array_equal(remembered_discs(mem, Tracks.empty()), [[1.0, 1.0, 0.3]])
+    assert len(remember_tracks(mem, Tracks.empty(), 3.0, 2.0)) == 1
+    assert len(remember_tracks(mem, Tracks.empty(), 3.1, 2.0)) == 0
+    # Tracked again and fast now: forgotten.
+    walking = make_tracks([[1.2, 1.0]], [[REMEMBER_SPEED + 0.5, 0.0]])
+    assert len(remember_tracks(mem, walking, 2.6, 2.0)) == 0
+
+
+def test_d_star_lite_plans_around_a_standing_person_it_no_longer_sees(layout):
+    start = np.asarray(layout.start, dtype=float)
+    person = make_tracks([start[:2] + [0.8, 0.0]], [[0.05, 0.0]])
+    i, j = ((start[:2] + [0.8, 0.0]) / RES).astype(int)
+    assert np.isfinite(static_cost_grid(layout)[i, j])  # free on the map: blocked by the person
+    for memory, blocked in ((0.0, False), (1.0, True)):
+        h = Harness(DStarLitePlanner(layout, track_memory_s=memory))
+        h.step(start, person)
+        assert np.isinf(h.sys.planner(h.ctx).cost_grid[i, j])
+        h.step(start, Tracks.empty())  # the track is gone (out of the detector's view)
+        assert np.isinf(h.sys.planner(h.ctx).cost_grid[i, j]) == blocked
+    while h.tick * 0.05 <= 1.2:  # memory_s after it was last seen it is free again
+        h.step(start, Tracks.empty())
+    assert np.isfinite(h.sys.planner(h.ctx).cost_grid[i, j])
+    with pytest.raises(ValueError, match="track_memory_s"):
+        DStarLitePlanner(layout, track_memory_s=-1.0)

@@ -283,6 +283,36 @@ def planner_step(
     return planner, pts, stats
 
 
+#: A moving track slower than this (m/s) when last seen is remembered where it was
+#: (``DStarLitePlanner``'s ``track_memory_s``): people, who walk at 0.8-1.2 m/s and whose
+#: tracked velocity, standing, reads up to ~0.6 m/s; not vehicles, which are gone.
+REMEMBER_SPEED = 1.5
+
+
+def remember_tracks(remembered: np.ndarray, tracks: Tracks, t: float, memory_s: float) -> np.ndarray:
+    """The remembered tracks after this tick, ``(K, 5)`` rows ``[id, x, y, size, last seen]``:
+    every valid moving track now slower than ``REMEMBER_SPEED`` at its place now; a listed
+    one that is now faster forgotten; one not among ``tracks`` kept until ``memory_s``
+    after it was last seen. Rows sorted by id."""
+    ok = _valid_dynamic(tracks)
+    ids = tracks.ids[ok].astype(float)
+    speed = np.hypot(tracks.velocities[ok, 0], tracks.velocities[ok, 1])
+    slow = speed < REMEMBER_SPEED
+    now = np.column_stack([ids[slow], tracks.positions[ok][slow], tracks.sizes[ok][slow].max(axis=1),
+                           np.full(int(slow.sum()), float(t))]) if slow.any() else np.zeros((0, 5))
+    gone = ~np.isin(remembered[:, 0], ids) & (t - remembered[:, 4] <= memory_s + 1e-9)
+    rows = np.vstack([remembered[gone], now])
+    return rows[np.argsort(rows[:, 0], kind="stable")]
+
+
+def remembered_discs(remembered: np.ndarray, tracks: Tracks) -> np.ndarray:
+    """``(M, 3)`` standing discs ``[x, y, size]`` of the remembered tracks that are not
+    among ``tracks`` now (those are in the grid already)."""
+    ok = _valid_dynamic(tracks)
+    away = ~np.isin(remembered[:, 0], tracks.ids[ok].astype(float))
+    return remembered[away][:, 1:4]
+
+
 # ----------------------------------------------------------------------------- system
 
 #: A refused spot (``DStarLitePlanner``'s ``blocked_memory_s``): a disc of this radius (m)
@@ -314,16 +344,19 @@ class HeldPlanner(SharedOnCopy):
     holder may share it.
     """
 
-    __slots__ = ("planner", "tick", "path", "stats", "refused")
+    __slots__ = ("planner", "tick", "path", "stats", "refused", "remembered")
 
     def __init__(self, planner: DStarLite | None, tick: int = -1, path: np.ndarray | None = None,
-                 stats: np.ndarray | None = None, refused: np.ndarray | None = None) -> None:
+                 stats: np.ndarray | None = None, refused: np.ndarray | None = None,
+                 remembered: np.ndarray | None = None) -> None:
         self.planner = planner
         self.tick = tick  # the tick this planner state has consumed (-1: none yet)
         self.path = np.zeros((0, 2)) if path is None else path
         self.stats = np.array([np.inf, 0.0, 0.0]) if stats is None else stats
         # Spots the speed governor refused, [x, y, blocked until (s)] (never mutated).
         self.refused = np.zeros((0, 3)) if refused is None else refused
+        # Slow moving tracks last seen, [id, x, y, size, last seen (s)] (never mutated).
+        self.remembered = np.zeros((0, 5)) if remembered is None else remembered
 
 
 class _TickResult(SharedOnCopy):
@@ -355,6 +388,13 @@ class DStarLitePlanner(LeafSystem):
     the detour the path selector then takes does not lead back into the gap the governor
     will not pass. The spots are part of the held search state.
 
+    Track memory (``track_memory_s`` > 0, ``navigation.track_memory_s``): a moving track
+    slower than ``REMEMBER_SPEED`` (a person, standing, yielding or walking) that leaves the
+    tracks (the detector sees 87° ahead, and a moving track unseen for 1 s is deleted)
+    stays blocked as a standing disc where it was last seen for ``track_memory_s`` more,
+    so that turning away from a person does not open the way through them and turn the
+    robot back (``remember_tracks``). Part of the held search state, kept every tick.
+
     On demand (``on_demand=True``, ``navigation.dstar_on_demand``): a ``demand`` input
     (``PathSelector``'s ``local_demand``) says whether anything will read this tick's path.
     On a tick without demand the search state is kept as it is (no copy, no search) and the
@@ -378,8 +418,12 @@ class DStarLitePlanner(LeafSystem):
 
     def __init__(self, layout: Layout, dt: float = 0.05, resolution: float = 0.1, horizon_s: float = 1.0,
                  sweep_cost: float = 5.0, margin: float | None = None, blocked_memory_s: float = 0.0,
-                 blocked_after_s: float = STUCK_AFTER_S, on_demand: bool = False) -> None:
+                 blocked_after_s: float = STUCK_AFTER_S, on_demand: bool = False,
+                 track_memory_s: float = 0.0) -> None:
         super().__init__()
+        if not track_memory_s >= 0:
+            raise ValueError(f"DStarLitePlanner: expected track_memory_s >= 0; got {track_memory_s!r}")
+        self._track_memory = float(track_memory_s)
         if not (blocked_memory_s >= 0 and blocked_after_s > 0):
             raise ValueError(f"DStarLitePlanner: expected blocked_memory_s >= 0 and blocked_after_s > 0; "
                              f"got {blocked_memory_s!r}, {blocked_after_s!r}")
@@ -441,7 +485,8 @@ class DStarLitePlanner(LeafSystem):
                 # Skipped at the update, asked for since (a state the demand reads changed
                 # in this tick's discrete updates): plan for this reader from the stored
                 # state, which stays as stored, so the next tick plans as it would have.
-                work, path, stats = self._plan(context, held.planner, self._pose_of(context), held.refused)
+                work, path, stats = self._plan(context, held.planner, self._pose_of(context), held.refused,
+                                               held.remembered)
                 value.set_value(_TickResult(held, path, stats))
                 return
             value.set_value(_TickResult(held, held.path, held.stats))
@@ -449,13 +494,17 @@ class DStarLitePlanner(LeafSystem):
         prev = held.planner
         pose = self._pose_of(context)
         refused = self._refused(context, held.refused, pose)
+        remembered = held.remembered
+        if self._track_memory > 0:
+            remembered = remember_tracks(remembered, self._tracks_of(context), context.get_time(),
+                                         self._track_memory)
         if not self._demanded(context):
             # Nobody reads this tick's path: keep the search state (shared, never mutated).
-            value.set_value(_TickResult(HeldPlanner(prev, tick, _NO_PATH, _SKIPPED, refused),
+            value.set_value(_TickResult(HeldPlanner(prev, tick, _NO_PATH, _SKIPPED, refused, remembered),
                                         _NO_PATH, _SKIPPED))
             return
-        work, path, stats = self._plan(context, prev, pose, refused)
-        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused), path, stats))
+        work, path, stats = self._plan(context, prev, pose, refused, remembered)
+        value.set_value(_TickResult(HeldPlanner(work, tick, path, stats, refused, remembered), path, stats))
 
     def _pose_of(self, context: Context) -> np.ndarray:
         return self._pose.Eval(context) if self._pose.HasValue(context) else np.full(3, np.nan)
@@ -467,15 +516,22 @@ class DStarLitePlanner(LeafSystem):
         return float(self._demand.Eval(context)[0]) > 0.5
 
     def _plan(self, context: Context, prev: DStarLite | None, pose: np.ndarray,
-              refused: np.ndarray) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
+              refused: np.ndarray, remembered: np.ndarray) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
         """One search on a copy of ``prev`` with this tick's tracks (``planner_step``)."""
         work = None if prev is None else self._copy_planner(prev)
-        tracks = self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
+        tracks = self._tracks_of(context)
+        discs = refused_discs(refused)
+        if len(remembered):
+            away = remembered_discs(remembered, tracks)
+            if len(away):
+                discs = away if discs is None else np.vstack([discs, away])
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
-                                         self._radius, self._horizon, self._sweep, self._scratch,
-                                         refused_discs(refused))
+                                         self._radius, self._horizon, self._sweep, self._scratch, discs)
         path.flags.writeable = False
         return work, path, stats
+
+    def _tracks_of(self, context: Context) -> Tracks:
+        return self._tracks.Eval(context) if self._tracks.HasValue(context) else Tracks.empty()
 
     def _refused(self, context: Context, refused: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """The refused spots in force after this tick: the held ones not yet expired, plus

@@ -40,7 +40,8 @@ def add_dstar_chain(
     dt = cfg.control_period_s
     memory = cfg.navigation.blocked_memory_s
     local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(
-        layout, dt=dt, blocked_memory_s=memory, on_demand=cfg.navigation.dstar_on_demand))
+        layout, dt=dt, blocked_memory_s=memory, on_demand=cfg.navigation.dstar_on_demand,
+        track_memory_s=cfg.navigation.track_memory_s))
     follow = b.AddNamedSystem(follower_name, PathFollower(layout))
     governor = b.AddNamedSystem("speed_governor", SpeedGovernor(
         cfg.sensors.lidar, cfg.robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard,
