@@ -112,17 +112,19 @@ def test_restart_growth_widens_slow_objects_only():
     assert not restart_growth(vel, 0.0).any()
 
 
-def _guard_threat(restart: float) -> float:
-    """The guard's threat flag for a person standing 1 m to the left of a standing robot."""
+def _guard_threat(position=(0.0, 1.0), velocity=(0.05, 0.0), **kwargs) -> float:
+    """The guard's threat flag for one tracked person at ``position`` moving at ``velocity``
+    beside a standing robot (default: 1 m to its left and barely moving), the guard built
+    with ``kwargs``."""
     cfg = load_scenario("office")
-    guard = EvasionGuard(cfg, restart=restart)
+    guard = EvasionGuard(cfg, **kwargs)
     ctx = guard.CreateDefaultContext()
     guard.GetInputPort("velocity_reference").FixValue(ctx, [0.0, 0.0])
     guard.GetInputPort("pose_estimate").FixValue(ctx, [0.0, 0.0, 0.0])
     guard.GetInputPort("scan").FixValue(ctx, np.full(cfg.sensors.lidar.beams, np.inf))
     tracks = Tracks(np.array([1]), np.array([DYNAMIC]), np.array([kind_code("pedestrian")]),
-                    np.array([[0.0, 1.0]]), np.array([[0.05, 0.0]]), np.zeros((1, 2)), np.full((1, 2), 0.25),
-                    np.zeros((1, 6, 6)), np.ones(1), np.array([1]))
+                    np.array([position], dtype=float), np.array([velocity], dtype=float), np.zeros((1, 2)),
+                    np.full((1, 2), 0.25), np.zeros((1, 6, 6)), np.ones(1), np.array([1]))
     guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
     return float(guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[1])
 
@@ -130,8 +132,8 @@ def _guard_threat(restart: float) -> float:
 def test_a_standing_person_is_a_threat_only_with_restart():
     # 1 m to the left and barely moving: no threat on a constant-velocity prediction; with
     # restart, the disc of someone who may set off anywhere reaches the robot in the horizon.
-    assert _guard_threat(0.0) == 0.0
-    assert _guard_threat(0.5) == 1.0
+    assert _guard_threat(restart=0.0) == 0.0
+    assert _guard_threat(restart=0.5) == 1.0
     with pytest.raises(ValueError, match="restart"):
         EvasionGuard(load_scenario("office"), restart=-0.1)
 
@@ -149,26 +151,14 @@ def test_turned_predictions_add_both_courses_at_the_same_speed():
     assert all(a is b for a, b in zip(same, (pos, vel, radii, growth), strict=True))
 
 
-def _turn_guard_threat(turn_deg: float) -> float:
-    """The guard's threat flag for a person 1.2 m ahead-left walking past the standing robot
-    (its line clears the robot's disc by 0.4 m): a threat only if it may turn toward it."""
-    cfg = load_scenario("office")
-    guard = EvasionGuard(cfg, turn_deg=turn_deg)
-    ctx = guard.CreateDefaultContext()
-    guard.GetInputPort("velocity_reference").FixValue(ctx, [0.0, 0.0])
-    guard.GetInputPort("pose_estimate").FixValue(ctx, [0.0, 0.0, 0.0])
-    guard.GetInputPort("scan").FixValue(ctx, np.full(cfg.sensors.lidar.beams, np.inf))
-    tracks = Tracks(np.array([1]), np.array([DYNAMIC]), np.array([kind_code("pedestrian")]),
-                    np.array([[0.0, 0.9]]), np.array([[1.0, 0.0]]), np.zeros((1, 2)), np.full((1, 2), 0.25),
-                    np.zeros((1, 6, 6)), np.ones(1), np.array([1]))
-    guard.GetInputPort("tracks").FixValue(ctx, AbstractValue.Make(tracks))
-    return float(guard.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()[1])
-
-
 def test_a_passing_person_is_a_threat_only_if_it_may_turn():
-    assert _turn_guard_threat(0.0) == 0.0
-    assert _turn_guard_threat(30.0) == 0.0  # turned 30° right it still passes 0.28 m off
-    assert _turn_guard_threat(60.0) == 1.0  # turned 60° right it walks into the robot
+    # 0.9 m to the left walking past at 1 m/s: its line clears the robot's disc by 0.4 m.
+    def passing(turn_deg: float) -> float:
+        return _guard_threat((0.0, 0.9), (1.0, 0.0), turn_deg=turn_deg)
+
+    assert passing(0.0) == 0.0
+    assert passing(30.0) == 0.0  # turned 30° right it still passes 0.28 m off
+    assert passing(60.0) == 1.0  # turned 60° right it walks into the robot
     with pytest.raises(ValueError, match="turn_deg"):
         EvasionGuard(load_scenario("office"), turn_deg=200.0)
 
