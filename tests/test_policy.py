@@ -708,3 +708,39 @@ def test_loading_without_initialisation_is_the_same_network(path):
     with torch.no_grad():
         want, got = reference._predict(obs, deterministic=True), fast._predict(obs, deterministic=True)
     assert torch.equal(want, got)
+
+
+def test_ppo_critic_learning_rate_scale_applies_to_the_stock_network(tmp_path):
+    """"ppo" (SB3's stock MLP) honours critic_lr_scale as "orr" does, and its policy.pt still
+    loads as the stock network; with scale 1 it is SB3's MultiInputPolicy unchanged."""
+    from stable_baselines3.common.policies import MultiInputActorCriticPolicy
+
+    from orr_drake.policy.networks import StockActorCriticPolicy
+
+    seen = []
+
+    class _Rates(BaseCallback):
+        def _on_rollout_start(self) -> None:
+            policy = self.model.policy
+            seen.append((type(policy), [g["lr"] for g in policy.optimizer.param_groups]))
+
+        def _on_step(self) -> bool:
+            return True
+
+    res = train(StubNavEnv, "ppo", steps=256, seed=0, out_dir=tmp_path / "scaled", n_envs=1, n_steps=128,
+                batch_size=64, n_epochs=1, checkpoint_every=128, progress=False, callbacks=[_Rates()],
+                critic_lr_scale=10.0)
+    cls, rates = seen[-1]
+    assert cls is StockActorCriticPolicy and len(rates) == 2 and rates[1] == pytest.approx(10 * rates[0])
+    payload = torch.load(res.policy_path, map_location="cpu", weights_only=True)
+    assert payload["config"]["policy"] == "mlp"
+    loaded, _ = load_policy(res.policy_path)  # the stock network, weights_only=True
+    assert type(loaded) is MultiInputActorCriticPolicy
+    seen.clear()
+    train(StubNavEnv, "ppo", steps=128, seed=0, out_dir=tmp_path / "plain", n_envs=1, n_steps=128,
+          batch_size=64, n_epochs=1, checkpoint_every=128, progress=False, callbacks=[_Rates()])
+    cls, rates = seen[-1]
+    assert cls is MultiInputActorCriticPolicy and len(rates) == 1
+    with pytest.raises(ValueError, match="critic_lr_scale must be a finite number > 0"):
+        StockActorCriticPolicy(StubNavEnv().observation_space, StubNavEnv().action_space,
+                               lambda _: 1e-3, critic_lr_scale=0.0)

@@ -64,7 +64,12 @@ from orr_drake.learning.checkpoints import (
     read_checkpoint,
 )
 from orr_drake.policy.checkpoint import POLICY_FORMAT, check_state_dict, load_policy
-from orr_drake.policy.networks import OrrActorCriticPolicy, OrrFeaturesExtractor
+from orr_drake.policy.networks import (
+    OrrActorCriticPolicy,
+    OrrFeaturesExtractor,
+    StockActorCriticPolicy,
+    critic_parameters,
+)
 from orr_drake.policy.observation import space_sizes
 from orr_drake.provenance import git_commit
 
@@ -349,8 +354,7 @@ class CriticWarmup(BaseCallback):
 
     def _frozen_params(self) -> list[torch.nn.Parameter]:
         policy = self.model.policy
-        own = [*policy.value_net.parameters(), *policy.mlp_extractor.value_net.parameters()]
-        critic = {id(p) for p in own}
+        critic = {id(p) for p in critic_parameters(policy)}
         return [p for p in policy.parameters() if id(p) not in critic]
 
     def _set(self) -> None:
@@ -746,7 +750,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             no trainable shared layers, both are the same.
         critic_warmup: env steps during which only the critic is trained (``CriticWarmup``).
         critic_lr_scale: the critic's learning rate as a multiple of η(t) (not in the paper;
-            "orr" / "no_orr" only).
+            for "ppo" through ``StockActorCriticPolicy``, SB3's stock network).
 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
@@ -776,8 +780,12 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
 
     fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
     if method == "ppo":
-        policy: Any = "MultiInputPolicy"
+        # SB3's stock policy; with a faster critic, the same network with two optimizer groups
+        # (runs with critic_lr_scale 1 build exactly what they always did).
+        policy: Any = "MultiInputPolicy" if critic_lr_scale == 1.0 else StockActorCriticPolicy
         policy_kwargs: dict[str, Any] = {"net_arch": arch}
+        if critic_lr_scale != 1.0:
+            policy_kwargs["critic_lr_scale"] = critic_lr_scale
     else:
         policy = OrrActorCriticPolicy
         policy_kwargs = {"features_extractor_class": OrrFeaturesExtractor, "features_extractor_kwargs": fkw,

@@ -306,6 +306,52 @@ class DetachedCriticMlpExtractor(MlpExtractor):
         return self.value_net(features.detach())
 
 
+def critic_parameters(policy: ActorCriticPolicy) -> list[nn.Parameter]:
+    """The value function's own layers of an SB3 actor-critic (not a shared encoder)."""
+    return [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
+
+
+def critic_scaled_optimizer(policy: ActorCriticPolicy, lr_schedule: Any,
+                            scale: float) -> torch.optim.Optimizer:
+    """The policy's optimizer in two parameter groups: the critic's own layers learn at
+    ``scale`` × the rate of the rest (each group's ``"lr_scale"``, which the trainer applies
+    whenever it sets the rate). Not in the paper (docs/results/ppo_probe/)."""
+    critic = critic_parameters(policy)
+    ids = {id(p) for p in critic}
+    rest = [p for p in policy.parameters() if id(p) not in ids]
+    lr = lr_schedule(1)
+    return policy.optimizer_class(
+        [{"params": rest, "lr_scale": 1.0, "lr": lr},
+         {"params": critic, "lr_scale": scale, "lr": lr * scale}],
+        lr=lr, **policy.optimizer_kwargs)
+
+
+def check_critic_lr_scale(owner: str, scale: float) -> float:
+    """``scale`` as a float, or a ValueError naming ``owner`` unless finite and > 0."""
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"{owner}: critic_lr_scale must be a finite number > 0, got {scale!r}")
+    return float(scale)
+
+
+class StockActorCriticPolicy(MultiInputActorCriticPolicy):
+    """SB3's stock ``MultiInputPolicy`` (the "traditional PPO" baseline: an MLP over the
+    flattened observation, a state-independent log σ) whose value layers learn at
+    ``critic_lr_scale`` × the rate of the rest, as ``OrrActorCriticPolicy``'s do, so a
+    training recipe with a faster critic means the same for all three methods. The
+    parameters are SB3's, under SB3's names: its ``policy.pt`` loads as ``"mlp"``."""
+
+    def __init__(self, *args: Any, critic_lr_scale: float = 1.0, **kwargs: Any) -> None:
+        self.critic_lr_scale = check_critic_lr_scale("StockActorCriticPolicy", critic_lr_scale)
+        super().__init__(*args, **kwargs)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "critic_lr_scale": self.critic_lr_scale}
+
+    def _build(self, lr_schedule: Any) -> None:
+        super()._build(lr_schedule)
+        self.optimizer = critic_scaled_optimizer(self, lr_schedule, self.critic_lr_scale)
+
+
 class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
     """SB3 actor-critic with eq 9's state-dependent Gaussian actor.
 
@@ -327,11 +373,8 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
         if critic not in CRITIC_MODES:
             raise ValueError(f"OrrActorCriticPolicy: critic must be one of {', '.join(CRITIC_MODES)}, "
                              f"got {critic!r}")
-        if not (math.isfinite(critic_lr_scale) and critic_lr_scale > 0):
-            raise ValueError(f"OrrActorCriticPolicy: critic_lr_scale must be a finite number > 0, "
-                             f"got {critic_lr_scale!r}")
         self.critic_mode = critic
-        self.critic_lr_scale = float(critic_lr_scale)
+        self.critic_lr_scale = check_critic_lr_scale("OrrActorCriticPolicy", critic_lr_scale)
         super().__init__(*args, **kwargs)
         if not isinstance(self.action_dist, DiagGaussianDistribution):
             raise ValueError("OrrActorCriticPolicy needs a Box action space (Gaussian actor)")
@@ -354,21 +397,12 @@ class OrrActorCriticPolicy(MultiInputActorCriticPolicy):
         nn.init.orthogonal_(self.log_std_net.weight, gain=0.01)
         nn.init.constant_(self.log_std_net.bias, math.log(0.5))
         self.register_buffer("std_floor", torch.zeros(()))
-        # super()._build made the optimizer before the head existed. Two parameter groups:
-        # the critic's own layers learn at ``critic_lr_scale`` × the rate of the rest (the
-        # group's "lr_scale", which the trainer applies whenever it sets the rate).
-        critic = self.critic_parameters()
-        ids = {id(p) for p in critic}
-        rest = [p for p in self.parameters() if id(p) not in ids]
-        lr = lr_schedule(1)
-        self.optimizer = self.optimizer_class(
-            [{"params": rest, "lr_scale": 1.0, "lr": lr},
-             {"params": critic, "lr_scale": self.critic_lr_scale, "lr": lr * self.critic_lr_scale}],
-            lr=lr, **self.optimizer_kwargs)
+        # super()._build made the optimizer before the head existed.
+        self.optimizer = critic_scaled_optimizer(self, lr_schedule, self.critic_lr_scale)
 
     def critic_parameters(self) -> list[nn.Parameter]:
         """The value function's own layers (not the shared encoder)."""
-        return [*self.mlp_extractor.value_net.parameters(), *self.value_net.parameters()]
+        return critic_parameters(self)
 
     def set_std_floor(self, value: float) -> None:
         """Set σ_min (the exploration rate ε of eq 10, in action units of [-1, 1])."""
