@@ -15,7 +15,7 @@ import pytest
 from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import WALL_COLUMNS, MethodSpec, evaluate, read_episodes
 from orr_drake.evaluation.metrics import count_collisions, is_success, path_length, path_ratio
-from orr_drake.evaluation.stats import compare_methods, mean_ci
+from orr_drake.evaluation.stats import compare_methods, mcnemar_exact, mean_ci
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "orr_drake" / "scenarios"
 
@@ -439,3 +439,16 @@ def test_backend_options_are_checked_before_any_episode(tmp_path):
     with pytest.raises(OrrError, match="--address: names a Ray cluster"):
         evaluate(["office"], [MethodSpec("classical", "classical")], 1, 0, tmp_path, address="auto")
     assert not (tmp_path / "episodes.csv").exists()
+
+
+def test_mcnemar_exact_counts_the_discordant_seeds_only():
+    a = [True] * 17 + [False] * 5 + [True] * 60 + [False] * 18
+    b = [False] * 17 + [True] * 5 + [True] * 60 + [False] * 18
+    res = mcnemar_exact(a, b)
+    assert (res["a_only"], res["b_only"]) == (17, 5)
+    tail = sum(math.comb(22, k) for k in range(6)) / 2**22  # P(X <= 5), X ~ Bin(22, 1/2)
+    assert res["p"] == pytest.approx(2 * tail)
+    assert mcnemar_exact(a, a) == {"a_only": 0, "b_only": 0, "p": 1.0}  # never differ
+    assert mcnemar_exact(b, a)["p"] == pytest.approx(res["p"])  # symmetric
+    with pytest.raises(ValueError, match="one length"):
+        mcnemar_exact([True, False], [True])

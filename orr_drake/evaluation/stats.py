@@ -94,4 +94,23 @@ def difference_ci(a: Sequence[float], b: Sequence[float], level: float = 0.95) -
     return {"diff": diff, "lo": float(ci.low), "hi": float(ci.high), "p": float(res.pvalue)}
 
 
-__all__ = ["compare_methods", "difference_ci", "mean_ci"]
+def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> dict[str, float]:
+    """McNemar's exact test of two methods' binary outcomes on the same episodes (paired by
+    seed): of the seeds where they differ, ``a_only`` (a true, b false) against ``b_only``,
+    two-sided binomial test of ``a_only ~ Bin(a_only + b_only, 1/2)``.
+
+    Paired outcomes on common seeds are stronger evidence than the two groups' means
+    (Tukey, Welch): the seeds both methods pass or both fail carry no information on
+    which is better. Returns ``{"a_only", "b_only", "p"}`` (p = 1 where they never differ).
+    """
+    x = np.asarray(a, dtype=bool)
+    y = np.asarray(b, dtype=bool)
+    if x.shape != y.shape or x.ndim != 1:
+        raise ValueError(f"mcnemar_exact: expected two outcome vectors of one length, "
+                         f"got {x.shape} and {y.shape}")
+    a_only, b_only = int((x & ~y).sum()), int((~x & y).sum())
+    p = float(stats.binomtest(a_only, a_only + b_only, 0.5).pvalue) if a_only + b_only else 1.0
+    return {"a_only": a_only, "b_only": b_only, "p": p}
+
+
+__all__ = ["compare_methods", "difference_ci", "mcnemar_exact", "mean_ci"]
