@@ -103,3 +103,15 @@ def test_loop_report_prints_the_reset_split(monkeypatch):
     env_line = next(line for line in lines if "gym env" in line)
     assert "reset median 70 ms (target <= 100 ms: met; layout 12 ms, global plan 8 ms" in env_line
     assert "diagram and first observation ~50 ms" in env_line
+
+
+def test_shipped_training_names_each_kind_of_step():
+    from orr_drake.bench.report import shipped_training
+    from orr_drake.paths import MODELS_DIR
+
+    shipped, lines = shipped_training(MODELS_DIR)
+    by_name = dict(zip(sorted(shipped), lines, strict=True))
+    dqn = by_name["dqn_slam_indoor_dynamic"]
+    assert "DQN steps" in dqn and "PPO" not in dqn
+    assert "44798 DAgger env steps + 0 PPO steps" in by_name["orr_indoor_dynamic"]
+    assert shipped["orr_indoor_dynamic"]["imitation_steps"] == 44798

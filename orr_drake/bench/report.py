@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -127,6 +128,24 @@ def _run_startup_benchmark(printer: Callable[[str], None]) -> dict:
     return figures
 
 
+def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
+    """What each shipped policy's training cost, from its ``metadata.json``: figures and
+    the report's lines (DAgger + PPO steps, or demonstrations + DQN steps for ``dqn_slam``)."""
+    shipped, lines = {}, []
+    for meta_path in sorted(Path(models_dir).glob("*/metadata.json")):
+        meta = json.loads(meta_path.read_text())
+        imitation = meta.get("imitation") or {}
+        total = float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)
+        shipped[meta_path.parent.name] = {"wall_time_s": total, "ppo_steps": meta.get("steps"),
+                                          "imitation_steps": imitation.get("env_steps")}
+        if meta.get("method") == "dqn_slam":  # demonstrations, then DQN (no DAgger, no PPO)
+            how = f"{meta.get('demo_transitions', 0)} demonstration steps + {meta.get('steps')} DQN steps"
+        else:
+            how = f"{imitation.get('env_steps', 0)} DAgger env steps + {meta.get('steps')} PPO steps"
+        lines.append(f"  shipped {meta_path.parent.name}: trained in {total / 60:.1f} min ({how})")
+    return shipped, lines
+
+
 def _run_training_benchmark(steps: int, printer: Callable[[str], None]) -> dict:
     from orr_drake.bench.training import LONG_RUN_PPO, bench_training_throughput  # torch: here only
 
@@ -140,15 +159,9 @@ def _run_training_benchmark(steps: int, printer: Callable[[str], None]) -> dict:
             f"{long_run['steps_per_s']:.1f} env steps/s (target >= 250: "
             f"{'met' if long_run['steps_per_s'] >= 250 else 'NOT met'})")
     f["long_run"] = long_run
-    shipped = {}
-    for meta_path in sorted(MODELS_DIR.glob("*/metadata.json")):
-        meta = json.loads(meta_path.read_text())
-        imitation = meta.get("imitation") or {}
-        total = float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)
-        shipped[meta_path.parent.name] = {"wall_time_s": total, "ppo_steps": meta.get("steps"),
-                                          "imitation_steps": imitation.get("env_steps")}
-        printer(f"  shipped {meta_path.parent.name}: trained in {total / 60:.1f} min "
-                f"({imitation.get('env_steps', 0)} DAgger env steps + {meta.get('steps')} PPO steps)")
+    shipped, lines = shipped_training(MODELS_DIR)
+    for line in lines:
+        printer(line)
     f["shipped"] = shipped
     return f
 
