@@ -86,10 +86,12 @@ def old_pure_pursuit(pose, path, lookahead=0.8, v_max=0.8, params=None):
 # ----------------------------------------------------------------------------- comparison
 
 
-def same(a, b) -> bool:
-    """Same type, shape, dtype; NaN where NaN; the same bits elsewhere."""
+def same(a, b, tol: float = 0.0) -> bool:
+    """Same type, shape, dtype; NaN where NaN; the same bits elsewhere (with ``tol`` > 0,
+    floats within ``tol · max(1, |a|, |b|)`` of each other instead)."""
     if isinstance(a, tuple):
-        return isinstance(b, tuple) and len(a) == len(b) and all(map(same, a, b))
+        return (isinstance(b, tuple) and len(a) == len(b)
+                and all(same(x, y, tol) for x, y in zip(a, b, strict=True)))
     if type(a) is not type(b):
         return False
     if isinstance(a, np.ndarray):
@@ -99,10 +101,33 @@ def same(a, b) -> bool:
             return bool(np.array_equal(a, b))
         na, nb = np.isnan(a), np.isnan(b)
         bits_a, bits_b = a[~na].view(np.int64), b[~nb].view(np.int64)
+        if tol:
+            return bool(np.array_equal(na, nb)) and bool(np.allclose(a[~na], b[~nb], rtol=tol, atol=tol))
         return bool(np.array_equal(na, nb)) and bool(np.array_equal(bits_a, bits_b))
     if isinstance(a, float):
-        return (a != a and b != b) or (a == b and math.copysign(1.0, a) == math.copysign(1.0, b))
+        if a != a or b != b:
+            return a != a and b != b
+        if tol == 0.0 or math.isinf(a) or math.isinf(b):
+            return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+        return abs(a - b) <= tol * max(1.0, abs(a), abs(b))
     return a == b
+
+
+def _numpy_trig_is_libm() -> bool:
+    """Whether numpy's float64 sin / cos / arctan2 give the C library's bits here, as the
+    scalar ``math`` functions of the fast paths do. On CPUs where numpy runs its own SIMD
+    kernels (AVX-512) they differ in the last bit for some inputs
+    (``provenance.numerics_fingerprint``), so a fast path in ``math`` arithmetic matches the
+    numpy original to the last bit only where this holds."""
+    xs = np.linspace(-10.0, 10.0, 4001).tolist()
+    return all(float(np.sin(x)) == math.sin(x) and float(np.cos(x)) == math.cos(x)
+               and float(np.arctan2(x, 0.7)) == math.atan2(x, 0.7) for x in xs)
+
+
+#: How far (relative) a ``math``-arithmetic fast path may be from its numpy original: 0 (the
+#: same bits) where numpy's trigonometric kernels are the C library's; elsewhere their
+#: last-bit differences, grown through the heading error's cancellation, stay below 1e-12.
+TRIG_TOL = 0.0 if _numpy_trig_is_libm() else 1e-12
 
 
 def outcome(f, *args):
@@ -115,13 +140,13 @@ def outcome(f, *args):
             return "raises", type(e)
 
 
-def assert_same(new, old, *args):
+def assert_same(new, old, *args, tol: float = 0.0):
     r_new, r_old = outcome(new, *args), outcome(old, *args)
     assert r_new[0] == r_old[0], (args, r_new, r_old)
     if r_new[0] == "raises":
         assert r_new[1] is r_old[1], (args, r_new, r_old)
     else:
-        assert same(r_new[1], r_old[1]), (args, r_new[1], r_old[1])
+        assert same(r_new[1], r_old[1], tol), (args, r_new[1], r_old[1])
 
 
 # ----------------------------------------------------------------------------- inputs
@@ -345,11 +370,12 @@ def test_pure_pursuit_matches_the_numpy_original():
                                       for f in fields})
         lookahead = float(rng.choice([0.6, 0.8, 0.0, rng.uniform(0, 3)]))
         v_max = float(rng.choice([0.8, 0.3, rng.uniform(0, 2)]))
+        # math.sin / cos / atan2 against numpy's: the same bits where numpy's kernels are libm's.
         assert_same(pure_pursuit, old_pure_pursuit, pose, path, lookahead, v_max,
-                    params if rng.random() < 0.9 else None)
+                    params if rng.random() < 0.9 else None, tol=TRIG_TOL)
     for pose, path in (([0.0, 0.0, 0.0], [[1, 1], [2, 2]]), (np.zeros(3), np.array([1.0, 2.0])),
                        (np.zeros(3), []), (np.zeros(3), np.zeros((0, 2)))):
-        assert_same(pure_pursuit, old_pure_pursuit, pose, path, 0.8, 0.8)
+        assert_same(pure_pursuit, old_pure_pursuit, pose, path, 0.8, 0.8, tol=TRIG_TOL)
 
 
 def test_scalar_wrap_is_wrap_angle():
