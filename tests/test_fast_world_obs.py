@@ -88,7 +88,8 @@ def same(a, b, path="out"):
             return f"{path}: {type(a).__name__} vs {type(b).__name__}"
         if a.dtype != b.dtype or a.shape != b.shape:
             return f"{path}: {a.dtype}{a.shape} vs {b.dtype}{b.shape}"
-        if np.ascontiguousarray(a).tobytes() != np.ascontiguousarray(b).tobytes():
+        bytes_differ = np.ascontiguousarray(a).tobytes() != np.ascontiguousarray(b).tobytes()
+        if bytes_differ and not _same_but_nan_bits(a, b):
             return f"{path}: values differ\n{a!r}\n{b!r}"
         return None
     if isinstance(a, float) or isinstance(b, float):
@@ -98,6 +99,16 @@ def same(a, b, path="out"):
     if type(a) is not type(b) or a != b:
         return f"{path}: {a!r} vs {b!r}"
     return None
+
+
+def _same_but_nan_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    """Float arrays with NaN in the same places and the same bytes everywhere else. A NaN's
+    sign and payload carry no value, and numpy's SIMD kernels (AVX-512) set them by vector
+    lane: exp of one NaN over a whole matrix and over the kept pairs alone can differ there."""
+    if a.dtype.kind != "f":
+        return False
+    na, nb = np.isnan(a), np.isnan(b)
+    return bool(np.array_equal(na, nb)) and a[~na].tobytes() == b[~nb].tobytes()
 
 
 def assert_same(a, b):
