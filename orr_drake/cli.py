@@ -361,7 +361,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     from orr_drake.evaluation.harness import read_episodes
     from orr_drake.evaluation.report import write_report
 
-    if (Path(args.dir) / "sweep.json").is_file() and not args.partial:
+    if (Path(args.dir) / "sweep.json").is_file() and not args.partial and not args.lines:
         from orr_drake.evaluation.sweep import write_sweep_report
 
         write_sweep_report(args.dir)
@@ -373,6 +373,12 @@ def cmd_report(args: argparse.Namespace) -> int:
         raise OrrError(f"{path}: no such file" + ("" if args.partial else
                                                   " (a run still going or stopped: --partial)"))
     rows = read_episodes(path)
+    if args.lines:
+        from orr_drake.evaluation.sweep import write_variant_report
+
+        write_variant_report(args.dir, rows, args.lines, args.param)
+        print((Path(args.dir) / "lines" / "summary.md").read_text())
+        return 0
     write_report(args.dir, rows, partial=args.partial)
     print((Path(args.dir) / "summary.md").read_text())
     return 0
@@ -522,6 +528,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("dir", help="directory holding episodes.csv")
     rp.add_argument("--partial", action="store_true",
                     help="report the episodes.partial.csv of a run still going or stopped")
+    rp.add_argument("--lines", action="append", default=[], metavar="LINE=LABEL:X,...",
+                    help="plot methods of the evaluation as a line against the value each stands for "
+                         "(repeatable, the same x values on every line), e.g. "
+                         "orr=l0.1:0.1,l0.4:0.4,l0.7:0.7 for λ_r variants; writes DIR/lines/")
+    rp.add_argument("--param", default="variant", help="the x axis's name with --lines (e.g. lambda_r)")
     rp.set_defaults(func=cmd_report)
     cp = sub.add_parser("compare", help="compare two episodes.csv files on the episodes both ran")
     cp.add_argument("a", help="an episodes.csv (or episodes.partial.csv)")

@@ -119,3 +119,47 @@ def test_plotted_intervals_stay_within_what_the_metric_can_take():
     assert lo.tolist()[:2] == [0.0, 40.0] and hi.tolist()[:2] == [10.2, 100.0] and np.isnan(lo[2])
     assert plotted_interval("nav_time_s", -44.0, 99.0) == (0.0, 99.0)
     assert plotted_interval("min_pedestrian_gap_m", -0.1, 0.5) == (-0.1, 0.5)  # a gap can be negative
+
+
+def _variant_rows(tmp_path):
+    """An evaluation's episodes.csv with four labelled variants: two lines of two values."""
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parents[1] / "docs" / "results" / "table1_orr_floor" / "episodes.csv"
+    out = tmp_path / "ev"
+    out.mkdir()
+    (out / "episodes.csv").write_text(src.read_text())
+    return out
+
+
+def test_report_lines_plots_variants_against_their_value(tmp_path, capsys):
+    ev = _variant_rows(tmp_path)
+    assert main(["report", str(ev), "--lines", "raw=orr_dagger_raw:0,orr_floor_raw:1000448",
+                 "--lines", "full=orr_dagger:0,orr_floor:1000448", "--param", "PPO steps"]) == 0
+    summary = json.loads((ev / "lines" / "summary.json").read_text())
+    assert summary["values"] == [0, 1000448] and set(summary["methods"]) == {"raw", "full"}
+    with (ev / "episodes.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+
+    def rate(label):
+        return 100 * sum(int(r["success"]) for r in rows if r["method"] == label) / 100
+
+    for line, labels in (("raw", ("orr_dagger_raw", "orr_floor_raw")), ("full", ("orr_dagger", "orr_floor"))):
+        assert [s["mean"] for s in summary["methods"][line]["success_pct"]] == [rate(m) for m in labels]
+    gain = summary["tests"]["raw"]["success_pct"]["vs_first"][1]["diff"]  # value − first value
+    assert gain == rate("orr_floor_raw") - rate("orr_dagger_raw")
+    assert (ev / "lines" / "lines.png").stat().st_size > 0
+    assert "PPO steps" in capsys.readouterr().out
+
+
+def test_report_lines_bad_input_is_one_line(tmp_path, capsys):
+    ev = _variant_rows(tmp_path)
+    for spec in (["raw=orr_dagger_raw:0,nope:1"], ["raw"], ["raw=orr_dagger_raw"],
+                 ["raw=orr_dagger_raw:0", "full=orr_dagger:1"], ["raw=orr_dagger_raw:0", "raw=orr_dagger:0"]):
+        args = ["report", str(ev)]
+        for s in spec:
+            args += ["--lines", s]
+        assert main(args) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "--lines" in err
+    assert not (ev / "lines").exists()

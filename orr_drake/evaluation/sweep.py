@@ -126,13 +126,89 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
         atomic_write_text(out / "sweep.csv", buf.getvalue())
     name = next(iter(per_value[0])) if per_value and per_value[0] else meta["scenario"]
     labels = [m["label"] for m in meta["methods"]]
-    table = {label: {key: [pv.get(name, {}).get("methods", {}).get(label, {}).get(key) for pv in per_value]
-                     for key, _ in SWEEP_METRICS} for label in labels}
-    summary = {"meta": meta, "scenario": name, "values": values, "methods": table,
-               "tests": value_tests(values, rows_by_value, labels)}
+    summary = _values_summary(meta, name, values, rows_by_value, per_value, labels)
     write_json_atomic(out / "summary.json", json_safe(summary))
     atomic_write_text(out / "summary.md", _markdown(summary))
     plot_lines(summary, out / "sweep.png")
+    return summary
+
+
+def _values_summary(meta: dict[str, Any], name: str, values: list[Any],
+                    rows_by_value: list[list[dict[str, Any]]], per_value: list[dict[str, Any]],
+                    labels: list[str]) -> dict[str, Any]:
+    """A sweep's summary: per method the metrics at each value, and the tests across them."""
+    table = {label: {key: [pv.get(name, {}).get("methods", {}).get(label, {}).get(key) for pv in per_value]
+                     for key, _ in SWEEP_METRICS} for label in labels}
+    return {"meta": meta, "scenario": name, "values": values, "methods": table,
+            "tests": value_tests(values, rows_by_value, labels)}
+
+
+def parse_variant_lines(specs: list[str]) -> tuple[list[Any], dict[str, list[str]]]:
+    """``--lines LINE=LABEL:X,LABEL:X,...`` (repeatable) → the x values and, per line, the
+    evaluation's method label at each of them. Every line has the same x values in the same
+    order; an x is a JSON number or else kept as text."""
+    values: list[Any] | None = None
+    lines: dict[str, list[str]] = {}
+    for spec in specs:
+        line, sep, points = spec.partition("=")
+        if not sep or not line or not points:
+            raise OrrError(f"--lines: expected LINE=LABEL:X,LABEL:X,..., got {brief(spec)}")
+        if line in lines:
+            raise OrrError(f"--lines: line '{line}' given twice")
+        xs, labels = [], []
+        for point in points.split(","):
+            label, sep, x = point.rpartition(":")
+            if not sep or not label or not x:
+                raise OrrError(f"--lines: '{line}': expected LABEL:X, got {brief(point)}")
+            try:
+                xs.append(json.loads(x))
+            except json.JSONDecodeError:
+                xs.append(x)
+            labels.append(label)
+        if values is None:
+            values = xs
+        elif xs != values:
+            raise OrrError(f"--lines: '{line}' has x values {brief(xs)}, the first line {brief(values)}: "
+                           "every line needs the same ones in the same order")
+        lines[line] = labels
+    if values is None:
+        raise OrrError("--lines: expected at least one LINE=LABEL:X,... spec")
+    return values, lines
+
+
+def write_variant_report(out_dir: str | Path, rows: list[dict[str, Any]], specs: list[str],
+                         param: str = "variant") -> dict[str, Any]:
+    """Methods of one evaluation as lines against a value they stand for — e.g. the λ_r
+    variants of a policy (Figs 3–4: ``orr=l0.1:0.1,l0.4:0.4,l0.7:0.7``) — written as a sweep
+    is (``summary.json``, ``summary.md``, ``lines.png``, with the tests across the values)
+    into ``DIR/lines/``."""
+    values, lines = parse_variant_lines(specs)
+    known = {r["method"] for r in rows}
+    for line, labels in lines.items():
+        for label in labels:
+            if label not in known:
+                raise OrrError(f"--lines: '{line}': no episodes of method '{label}' in this evaluation "
+                               f"(it has {', '.join(sorted(known))})")
+    wanted = {label for labels in lines.values() for label in labels}
+    scenarios = sorted({r["scenario"] for r in rows if r["method"] in wanted})
+    if len(scenarios) != 1:
+        raise OrrError(f"--lines: the labels' episodes span scenarios {', '.join(scenarios)}; "
+                       "expected one (evaluate each scene into its own directory)")
+    rows_by_value = [[{**r, "method": line} for line, labels in lines.items() for r in rows
+                      if r["method"] == labels[k]] for k in range(len(values))]
+    per_value = [summarize(rs) for rs in rows_by_value]
+    seeds = [r["seed"] for rs in rows_by_value for r in rs if r.get("seed") is not None]
+    counts = {len(rs) // len(lines) for rs in rows_by_value}
+    meta = {"scenario": scenarios[0], "param": param, "values": values,
+            "episodes": counts.pop() if len(counts) == 1 else "varying",
+            "seed": int(min(seeds)) if seeds else None,
+            "methods": [{"label": line, "labels": labels} for line, labels in lines.items()]}
+    summary = _values_summary(meta, scenarios[0], values, rows_by_value, per_value, list(lines))
+    out = Path(out_dir) / "lines"
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "summary.json", json_safe(summary))
+    atomic_write_text(out / "summary.md", _markdown(summary))
+    plot_lines(summary, out / "lines.png")
     return summary
 
 
@@ -242,4 +318,5 @@ def plot_lines(summary: dict[str, Any], path: Path) -> None:
     tmp.replace(path)
 
 
-__all__ = ["SWEEP_METRICS", "plot_lines", "sweep", "write_sweep_report"]
+__all__ = ["SWEEP_METRICS", "parse_variant_lines", "plot_lines", "sweep", "write_sweep_report",
+           "write_variant_report"]
