@@ -359,6 +359,12 @@ class NavigationConfig:
       track unseen for 1 s is deleted) blocked where it was last seen for this long, so
       that turning away from a person does not open the way through them and turn the
       robot back (``controllers.local_planner.remember_tracks``); 0 (the default) is off.
+    * ``track_window_m``: D* Lite stamps only the moving tracks within this distance (m) of
+      the robot into its grid, a rolling window like Nav2's local costmap: a person farther
+      off will have moved before the robot gets there, and every stamped track that moves
+      makes the incremental search repair its cells (the decision's cost among many people;
+      ``orr-nav bench``); 0 (the default) stamps every track
+      (``controllers.local_planner.dynamic_cost_update``'s ``window``).
     * ``evasion_scan``: the evasion also predicts the moving objects only the LiDAR sees
       (returns the map does not explain, segmented and tracked all round:
       ``systems.scan_segments``), not only the detector's tracks (87° ahead).
@@ -398,6 +404,7 @@ class NavigationConfig:
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
     track_memory_s: float = 0.0
+    track_window_m: float = 0.0
     dstar_on_demand: bool = True
     scan_median: int = 1
     keep_footprint: bool = False
@@ -441,7 +448,7 @@ _NON_NEGATIVE = {
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
     "jitter", "guard_margin", "route_commitment_s", "route_switch_margin", "evasion_margin",
     "evasion_uncertainty", "evasion_restart", "evasion_turn_deg", "blocked_memory_s",
-    "track_memory_s",
+    "track_memory_s", "track_window_m",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -604,6 +611,7 @@ LIMITS: dict[str, float] = {
     "navigation.evasion_uncertainty": 10.0, "navigation.evasion_restart": 10.0,
     "navigation.evasion_turn_deg": 180.0,
     "navigation.blocked_memory_s": 600.0, "navigation.track_memory_s": 600.0, "navigation.scan_median": 31,
+    "navigation.track_window_m": 1000.0,
 }
 #: Lower limits above the sign checks: a control period below 5 ms is 200 Hz and beyond.
 MINIMA: dict[str, float] = {"control_period_s": 0.005, "fleet.guard_horizon_s": 0.1,

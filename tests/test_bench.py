@@ -16,6 +16,17 @@ def test_bench_decision_carries_every_object_through_the_chain():
     assert out["graph_nodes"] == 12  # robot, goal and the tracks
 
 
+def test_bench_layout_overrides_leave_the_scene_as_it_is():
+    from orr_drake.bench.core import bench_layout
+
+    plain, windowed = bench_layout(), bench_layout(overrides={"navigation.track_window_m": 3.0})
+    assert windowed.seed == plain.seed and windowed.num_static == plain.num_static
+    assert windowed.scenario.navigation.track_window_m == 3.0
+    assert plain.scenario.navigation.track_window_m == 0.0
+    out = bench_decision(10, ticks=5, warmup=30, overrides={"navigation.track_window_m": 3.0})
+    assert out["tracks"] == 10  # the window bounds what D* Lite stamps, not what is tracked
+
+
 def test_bench_cli_rejects_unknown_sections(capsys):
     from orr_drake.cli import main
 

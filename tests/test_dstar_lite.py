@@ -686,3 +686,39 @@ def test_d_star_lite_plans_around_a_standing_person_it_no_longer_sees(layout):
     assert np.isfinite(h.sys.planner(h.ctx).cost_grid[i, j])
     with pytest.raises(ValueError, match="track_memory_s"):
         DStarLitePlanner(layout, track_memory_s=-1.0)
+
+
+# ----------------------------------------------------------------------------- track window
+
+
+def test_track_window_stamps_only_the_tracks_near_the_robot(layout):
+    static = static_cost_grid(layout)
+    near, far = np.array([2.0, 2.0]), np.array([7.0, 2.0])
+    tracks = make_tracks([near, far], [[0.0, 0.0], [0.0, 0.0]])
+    cell = lambda p: tuple((p / RES).astype(int))  # noqa: E731
+    every, _ = dynamic_cost_update(static, tracks, RES, 0.25)
+    windowed, changed = dynamic_cost_update(static, tracks, RES, 0.25, window=np.array([1.0, 2.0, 3.0]))
+    assert np.isinf(every[cell(near)]) and np.isinf(every[cell(far)])
+    assert np.isinf(windowed[cell(near)]) and windowed[cell(far)] == static[cell(far)]
+    np.testing.assert_array_equal(changed, np.flatnonzero(windowed.ravel() != static.ravel()))
+    # A window holding every track is the grid without one, bit for bit.
+    wide, _ = dynamic_cost_update(static, tracks, RES, 0.25, window=np.array([1.0, 2.0, 100.0]))
+    np.testing.assert_array_equal(wide, every)
+
+
+def test_d_star_lite_with_a_track_window_plans_through_people_far_off(layout):
+    start = np.asarray(layout.start, dtype=float)
+    toward = (layout.goal[:2] - start[:2]) / np.linalg.norm(layout.goal[:2] - start[:2])
+    static = static_cost_grid(layout)
+    ahead = next(p for p in (start[:2] + d * toward for d in np.arange(3.0, 4.0, 0.1))
+                 if np.isfinite(static[tuple((p / RES).astype(int))]))  # free on the map, 3-4 m off
+    i, j = (ahead / RES).astype(int)
+    person = make_tracks([ahead], [[0.0, 0.0]])
+    for window, blocked in ((0.0, True), (5.0, True), (2.0, False)):
+        h = Harness(DStarLitePlanner(layout, track_window_m=window))
+        h.step(start, person)
+        assert np.isinf(h.sys.planner(h.ctx).cost_grid[i, j]) == blocked
+    with pytest.raises(ValueError, match="track_window_m"):
+        DStarLitePlanner(layout, track_window_m=-1.0)
+    cfg = load_scenario("indoor_dynamic", {"navigation.track_window_m": 4.0})
+    assert cfg.navigation.track_window_m == 4.0

@@ -68,10 +68,12 @@ def _time_calls(fn: Callable[[], object], n: int) -> dict[str, float]:
     return _stats(samples)
 
 
-def bench_layout(num_static: int = 60, pedestrians: int = 8) -> Layout:
+def bench_layout(num_static: int = 60, pedestrians: int = 8, overrides: dict | None = None) -> Layout:
     """An ``indoor_dynamic`` layout with about ``num_static`` obstacles and the given
-    number of pedestrians (the first seed whose draw lands within ±2 obstacles)."""
-    cfg = load_scenario("indoor_dynamic", {"pedestrians.count": pedestrians})
+    number of pedestrians (the first seed whose draw lands within ±2 obstacles);
+    ``overrides``: further dotted scenario fields (the methods' ``navigation.*`` leave the
+    layout as it is)."""
+    cfg = load_scenario("indoor_dynamic", {"pedestrians.count": pedestrians, **(overrides or {})})
     for seed in range(200):
         layout = generate_layout(cfg, seed)
         peds = layout.agent_kinds.count("pedestrian")

@@ -55,13 +55,17 @@ def _random_policy_file(directory: Path, sizes: dict[str, int]) -> Path:
 
 
 def bench_decision(num_objects: int, ticks: int = 200, policy: str | Path | None = None,
-                   warmup: int = 40, seed: int = 0) -> dict[str, Any]:
+                   warmup: int = 40, seed: int = 0,
+                   overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """Per-tick decision response time at ``num_objects`` objects.
+
+    ``overrides``: dotted scenario fields for the method (e.g.
+    ``{"navigation.track_window_m": 3.0}``), the scene's layout unchanged.
 
     Returns ``total`` and one entry per stage in ``STAGES``, each ``median_ms``/``p99_ms``,
     and ``tracks`` / ``graph_nodes`` at the end (what the chain carried).
     """
-    layout = bench_layout()
+    layout = bench_layout(overrides=overrides)
     cfg = layout.scenario
     dt = cfg.control_period_s
     with tempfile.TemporaryDirectory() as tmp:

@@ -86,7 +86,21 @@ def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
         printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms, "
                 f"p99 {tot['p99_ms']:.3f} ms{goal}")
         printer("      " + ", ".join(f"{s} {f[s]['median_ms']:.3f}" for s in STAGES) + " (stage medians, ms)")
+    # The option that bounds the planner's work among many people (off by default).
+    window = {"navigation.track_window_m": TRACK_WINDOW_M}
+    printer(f"  with navigation.track_window_m={TRACK_WINDOW_M:g} (D* Lite stamps the tracks within "
+            f"{TRACK_WINDOW_M:g} m only; off by default):")
+    for n in (60, 200):
+        f = bench_decision(n, ticks, policy, overrides=window)
+        figures[f"{n}_window"] = f
+        tot = f["total"]
+        printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms, "
+                f"p99 {tot['p99_ms']:.3f} ms; planner {f['planner']['median_ms']:.3f} ms")
     return figures
+
+
+#: The decision figure's window for ``navigation.track_window_m``.
+TRACK_WINDOW_M = 3.0
 
 
 def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None) -> dict:

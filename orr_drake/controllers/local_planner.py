@@ -135,6 +135,7 @@ def dynamic_cost_update(
     sweep_cost: float = 5.0,
     out: np.ndarray | None = None,
     discs: np.ndarray | None = None,
+    window: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The static grid with the dynamic tracks stamped on, and the cells that changed.
 
@@ -156,6 +157,8 @@ def dynamic_cost_update(
             (returned as ``new_cost``) instead of allocating one.
         discs: ``(M, 3)`` extra standing discs ``[x, y, r]`` blocked like a track of size
             ``r`` (the spots the speed governor refused, ``DStarLitePlanner``).
+        window: ``[x, y, r]``: only the tracks within ``r`` of ``(x, y)`` (the robot) are
+            stamped, a rolling window (``navigation.track_window_m``); None: every track.
 
     Returns:
         ``(new_cost, changed)``: the new grid and the flat indices (``i * ny + j``) where it
@@ -168,6 +171,9 @@ def dynamic_cost_update(
     else:
         new = np.array(static_cost, dtype=np.float64, copy=True, order="C")
     ok = _valid_dynamic(tracks)
+    if window is not None and ok.any():
+        cx, cy, reach = (float(v) for v in window)
+        ok &= np.hypot(tracks.positions[:, 0] - cx, tracks.positions[:, 1] - cy) <= reach
     if ok.any():
         radii = np.ascontiguousarray(tracks.sizes[ok].max(axis=1) + robot_radius, dtype=np.float64)
         _stamp_tracks(new, np.ascontiguousarray(tracks.positions[ok], dtype=np.float64),
@@ -234,11 +240,13 @@ def planner_step(
     sweep_cost: float = 5.0,
     scratch: np.ndarray | None = None,
     discs: np.ndarray | None = None,
+    track_window_m: float = 0.0,
 ) -> tuple[DStarLite | None, np.ndarray, np.ndarray]:
     """One planning tick; mutates and returns ``planner`` (a new one when None).
     ``scratch``: a grid-sized float64 buffer for this tick's cost grid (see
     ``dynamic_cost_update``'s ``out``); nothing returned refers to it. ``discs``: extra
-    standing discs blocked this tick (``dynamic_cost_update``).
+    standing discs blocked this tick (``dynamic_cost_update``). ``track_window_m`` > 0: only
+    the tracks that near the robot are stamped (``dynamic_cost_update``'s ``window``).
 
     Returns ``(planner, waypoints (K, 2), stats [path_cost, expansions, found])``. The
     waypoints run from the robot's position to ``goal`` through the simplified cell
@@ -251,8 +259,9 @@ def planner_step(
     if pose.shape[0] < 2 or not np.all(np.isfinite(pose[:2])):
         return planner, empty, np.array([np.inf, 0.0, 0.0])
     current = None if planner is None else planner.cost_grid
+    window = np.array([pose[0], pose[1], track_window_m]) if track_window_m > 0 else None
     new_cost, changed = dynamic_cost_update(static_cost, tracks, resolution, robot_radius, horizon_s,
-                                            current, sweep_cost, scratch, discs)
+                                            current, sweep_cost, scratch, discs, window)
     start = nearest_free_cell(new_cost, pose[:2], resolution)
     if planner is None:
         goal_cell = nearest_free_cell(static_cost, goal, resolution)
@@ -395,6 +404,9 @@ class DStarLitePlanner(LeafSystem):
     so that turning away from a person does not open the way through them and turn the
     robot back (``remember_tracks``). Part of the held search state, kept every tick.
 
+    Track window (``track_window_m`` > 0, ``navigation.track_window_m``): only the moving
+    tracks within that distance of the robot are stamped into the grid this tick.
+
     On demand (``on_demand=True``, ``navigation.dstar_on_demand``): a ``demand`` input
     (``PathSelector``'s ``local_demand``) says whether anything will read this tick's path.
     On a tick without demand the search state is kept as it is (no copy, no search) and the
@@ -419,11 +431,14 @@ class DStarLitePlanner(LeafSystem):
     def __init__(self, layout: Layout, dt: float = 0.05, resolution: float = 0.1, horizon_s: float = 1.0,
                  sweep_cost: float = 5.0, margin: float | None = None, blocked_memory_s: float = 0.0,
                  blocked_after_s: float = STUCK_AFTER_S, on_demand: bool = False,
-                 track_memory_s: float = 0.0) -> None:
+                 track_memory_s: float = 0.0, track_window_m: float = 0.0) -> None:
         super().__init__()
         if not track_memory_s >= 0:
             raise ValueError(f"DStarLitePlanner: expected track_memory_s >= 0; got {track_memory_s!r}")
         self._track_memory = float(track_memory_s)
+        if not track_window_m >= 0:
+            raise ValueError(f"DStarLitePlanner: expected track_window_m >= 0; got {track_window_m!r}")
+        self._track_window = float(track_window_m)
         if not (blocked_memory_s >= 0 and blocked_after_s > 0):
             raise ValueError(f"DStarLitePlanner: expected blocked_memory_s >= 0 and blocked_after_s > 0; "
                              f"got {blocked_memory_s!r}, {blocked_after_s!r}")
@@ -526,7 +541,8 @@ class DStarLitePlanner(LeafSystem):
             if len(away):
                 discs = away if discs is None else np.vstack([discs, away])
         work, path, stats = planner_step(work, self._static, self._goal, pose, tracks, self._res,
-                                         self._radius, self._horizon, self._sweep, self._scratch, discs)
+                                         self._radius, self._horizon, self._sweep, self._scratch, discs,
+                                         self._track_window)
         path.flags.writeable = False
         return work, path, stats
 

@@ -41,7 +41,7 @@ def add_dstar_chain(
     memory = cfg.navigation.blocked_memory_s
     local = b.AddNamedSystem("local_planner", local_planner or DStarLitePlanner(
         layout, dt=dt, blocked_memory_s=memory, on_demand=cfg.navigation.dstar_on_demand,
-        track_memory_s=cfg.navigation.track_memory_s))
+        track_memory_s=cfg.navigation.track_memory_s, track_window_m=cfg.navigation.track_window_m))
     follow = b.AddNamedSystem(follower_name, PathFollower(layout))
     governor = b.AddNamedSystem("speed_governor", SpeedGovernor(
         cfg.sensors.lidar, cfg.robot.radius, dt=dt, guard_reverse=cfg.navigation.reverse_guard,
