@@ -191,6 +191,29 @@ def add_method(builder: DiagramBuilder, layout: Layout, method: str, sources: di
     return controller
 
 
+def release_diagram(diagram: Diagram) -> None:
+    """Free what the Python-implemented systems of ``diagram`` hold (numpy buffers, D* Lite's
+    planner pools and grids, layouts, pyrvo worlds), recursively through its subdiagrams.
+
+    pydrake keeps a Python ``LeafSystem`` alive after its diagram is dropped: the bound
+    methods it declares as port and event callbacks form a reference cycle through C++ that
+    Python's garbage collector cannot see (drake#22515, still so in 1.51), so a loop that
+    builds a diagram per episode keeps every earlier episode's systems. Measured outdoors in
+    training: ~40 kB per env step (D* Lite's 300 × 400 grids, a few planners per episode),
+    6 GB per env process after 150k steps. Emptying the systems' instance dictionaries drops
+    all of it; only the empty Python shells stay. Call it only on a diagram that nothing will
+    run or read again (its systems no longer work)."""
+    stack: list[System] = [diagram]
+    while stack:
+        system = stack.pop()
+        children = getattr(system, "GetSystems", None)  # a subdiagram may come back typed System
+        if children is not None:
+            stack.extend(children())
+        state = getattr(system, "__dict__", None)
+        if state:
+            state.clear()
+
+
 def build_navigation_diagram(
     scenario: ScenarioConfig | str,
     method: str = "goal_seeker",

@@ -278,3 +278,45 @@ def test_relation_features_off_zeroes_graph_part():
     np.testing.assert_array_equal(obs_off["nodes"][:2], obs_on["nodes"][:2])
     np.testing.assert_array_equal(obs_off["robot"], obs_on["robot"])
     np.testing.assert_array_equal(obs_off["scan"], obs_on["scan"])
+
+
+def test_reset_releases_the_previous_episodes_systems():
+    """pydrake keeps Python systems alive after their diagram is dropped (drake#22515); a
+    reset empties the previous episode's, so a training process does not grow by an episode's
+    grids and planners at every reset, and the new episode runs as before."""
+    import gc
+    import weakref
+
+    env = OrrNavEnv(scenario_overrides=SHORT, expert=True)
+    env.reset(seed=3)
+    for _ in range(5):
+        env.step(np.zeros(2))
+    old = env.diagram
+    local = old.GetSubsystemByName("planner").GetSubsystemByName("local_planner")
+    pool = weakref.ref(local._pool[0]) if local._pool else None
+    first = [env.step(np.zeros(2))[0]["robot"] for _ in range(3)]
+    env.reset(seed=3)
+    gc.collect()
+    assert env.diagram is not old
+    assert not local.__dict__ and not old.GetSubsystemByName("world").__dict__  # released
+    assert pool is None or pool() is None  # D* Lite's pooled planners are freed
+    for _ in range(5):
+        env.step(np.zeros(2))
+    again = [env.step(np.zeros(2))[0]["robot"] for _ in range(3)]
+    np.testing.assert_array_equal(np.array(first), np.array(again))  # the same episode, bit for bit
+
+
+def test_release_diagram_empties_every_python_system_of_nested_diagrams():
+    from orr_drake.diagram import build_navigation_diagram, release_diagram
+
+    nav = build_navigation_diagram("corridor", "classical", seed=0)
+    systems, stack = [], [nav.diagram]
+    while stack:
+        s = stack.pop()
+        systems.append(s)
+        if hasattr(s, "GetSystems"):
+            stack.extend(s.GetSystems())
+    python_systems = [s for s in systems if getattr(s, "__dict__", None)]
+    assert len(python_systems) > 10
+    release_diagram(nav.diagram)
+    assert all(not s.__dict__ for s in python_systems)

@@ -147,7 +147,7 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
     """Run one episode (of ``scenario`` with the dotted ``overrides``) and return its
     ``episodes.csv`` row."""
     from orr_drake.config import load_scenario
-    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.diagram import build_navigation_diagram, release_diagram
     from orr_drake.evaluation.metrics import count_collisions, path_ratio, shortest_static_path
     from orr_drake.runner import simulate
     from orr_drake.timing import STAGE_CLOCK
@@ -170,6 +170,8 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
     static_hits = count_collisions(r.trajectory, cfg.robot.radius, nav.layout.size, nav.layout.boxes,
                                    nav.layout.circles)
     collisions = max(int(r.collision), static_hits)
+    decision_ms = 1e3 * STAGE_CLOCK.total(decision_stages(nav)) / ticks
+    release_diagram(nav.diagram)  # a worker runs many episodes: free this one's systems
     return {
         "scenario": cfg.name, "method": spec.label, "episode": episode, "seed": seed, "outcome": r.outcome,
         "success": int(r.success and collisions == 0), "collision": int(collisions > 0),
@@ -182,7 +184,7 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
         "min_pedestrian_gap": "" if r.min_pedestrian_gap is None else r.min_pedestrian_gap,
         "trajectory_hash": r.trajectory_hash, "wall_episode_s": r.wall_s,
         "wall_relation_ms": 1e3 * STAGE_CLOCK.total(("relation_graph",)) / ticks,
-        "wall_decision_ms": 1e3 * STAGE_CLOCK.total(decision_stages(nav)) / ticks,
+        "wall_decision_ms": decision_ms,
         "robots": 1, "robots_success": int(r.success and collisions == 0), "min_robot_distance": "",
         "time_below_separation": "", "robot_collisions": "", "deadlocks": "", "robot_outcomes": "",
         **_nav_counts([r], cfg.control_period_s),
@@ -208,7 +210,7 @@ def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[
     relation and decision figures are per robot and tick."""
     import hashlib
 
-    from orr_drake.diagram import build_fleet_diagram
+    from orr_drake.diagram import build_fleet_diagram, release_diagram
     from orr_drake.evaluation.metrics import count_collisions, path_ratio, shortest_static_path
     from orr_drake.runner import simulate_fleet
     from orr_drake.timing import STAGE_CLOCK
@@ -228,6 +230,7 @@ def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[
     gaps = [x.min_pedestrian_gap for x in r.robots if x.min_pedestrian_gap is not None]
     outcome = "success" if success else "collision" if collided else "timeout"
     decision = decision_stages_of(fleet.stacks[0].GetSubsystemByName("method"))
+    release_diagram(fleet.diagram)
     return {
         "scenario": cfg.name, "method": spec.label, "episode": episode, "seed": seed, "outcome": outcome,
         "success": int(success), "collision": int(collided),

@@ -34,7 +34,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from orr_drake.config import ScenarioConfig, load_scenario
 from orr_drake.controllers.global_planner import plan_global_path
 from orr_drake.controllers.pid import PidTracker
-from orr_drake.diagram import add_perception, add_world_and_sensors
+from orr_drake.diagram import add_perception, add_world_and_sensors, release_diagram
 from orr_drake.learning.rewards import REWARD_KINDS, Reward, RewardParams, default_l_max
 from orr_drake.methods.classical import make_classical
 from orr_drake.objects import RelationGraphState
@@ -57,7 +57,9 @@ class OrrNavEnv(gym.Env):
     seed. ``reset(seed=s)`` starts the sequence ``s, s + 1000, s + 2000, …`` for the
     following ``reset(seed=None)`` calls (what SB3's ``make_vec_env`` does after the first
     reset); with no seed ever given, the base seed is drawn once from OS entropy (and
-    reported in ``info["base_seed"]``, so such an episode can be replayed).
+    reported in ``info["base_seed"]``, so such an episode can be replayed). A reset releases
+    the previous episode's diagram (``diagram.release_diagram``): a ``diagram`` kept from
+    before it no longer runs.
 
     Action: ``Box(-1, 1, (2,))`` → ``v = clip(a0 v_max, v_min, v_max)``, ``w = a1 w_max``.
     Observation (float32 ``Dict``): ``robot (8,)``, ``scan (scan_beams,)``,
@@ -270,7 +272,11 @@ class OrrNavEnv(gym.Env):
         self._path = plan_global_path(self._layout, ep_seed)
         self._ep_seed = ep_seed
         self._step_count = 0
+        previous = getattr(self, "_diagram", None)
+        self._sim = None  # the previous episode's simulator and context go first
         self._build(self._layout)
+        if previous is not None:
+            release_diagram(previous)  # pydrake would keep its systems alive (release_diagram)
         status = self._status_now()
         return self._observe(), self._info(status)
 
