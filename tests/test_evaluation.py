@@ -216,7 +216,8 @@ def test_resume_reuses_a_stopped_runs_rows(tmp_path):
     assert [cut(x) for x in resumed] == [cut(x) for x in full]
     assert not (out / "episodes.partial.csv").exists()
     meta = json.loads((out / "summary.json").read_text())["meta"]
-    assert meta["resumed_episodes"] == 1 and meta["episode_wall_sum_s"] > 0
+    walls = [float(line.split(",")[c]) for line in resumed[1:] for c in strip[:1]]  # wall_episode_s
+    assert meta["resumed_episodes"] == 1 and meta["episode_wall_sum_s"] == round(sum(walls), 3) > 0
 
 
 def test_report_partial_run(tmp_path, capsys):

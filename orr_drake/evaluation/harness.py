@@ -557,7 +557,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
         "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
         "overrides": dict(overrides or {}), "numerics": identity["numerics"],
         # Summed over every row, resumed ones included: what the whole table cost.
-        "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 1)})
+        "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 3)})
     # Only now that every final file is written may the record of finished episodes go.
     (out / "episodes.partial.csv").unlink(missing_ok=True)
     (out / "episodes.partial.json").unlink(missing_ok=True)
