@@ -20,7 +20,6 @@ old (read before each step), so no controller in the library ever sees ground tr
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -32,6 +31,7 @@ from orr_drake.cli import _parse_overrides
 from orr_drake.config import load_scenario
 from orr_drake.diagram import build_navigation_diagram
 from orr_drake.errors import OrrError
+from orr_drake.fileio import write_json_atomic
 from orr_drake.objects import DYNAMIC
 
 OUTCOMES = {1: "success", 2: "collision", 3: "timeout"}
@@ -94,10 +94,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{args.seed}; not successful: {failed}")
     if args.out is not None:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp.write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()}, "counts": counts,
-                                   "episodes": rows}, indent=1))
-        tmp.replace(args.out)
+        write_json_atomic(args.out, {"args": {k: str(v) for k, v in vars(args).items()}, "counts": counts,
+                                     "episodes": rows})
     return 0
 
 

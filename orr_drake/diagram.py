@@ -198,11 +198,11 @@ def release_diagram(diagram: Diagram) -> None:
     pydrake keeps a Python ``LeafSystem`` alive after its diagram is dropped: the bound
     methods it declares as port and event callbacks form a reference cycle through C++ that
     Python's garbage collector cannot see (drake#22515, still so in 1.51), so a loop that
-    builds a diagram per episode keeps every earlier episode's systems. Measured outdoors in
-    training: ~40 kB per env step (D* Lite's 300 × 400 grids, a few planners per episode),
-    6 GB per env process after 150k steps. Emptying the systems' instance dictionaries drops
-    all of it; only the empty Python shells stay. Call it only on a diagram that nothing will
-    run or read again (its systems no longer work)."""
+    builds a diagram per episode keeps every earlier episode's systems: outdoors ~30 MB an
+    episode (D* Lite's 300 × 400 grids and planners; ``benchmarks/episode_memory.py``), so
+    training env processes reached ~6 GB after 150k steps. Emptying the systems' instance
+    dictionaries drops all of it; only the empty Python shells stay. Call it only on a
+    diagram that nothing will run or read again (its systems no longer work)."""
     stack: list[System] = [diagram]
     while stack:
         system = stack.pop()
