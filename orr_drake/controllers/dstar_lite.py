@@ -17,9 +17,11 @@ cost multiplier is at least 1 (checked on input).
 
 The search state lives in flat numpy arrays (``g``, ``rhs``, the open list's keys) and a
 binary heap of ``(k1, k2, cell)`` entries with lazy deletion: a heap entry is live only
-while its cell is open with exactly that key. The loops are compiled with numba: the
-pure-Python version costs ~10x more per expansion, and the planner runs every 0.05 s tick.
-Ties are broken by cell index, so results are deterministic.
+while its cell is open with exactly that key. The loops are compiled with numba, all in one
+kernel (``_kernel``) whose helpers are closures over its arrays: the pure-Python version
+costs ~10x more per expansion, helpers that take the arrays as arguments cost ~6x more
+(reference counting, see ``_kernel``), and the planner runs every 0.05 s tick. Ties are
+broken by cell index, so results are deterministic.
 """
 
 from __future__ import annotations
@@ -44,6 +46,9 @@ _DJ = np.array([0, 0, 1, -1, 1, -1, 1, -1], dtype=np.int64)
 _HSIZE, _EXP, _START, _GOAL = 0, 1, 2, 3
 # The per-cell search arrays; what DStarLite.copy syncs.
 _CELL_ARRAYS = ("_cost", "_g", "_rhs", "_kk1", "_kk2", "_inopen")
+# Placeholders for _kernel's array arguments an operation does not read.
+_NO_CELLS = np.zeros(1, dtype=np.int64)
+_NO_COSTS = np.zeros(1)
 # Versions of planner states, for DStarLite.copy's lineage check (they only choose between
 # a full and a partial copy of the same state, never change a result).
 _VERSIONS = itertools.count(1)
@@ -61,147 +66,217 @@ def _less(a1, a2, an, b1, b2, bn):  # pragma: no cover - compiled
     return an < bn
 
 
-@njit(cache=True)
-def _heap_push(hk1, hk2, hn, meta, k1, k2, n):  # pragma: no cover - compiled
-    i = meta[_HSIZE]
-    meta[_HSIZE] = i + 1
-    while i > 0:
-        p = (i - 1) >> 1
-        if _less(k1, k2, n, hk1[p], hk2[p], hn[p]):
-            hk1[i] = hk1[p]
-            hk2[i] = hk2[p]
-            hn[i] = hn[p]
-            i = p
-        else:
-            break
-    hk1[i] = k1
-    hk2[i] = k2
-    hn[i] = n
-
-
-@njit(cache=True)
-def _heap_pop(hk1, hk2, hn, meta):  # pragma: no cover - compiled
-    size = meta[_HSIZE] - 1
-    meta[_HSIZE] = size
-    if size == 0:
-        return
-    k1 = hk1[size]
-    k2 = hk2[size]
-    n = hn[size]
-    i = 0
-    while True:
-        c = 2 * i + 1
-        if c >= size:
-            break
-        if c + 1 < size and _less(hk1[c + 1], hk2[c + 1], hn[c + 1], hk1[c], hk2[c], hn[c]):
-            c += 1
-        if _less(hk1[c], hk2[c], hn[c], k1, k2, n):
-            hk1[i] = hk1[c]
-            hk2[i] = hk2[c]
-            hn[i] = hn[c]
-            i = c
-        else:
-            break
-    hk1[i] = k1
-    hk2[i] = k2
-    hn[i] = n
-
-
-@njit(cache=True)
-def _heap_compact(hk1, hk2, hn, meta, kk1, kk2, inopen):  # pragma: no cover - compiled
-    # Rebuild from the open set alone: drops every stale entry (used when the heap is full).
-    meta[_HSIZE] = 0
-    for n in range(inopen.shape[0]):
-        if inopen[n]:
-            _heap_push(hk1, hk2, hn, meta, kk1[n], kk2[n], n)
-
-
-@njit(cache=True)
-def _drop_stale(hk1, hk2, hn, meta, kk1, kk2, inopen):  # pragma: no cover - compiled
-    while meta[_HSIZE] > 0:
-        n = hn[0]
-        if inopen[n] and hk1[0] == kk1[n] and hk2[0] == kk2[n]:
-            return
-        _heap_pop(hk1, hk2, hn, meta)
-
-
 @njit(cache=True, inline="always")
-def _touch(u, dirty, dl):  # pragma: no cover - compiled
-    # Note cell u as changed since this planner was last synced (see DStarLite.copy).
-    if not dirty[u]:
-        dirty[u] = True
-        dl[0] += 1
-        dl[dl[0]] = u
-
-
-@njit(cache=True, inline="always")
-def _h(a, b, ny, res):  # pragma: no cover - compiled
-    # Octile distance in integer units (``res`` is unused: everything is in units of a cell).
-    dx = abs(a // ny - b // ny)
-    dy = abs(a % ny - b % ny)
+def _h(ai, aj, bi, bj):  # pragma: no cover - compiled
+    # Octile distance in integer units between cells (ai, aj) and (bi, bj).
+    dx = abs(ai - bi)
+    dy = abs(aj - bj)
     if dx > dy:
         return _SIDE * dx + (_DIAG - _SIDE) * dy
     return _SIDE * dy + (_DIAG - _SIDE) * dx
 
 
-@njit(cache=True)
-def _edge(cost, nx, ny, u, k, res):  # pragma: no cover - compiled
-    """Neighbour ``k`` of ``u`` and the cost of the move (-1 when off the grid)."""
-    ui = u // ny
-    uj = u % ny
-    di = _DI[k]
-    dj = _DJ[k]
-    vi = ui + di
-    vj = uj + dj
-    if vi < 0 or vi >= nx or vj < 0 or vj >= ny:
-        return -1, np.inf
-    v = vi * ny + vj
-    cu = cost[u]
-    cv = cost[v]
-    if cu == np.inf or cv == np.inf:
-        return v, np.inf
-    if di != 0 and dj != 0:
-        if cost[vi * ny + uj] == np.inf or cost[ui * ny + vj] == np.inf:
-            return v, np.inf
-        return v, math.floor(_DIAG * 0.5 * (cu + cv) + 0.5)
-    return v, math.floor(_SIDE * 0.5 * (cu + cv) + 0.5)
+# _kernel's operations.
+_OP_UPDATE_VERTEX, _OP_UPDATE_CELLS, _OP_COMPUTE, _OP_PATH = 0, 1, 2, 3
 
 
 @njit(cache=True)
-def _best_rhs(cost, g, nx, ny, u, res):  # pragma: no cover - compiled
-    best = np.inf
-    for k in range(8):
-        v, c = _edge(cost, nx, ny, u, k, res)
-        if v >= 0 and c + g[v] < best:
-            best = c + g[v]
-    return best
+def _kernel(op, cells, new_costs, out, cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny,
+            mark, dirty, dl):  # pragma: no cover - compiled
+    """All of D* Lite's loops, one operation per call (``op``):
 
+    * ``_OP_UPDATE_VERTEX``: UpdateVertex(``cells[0]``); returns 0;
+    * ``_OP_UPDATE_CELLS``: set ``cost[cells] = new_costs`` and repair the rhs of every
+      vertex with a changed incident edge; returns the number of vertices re-queued;
+    * ``_OP_COMPUTE``: ComputeShortestPath; returns 0;
+    * ``_OP_PATH``: the start-to-goal cells by greedy descent on ``edge cost + g`` into
+      ``out``; returns their number (0: no usable path).
 
-@njit(cache=True)
-def _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl
-                   ):  # pragma: no cover - compiled
-    _touch(u, dirty, dl)
-    if g[u] != rhs[u]:
-        m = min(g[u], rhs[u])
-        k1 = m + _h(meta[_START], u, ny, res) + km
-        if not inopen[u] or kk1[u] != k1 or kk2[u] != m:
-            if meta[_HSIZE] >= hn.shape[0]:
-                _heap_compact(hk1, hk2, hn, meta, kk1, kk2, inopen)
-            kk1[u] = k1
-            kk2[u] = m
-            inopen[u] = True
-            _heap_push(hk1, hk2, hn, meta, k1, m, u)
-    else:
-        inopen[u] = False
-
-
-@njit(cache=True)
-def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res, dirty, dl
-             ):  # pragma: no cover - compiled
-    start = meta[_START]
+    The helpers are closures over the kernel's arrays rather than functions taking them:
+    numba increments and decrements an atomic reference count for every array passed to a
+    call, even an inlined one, and with ~20 such calls per expansion that was ~80% of the
+    search time (measured with ``perf``: 5.8x faster in this form, the same expansions).
+    Cells travel through the loops as ``(i, j)`` pairs besides their flat index.
+    """
     goal = meta[_GOAL]
+    start = meta[_START]
+    si = start // ny
+    sj = start - si * ny
+
+    def touch(u):
+        # Note cell u as changed since this planner was last synced (see DStarLite.copy).
+        if not dirty[u]:
+            dirty[u] = True
+            dl[0] += 1
+            dl[dl[0]] = u
+
+    def push(k1, k2, n):
+        i = meta[_HSIZE]
+        meta[_HSIZE] = i + 1
+        while i > 0:
+            p = (i - 1) >> 1
+            if _less(k1, k2, n, hk1[p], hk2[p], hn[p]):
+                hk1[i] = hk1[p]
+                hk2[i] = hk2[p]
+                hn[i] = hn[p]
+                i = p
+            else:
+                break
+        hk1[i] = k1
+        hk2[i] = k2
+        hn[i] = n
+
+    def pop():
+        size = meta[_HSIZE] - 1
+        meta[_HSIZE] = size
+        if size > 0:
+            k1 = hk1[size]
+            k2 = hk2[size]
+            n = hn[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and _less(hk1[c + 1], hk2[c + 1], hn[c + 1], hk1[c], hk2[c], hn[c]):
+                    c += 1
+                if _less(hk1[c], hk2[c], hn[c], k1, k2, n):
+                    hk1[i] = hk1[c]
+                    hk2[i] = hk2[c]
+                    hn[i] = hn[c]
+                    i = c
+                else:
+                    break
+            hk1[i] = k1
+            hk2[i] = k2
+            hn[i] = n
+
+    def compact():
+        # Rebuild the heap from the open set alone: drops every stale entry (when it is full).
+        meta[_HSIZE] = 0
+        for n in range(inopen.shape[0]):
+            if inopen[n]:
+                push(kk1[n], kk2[n], n)
+
+    def edge(ui, uj, k):
+        # Neighbour k of (ui, uj): (v, vi, vj, cost of the move); v = -1 off the grid.
+        di = _DI[k]
+        dj = _DJ[k]
+        vi = ui + di
+        vj = uj + dj
+        if vi < 0 or vi >= nx or vj < 0 or vj >= ny:
+            return -1, vi, vj, np.inf
+        v = vi * ny + vj
+        cu = cost[ui * ny + uj]
+        cv = cost[v]
+        if cu == np.inf or cv == np.inf:
+            return v, vi, vj, np.inf
+        if di != 0 and dj != 0:
+            if cost[vi * ny + uj] == np.inf or cost[ui * ny + vj] == np.inf:
+                return v, vi, vj, np.inf
+            return v, vi, vj, math.floor(_DIAG * 0.5 * (cu + cv) + 0.5)
+        return v, vi, vj, math.floor(_SIDE * 0.5 * (cu + cv) + 0.5)
+
+    def best_rhs(ui, uj):
+        best = np.inf
+        for k in range(8):
+            v, _, _, c = edge(ui, uj, k)
+            if v >= 0 and c + g[v] < best:
+                best = c + g[v]
+        return best
+
+    def update_vertex(u, ui, uj):
+        touch(u)
+        if g[u] != rhs[u]:
+            m = min(g[u], rhs[u])
+            k1 = m + _h(si, sj, ui, uj) + km
+            if not inopen[u] or kk1[u] != k1 or kk2[u] != m:
+                if meta[_HSIZE] >= hn.shape[0]:
+                    compact()
+                kk1[u] = k1
+                kk2[u] = m
+                inopen[u] = True
+                push(k1, m, u)
+        else:
+            inopen[u] = False
+
+    if op == _OP_UPDATE_VERTEX:
+        u = cells[0]
+        update_vertex(u, u // ny, u % ny)
+        return 0
+
+    if op == _OP_UPDATE_CELLS:
+        # A cell's cost enters the edges to its 8 neighbours and, as a corner, the
+        # diagonals between two of its neighbours: so the affected vertices are the cell and
+        # its 8 neighbours. Recomputing their rhs from scratch is equivalent to the paper's
+        # per-edge rule and simpler with cell (rather than edge) costs.
+        touched = np.empty(9 * cells.shape[0], dtype=np.int64)
+        nt = 0
+        for idx in range(cells.shape[0]):
+            u = cells[idx]
+            if cost[u] == new_costs[idx]:
+                continue
+            cost[u] = new_costs[idx]
+            touch(u)
+            ui = u // ny
+            uj = u - ui * ny
+            for di in range(-1, 2):
+                for dj in range(-1, 2):
+                    vi = ui + di
+                    vj = uj + dj
+                    if vi < 0 or vi >= nx or vj < 0 or vj >= ny:
+                        continue
+                    v = vi * ny + vj
+                    if not mark[v]:
+                        mark[v] = True
+                        touched[nt] = v
+                        nt += 1
+        for t in range(nt):
+            v = touched[t]
+            mark[v] = False
+            vi = v // ny
+            vj = v - vi * ny
+            if v != goal:
+                rhs[v] = best_rhs(vi, vj)
+            update_vertex(v, vi, vj)
+        return nt
+
+    if op == _OP_PATH:
+        if g[start] == np.inf:
+            return 0
+        out[0] = start
+        n = 1
+        u = start
+        ui = si
+        uj = sj
+        while u != goal:
+            best = np.inf
+            nxt = -1
+            ni = 0
+            nj = 0
+            for k in range(8):
+                v, vi, vj, c = edge(ui, uj, k)
+                if v >= 0 and c + g[v] < best:
+                    best = c + g[v]
+                    nxt = v
+                    ni = vi
+                    nj = vj
+            if nxt < 0 or best == np.inf or n >= out.shape[0]:
+                return 0  # inconsistent descent: no usable path
+            out[n] = nxt
+            n += 1
+            u = nxt
+            ui = ni
+            uj = nj
+        return n
+
+    # _OP_COMPUTE
     while True:
-        _drop_stale(hk1, hk2, hn, meta, kk1, kk2, inopen)
+        while meta[_HSIZE] > 0:  # drop stale heap entries
+            top = hn[0]
+            if inopen[top] and hk1[0] == kk1[top] and hk2[0] == kk2[top]:
+                break
+            pop()
         if meta[_HSIZE] == 0:
             break
         ms = min(g[start], rhs[start])
@@ -212,106 +287,44 @@ def _compute(cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny, res
         if not (top_lower or rhs[start] != g[start]):
             break
         u = hn[0]
-        _heap_pop(hk1, hk2, hn, meta)
-        _touch(u, dirty, dl)
+        ui = u // ny
+        uj = u - ui * ny
+        pop()
+        touch(u)
         inopen[u] = False
         mu = min(g[u], rhs[u])
-        n1 = mu + _h(start, u, ny, res) + km
+        n1 = mu + _h(si, sj, ui, uj) + km
         if t1 < n1 or (t1 == n1 and t2 < mu):
             # The key was a lower bound from before the start moved: re-queue with the true key.
             kk1[u] = n1
             kk2[u] = mu
             inopen[u] = True
-            _heap_push(hk1, hk2, hn, meta, n1, mu, u)
+            push(n1, mu, u)
             continue
         meta[_EXP] += 1
         if g[u] > rhs[u]:
             g[u] = rhs[u]
             for k in range(8):
-                s, c = _edge(cost, nx, ny, u, k, res)
+                s, vi, vj, c = edge(ui, uj, k)
                 if s < 0 or s == goal:
                     continue
                 if c + g[u] < rhs[s]:
                     rhs[s] = c + g[u]
-                    _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
+                    update_vertex(s, vi, vj)
         else:
             g_old = g[u]
             g[u] = np.inf
             for k in range(8):
-                s, c = _edge(cost, nx, ny, u, k, res)
+                s, vi, vj, c = edge(ui, uj, k)
                 if s < 0 or s == goal:
                     continue
                 if rhs[s] == c + g_old:
-                    rhs[s] = _best_rhs(cost, g, nx, ny, s, res)
-                _update_vertex(s, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
+                    rhs[s] = best_rhs(vi, vj)
+                update_vertex(s, vi, vj)
             if u != goal:
-                rhs[u] = _best_rhs(cost, g, nx, ny, u, res)
-            _update_vertex(u, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
-
-
-@njit(cache=True)
-def _update_cells(cells, new_costs, cost, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, nx, ny,
-                  res, mark, dirty, dl):  # pragma: no cover - compiled
-    """Set cell costs and repair rhs of every vertex with a changed incident edge.
-
-    A cell's cost enters the edges to its 8 neighbours and, as a corner, the diagonals
-    between two of its neighbours: so the affected vertices are the cell and its 8
-    neighbours. Recomputing their rhs from scratch is equivalent to the paper's per-edge
-    rule and simpler with cell (rather than edge) costs.
-    """
-    touched = np.empty(9 * cells.shape[0], dtype=np.int64)
-    nt = 0
-    for idx in range(cells.shape[0]):
-        u = cells[idx]
-        if cost[u] == new_costs[idx]:
-            continue
-        cost[u] = new_costs[idx]
-        _touch(u, dirty, dl)
-        ui = u // ny
-        uj = u % ny
-        for di in range(-1, 2):
-            for dj in range(-1, 2):
-                vi = ui + di
-                vj = uj + dj
-                if vi < 0 or vi >= nx or vj < 0 or vj >= ny:
-                    continue
-                v = vi * ny + vj
-                if not mark[v]:
-                    mark[v] = True
-                    touched[nt] = v
-                    nt += 1
-    goal = meta[_GOAL]
-    for t in range(nt):
-        v = touched[t]
-        mark[v] = False
-        if v != goal:
-            rhs[v] = _best_rhs(cost, g, nx, ny, v, res)
-        _update_vertex(v, g, rhs, kk1, kk2, inopen, hk1, hk2, hn, meta, km, ny, res, dirty, dl)
-    return nt
-
-
-@njit(cache=True)
-def _path(cost, g, nx, ny, start, goal, res):  # pragma: no cover - compiled
-    out = np.empty(nx * ny, dtype=np.int64)
-    if g[start] == np.inf:
-        return out[:0]
-    out[0] = start
-    n = 1
-    u = start
-    while u != goal:
-        best = np.inf
-        nxt = -1
-        for k in range(8):
-            v, c = _edge(cost, nx, ny, u, k, res)
-            if v >= 0 and c + g[v] < best:
-                best = c + g[v]
-                nxt = v
-        if nxt < 0 or best == np.inf or n >= out.shape[0]:
-            return out[:0]  # inconsistent descent: no usable path
-        out[n] = nxt
-        n += 1
-        u = nxt
-    return out[:n]
+                rhs[u] = best_rhs(ui, uj)
+            update_vertex(u, ui, uj)
+    return 0
 
 
 # ----------------------------------------------------------------------------- class
@@ -382,11 +395,19 @@ class DStarLite:
     def _cell(self, n: int) -> tuple[int, int]:
         return int(n // self.shape[1]), int(n % self.shape[1])
 
+    def _run(self, op: int, cells: np.ndarray | None = None, new_costs: np.ndarray | None = None,
+             out: np.ndarray | None = None) -> int:
+        """One ``_kernel`` operation on this planner's arrays."""
+        cells = _NO_CELLS if cells is None else cells
+        new_costs = _NO_COSTS if new_costs is None else new_costs
+        out = _NO_CELLS if out is None else out
+        return int(_kernel(op, cells, new_costs, out, self._cost, self._g, self._rhs, self._kk1, self._kk2,
+                           self._inopen, self._hk1, self._hk2, self._hn, self._meta, self._km, self.shape[0],
+                           self.shape[1], self._mark, self._dirty, self._dl))
+
     def _update_vertex(self, u: int) -> None:
         self._version = next(_VERSIONS)
-        _update_vertex(u, self._g, self._rhs, self._kk1, self._kk2, self._inopen, self._hk1, self._hk2,
-                       self._hn, self._meta, self._km, self.shape[1], self.resolution, self._dirty,
-                       self._dl)
+        self._run(_OP_UPDATE_VERTEX, np.array([u], dtype=np.int64))
 
     # -- API
     @property
@@ -419,9 +440,7 @@ class DStarLite:
     def compute_shortest_path(self) -> None:
         """Expand vertices until the start is consistent and no open key is below its key."""
         self._version = next(_VERSIONS)
-        _compute(self._cost, self._g, self._rhs, self._kk1, self._kk2, self._inopen, self._hk1, self._hk2,
-                 self._hn, self._meta, self._km, self.shape[0], self.shape[1], self.resolution,
-                 self._dirty, self._dl)
+        self._run(_OP_COMPUTE)
 
     def update_cells(self, cells: np.ndarray, new_costs: np.ndarray | float) -> int:
         """Change the cost of ``cells`` (``(K, 2)`` cell indices, or ``(K,)`` flat indices)
@@ -444,10 +463,7 @@ class DStarLite:
         if len(flat) == 0:
             return 0
         self._version = next(_VERSIONS)
-        return int(_update_cells(flat, costs, self._cost, self._g, self._rhs, self._kk1, self._kk2,
-                                 self._inopen, self._hk1, self._hk2, self._hn, self._meta, self._km,
-                                 self.shape[0], self.shape[1], self.resolution, self._mark,
-                                 self._dirty, self._dl))
+        return self._run(_OP_UPDATE_CELLS, flat, costs)
 
     def move_start(self, new_start_cell: tuple[int, int]) -> None:
         """Move the start (the robot) to ``new_start_cell``; raises k_m by the heuristic
@@ -456,22 +472,24 @@ class DStarLite:
         if s == self._meta[_START]:
             return
         self._version = next(_VERSIONS)
-        self._km += _h(self._last, s, self.shape[1], self.resolution)
+        ny = self.shape[1]
+        self._km += _h(self._last // ny, self._last % ny, s // ny, s % ny)
         self._last = s
         self._meta[_START] = s
+
+    def _path_flat(self) -> np.ndarray:
+        out = np.empty(self._cost.size, dtype=np.int64)
+        return out[:self._run(_OP_PATH, out=out)]
 
     def path(self) -> list[tuple[int, int]]:
         """Cells from the start to the goal by greedy descent on ``edge cost + g``;
         empty when the goal is unreachable. Call after ``compute_shortest_path``."""
-        flat = _path(self._cost, self._g, self.shape[0], self.shape[1], int(self._meta[_START]),
-                     int(self._meta[_GOAL]), self.resolution)
         ny = self.shape[1]
-        return [(int(n // ny), int(n % ny)) for n in flat]
+        return [(int(n // ny), int(n % ny)) for n in self._path_flat()]
 
     def path_array(self) -> np.ndarray:
         """``path()`` as an ``(L, 2)`` int array (faster for long paths)."""
-        flat = _path(self._cost, self._g, self.shape[0], self.shape[1], int(self._meta[_START]),
-                     int(self._meta[_GOAL]), self.resolution)
+        flat = self._path_flat()
         return np.column_stack([flat // self.shape[1], flat % self.shape[1]])
 
     def cost_to_goal(self) -> float:
