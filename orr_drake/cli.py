@@ -253,8 +253,23 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def quiet_openmp() -> bool:
+    """Let torch's OpenMP threads sleep while they wait instead of spinning, unless the
+    caller chose (``OMP_WAIT_POLICY`` unset). With two update threads on two cores and any
+    other process running (an evaluation, a learning curve, a second run), a spinning thread
+    keeps a core from the one it waits for: PPO updates of the ``orr`` network outdoors took
+    40-60 s per rollout instead of ~2 s (perf: 88% of the learner in libgomp). libgomp reads
+    the variable when torch loads it, so this must run before the first torch import;
+    returns whether it set it."""
+    if "torch" in sys.modules or "OMP_WAIT_POLICY" in os.environ:
+        return False
+    os.environ["OMP_WAIT_POLICY"] = "PASSIVE"
+    return True
+
+
 def cmd_train(args: argparse.Namespace, rest: list[str]) -> int:
     """``orr-nav train``: PPO training (see ``python -m orr_drake.learning.train --help``)."""
+    quiet_openmp()
     from orr_drake.learning.train import main as train_main
 
     return train_main(rest)
