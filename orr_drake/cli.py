@@ -60,11 +60,11 @@ def _check_writable(option: str, path: str | None, directory: bool = False) -> N
 
 
 def default_method(scenario: str) -> str:
-    """``orr`` where a trained policy ships for ``scenario`` (models/orr_<scenario>/policy.pt),
-    else ``classical``."""
-    from orr_drake.paths import MODELS_DIR
+    """``orr`` where a trained policy ships for ``scenario`` (``paths.shipped_policy``), else
+    ``classical``."""
+    from orr_drake.paths import shipped_policy
 
-    return "orr" if (MODELS_DIR / f"orr_{scenario}" / "policy.pt").is_file() else "classical"
+    return "orr" if shipped_policy("orr", scenario).is_file() else "classical"
 
 
 def _with_robots(overrides: dict, robots: int | None) -> dict:

@@ -75,3 +75,36 @@ def test_stall_gate_hands_over_after_a_hold():
     pose.FixValue(ctx, [5.0, 0.0, 0.0])  # the fallback moved it on
     sim.AdvanceTo(t + 3.15)
     assert out.Eval(ctx)[0] == 1.0
+
+
+def test_shipped_yaml_picks_the_default_policy_and_bad_entries_are_one_line(tmp_path):
+    from orr_drake.errors import OrrError
+    from orr_drake.paths import shipped_entries, shipped_policy
+
+    # No file: the folder convention.
+    assert shipped_policy("orr", "corridor", tmp_path) == tmp_path / "orr_corridor" / "policy.pt"
+    (tmp_path / "runs" / "long").mkdir(parents=True)
+    (tmp_path / "runs" / "long" / "policy.pt").write_bytes(b"")
+    (tmp_path / "shipped.yaml").write_text("orr:\n  corridor: runs/long/policy.pt\n")
+    assert shipped_policy("orr", "corridor", tmp_path) == tmp_path / "runs" / "long" / "policy.pt"
+    # Entries are per method and scenario; the others keep the convention.
+    assert shipped_policy("orr", "office", tmp_path) == tmp_path / "orr_office" / "policy.pt"
+    assert shipped_policy("no_orr", "corridor", tmp_path) == tmp_path / "no_orr_corridor" / "policy.pt"
+    for text, words in (("orr:\n  corridor: runs/none/policy.pt\n", "field 'orr.corridor': no file at"),
+                        ("orr:\n  corridor: 3\n", "field 'orr.corridor': expected a .pt path"),
+                        ("orr:\n  corridor: /abs/policy.pt\n", "field 'orr.corridor': expected a .pt path"),
+                        ("orr: [a]\n", "field 'orr': expected a mapping"),
+                        ("- orr\n", "expected a mapping of method names"),
+                        ("orr: {corridor: [\n", "cannot read")):
+        (tmp_path / "shipped.yaml").write_text(text)
+        with pytest.raises(OrrError) as e:
+            shipped_entries(tmp_path)
+        assert str(e.value).startswith(str(tmp_path / "shipped.yaml")) and words in str(e.value)
+        assert len(str(e.value).splitlines()) == 1
+
+
+def test_every_entry_of_the_repositorys_shipped_yaml_exists():
+    from orr_drake.paths import MODELS_DIR, shipped_entries
+
+    for (method, scenario), path in shipped_entries(MODELS_DIR).items():
+        assert path.is_file() and path.is_relative_to(MODELS_DIR), (method, scenario, path)

@@ -23,7 +23,7 @@ from orr_drake.bench.core import (
 from orr_drake.bench.perception import bench_estimator, bench_tracker
 from orr_drake.bench.planning import bench_dstar, bench_global_planner
 from orr_drake.bench.relation_graph import bench_relation_graph
-from orr_drake.paths import MODELS_DIR
+from orr_drake.paths import MODELS_DIR, shipped_policy
 
 
 def bench_perception(ticks: int, sizes: tuple[int, ...] = (10, 60, 500)) -> dict:
@@ -73,7 +73,7 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
 def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
     from orr_drake.bench.decision import STAGES, bench_decision  # torch: only for this section
 
-    shipped = MODELS_DIR / "orr_indoor_dynamic" / "policy.pt"
+    shipped = shipped_policy("orr", "indoor_dynamic")
     policy = shipped if shipped.is_file() else None
     printer(f"decision response (issue 5): sensors' outputs -> wheel command, one tick, "
             f"{'shipped orr policy' if policy else 'orr network with random weights'}")
