@@ -44,3 +44,15 @@ def numerics_fingerprint() -> str:
     for p in parts:
         digest.update(np.ascontiguousarray(p, dtype=np.float64).tobytes())
     return digest.hexdigest()[:16]
+
+
+def file_digest(path: str | Path, length: int = 16) -> str:
+    """The first ``length`` hex digits of a file's SHA-256: which checkpoint a recorded
+    evaluation ran, whatever its path says."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:length]

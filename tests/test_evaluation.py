@@ -453,3 +453,24 @@ def test_mcnemar_exact_counts_the_discordant_seeds_only():
     assert mcnemar_exact(b, a)["p"] == pytest.approx(res["p"])  # symmetric
     with pytest.raises(ValueError, match="one length"):
         mcnemar_exact([True, False], [True])
+
+
+def test_the_meta_names_each_learned_methods_checkpoint_with_its_digest(tmp_path):
+    import hashlib
+
+    from orr_drake.evaluation.harness import checkpoints_used
+    from orr_drake.evaluation.report import render_markdown
+    from orr_drake.paths import MODELS_DIR, shipped_policy
+
+    mine = tmp_path / "mine.pt"
+    mine.write_bytes(b"weights")
+    methods = [MethodSpec.parse("classical"), MethodSpec.parse("orr_raw"),
+               MethodSpec.parse(f"x=no_orr:{mine}")]
+    got = checkpoints_used(methods, ["indoor_dynamic"])
+    assert set(got) == {"orr_raw", "x"}  # the classical planner runs no checkpoint
+    shipped = shipped_policy("orr", "indoor_dynamic")  # orr_raw runs orr's shipped policy
+    assert got["orr_raw"]["indoor_dynamic"]["path"] == str(shipped.resolve().relative_to(MODELS_DIR.parent))
+    assert got["x"]["indoor_dynamic"] == {"path": str(mine.resolve()),
+                                          "sha256": hashlib.sha256(b"weights").hexdigest()[:16]}
+    text = render_markdown({}, {"episodes": 1, "checkpoints": got})
+    assert f"x on indoor_dynamic: `{mine.resolve()}` ({hashlib.sha256(b'weights').hexdigest()[:16]})" in text

@@ -556,6 +556,7 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
         **({"ray_cluster_cpus": cluster_cpus} if backend == "ray" else {}),
         "wall_time_s": round(wall, 1), "resumed_episodes": resumed,
         "overrides": dict(overrides or {}), "numerics": identity["numerics"],
+        "checkpoints": checkpoints_used(methods, names),
         # Summed over every row, resumed ones included: what the whole table cost.
         "episode_wall_sum_s": round(sum(float(r["wall_episode_s"]) for r in rows), 3)})
     # Only now that every final file is written may the record of finished episodes go.
@@ -564,6 +565,31 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
     log(f"evaluated {len(tasks)} episodes on {workers} workers in {wall:.0f} s -> {out}")
     return summary
 
+
+
+def checkpoints_used(methods: list[MethodSpec], scenario_names: list[str]) -> dict[str, dict[str, Any]]:
+    """For each learned method: per scenario, the checkpoint it ran (the given policy, or
+    the shipped one, ``paths.shipped_policy``), relative to the repository where it lies
+    inside, with the file's SHA-256 prefix (``provenance.file_digest``)."""
+    from orr_drake.methods.registry import default_checkpoint
+    from orr_drake.paths import MODELS_DIR, shipped_policy
+    from orr_drake.provenance import file_digest
+
+    repo = MODELS_DIR.parent
+    out: dict[str, dict[str, Any]] = {}
+    for m in methods:
+        owner = default_checkpoint(m.method)
+        if m.policy is None and owner is None:
+            continue
+        per_scene = {}
+        for name in scenario_names:
+            path = Path(m.policy) if m.policy else shipped_policy(owner, name)
+            shown = path.resolve()
+            shown = shown.relative_to(repo) if shown.is_relative_to(repo) else shown
+            per_scene[name] = {"path": str(shown),
+                               "sha256": file_digest(path) if path.is_file() else None}
+        out[m.label] = per_scene
+    return out
 
 
 def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, list[str]]:

@@ -98,6 +98,10 @@ def render_markdown(summary: dict[str, Any], meta: dict[str, Any]) -> str:
         lines += [f"Scenarios: {', '.join(meta.get('scenarios', []))}; methods: {methods}; "
                   f"{meta.get('episodes')} episodes each from seed {meta.get('seed')}; "
                   f"{meta.get('workers')} workers, wall time {meta.get('wall_time_s')} s.", ""]
+    if meta.get("checkpoints"):
+        ran = "; ".join(f"{label} on {scen}: `{c['path']}` ({c['sha256']})"
+                        for label, scenes in meta["checkpoints"].items() for scen, c in scenes.items())
+        lines += [f"Checkpoints (path, SHA-256 prefix): {ran}.", ""]
     if meta.get("partial"):
         counts = ", ".join(f"{scen} / {m}: {st['episodes']}" for scen, block in summary.items()
                            for m, st in block["methods"].items())

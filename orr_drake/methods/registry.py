@@ -29,6 +29,9 @@ class MethodEntry:
     description: str = ""
     #: True for the methods that run a policy checkpoint (they take ``policy=``).
     learned: bool = False
+    #: Whose shipped checkpoint a learned method loads without ``policy=``
+    #: (``paths.shipped_policy(checkpoint, scenario)``): ``orr_raw`` runs ``orr``'s.
+    checkpoint: str | None = None
 
 
 #: The built-in methods, by module path (loaded on first use).
@@ -39,21 +42,21 @@ BUILTIN_METHODS: dict[str, MethodEntry] = {
                              "OMPL global path + D* Lite avoidance + pure pursuit + PID"),
     "orr": MethodEntry("orr_drake.methods.orr:make_orr",
                        "relation-aware policy (--policy FILE) behind a LiDAR speed governor, with the "
-                       "D* Lite fallback when Conf < 0.2", learned=True),
+                       "D* Lite fallback when Conf < 0.2", learned=True, checkpoint="orr"),
     "orr_raw": MethodEntry("orr_drake.methods.orr:make_orr_raw",
                            "orr without the speed governor on the policy's command (the paper's wiring)",
-                           learned=True),
+                           learned=True, checkpoint="orr"),
     "orca": MethodEntry("orr_drake.methods.orca:make_orca",
                         "the robot as an ORCA agent (pyrvo) along the global path + PID"),
     "dqn_slam": MethodEntry("orr_drake.methods.dqn_slam:make_dqn_slam",
                             "DQN over discrete (v, w) on an online log-odds occupancy map (--policy FILE)",
-                            learned=True),
+                            learned=True, checkpoint="dqn_slam"),
     "no_orr": MethodEntry("orr_drake.methods.orr:make_no_orr",
                           "RL navigation without ORR: the same network without the relation module",
-                          learned=True),
+                          learned=True, checkpoint="no_orr"),
     "ppo": MethodEntry("orr_drake.methods.orr:make_ppo",
                        "traditional PPO: an MLP policy over scan and goal, no relation features",
-                       learned=True),
+                       learned=True, checkpoint="ppo"),
 }
 
 _METHODS: dict[str, MethodEntry] = dict(BUILTIN_METHODS)
@@ -72,6 +75,13 @@ def register_method(name: str, factory: MethodFactory, description: str = "", le
 def method_names() -> list[str]:
     """Names of the registered methods."""
     return sorted(_METHODS)
+
+
+def default_checkpoint(name: str) -> str | None:
+    """Whose shipped checkpoint method ``name`` loads without ``policy=`` (None: none, or
+    a method registered without saying)."""
+    entry = _METHODS.get(name)
+    return entry.checkpoint if entry else None
 
 
 def method_description(name: str) -> str:
