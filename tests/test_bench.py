@@ -116,13 +116,31 @@ def test_loop_report_prints_the_reset_split(monkeypatch):
     assert "diagram and first observation ~50 ms" in env_line
 
 
-def test_shipped_training_names_each_kind_of_step():
-    from orr_drake.bench.report import shipped_training
-    from orr_drake.paths import MODELS_DIR
+def test_shipped_training_names_each_kind_of_step(tmp_path):
+    import json
 
-    shipped, lines = shipped_training(MODELS_DIR)
-    by_name = dict(zip(sorted(shipped), lines, strict=True))
-    dqn = by_name["dqn_slam_indoor_dynamic"]
-    assert "DQN steps" in dqn and "PPO" not in dqn
-    assert "44798 DAgger env steps + 0 PPO steps" in by_name["orr_indoor_dynamic"]
+    from orr_drake.bench.report import shipped_training
+
+    def folder(name, meta):
+        (tmp_path / name).mkdir(parents=True)
+        (tmp_path / name / "policy.pt").write_bytes(b"")
+        (tmp_path / name / "metadata.json").write_text(json.dumps(meta))
+
+    folder("orr_indoor_dynamic", {"method": "orr", "steps": 0, "wall_time_s": 60.0,
+                                  "imitation": {"env_steps": 44798, "wall_time_s": 1200.0}})
+    folder("dqn_slam_indoor_dynamic", {"method": "dqn_slam", "steps": 22000, "demo_transitions": 900,
+                                       "wall_time_s": 600.0})
+    folder("runs/long", {"method": "orr", "steps": 1000448, "wall_time_s": 100.0, "wall_time_total_s": 3600.0,
+                         "init_policy": "models/orr_indoor_dynamic/policy.pt"})
+    (tmp_path / "shipped.yaml").write_text("orr:\n  indoor_dynamic: runs/long/policy.pt\n")
+    shipped, lines = shipped_training(tmp_path)
+    dqn = next(line for line in lines if "folder dqn_slam_indoor_dynamic" in line)
+    assert "900 demonstration steps + 22000 DQN steps" in dqn and "PPO" not in dqn
+    warm = next(line for line in lines if "folder orr_indoor_dynamic" in line)
+    assert "44798 DAgger env steps + 0 PPO steps" in warm and "21.0 min" in warm
     assert shipped["orr_indoor_dynamic"]["imitation_steps"] == 44798
+    # The shipped run counts its whole training wall on top of its warm start's.
+    long = next(line for line in lines if line.startswith("  shipped orr on indoor_dynamic"))
+    assert "runs/long/policy.pt" in long and "81.0 min" in long
+    assert "44798 DAgger env steps + 1000448 PPO steps" in long
+    assert shipped["orr/indoor_dynamic"]["steps"] == 1000448

@@ -23,7 +23,7 @@ from orr_drake.bench.core import (
 from orr_drake.bench.perception import bench_estimator, bench_tracker
 from orr_drake.bench.planning import bench_dstar, bench_global_planner
 from orr_drake.bench.relation_graph import bench_relation_graph
-from orr_drake.paths import MODELS_DIR, shipped_policy
+from orr_drake.paths import MODELS_DIR, shipped_entries, shipped_policy
 
 
 def bench_perception(ticks: int, sizes: tuple[int, ...] = (10, 60, 500)) -> dict:
@@ -143,8 +143,11 @@ def _run_startup_benchmark(printer: Callable[[str], None]) -> dict:
 
 
 def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
-    """What each shipped policy's training cost, from its ``metadata.json``: figures and
-    the report's lines (DAgger + PPO steps, or demonstrations + DQN steps for ``dqn_slam``)."""
+    """What each policy under ``models_dir`` cost to train, from its ``metadata.json``:
+    figures and the report's lines. The folders ``<method>_<scenario>/`` (DAgger + PPO
+    steps, or demonstrations + DQN steps for ``dqn_slam``), then the default checkpoints of
+    ``shipped.yaml`` (keyed ``method/scenario``: their PPO or DQN steps on top of the warm
+    start their run began from, the warm start's DAgger steps and wall time included)."""
     shipped, lines = {}, []
     for meta_path in sorted(Path(models_dir).glob("*/metadata.json")):
         meta = json.loads(meta_path.read_text())
@@ -156,7 +159,20 @@ def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
             how = f"{meta.get('demo_transitions', 0)} demonstration steps + {meta.get('steps')} DQN steps"
         else:
             how = f"{imitation.get('env_steps', 0)} DAgger env steps + {meta.get('steps')} PPO steps"
-        lines.append(f"  shipped {meta_path.parent.name}: trained in {total / 60:.1f} min ({how})")
+        lines.append(f"  folder {meta_path.parent.name}: trained in {total / 60:.1f} min ({how})")
+    for (method, scenario), path in sorted(shipped_entries(Path(models_dir)).items()):
+        meta = json.loads((path.parent / "metadata.json").read_text())
+        own = float(meta.get("wall_time_total_s") or meta.get("wall_time_s") or 0.0)
+        warm = shipped.get(Path(meta["init_policy"]).parent.name, {}) if meta.get("init_policy") else {}
+        total = own + float(warm.get("wall_time_s") or 0.0)
+        rel = path.relative_to(Path(models_dir))
+        if meta.get("method") == "dqn_slam":
+            how = f"{meta.get('demo_transitions', 0)} demonstration steps + {meta.get('steps')} DQN steps"
+        else:
+            how = f"{warm.get('imitation_steps') or 0} DAgger env steps + {meta.get('steps')} PPO steps"
+        shipped[f"{method}/{scenario}"] = {"wall_time_s": total, "steps": meta.get("steps"),
+                                           "imitation_steps": warm.get("imitation_steps"), "path": str(rel)}
+        lines.append(f"  shipped {method} on {scenario} ({rel}): trained in {total / 60:.1f} min ({how})")
     return shipped, lines
 
 
