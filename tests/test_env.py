@@ -320,3 +320,37 @@ def test_release_diagram_empties_every_python_system_of_nested_diagrams():
     assert len(python_systems) > 10
     release_diagram(nav.diagram)
     assert all(not s.__dict__ for s in python_systems)
+
+
+@pytest.mark.parametrize("method", ["orr", "no_orr", "ppo"])
+def test_the_method_diagram_observes_the_graph_as_its_method_trained(tmp_path, method):
+    """The graph entries a learned method's policy reads in the Drake diagram are built with
+    the relation features of the environment ``orr-nav train`` gave that method: the stock
+    MLP of ``ppo`` flattens them, and trained with only the robot and goal rows (it once
+    saw every tracked object at evaluation, a different input from the one it learned on)."""
+    import torch
+    from pydrake.systems.analysis import Simulator
+
+    from orr_drake.diagram import build_navigation_diagram
+    from orr_drake.learning.imitation import save_policy_state
+    from orr_drake.learning.train import METHOD_ENV_KWARGS, policy_config_for
+    from orr_drake.policy.networks import build_policy
+    from orr_drake.policy.system import PolicySystem, trained_relation_features
+
+    torch.manual_seed(0)
+    config = policy_config_for(method, {"robot_dim": 8, "scan_beams": 90, "max_nodes": 32, "node_dim": 9})
+    path = tmp_path / "policy.pt"
+    save_policy_state(path, config, build_policy(config))
+    wanted = METHOD_ENV_KWARGS[method]["relation_features"]
+    assert trained_relation_features(config) == wanted
+    # Seed 0 starts facing furniture: objects are tracked within ten ticks (see above).
+    nav = build_navigation_diagram("indoor_dynamic", method, seed=0, method_kwargs={"policy": str(path)})
+    sim = Simulator(nav.diagram)
+    sim.AdvanceTo(1.0)
+    controller = nav.diagram.GetSubsystemByName("method")
+    policy = next(s for s in controller.GetSystems() if isinstance(s, PolicySystem))
+    seen = policy.observation(policy.GetMyContextFromRoot(sim.get_context()))
+    if policy.needs_graph:
+        assert (seen["mask"].sum() > 2) == wanted  # every tracked object a node, or robot and goal only
+    else:  # no_orr's network has no graph branch: it is handed padding
+        assert seen["mask"].sum() == 0

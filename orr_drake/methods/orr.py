@@ -44,8 +44,10 @@ def _add_planner_and_policy(b: DiagramBuilder, layout: Layout, policy: str | Pat
         raise OrrError(f"--policy: {pol.path} was trained as '{trained}', not '{method}'; pass "
                        f"--method {trained} or a {method} checkpoint")
     sizes = pol.config["sizes"]
+    # The graph entries as the policy trained on them (the stock MLP of ppo reads them with
+    # the relation features off: only the robot and goal rows).
     obs = b.AddNamedSystem("observation", ObservationBuilder(
-        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.needs_graph))
+        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.relation_features))
     # The learned methods use the planner's path and governed command, never its PID.
     # orr's own evasion and recovery (after the arbiter) cover the planner's command too.
     planner = b.AddNamedSystem("planner", make_classical(layout, with_pid=False, local_behaviours=False))

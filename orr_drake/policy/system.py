@@ -35,6 +35,21 @@ from orr_drake.policy.observation import OBS_KEYS, action_to_velocity
 from orr_drake.timing import timed
 
 
+def trained_relation_features(config: dict[str, Any]) -> bool:
+    """Whether a policy trained on graph observations with the relation features on (every
+    tracked object a node) or off (only the robot and goal rows, adjacency 0), from its
+    ``policy.pt`` config: ``config["relation_features"]`` where the file says, else what
+    ``orr-nav train`` gives its method's environment (``learning.train.METHOD_ENV_KWARGS``):
+    off for the stock MLP of ``ppo`` (which still reads those entries, flattened), the
+    network's own ``features_kwargs.relation`` for the ``orr`` network (on for ``orr``, off
+    for ``no_orr``)."""
+    if "relation_features" in config:
+        return bool(config["relation_features"])
+    if config.get("policy") == "mlp":
+        return False
+    return bool(config.get("features_kwargs", {}).get("relation", True))
+
+
 class _ActorMean(torch.nn.Module):
     """μ_a(S) of an SB3 actor-critic policy from the observation tensors in ``OBS_KEYS``
     order (what ``policy.get_distribution(obs).mode()`` gives, without SB3's dispatch)."""
@@ -123,6 +138,9 @@ class PolicySystem(LeafSystem):
         fkw = self.config.get("features_kwargs", {})
         # The stock MLP policy (method "ppo") flattens every entry, so it needs the graph too.
         self.needs_graph = self.config["policy"] == "mlp" or bool(fkw.get("relation", True))
+        #: What the graph entries held when the policy trained (``trained_relation_features``):
+        #: the observation builder in front of this system must make the same.
+        self.relation_features = trained_relation_features(self.config)
         # The shared action map (policy.observation), so the diagram and training scale actions alike.
         self._scale = action_to_velocity
         self._limits = (float(v_min), float(v_max), float(w_max))
