@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import yaml
@@ -62,3 +63,12 @@ def shipped_policy(method: str, scenario: str, models_dir: Path | None = None) -
     exist: the caller says so)."""
     root = Path(models_dir if models_dir is not None else MODELS_DIR)
     return shipped_entries(root).get((method, scenario), root / f"{method}_{scenario}" / "policy.pt")
+
+
+def default_policy(method: str, scenario: str) -> Path:
+    """The checkpoint ``method`` loads on ``scenario`` when none is given: ``$ORR_POLICY``
+    for ``orr`` (and ``orr_raw``, which loads ``orr``'s) where it is set, else
+    ``shipped_policy``. The policy loader and the evaluation's record of what ran both ask
+    here, so the two cannot disagree."""
+    chosen = os.environ.get("ORR_POLICY") if method == "orr" else None
+    return Path(chosen) if chosen else shipped_policy(method, scenario)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from orr_drake.errors import OrrError
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "curve_index.py"
 MOD = runpy.run_path(str(SCRIPT))
 
@@ -43,5 +45,5 @@ def test_bad_files_are_one_line_with_status_2(tmp_path, capsys):
     (tmp_path / "x_curve.csv").unlink()
     assert MOD["main"]([str(tmp_path)]) == 2
     assert "no curve file 'x_curve.csv'" in capsys.readouterr().err
-    with pytest.raises(Exception, match="no table"):
+    with pytest.raises(OrrError, match="no table"):
         MOD["replace_table"]("# nothing\n", ["| run |"])

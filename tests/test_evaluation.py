@@ -455,7 +455,7 @@ def test_mcnemar_exact_counts_the_discordant_seeds_only():
         mcnemar_exact([True, False], [True])
 
 
-def test_the_meta_names_each_learned_methods_checkpoint_with_its_digest(tmp_path):
+def test_the_meta_names_each_learned_methods_checkpoint_with_its_digest(tmp_path, monkeypatch):
     import hashlib
 
     from orr_drake.evaluation.harness import checkpoints_used
@@ -472,5 +472,10 @@ def test_the_meta_names_each_learned_methods_checkpoint_with_its_digest(tmp_path
     assert got["orr_raw"]["indoor_dynamic"]["path"] == str(shipped.resolve().relative_to(MODELS_DIR.parent))
     assert got["x"]["indoor_dynamic"] == {"path": str(mine.resolve()),
                                           "sha256": hashlib.sha256(b"weights").hexdigest()[:16]}
+    # $ORR_POLICY picks orr's (and orr_raw's) checkpoint for the loader; the record says so too.
+    with monkeypatch.context() as m:
+        m.setenv("ORR_POLICY", str(mine))
+        assert checkpoints_used([MethodSpec.parse("orr_raw")], ["indoor_dynamic"])["orr_raw"][
+            "indoor_dynamic"]["path"] == str(mine.resolve())
     text = render_markdown({}, {"episodes": 1, "checkpoints": got})
     assert f"x on indoor_dynamic: `{mine.resolve()}` ({hashlib.sha256(b'weights').hexdigest()[:16]})" in text

@@ -142,6 +142,14 @@ def _run_startup_benchmark(printer: Callable[[str], None]) -> dict:
     return figures
 
 
+def _training_steps(meta: dict, dagger_steps: int | None) -> str:
+    """What a run's steps were: demonstrations + DQN steps for ``dqn_slam``, else DAgger env
+    steps (its own or its warm start's) + PPO steps."""
+    if meta.get("method") == "dqn_slam":  # demonstrations, then DQN (no DAgger, no PPO)
+        return f"{meta.get('demo_transitions', 0)} demonstration steps + {meta.get('steps')} DQN steps"
+    return f"{dagger_steps or 0} DAgger env steps + {meta.get('steps')} PPO steps"
+
+
 def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
     """What each policy under ``models_dir`` cost to train, from its ``metadata.json``:
     figures and the report's lines. The folders ``<method>_<scenario>/`` (DAgger + PPO
@@ -155,10 +163,7 @@ def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
         total = float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)
         shipped[meta_path.parent.name] = {"wall_time_s": total, "ppo_steps": meta.get("steps"),
                                           "imitation_steps": imitation.get("env_steps")}
-        if meta.get("method") == "dqn_slam":  # demonstrations, then DQN (no DAgger, no PPO)
-            how = f"{meta.get('demo_transitions', 0)} demonstration steps + {meta.get('steps')} DQN steps"
-        else:
-            how = f"{imitation.get('env_steps', 0)} DAgger env steps + {meta.get('steps')} PPO steps"
+        how = _training_steps(meta, imitation.get("env_steps"))
         lines.append(f"  folder {meta_path.parent.name}: trained in {total / 60:.1f} min ({how})")
     for (method, scenario), path in sorted(shipped_entries(Path(models_dir)).items()):
         meta = json.loads((path.parent / "metadata.json").read_text())
@@ -166,10 +171,7 @@ def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
         warm = shipped.get(Path(meta["init_policy"]).parent.name, {}) if meta.get("init_policy") else {}
         total = own + float(warm.get("wall_time_s") or 0.0)
         rel = path.relative_to(Path(models_dir))
-        if meta.get("method") == "dqn_slam":
-            how = f"{meta.get('demo_transitions', 0)} demonstration steps + {meta.get('steps')} DQN steps"
-        else:
-            how = f"{warm.get('imitation_steps') or 0} DAgger env steps + {meta.get('steps')} PPO steps"
+        how = _training_steps(meta, warm.get("imitation_steps"))
         shipped[f"{method}/{scenario}"] = {"wall_time_s": total, "steps": meta.get("steps"),
                                            "imitation_steps": warm.get("imitation_steps"), "path": str(rel)}
         lines.append(f"  shipped {method} on {scenario} ({rel}): trained in {total / 60:.1f} min ({how})")

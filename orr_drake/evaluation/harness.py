@@ -569,10 +569,10 @@ def evaluate(scenarios: list[str], methods: list[MethodSpec], episodes: int, see
 
 def checkpoints_used(methods: list[MethodSpec], scenario_names: list[str]) -> dict[str, dict[str, Any]]:
     """For each learned method: per scenario, the checkpoint it ran (the given policy, or
-    the shipped one, ``paths.shipped_policy``), relative to the repository where it lies
+    ``paths.default_policy``, what the loader picks), relative to the repository where it lies
     inside, with the file's SHA-256 prefix (``provenance.file_digest``)."""
     from orr_drake.methods.registry import default_checkpoint
-    from orr_drake.paths import MODELS_DIR, shipped_policy
+    from orr_drake.paths import MODELS_DIR, default_policy
     from orr_drake.provenance import file_digest
 
     repo = MODELS_DIR.parent
@@ -583,7 +583,7 @@ def checkpoints_used(methods: list[MethodSpec], scenario_names: list[str]) -> di
             continue
         per_scene = {}
         for name in scenario_names:
-            path = Path(m.policy) if m.policy else shipped_policy(owner, name)
+            path = Path(m.policy) if m.policy else default_policy(owner, name)
             shown = path.resolve()
             shown = shown.relative_to(repo) if shown.is_relative_to(repo) else shown
             per_scene[name] = {"path": str(shown),

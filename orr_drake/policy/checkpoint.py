@@ -7,7 +7,6 @@ naming the file and what does not fit.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +16,7 @@ from torch import nn
 
 from orr_drake.config import brief
 from orr_drake.errors import OrrError
-from orr_drake.paths import shipped_policy
+from orr_drake.paths import default_policy
 from orr_drake.plants.layout import Layout
 from orr_drake.policy.networks import build_policy
 from orr_drake.policy.observation import NODE_FEATURES, ROBOT_FEATURES
@@ -25,14 +24,13 @@ from orr_drake.policy.observation import NODE_FEATURES, ROBOT_FEATURES
 
 def resolve_policy(layout: Layout, policy: str | Path | None = None, method: str = "orr") -> Path:
     """The checkpoint of ``method`` for ``layout``'s scenario: ``policy`` if given, else
-    ``$ORR_POLICY`` (``orr`` only), else the shipped one (``paths.shipped_policy``: its
+    ``paths.default_policy``: ``$ORR_POLICY`` (``orr`` only), else the shipped one (its
     ``models/shipped.yaml`` entry, or ``models/<method>_<scenario>/policy.pt``).
 
     Raises:
         OrrError: no such file (one line saying how to get one).
     """
-    chosen = policy or (os.environ.get("ORR_POLICY") if method == "orr" else None)
-    path = Path(chosen) if chosen else shipped_policy(method, layout.scenario.name)
+    path = Path(policy) if policy else default_policy(method, layout.scenario.name)
     if not path.is_file():
         raise OrrError(
             f"--policy: no policy checkpoint at '{path}'; expected a policy.pt from "
