@@ -33,6 +33,7 @@ from orr_drake.systems.fusion import SensorFusion
 from orr_drake.systems.imu import Imu
 from orr_drake.systems.lidar import Lidar
 from orr_drake.systems.monitor import EpisodeMonitor
+from orr_drake.systems.motion_meter import MotionMeter
 from orr_drake.systems.relation_graph import RelationGraph
 from orr_drake.systems.tracker import KalmanTracker
 
@@ -245,6 +246,11 @@ def build_navigation_diagram(
     estimator = perception["estimator"]
     controller = add_method(builder, layout, method, method_sources(systems, perception), method_kwargs)
     builder.Connect(controller.GetOutputPort("command"), robot.GetInputPort("command"))
+    if controller.HasOutputPort("velocity_reference"):  # the PID's reference: Fig 6's tracking
+        meter = builder.AddNamedSystem("motion_meter", MotionMeter(cfg.control_period_s))
+        builder.Connect(controller.GetOutputPort("velocity_reference"),
+                        meter.GetInputPort("velocity_reference"))
+        builder.Connect(robot.GetOutputPort("state"), meter.GetInputPort("robot_state"))
     if meshcat is not None:
         from orr_drake.systems.visualizer import NavigationVisualizer
 

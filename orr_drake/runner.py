@@ -19,6 +19,7 @@ from orr_drake.fileio import atomic_write_text
 from orr_drake.plants.layout import Layout
 from orr_drake.systems.faults import fault_counts
 from orr_drake.systems.monitor import COLLISION, RUNNING, STATUS_NAMES, SUCCESS, TIMEOUT, EpisodeMonitor
+from orr_drake.systems.motion_meter import MOTION_FIELDS
 
 
 @dataclass
@@ -61,6 +62,14 @@ class EpisodeResult:
     #: Ticks at which an ``EvasionGuard`` evaded a predicted collision
     #: (``navigation.evasion``); None for methods without one.
     evasion_ticks: int | None = None
+    #: Root-mean-square gap between the velocity the method asked its PID for at one tick
+    #: and the body's velocity at the next (m/s, rad/s), and between the driven wheels' and
+    #: the body's velocity (slip; ``systems.motion_meter``); None where the method has no
+    #: velocity reference or the episode had no tick.
+    tracking_v_rms: float | None = None
+    tracking_w_rms: float | None = None
+    slip_v_rms: float | None = None
+    slip_w_rms: float | None = None
 
     def to_json_dict(self) -> dict:
         """The JSON-ready metrics (trajectory itself left out; its hash is kept)."""
@@ -160,7 +169,7 @@ def _run_until_over(diagram, done, cfg: ScenarioConfig, realtime_rate: float = 0
 
 
 def _episode_result(layout: Layout, method_name: str, status, log, method, monitor, context,
-                    wall_s: float) -> EpisodeResult:
+                    wall_s: float, meter=None) -> EpisodeResult:
     """One robot's ``EpisodeResult`` from its monitor ``status``, pose ``log`` and systems."""
     cfg = layout.scenario
     code = int(status[0])
@@ -192,6 +201,7 @@ def _episode_result(layout: Layout, method_name: str, status, log, method, monit
         recoveries=_recoveries(method, context),
         evasion_ticks=_evasion_ticks(method, context),
         **_comfort(monitor, context, steps),
+        **_motion(meter, context),
     )
 
 
@@ -202,8 +212,19 @@ def simulate(nav: NavigationDiagram, realtime_rate: float = 0.0) -> EpisodeResul
     context = _run_until_over(nav.diagram, lambda ctx: status_port.Eval(ctx)[0] != RUNNING,
                               nav.layout.scenario, realtime_rate)
     log = nav.pose_logger.FindLog(context)
+    meter = nav.system("motion_meter") if nav.diagram.HasSubsystemNamed("motion_meter") else None
     return _episode_result(nav.layout, nav.method, status_port.Eval(context), log, nav.system("method"),
-                           nav.system("monitor"), context, time.perf_counter() - t0)
+                           nav.system("monitor"), context, time.perf_counter() - t0, meter)
+
+
+def _motion(meter, root_context) -> dict:
+    """The ``MotionMeter``'s RMS figures (``EpisodeResult``'s ``tracking_*`` and ``slip_*``;
+    empty without a meter, None before its first measured tick)."""
+    if meter is None:
+        return {}
+    stats = meter.GetOutputPort("motion_stats").Eval(meter.GetMyContextFromRoot(root_context))
+    return {name: round(float(v), 9) if math.isfinite(v) else None
+            for name, v in zip(MOTION_FIELDS, stats[1:], strict=True)}
 
 
 def _comfort(monitor, root_context, steps: int) -> dict:

@@ -10,6 +10,7 @@ import math
 from scipy import stats
 
 from orr_drake.cli import main
+from orr_drake.evaluation.conditions import CONDITION_METRICS
 from orr_drake.evaluation.stats import difference_ci
 
 
@@ -67,7 +68,7 @@ def test_every_condition_against_the_first(tmp_path, capsys):
     assert second["methods"]["m"]["nav_time_s"]["vs_baseline"]["diff"] == 14.0 - 11.0
     with (out / "conditions.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == (2 + 1 + 1) * 3
+    assert len(rows) == (2 + 1 + 1) * len(CONDITION_METRICS)  # (condition, method) pairs × metrics
     assert (out / "conditions.png").stat().st_size > 1000
     assert "-50.0, p" in (out / "summary.md").read_text()
     assert "a sweep of `sensors.lidar.sigma`" in (out / "summary.md").read_text()

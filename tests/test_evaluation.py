@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from orr_drake.errors import OrrError
-from orr_drake.evaluation.harness import WALL_COLUMNS, MethodSpec, evaluate, read_episodes
+from orr_drake.evaluation.harness import MOTION_COLUMNS, WALL_COLUMNS, MethodSpec, evaluate, read_episodes
 from orr_drake.evaluation.metrics import count_collisions, is_success, path_length, path_ratio
 from orr_drake.evaluation.stats import compare_methods, mcnemar_exact, mean_ci
 
@@ -85,6 +85,9 @@ def test_rows_count_the_navigation_behaviours(tmp_path):
     assert all(classical[c] >= 0 for c in ("recoveries", "route_switches", "evasion_ticks"))
     assert seeker["recoveries"] is None and seeker["route_switches"] is None  # it has none of them
     assert 0.0 <= classical["longest_stop_s"] <= classical["steps"] * 0.05
+    # The motion meter's columns: measured where the method has a PID reference, empty where not.
+    assert all(classical[c] >= 0.0 for c in MOTION_COLUMNS)
+    assert all(seeker[c] is None for c in MOTION_COLUMNS)
     assert "## Local navigation" in (tmp_path / "on" / "summary.md").read_text()
 
 

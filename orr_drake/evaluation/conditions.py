@@ -31,7 +31,11 @@ from orr_drake.fileio import atomic_write_text, write_json_atomic
 
 #: The metrics compared (key in ``report.METRICS``, axis label).
 CONDITION_METRICS = (("success_pct", "success %"), ("collision_pct", "collision %"),
-                     ("nav_time_s", "nav time (s)"))
+                     ("nav_time_s", "nav time (s)"),
+                     ("tracking_v_cms", "velocity tracking error (cm/s RMS)"),
+                     ("tracking_w_mrads", "yaw-rate tracking error (mrad/s RMS)"),
+                     ("slip_v_cms", "wheel slip, linear (cm/s RMS)"),
+                     ("slip_w_mrads", "wheel slip, yaw (mrad/s RMS)"))
 
 
 @dataclass

@@ -17,9 +17,12 @@ min_clearance, fallback_switches, discomfort_frequency, min_pedestrian_gap, traj
 wall_episode_s, wall_relation_ms, wall_decision_ms, then the fleet columns (``FLEET_COLUMNS``),
 then ``NAV_COLUMNS``: recoveries, route_switches and evasion_ticks (the counts of the
 ``navigation:`` behaviours, empty where the method has none) and longest_stop_s (the longest
-time the robot stayed within 0.1 m of one spot). Files written before the two
-pedestrian-comfort columns, the fleet columns or these existed still read and compare (on
-the columns both have).
+time the robot stayed within 0.1 m of one spot), then ``MOTION_COLUMNS``: tracking_v_rms,
+tracking_w_rms (the root-mean-square gap between the velocity the method asked its PID for
+and the body's velocity a tick later, m/s and rad/s) and slip_v_rms, slip_w_rms (the driven
+wheels' velocity against the body's; ``systems.motion_meter``; empty for methods without a
+velocity reference). Files written before the two pedestrian-comfort columns, the fleet
+columns or these existed still read and compare (on the columns both have).
 
 A fleet scene (``fleet.size`` N > 1, ``--robots N``) gives one row per episode for the
 whole fleet: ``success`` when every robot reached its goal without contact, ``collision``
@@ -69,10 +72,14 @@ FLEET_COLUMNS = ("robots", "robots_success", "min_robot_distance", "time_below_s
 #: summed over a fleet's robots) and the longest standstill (s within 0.1 m; a fleet's
 #: longest), after the fleet's.
 NAV_COLUMNS = ("recoveries", "route_switches", "evasion_ticks", "longest_stop_s")
-COLUMNS = COLUMNS + FLEET_COLUMNS + NAV_COLUMNS
+#: How the body followed the PID's reference and how the wheels slipped (RMS over the
+#: episode; ``systems.motion_meter``; empty where the method has no reference and for
+#: fleet rows), after the behaviours'.
+MOTION_COLUMNS = ("tracking_v_rms", "tracking_w_rms", "slip_v_rms", "slip_w_rms")
+COLUMNS = COLUMNS + FLEET_COLUMNS + NAV_COLUMNS + MOTION_COLUMNS
 WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
 #: Columns added later: older files without them still read and compare.
-LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS, *NAV_COLUMNS)
+LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS, *NAV_COLUMNS, *MOTION_COLUMNS)
 #: Columns read as text (the rest are numbers or empty).
 TEXT_COLUMNS = ("scenario", "method", "outcome", "trajectory_hash", "robot_outcomes")
 #: Where the episodes of ``evaluate`` run.
@@ -188,6 +195,7 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
         "robots": 1, "robots_success": int(r.success and collisions == 0), "min_robot_distance": "",
         "time_below_separation": "", "robot_collisions": "", "deadlocks": "", "robot_outcomes": "",
         **_nav_counts([r], cfg.control_period_s),
+        **{k: "" if getattr(r, k) is None else getattr(r, k) for k in MOTION_COLUMNS},
     }
 
 
@@ -250,6 +258,7 @@ def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[
         "time_below_separation": r.time_below_separation, "robot_collisions": r.robot_collisions,
         "deadlocks": r.deadlocks, "robot_outcomes": "|".join(x.outcome for x in r.robots),
         **_nav_counts(r.robots, cfg.control_period_s),
+        **dict.fromkeys(MOTION_COLUMNS, ""),
     }
 
 
@@ -618,7 +627,8 @@ def compare_episode_files(path_a: str | Path, path_b: str | Path) -> tuple[int, 
     return len(common), diffs
 
 
-__all__ = ["COLUMNS", "FLEET_COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog", "check_episodes_and_seed",
+__all__ = ["COLUMNS", "FLEET_COLUMNS", "MOTION_COLUMNS", "WALL_COLUMNS", "MethodSpec", "PartialLog",
+           "check_episodes_and_seed",
            "check_layouts",
            "compare_episode_files", "evaluate",
            "format_cell", "read_episodes", "read_partial_rows", "rows_to_csv", "run_one"]

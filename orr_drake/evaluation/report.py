@@ -34,6 +34,12 @@ METRICS = (
     ("route_switches", "route_switches", 1.0, False),
     ("evasion_ticks", "evasion_ticks", 1.0, False),
     ("longest_stop_s", "longest_stop_s", 1.0, False),
+    # How the body followed the PID's reference and how the wheels slipped (RMS per
+    # episode, ``systems.motion_meter``): cm/s and mrad/s.
+    ("tracking_v_cms", "tracking_v_rms", 100.0, False),
+    ("tracking_w_mrads", "tracking_w_rms", 1000.0, False),
+    ("slip_v_cms", "slip_v_rms", 100.0, False),
+    ("slip_w_mrads", "slip_w_rms", 1000.0, False),
 )
 #: Metrics compared between methods with ANOVA and Tukey's HSD.
 TESTED = ("success_pct", "collision_pct", "nav_time_s", "path_length_m")

@@ -122,7 +122,7 @@ def write_sweep_report(out_dir: str | Path) -> dict[str, Any]:
         for k, v in enumerate(values):
             with (out / "values" / str(k) / "episodes.csv").open(newline="") as f:
                 for row in csv.DictReader(f):
-                    w.writerow((json.dumps(v), *(row[c] for c in COLUMNS)))
+                    w.writerow((json.dumps(v), *(row.get(c, "") for c in COLUMNS)))
         atomic_write_text(out / "sweep.csv", buf.getvalue())
     name = next(iter(per_value[0])) if per_value and per_value[0] else meta["scenario"]
     labels = [m["label"] for m in meta["methods"]]

@@ -24,7 +24,7 @@ def make_dqn_slam(layout: Layout, policy: str | Path | None = None) -> Diagram:
     """The ``dqn_slam`` method (policy: ``models/dqn_slam_<scenario>/policy.pt`` by default).
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``, ``tracks``;
-    output ``command``.
+    outputs ``command`` and ``velocity_reference`` (the policy's command, the PID's reference).
     """
     cfg = layout.scenario
     robot = cfg.robot
@@ -55,6 +55,7 @@ def make_dqn_slam(layout: Layout, policy: str | Path | None = None) -> Diagram:
     b.ExportInput(obs.GetInputPort("velocity_estimate"), "velocity_estimate")
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(pol.GetOutputPort("policy_command"), "velocity_reference")
     diagram = b.Build()
     diagram.set_name("dqn_slam")
     return diagram

@@ -17,7 +17,8 @@ from orr_drake.plants.layout import Layout
 def make_orca(layout: Layout) -> Diagram:
     """The ``orca`` method: global path → OrcaController → PID.
 
-    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``; output ``command``.
+    Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``tracks``; outputs ``command`` and
+    ``velocity_reference`` (ORCA's, the PID's reference).
     """
     cfg = layout.scenario
     b = DiagramBuilder()
@@ -31,6 +32,7 @@ def make_orca(layout: Layout) -> Diagram:
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ExportInput(orca.GetInputPort("tracks"), "tracks")
     b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(orca.GetOutputPort("velocity_reference"), "velocity_reference")
     diagram = b.Build()
     diagram.set_name("orca")
     return diagram

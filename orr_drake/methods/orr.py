@@ -67,7 +67,8 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     """The ``orr`` method for ``layout`` (see the module docstring).
 
     Exported inputs: ``pose_estimate``, ``velocity_estimate``, ``scan``, ``graph``,
-    ``tracks``; outputs ``command`` and ``arbiter_stats``. ``policy`` selects the
+    ``tracks``; outputs ``command``, ``velocity_reference`` (what the PID is asked to
+    reach) and ``arbiter_stats``. ``policy`` selects the
     checkpoint (``resolve_policy``). The classical planner (OMPL path, D* Lite around
     tracked objects that block it, pure pursuit, speed governor) runs every tick: its
     path is the policy's guide (the observed waypoint) and its command the fallback.
@@ -109,6 +110,7 @@ def make_orr(layout: Layout, policy: str | Path | None = None, shield: bool = Tr
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ConnectInput("graph", arbiter.GetInputPort("graph"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(reference, "velocity_reference")
     b.ExportOutput(arbiter.GetOutputPort("arbiter_stats"), "arbiter_stats")
     diagram = b.Build()
     diagram.set_name("orr" if shield else "orr_raw")
@@ -121,7 +123,8 @@ def make_learned(layout: Layout, policy: str | Path | None = None, method: str =
     No relation module means no Conf(t), so there is no arbiter and no fallback: the
     baselines of §4.1 are plain RL navigation. They see the same guide waypoint as ``orr``
     (the classical planner's path). Exported inputs: ``pose_estimate``,
-    ``velocity_estimate``, ``scan``, ``graph``, ``tracks``; output ``command``.
+    ``velocity_estimate``, ``scan``, ``graph``, ``tracks``; outputs ``command`` and
+    ``velocity_reference`` (the policy's command, the PID's reference).
     """
     cfg = layout.scenario
     b = DiagramBuilder()
@@ -130,6 +133,7 @@ def make_learned(layout: Layout, policy: str | Path | None = None, method: str =
     b.Connect(pol.GetOutputPort("policy_command"), pid.GetInputPort("velocity_reference"))
     b.ConnectInput("velocity_estimate", pid.GetInputPort("velocity_estimate"))
     b.ExportOutput(pid.GetOutputPort("command"), "command")
+    b.ExportOutput(pol.GetOutputPort("policy_command"), "velocity_reference")
     diagram = b.Build()
     diagram.set_name(method)
     return diagram
