@@ -480,5 +480,12 @@ def test_the_meta_names_each_learned_methods_checkpoint_with_its_digest(tmp_path
         m.setenv("ORR_POLICY", str(mine))
         assert checkpoints_used([MethodSpec.parse("orr_raw")], ["indoor_dynamic"])["orr_raw"][
             "indoor_dynamic"]["path"] == str(mine.resolve())
+    # Once a method's factory is looked up (every evaluation builds one in this process
+    # with --workers 1), it still names its checkpoint: the lazy import kept every field.
+    from orr_drake.methods.registry import default_checkpoint, method_factory
+
+    method_factory("orr_raw")
+    assert default_checkpoint("orr_raw") == "orr"
+    assert set(checkpoints_used(methods, ["indoor_dynamic"])) == {"orr_raw", "x"}
     text = render_markdown({}, {"episodes": 1, "checkpoints": got})
     assert f"x on indoor_dynamic: `{mine.resolve()}` ({hashlib.sha256(b'weights').hexdigest()[:16]})" in text

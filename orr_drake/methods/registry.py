@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pydrake.systems.framework import System
 
@@ -107,7 +107,7 @@ def method_factory(name: str) -> MethodFactory:
     if isinstance(entry.factory, str):
         module, _, attr = entry.factory.partition(":")
         factory = getattr(importlib.import_module(module), attr)
-        entry = MethodEntry(factory, entry.description, entry.learned)
+        entry = replace(entry, factory=factory)  # every other field kept (its checkpoint too)
         _METHODS[name] = entry
     return entry.factory
 
