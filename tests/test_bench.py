@@ -144,3 +144,61 @@ def test_shipped_training_names_each_kind_of_step(tmp_path):
     assert "runs/long/policy.pt" in long and "81.0 min" in long
     assert "44798 DAgger env steps + 1000448 PPO steps" in long
     assert shipped["orr/indoor_dynamic"]["steps"] == 1000448
+
+
+def _benchmark(name: str):
+    import importlib.util
+
+    where = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, where)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_paired_values_pairs_a_sweeps_values_by_seed(tmp_path, capsys):
+    import json as _json
+
+    from orr_drake.evaluation.harness import COLUMNS
+
+    bench = _benchmark("paired_values")
+    first = [{"method": "m", "seed": s, "slip_v_rms": 1.0 + 0.1 * s} for s in range(4)]
+    other = [{"method": "m", "seed": s, "slip_v_rms": 1.5 + 0.1 * s + (0.01 if s % 2 else -0.01)}
+             for s in range(4)]
+    other.append({"method": "m", "seed": 9, "slip_v_rms": 100.0})  # no partner: left out
+    d = bench.paired_differences(first, other, "m", "slip_v_rms")
+    assert d["n"] == 4 and d["diff"] == pytest.approx(0.5) and d["lo"] < 0.5 < d["hi"] and d["p"] < 0.001
+    assert bench.paired_differences(first, other, "nobody", "slip_v_rms")["n"] == 0
+    # A sweep kept as its sweep.csv, the way docs/results holds them.
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    meta = {"scenario": "s", "param": "robot.pid_kp", "values": [0, 1.5], "episodes": 2, "seed": 0,
+            "methods": [{"label": "m", "method": "m", "policy": None}]}
+    (sweep / "sweep.json").write_text(_json.dumps(meta))
+    lines = [",".join(("value", *COLUMNS))]
+    for value, slip in ((0, (1.0, 1.2)), (1.5, (2.0, 2.4))):
+        for seed, x in enumerate(slip):
+            row = dict.fromkeys(COLUMNS, "")
+            row.update(scenario="s", method="m", episode=seed, seed=seed, outcome="success", success=1,
+                       collision=0, timeout=0, trajectory_hash="a" * 64, slip_v_rms=x)
+            lines.append(",".join((_json.dumps(value), *(str(row[c]) for c in COLUMNS))))
+    (sweep / "sweep.csv").write_text("\n".join(lines) + "\n")
+    assert bench.main([str(sweep), "--metrics", "slip_v_rms"]) == 0
+    out = capsys.readouterr().out
+    assert "| m | slip_v_rms | 1.5 | 2 | 1.1 | 2.2 | +1.1 " in out
+    assert bench.main([str(sweep), "--metrics", "nonsense"]) == 2
+    assert "--metrics: unknown column(s) nonsense" in capsys.readouterr().err
+    assert bench.main([str(tmp_path / "none")]) == 2
+
+
+def test_collision_kinds_replays_the_collisions_of_one_method(tmp_path, capsys):
+    from orr_drake.evaluation.harness import MethodSpec, evaluate
+
+    bench = _benchmark("collision_kinds")
+    evaluate(["campus"], [MethodSpec.parse("goal_seeker")], 1, 1, tmp_path / "e", workers=1, progress=False,
+             log=lambda *_: None)
+    assert bench.main([str(tmp_path / "e" / "episodes.csv"), "goal_seeker"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("campus goal_seeker: 1 collisions: ") and "(1 of 1 replayed bit for bit)" in out
+    assert bench.main([str(tmp_path / "e" / "episodes.csv"), "nobody"]) == 2
+    assert "no episodes of method 'nobody'" in capsys.readouterr().err

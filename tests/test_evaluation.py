@@ -88,6 +88,10 @@ def test_rows_count_the_navigation_behaviours(tmp_path):
     # The motion meter's columns: measured where the method has a PID reference, empty where not.
     assert all(classical[c] >= 0.0 for c in MOTION_COLUMNS)
     assert all(seeker[c] is None for c in MOTION_COLUMNS)
+    # What a contact hit, named; empty without one.
+    for row in (classical, seeker):
+        hit = row["collided_with"]
+        assert hit in ("wall", "static", "dynamic") if row["collision"] else hit == ""
     assert "## Local navigation" in (tmp_path / "on" / "summary.md").read_text()
 
 
@@ -489,3 +493,11 @@ def test_the_meta_names_each_learned_methods_checkpoint_with_its_digest(tmp_path
     assert set(checkpoints_used(methods, ["indoor_dynamic"])) == {"orr_raw", "x"}
     text = render_markdown({}, {"episodes": 1, "checkpoints": got})
     assert f"x on indoor_dynamic: `{mine.resolve()}` ({hashlib.sha256(b'weights').hexdigest()[:16]})" in text
+
+
+def test_a_collision_row_names_what_was_hit(tmp_path):
+    # goal_seeker drives straight at the goal: on campus seed 1 it runs into something.
+    evaluate(["campus"], [MethodSpec.parse("goal_seeker")], 1, 1, tmp_path / "hit", workers=1, progress=False,
+             log=lambda *_: None)
+    (row,) = read_episodes(tmp_path / "hit" / "episodes.csv")
+    assert row["collision"] == 1 and row["collided_with"] in ("wall", "static", "dynamic")

@@ -21,8 +21,9 @@ time the robot stayed within 0.1 m of one spot), then ``MOTION_COLUMNS``: tracki
 tracking_w_rms (the root-mean-square gap between the velocity the method asked its PID for
 and the body's velocity a tick later, m/s and rad/s) and slip_v_rms, slip_w_rms (the driven
 wheels' velocity against the body's; ``systems.motion_meter``; empty for methods without a
-velocity reference). Files written before the two pedestrian-comfort columns, the fleet
-columns or these existed still read and compare (on the columns both have).
+velocity reference), and collided_with (what the first contact hit: wall, static or
+dynamic; empty without a contact). Files written before the two pedestrian-comfort columns,
+the fleet columns or these existed still read and compare (on the columns both have).
 
 A fleet scene (``fleet.size`` N > 1, ``--robots N``) gives one row per episode for the
 whole fleet: ``success`` when every robot reached its goal without contact, ``collision``
@@ -76,12 +77,16 @@ NAV_COLUMNS = ("recoveries", "route_switches", "evasion_ticks", "longest_stop_s"
 #: episode; ``systems.motion_meter``; empty where the method has no reference and for
 #: fleet rows), after the behaviours'.
 MOTION_COLUMNS = ("tracking_v_rms", "tracking_w_rms", "slip_v_rms", "slip_w_rms")
-COLUMNS = COLUMNS + FLEET_COLUMNS + NAV_COLUMNS + MOTION_COLUMNS
+#: What a collision hit (``EpisodeMonitor.HIT_KINDS``: wall, static, dynamic; empty without
+#: one; for a fleet, each robot's joined by ``|``), last.
+HIT_COLUMNS = ("collided_with",)
+COLUMNS = COLUMNS + FLEET_COLUMNS + NAV_COLUMNS + MOTION_COLUMNS + HIT_COLUMNS
 WALL_COLUMNS = ("wall_episode_s", "wall_relation_ms", "wall_decision_ms")
 #: Columns added later: older files without them still read and compare.
-LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS, *NAV_COLUMNS, *MOTION_COLUMNS)
+LATER_COLUMNS = ("discomfort_frequency", "min_pedestrian_gap", *FLEET_COLUMNS, *NAV_COLUMNS, *MOTION_COLUMNS,
+                 *HIT_COLUMNS)
 #: Columns read as text (the rest are numbers or empty).
-TEXT_COLUMNS = ("scenario", "method", "outcome", "trajectory_hash", "robot_outcomes")
+TEXT_COLUMNS = ("scenario", "method", "outcome", "trajectory_hash", "robot_outcomes", "collided_with")
 #: Where the episodes of ``evaluate`` run.
 BACKENDS = ("process", "ray")
 
@@ -196,6 +201,8 @@ def run_one(scenario: str, spec: MethodSpec, episode: int, seed: int,
         "time_below_separation": "", "robot_collisions": "", "deadlocks": "", "robot_outcomes": "",
         **_nav_counts([r], cfg.control_period_s),
         **{k: "" if getattr(r, k) is None else getattr(r, k) for k in MOTION_COLUMNS},
+        # The trajectory check can find a static contact the monitor's swept test missed.
+        "collided_with": r.collided_with or ("static" if static_hits else ""),
     }
 
 
@@ -259,6 +266,7 @@ def _run_fleet_one(cfg: Any, spec: MethodSpec, episode: int, seed: int) -> dict[
         "deadlocks": r.deadlocks, "robot_outcomes": "|".join(x.outcome for x in r.robots),
         **_nav_counts(r.robots, cfg.control_period_s),
         **dict.fromkeys(MOTION_COLUMNS, ""),
+        "collided_with": "|".join(x.collided_with for x in r.robots) if collided else "",
     }
 
 
