@@ -506,9 +506,11 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--resume", action="store_true", help="reuse the finished episodes of a stopped sweep")
     sw.set_defaults(func=cmd_sweep)
     cu = sub.add_parser("curve", help="learning curve: a training run's checkpoints on validation seeds")
-    cu.add_argument("run", help="training run directory (holding checkpoints/ppo_<steps>_steps.pt)")
+    cu.add_argument("run", help="training run directory (holding checkpoints/ppo_<steps>_steps.pt, "
+                                   "or dqn_<steps>_steps.pt for --method dqn_slam)")
     cu.add_argument("--scenario", default="indoor_dynamic", help="scenario the run trained on")
-    cu.add_argument("--method", default="orr", help="learned method the run trained (orr, no_orr, ppo)")
+    cu.add_argument("--method", default="orr",
+                    help="learned method the run trained (orr, orr_raw, no_orr, ppo, dqn_slam)")
     cu.add_argument("--every", type=int, default=100_000, help="env steps between curve points")
     cu.add_argument("--episodes", type=int, default=50, help="validation episodes per point")
     cu.add_argument("--seed", type=int, default=1_000_000_000,

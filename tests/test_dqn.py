@@ -119,3 +119,26 @@ def test_dqn_checkpoints_resume_and_stop_cleanly(tmp_path):
     last = torch.load(latest_checkpoint(tmp_path / "stopped" / "checkpoints", "dqn"), weights_only=True)
     assert last["num_timesteps"] == last["n_calls"] == 12
     assert signal.getsignal(signal.SIGTERM) == signal.SIG_DFL
+
+
+def test_a_dqn_runs_checkpoints_make_a_learning_curve(tmp_path):
+    from orr_drake.evaluation.curve import learning_curve
+    from orr_drake.learning.dqn import export_dqn_checkpoint_policy
+    from orr_drake.policy.dqn import load_dqn_policy
+
+    scen, out = _short_indoor(tmp_path), tmp_path / "run"
+    train_dqn(scen, 128, 7, out, demo_episodes=1, progress=False, checkpoint_every=64)
+    # A checkpoint's Q-network as a policy.pt, with the run's network config.
+    info = export_dqn_checkpoint_policy(out / "checkpoints" / "dqn_64_steps.pt", tmp_path / "p64.pt",
+                                        out / "policy.pt")
+    assert info["steps"] == 64
+    q64, config = load_dqn_policy(tmp_path / "p64.pt")
+    assert config == load_dqn_policy(out / "policy.pt")[1]
+    half = torch.load(out / "checkpoints" / "dqn_64_steps.pt", weights_only=True)["q_net"]
+    assert all(torch.equal(q64.state_dict()[k], v) for k, v in half.items())
+    with pytest.raises(OrrError, match="not an orr_drake DQN checkpoint"):
+        export_dqn_checkpoint_policy(out / "policy.pt", tmp_path / "x.pt", out / "policy.pt")
+    curve = learning_curve(out, scen, "dqn_slam", tmp_path / "curve", every=64, episodes=1, workers=1,
+                           progress=False, log=lambda *_: None)
+    assert curve["values"] == [64, 128] and curve["meta"]["param"] == "DQN steps"
+    assert "| DQN steps |" in (tmp_path / "curve" / "summary.md").read_text()

@@ -1,6 +1,7 @@
 """``orr-nav curve RUN``: a training run's learning curve.
 
-The run's checkpoints (``RUN/checkpoints/ppo_<steps>_steps.pt``, and the optimizer-less
+The run's checkpoints (``RUN/checkpoints/ppo_<steps>_steps.pt``, or ``dqn_<steps>_steps.pt``
+for a ``dqn_slam`` run, and the optimizer-less
 snapshots ``orr-nav train`` keeps of them in ``RUN/snapshots/``) are taken every ``--every``
 environment steps (the first at or after each multiple), plus the warm start it began from
 (``--init``), exported as ``policy.pt`` files and evaluated like any method on a validation
@@ -8,7 +9,7 @@ seed set (default seeds 10^9 on: never the evaluation seeds 0–99 of Table 1, n
 training seeds). Each point is an ordinary evaluation in ``OUT/points/<steps>/``, so a rerun
 reuses the points already done and adds the checkpoints written since (a curve grows with
 its run). Writes ``curve.csv`` (steps, wall time, success and collision with 95% intervals),
-``summary.md``, ``curve.png`` (the sweep plot, with PPO steps on the x axis) and TensorBoard
+``summary.md``, ``curve.png`` (the sweep plot, with PPO or DQN steps on the x axis) and TensorBoard
 scalars under ``OUT/tb`` (``validation/success_pct``, ``validation/collision_pct``).
 """
 
@@ -33,15 +34,16 @@ from orr_drake.fileio import atomic_write_text, write_json_atomic
 VALIDATION_SEED = 1_000_000_000
 
 
-def pick_checkpoints(checkpoint_dir: Path | Sequence[Path], every: int) -> list[tuple[int, Path]]:
-    """``(steps, path)`` of the first checkpoint at or after each multiple of ``every``, over
-    one directory or several (a run's ``checkpoints/`` and ``snapshots/``; where both hold
-    the same step count, the first directory's file)."""
+def pick_checkpoints(checkpoint_dir: Path | Sequence[Path], every: int, prefix: str = "ppo"
+                     ) -> list[tuple[int, Path]]:
+    """``(steps, path)`` of the first checkpoint ``<prefix>_<steps>_steps.pt`` at or after
+    each multiple of ``every``, over one directory or several (a run's ``checkpoints/`` and
+    ``snapshots/``; where both hold the same step count, the first directory's file)."""
     dirs = [checkpoint_dir] if isinstance(checkpoint_dir, Path) else list(checkpoint_dir)
     by_steps: dict[int, Path] = {}
     for directory in dirs:
-        for p in sorted(directory.glob("ppo_*_steps.pt")):
-            m = re.fullmatch(r"ppo_(\d+)_steps\.pt", p.name)
+        for p in sorted(directory.glob(f"{prefix}_*_steps.pt")):
+            m = re.fullmatch(rf"{prefix}_(\d+)_steps\.pt", p.name)
             if m:
                 by_steps.setdefault(int(m.group(1)), p)
     found = sorted(by_steps.items())
@@ -57,19 +59,26 @@ def pick_checkpoints(checkpoint_dir: Path | Sequence[Path], every: int) -> list[
 def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str | Path, every: int = 100_000,
                    episodes: int = 50, seed: int = VALIDATION_SEED, init: str | Path | None = None,
                    workers: int | None = None, progress: bool = True, log: Any = print) -> dict[str, Any]:
-    """Evaluate the checkpoints of ``run_dir`` (see the module docstring); return the curve."""
+    """Evaluate the checkpoints of ``run_dir`` (see the module docstring); return the curve.
+    For ``dqn_slam`` the checkpoints are DQN's (``dqn_<steps>_steps.pt``), exported with the
+    network config of the run's ``policy.pt`` (or ``init``)."""
+    from orr_drake.learning.dqn import export_dqn_checkpoint_policy
     from orr_drake.learning.train import export_checkpoint_policy
 
     check_episodes_and_seed(episodes, seed)
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
         raise OrrError(f"--every: expected an integer >= 1, got {every!r}")
     run = Path(run_dir)
-    points = pick_checkpoints([run / "checkpoints", run / "snapshots"], every)
+    prefix = "dqn" if method == "dqn_slam" else "ppo"
+    points = pick_checkpoints([run / "checkpoints", run / "snapshots"], every, prefix)
     if init is not None and not Path(init).is_file():
         raise OrrError(f"--init: no policy checkpoint at '{init}'")
     if not points and init is None:
-        raise OrrError(f"{run / 'checkpoints'}: no ppo_<steps>_steps.pt checkpoint, none in snapshots/ "
+        raise OrrError(f"{run / 'checkpoints'}: no {prefix}_<steps>_steps.pt checkpoint, none in snapshots/ "
                        f"either (and no --init)")
+    like = Path(init) if init is not None else run / "policy.pt"
+    if prefix == "dqn" and points and not like.is_file():
+        raise OrrError(f"{like}: no policy.pt to take the Q-network's config from (pass --init)")
     out = Path(out_dir)
     (out / "policies").mkdir(parents=True, exist_ok=True)
     rows = []
@@ -82,7 +91,8 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
         if steps == 0:
             policy = Path(init)  # type: ignore[arg-type]
         else:
-            wall = export_checkpoint_policy(path, policy)["wall_time_s"]
+            wall = (export_dqn_checkpoint_policy(path, policy, like) if prefix == "dqn"
+                    else export_checkpoint_policy(path, policy))["wall_time_s"]
         if not evaluation_done(where, episodes, seed):
             log(f"curve {run.name}: {steps} steps")
             evaluate([scenario], [MethodSpec(method, method, str(policy))], episodes, seed, where, workers,
@@ -92,7 +102,8 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
         rows.append({"steps": steps, "wall_time_s": wall, "train_success_pct": _at(training, steps),
                      **{key: stats[key] for key, _ in SWEEP_METRICS}})
     meta = {"run": str(run), "scenario": scenario, "method": method, "every": every, "episodes": episodes,
-            "seed": seed, "init": None if init is None else str(init), "param": "PPO steps"}
+            "seed": seed, "init": None if init is None else str(init),
+            "param": "DQN steps" if prefix == "dqn" else "PPO steps"}
     curve = {"meta": meta, "scenario": scenario, "values": [r["steps"] for r in rows],
              "methods": {method: {key: [r[key] for r in rows] for key, _ in SWEEP_METRICS}}}
     write_json_atomic(out / "summary.json", json_safe(curve))
@@ -160,7 +171,7 @@ def _markdown(curve: dict[str, Any], rows: list[dict[str, Any]]) -> str:
              "half-width.", "",
              "Training success: the run's own last 100 training episodes before that checkpoint "
              "(stochastic actions, training seeds; SB3's rollout/success_rate).", "",
-             "| PPO steps | training wall (min) | training success % | "
+             f"| {meta['param']} | training wall (min) | training success % | "
              + " | ".join(label for _, label in SWEEP_METRICS) + " |",
              "|---|---|---|" + "---|" * len(SWEEP_METRICS)]
     for r in rows:

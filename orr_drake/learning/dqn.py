@@ -35,7 +35,15 @@ from orr_drake.learning.checkpoints import (
     read_checkpoint,
 )
 from orr_drake.learning.env import OrrNavEnv
-from orr_drake.policy.dqn import ACTIONS, DQN_FORMAT, MAP_CELL, MAP_SIZE, MapFeatures, nearest_action
+from orr_drake.policy.dqn import (
+    ACTIONS,
+    DQN_FORMAT,
+    MAP_CELL,
+    MAP_SIZE,
+    MapFeatures,
+    load_dqn_policy,
+    nearest_action,
+)
 from orr_drake.provenance import git_commit
 from orr_drake.systems.lidar import beam_angles
 from orr_drake.systems.mapping import OccupancyMapper
@@ -103,6 +111,19 @@ def save_dqn_policy(path: str | Path, q_net: nn.Module, config: dict[str, Any]) 
     payload = {"format": DQN_FORMAT, "config": config,
                "state_dict": {k: v.detach().cpu().clone() for k, v in q_net.state_dict().items()}}
     atomic_torch_save(payload, path)
+
+
+def export_dqn_checkpoint_policy(checkpoint: str | Path, out: str | Path, like: str | Path) -> dict[str, Any]:
+    """Write the Q-network of a DQN training checkpoint (``dqn_<steps>_steps.pt``) as a
+    ``policy.pt`` with the network config of ``like`` (a ``policy.pt`` of the same run: the
+    checkpoint holds the weights, not the config), checked by loading it back. Returns
+    ``{"steps", "wall_time_s"}`` of the checkpoint (DQN's wall so far)."""
+    payload = read_checkpoint(checkpoint, DQN_CHECKPOINT_FORMAT, "DQN checkpoint", required=("q_net",))
+    _, config = load_dqn_policy(like)
+    atomic_torch_save({"format": DQN_FORMAT, "config": config, "state_dict": payload["q_net"]}, Path(out))
+    load_dqn_policy(out)  # the network ``like`` describes must accept the weights
+    return {"steps": int(payload.get("num_timesteps", 0)),
+            "wall_time_s": float(payload.get("wall_time_s", 0.0))}
 
 
 def collect_demonstrations(env: DqnSlamEnv, episode_seeds: list[int]) -> list[tuple]:
@@ -312,5 +333,6 @@ def train_dqn(scenario: str, steps: int, seed: int, out_dir: str | Path, demo_ep
     return meta
 
 
-__all__ = ["DQN_CHECKPOINT_FORMAT", "DqnSlamEnv", "collect_demonstrations", "read_dqn_checkpoint",
+__all__ = ["DQN_CHECKPOINT_FORMAT", "DqnSlamEnv", "collect_demonstrations", "export_dqn_checkpoint_policy",
+           "read_dqn_checkpoint",
            "restore_dqn_checkpoint", "save_dqn_checkpoint", "save_dqn_policy", "train_dqn"]
