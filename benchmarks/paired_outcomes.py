@@ -5,6 +5,8 @@ the seeds where the outcomes differ (``evaluation.stats.mcnemar_exact``).
     python benchmarks/paired_outcomes.py docs/results/table1_orr_floor/episodes.csv \
         orr_floor_raw orr_dagger_raw
     python benchmarks/paired_outcomes.py FILE A B --scenario indoor_dynamic
+    python benchmarks/paired_outcomes.py runs/t2_gcn/episodes.csv gcn_raw orr_floor_raw \
+        --b-file docs/results/table1_orr_floor/episodes.csv     # B from another recording
 
 Prints one Markdown row per scenario and outcome. Exit status 2 with one line when a file,
 scenario or method is not there.
@@ -47,9 +49,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("a", help="method label A")
     ap.add_argument("b", help="method label B")
     ap.add_argument("--scenario", default=None, help="one scenario (default: every one in the file)")
+    ap.add_argument("--b-file", default=None,
+                    help="read method B from this episodes.csv instead (two recordings on the same seeds)")
     args = ap.parse_args(argv)
     try:
-        rows = paired_rows(read_episodes(args.episodes), args.a, args.b, args.scenario)
+        rows = read_episodes(args.episodes)
+        if args.b_file:
+            if args.a == args.b:
+                raise OrrError("with --b-file, A and B need different labels")
+            rows = [r for r in rows if r["method"] == args.a] + [
+                r for r in read_episodes(args.b_file) if r["method"] == args.b]
+        rows = paired_rows(rows, args.a, args.b, args.scenario)
     except OrrError as e:
         print(f"paired_outcomes: {args.episodes}: {e}", file=sys.stderr)
         return 2

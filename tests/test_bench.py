@@ -202,3 +202,28 @@ def test_collision_kinds_replays_the_collisions_of_one_method(tmp_path, capsys):
     assert out.startswith("campus goal_seeker: 1 collisions: ") and "(1 of 1 replayed bit for bit)" in out
     assert bench.main([str(tmp_path / "e" / "episodes.csv"), "nobody"]) == 2
     assert "no episodes of method 'nobody'" in capsys.readouterr().err
+
+
+def test_paired_outcomes_pairs_two_recordings_by_seed(tmp_path, capsys):
+    from orr_drake.evaluation.harness import COLUMNS
+
+    bench = _benchmark("paired_outcomes")
+
+    def write(path, method, successes):
+        lines = [",".join(COLUMNS)]
+        for seed, ok in enumerate(successes):
+            row = dict.fromkeys(COLUMNS, "")
+            row.update(scenario="s", method=method, episode=seed, seed=seed,
+                       outcome="success" if ok else "collision", success=int(ok), collision=int(not ok),
+                       timeout=0, trajectory_hash="a" * 64)
+            lines.append(",".join(str(row[c]) for c in COLUMNS))
+        path.write_text("\n".join(lines) + "\n")
+
+    write(tmp_path / "a.csv", "new", [1, 1, 1, 0])
+    write(tmp_path / "b.csv", "old", [1, 0, 0, 0])
+    assert bench.main([str(tmp_path / "a.csv"), "new", "old", "--b-file", str(tmp_path / "b.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "| s | success | 4 | 75 | 25 | +50 |" in out and "| 2 / 0 |" in out
+    assert bench.main([str(tmp_path / "a.csv"), "new", "old"]) == 2  # B is not in A's file
+    assert "no episodes of method 'old'" in capsys.readouterr().err
+    assert bench.main([str(tmp_path / "a.csv"), "new", "new", "--b-file", str(tmp_path / "b.csv")]) == 2
