@@ -62,7 +62,7 @@ class NavigationDiagram:
 
     def system(self, name: str) -> System:
         """The subsystem called ``name`` (world, robot, lidar, detector, imu, monitor,
-        estimator, fusion, tracker, relation_graph, method, visualizer)."""
+        estimator, fusion, tracker, relation_graph, method, motion_meter, visualizer)."""
         return self.diagram.GetSubsystemByName(name)
 
 
