@@ -16,4 +16,4 @@ ppo:
   outdoor_semistructured: runs/ppo_outdoor_semistructured_kick_floor/policy.pt
 dqn_slam:
   indoor_dynamic: runs/dqn_slam_indoor_dynamic_1m/policy.pt                     # 1,000,000 DQN steps
-  # outdoor_semistructured: the 22,000-step folder until its 1M-step run lands
+  outdoor_semistructured: runs/dqn_slam_outdoor_semistructured_1m/policy.pt     # 1,000,000 DQN steps
