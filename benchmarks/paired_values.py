@@ -24,6 +24,7 @@ from scipy import stats
 
 from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import COLUMNS
+from orr_drake.evaluation.stats import mean_ci
 from orr_drake.evaluation.sweep import sweep_value_rows
 
 
@@ -37,12 +38,10 @@ def paired_differences(first: list[dict], other: list[dict], method: str, column
     n = len(d)
     if n < 2:
         return {"n": n, "diff": math.nan, "lo": math.nan, "hi": math.nan, "p": math.nan}
-    mean = sum(d) / n
-    sd = math.sqrt(sum((x - mean) ** 2 for x in d) / (n - 1))
-    half = stats.t.ppf(0.975, n - 1) * sd / math.sqrt(n)
-    xs, ys = [float(b[s]) for s in seeds], [float(a[s]) for s in seeds]
-    p = 1.0 if sd == 0.0 else float(stats.ttest_rel(xs, ys).pvalue)
-    return {"n": n, "diff": mean, "lo": mean - half, "hi": mean + half, "p": p}
+    ci = mean_ci(d)  # the paired t interval is the one-sample interval of the differences
+    same = ci["lo"] == ci["hi"]
+    p = 1.0 if same else float(stats.ttest_1samp(d, 0.0).pvalue)
+    return {"n": n, "diff": ci["mean"], "lo": ci["lo"], "hi": ci["hi"], "p": p}
 
 
 def _figures(rows: list[dict], method: str, column: str) -> list[float]:

@@ -76,7 +76,7 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
     if not points and init is None:
         raise OrrError(f"{run / 'checkpoints'}: no {prefix}_<steps>_steps.pt checkpoint, none in snapshots/ "
                        f"either (and no --init)")
-    like = Path(init) if init is not None else run / "policy.pt"
+    like = Path(init) if init is not None else run / "policy.pt"  # a DQN run's network config
     if prefix == "dqn" and points and not like.is_file():
         raise OrrError(f"{like}: no policy.pt to take the Q-network's config from (pass --init)")
     out = Path(out_dir)
