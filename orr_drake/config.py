@@ -348,7 +348,10 @@ class NavigationConfig:
       default) is off. ``evasion_turn_deg``: each moving object is also predicted walking
       at its tracked speed turned by ± this many degrees (a person may change course for a
       new goal or someone else in the way; ``controllers.evasion.turned_predictions``); 0
-      (the default) is the constant-velocity prediction alone.
+      (the default) is the constant-velocity prediction alone. ``evasion_turn_within``: only
+      the objects whose disc is within this many metres of the robot's are predicted turned
+      (a turn from further off leaves time to react; ``controllers.evasion.near_objects``);
+      0 (the default) turns every one.
     * ``blocked_memory_s``: where the speed governor has held the robot for a second, the
       spot just ahead of it stays blocked in D* Lite's grid this long, so that the detour
       goes another way instead of back into a gap the governor will not pass
@@ -400,6 +403,7 @@ class NavigationConfig:
     evasion_uncertainty: float = 1.0
     evasion_restart: float = 0.0
     evasion_turn_deg: float = 0.0
+    evasion_turn_within: float = 0.0
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
@@ -447,8 +451,8 @@ _NON_NEGATIVE = {
     "glare_miss_per_klux", "lidar_dropout", "detector_false_positive_rate", "lidar_blackout",
     "detector_blackout", "imu_blackout", "odometry_blackout", "pattern_jitter",
     "jitter", "guard_margin", "route_commitment_s", "route_switch_margin", "evasion_margin",
-    "evasion_uncertainty", "evasion_restart", "evasion_turn_deg", "blocked_memory_s",
-    "track_memory_s", "track_window_m",
+    "evasion_uncertainty", "evasion_restart", "evasion_turn_deg", "evasion_turn_within",
+    "blocked_memory_s", "track_memory_s", "track_window_m",
 }
 _UNIT_INTERVAL = {"miss_rate", "lidar_dropout"}
 
@@ -609,7 +613,7 @@ LIMITS: dict[str, float] = {
     "navigation.route_commitment_s": 600.0, "navigation.route_switch_margin": 100.0,
     "navigation.evasion_horizon_s": 10.0, "navigation.evasion_margin": 5.0,
     "navigation.evasion_uncertainty": 10.0, "navigation.evasion_restart": 10.0,
-    "navigation.evasion_turn_deg": 180.0,
+    "navigation.evasion_turn_deg": 180.0, "navigation.evasion_turn_within": 100.0,
     "navigation.blocked_memory_s": 600.0, "navigation.track_memory_s": 600.0, "navigation.scan_median": 31,
     "navigation.track_window_m": 1000.0,
 }

@@ -12,6 +12,7 @@ from orr_drake.controllers.evasion import (
     WALK_SPEED,
     EvasionGuard,
     evasive_command,
+    near_objects,
     predicted_gap,
     restart_growth,
     turned_predictions,
@@ -161,6 +162,28 @@ def test_a_passing_person_is_a_threat_only_if_it_may_turn():
     assert passing(60.0) == 1.0  # turned 60° right it walks into the robot
     with pytest.raises(ValueError, match="turn_deg"):
         EvasionGuard(load_scenario("office"), turn_deg=200.0)
+
+
+def test_turned_predictions_only_for_the_near_objects():
+    pos, vel = np.array([[1.0, 0.0], [4.0, 0.0]]), np.array([[0.0, 1.0], [0.0, -1.0]])
+    radii, growth = np.array([0.25, 0.25]), np.array([0.0, 0.1])
+    near = near_objects(POSE, pos, radii, 0.25, 1.0)
+    np.testing.assert_array_equal(near, [True, False])  # gaps 0.5 m and 3.5 m
+    np.testing.assert_array_equal(near_objects(POSE, pos, radii, 0.25, 0.0), [True, True])
+    p, v, r, g = turned_predictions(pos, vel, radii, growth, 90.0, near)
+    np.testing.assert_array_equal(p, [[1.0, 0.0], [4.0, 0.0], [1.0, 0.0], [1.0, 0.0]])
+    np.testing.assert_array_equal(r, [0.25] * 4)
+    np.testing.assert_array_equal(g, [0.0, 0.1, 0.0, 0.0])
+    np.testing.assert_allclose(v, [[0.0, 1.0], [0.0, -1.0], [-1.0, 0.0], [1.0, 0.0]], atol=1e-12)
+
+
+def test_a_far_passing_person_is_not_turned_with_turn_within():
+    # 0.9 m to the left walking past: turned 60° it walks into the robot (the test above),
+    # but only if it is near enough to be turned at all (its disc 0.4 m from the robot's).
+    assert _guard_threat((0.0, 0.9), (1.0, 0.0), turn_deg=60.0, turn_within=0.5) == 1.0
+    assert _guard_threat((0.0, 0.9), (1.0, 0.0), turn_deg=60.0, turn_within=0.3) == 0.0
+    with pytest.raises(ValueError, match="turn_within"):
+        EvasionGuard(load_scenario("office"), turn_within=-1.0)
 
 
 def test_the_evasion_keeps_to_the_side_it_chose_the_tick_before():

@@ -70,20 +70,35 @@ def restart_growth(velocities: np.ndarray, restart: float, walk_speed: float = W
 
 
 def turned_predictions(positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray, growth: np.ndarray,
-                       turn_deg: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                       turn_deg: float, near: np.ndarray | None = None,
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The objects again, each also walking at its speed turned by ``+turn_deg`` and by
-    ``-turn_deg`` (``(3K, 2)`` positions and velocities, ``(3K,)`` radii and growth; the
-    constant-velocity prediction first). A person changes course for a new goal or for
-    someone else in the way, which the constant-velocity prediction alone cannot see; the
-    candidates are then scored against every course (``gaps_along`` takes the nearest).
-    ``turn_deg`` 0 returns the inputs."""
+    ``-turn_deg`` (``(K + 2M, 2)`` positions and velocities, ``(K + 2M,)`` radii and growth;
+    the constant-velocity prediction of all K first, then the M turned ones). A person
+    changes course for a new goal or for someone else in the way, which the
+    constant-velocity prediction alone cannot see; the candidates are then scored against
+    every course (``gaps_along`` takes the nearest). ``near`` (a ``(K,)`` mask) turns only
+    those objects (``near_objects``: the ones close enough that a turn leaves no time to
+    react), every object without it. ``turn_deg`` 0 returns the inputs."""
     if turn_deg == 0.0 or len(positions) == 0:
         return positions, velocities, radii, growth
+    m = np.ones(len(positions), dtype=bool) if near is None else np.asarray(near, dtype=bool)
     a = math.radians(turn_deg)
     # rotate_to_robot(v, θ) expresses v in a frame turned by θ: the vector turned by -θ.
-    turned = [velocities, rotate_to_robot(velocities, -a), rotate_to_robot(velocities, a)]
-    return (np.vstack([positions] * 3), np.vstack(turned), np.concatenate([radii] * 3),
-            np.concatenate([growth] * 3))
+    vel = velocities[m]
+    turned = [velocities, rotate_to_robot(vel, -a), rotate_to_robot(vel, a)]
+    return (np.vstack([positions, positions[m], positions[m]]), np.vstack(turned),
+            np.concatenate([radii, radii[m], radii[m]]), np.concatenate([growth, growth[m], growth[m]]))
+
+
+def near_objects(pose: np.ndarray, positions: np.ndarray, radii: np.ndarray, radius: float,
+                 within: float) -> np.ndarray:
+    """Mask ``(K,)`` of the objects whose disc is within ``within`` m of the robot's disc
+    now; ``within`` 0 (or less) marks every object."""
+    if within <= 0.0 or len(positions) == 0:
+        return np.ones(len(positions), dtype=bool)
+    gap = np.hypot(positions[:, 0] - pose[0], positions[:, 1] - pose[1]) - radii - radius
+    return gap <= within
 
 
 #: Escape headings tried, relative to the robot's heading (rad): every 30°.
@@ -304,7 +319,8 @@ class EvasionGuard(LeafSystem):
     """``evasive_command`` on the method's command each tick, each object's predicted disc
     widened by ``uncertainty`` σ of its tracked velocity per second ahead, and by
     ``restart_growth`` where it moves slower than a walking pace; with ``turn_deg`` each is
-    also predicted turned by ± that angle (``turned_predictions``). Direct feedthrough.
+    also predicted turned by ± that angle (``turned_predictions``), with ``turn_within``
+    only those within that many metres (``near_objects``). Direct feedthrough.
 
     Input ports:
         velocity_reference: ``[v, w]``.
@@ -323,15 +339,15 @@ class EvasionGuard(LeafSystem):
 
     def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15,
                  uncertainty: float = 1.0, layout: Layout | None = None, restart: float = 0.0,
-                 turn_deg: float = 0.0) -> None:
+                 turn_deg: float = 0.0, turn_within: float = 0.0) -> None:
         super().__init__()
         # The static map the driven paths must keep off (``evasive_command``'s map_clearance).
         self._map_clearance = layout.static_clearance if layout is not None else None
         if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0 and restart >= 0
-                and 0 <= turn_deg <= 180):
-            raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin, uncertainty and "
-                             f"restart >= 0, turn_deg in [0, 180]")
-        self._turn_deg = float(turn_deg)
+                and 0 <= turn_deg <= 180 and turn_within >= 0):
+            raise ValueError(f"EvasionGuard: horizon must be >= {CHECK_DT} s, margin, uncertainty, "
+                             f"restart and turn_within >= 0, turn_deg in [0, 180]")
+        self._turn_deg, self._turn_within = float(turn_deg), float(turn_within)
         self._uncertainty = float(uncertainty)
         self._restart = float(restart)
         robot = cfg.robot
@@ -381,9 +397,11 @@ class EvasionGuard(LeafSystem):
         growth = self._uncertainty * sig
         if self._restart > 0.0:
             growth = growth + restart_growth(vel, self._restart)
-        pos, vel, radii, growth = turned_predictions(pos, vel, radii, growth, self._turn_deg)
+        pose = np.asarray(self._pose.Eval(context), dtype=float)
+        near = near_objects(pose, pos, radii, self._radius, self._turn_within) if self._turn_deg else None
+        pos, vel, radii, growth = turned_predictions(pos, vel, radii, growth, self._turn_deg, near)
         v2, w2, now = evasive_command(
-            v, w, np.asarray(self._pose.Eval(context), dtype=float), pos, vel, radii, self._radius,
+            v, w, pose, pos, vel, radii, self._radius,
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
             self._w_max, self._horizon, self._margin, growth, float(turn) if threat else 0.0,
             self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance,
@@ -420,5 +438,5 @@ class EvasionGuard(LeafSystem):
 
 __all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST",
            "WALK_SPEED", "EvasionGuard", "driven_paths", "evasive_command", "gap_profile", "gaps_along",
-           "moving_tracks",
+           "moving_tracks", "near_objects",
            "predicted_gap", "restart_growth", "scan_movers", "turned_predictions"]
