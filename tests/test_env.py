@@ -16,6 +16,7 @@ from orr_drake.learning.rewards import (
     Reward,
     RewardParams,
     base_reward,
+    clearance_penalty,
     default_l_max,
     fusion_reward,
     progress_reward,
@@ -158,6 +159,39 @@ def test_reward_system_potential_shaping_of_eq8():
     assert potential_shaping(-1.0, -0.5, 0.9, False) == pytest.approx(0.55)
     with pytest.raises(ValueError, match="relation_shaping"):
         RewardParams(relation_shaping="nope")
+
+
+def test_clearance_penalty_is_zero_in_free_space_and_opt_in():
+    np.testing.assert_allclose(clearance_penalty([0.0, 0.05, 0.1, 0.5, -0.01], 0.1, 0.2),
+                               [0.2, 0.1, 0.0, 0.0, 0.22])  # inside the footprint: more
+    assert clearance_penalty(0.0) == 0.0  # weight 0: off
+    objects, graph = _scene()
+
+    def reward(params, clearance):
+        system = Reward([3.0, 4.0], 50.0, "base", params, static_clearance=clearance, robot_radius=0.25)
+        ctx = system.CreateDefaultContext()
+        for name, value in (("pose", [1.0, 0.0, 0.0]), ("objects", objects), ("graph", graph),
+                            ("status", np.zeros(6))):
+            system.GetInputPort(name).FixValue(ctx, value)
+        return system.GetOutputPort("reward").Eval(ctx)[0]
+
+    base = base_reward(0, 0, [1, 0], [3, 4], 50.0)
+    def wall(points):  # the robot's centre 0.28 m from a wall: its disc 0.03 m off
+        return np.full(len(points), 0.28)
+
+    params = RewardParams(clearance_weight=0.5, clearance_margin=0.1)
+    assert reward(params, wall) == pytest.approx(base - 0.5 * (1 - 0.03 / 0.1))
+    assert reward(RewardParams(), wall) == pytest.approx(base)
+    with pytest.raises(ValueError, match="static_clearance"):
+        Reward([3.0, 4.0], 50.0, "base", params)
+    with pytest.raises(ValueError, match="clearance_margin"):
+        RewardParams(clearance_weight=0.1, clearance_margin=0.0)
+
+
+def test_env_clearance_weight_reaches_the_reward():
+    env = OrrNavEnv("indoor_dynamic", reward="base", clearance_weight=0.3, clearance_margin=0.2, seed=3)
+    assert (env.reward_params.clearance_weight, env.reward_params.clearance_margin) == (0.3, 0.2)
+    env.close()
 
 
 # ---------------------------------------------------------------------------- helpers

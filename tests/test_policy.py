@@ -406,6 +406,9 @@ def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
         (["--imitation-coef", "1", "--imitation-floor", "2"], "--imitation-floor must be"),
         (["--imitation-coef", "1", "--imitation-floor", "nan"], "--imitation-floor must be"),
         (["--n-epochs", "0"], "--n-epochs must be >= 1"),
+        (["--clearance-weight", "-1"], "--clearance-weight must be"),
+        (["--clearance-weight", "0.1", "--clearance-margin", "0"], "--clearance-margin must be"),
+        (["--clearance-margin", "0.2"], "--clearance-margin needs --clearance-weight"),
         (["--batch-size", "100"], "must divide --n-steps x --n-envs"),
     ]
     for argv, message in bad:

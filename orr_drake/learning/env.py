@@ -79,6 +79,8 @@ class OrrNavEnv(gym.Env):
             ``{"task.time_limit_s": 5}``.
         l_max: eq 7's L_max (default ``time_limit · v_max``).
         progress_weight: weight of the optional dense progress term (not in the paper; 0 = off).
+        clearance_weight, clearance_margin: the optional clearance cost near walls and
+            furniture (``rewards.clearance_penalty``; not in the paper; weight 0 = off).
         relation_shaping: how eq 8 enters the two-layer reward: ``"additive"`` (the paper's
             ``r_base + λ_r r_rel``) or ``"potential"`` (``λ_r (γ r_rel' - r_rel)``, not in the
             paper: no constant cost per step, see ``rewards.potential_shaping``).
@@ -115,6 +117,8 @@ class OrrNavEnv(gym.Env):
         guide: str = "planner",
         relation_shaping: str = "additive",
         shaping_gamma: float = 0.99,
+        clearance_weight: float = 0.0,
+        clearance_margin: float = 0.1,
     ) -> None:
         super().__init__()
         if guide not in ("planner", "global"):
@@ -148,7 +152,9 @@ class OrrNavEnv(gym.Env):
         robot = self.cfg.robot
         self.l_max = default_l_max(self.time_limit, robot.v_max) if l_max is None else float(l_max)
         self.reward_params = RewardParams(lambda_r=lambda_r, progress_weight=progress_weight,
-                                          relation_shaping=relation_shaping, gamma=float(shaping_gamma))
+                                          relation_shaping=relation_shaping, gamma=float(shaping_gamma),
+                                          clearance_weight=float(clearance_weight),
+                                          clearance_margin=float(clearance_margin))
         self._beam_index = (np.arange(self.scan_beams) * beams) // self.scan_beams
         self._range_max = self.cfg.sensors.lidar.range_max
         self._beam_angles = beam_angles(self.cfg.sensors.lidar)
@@ -188,7 +194,8 @@ class OrrNavEnv(gym.Env):
         pid = builder.AddNamedSystem("pid", PidTracker(cfg.robot, layout.friction, self.dt))
         reward = builder.AddNamedSystem(
             "reward",
-            Reward(layout.goal, self.l_max, self.reward_kind, self.reward_params, layout.start, self.dt),
+            Reward(layout.goal, self.l_max, self.reward_kind, self.reward_params, layout.start, self.dt,
+                   layout.static_clearance, cfg.robot.radius),
         )
         c = builder.Connect
         c(amap.GetOutputPort("velocity_reference"), pid.GetInputPort("velocity_reference"))

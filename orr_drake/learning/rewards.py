@@ -29,10 +29,15 @@ Interpretation choices (the paper leaves them open or is self-contradictory):
   R_ij it multiplies.
 - **Dense progress term** (``progress_reward``) is *not* in the paper: an optional,
   separately weighted learnability aid ``k · (d_{t-1} - d_t)``, off by default (k = 0).
+- **Clearance term** (``clearance_penalty``) is *not* in the paper either: a per-step cost
+  ``w · max(0, 1 − c / m)`` for a robot disc within ``m`` of a wall or furniture (ground
+  truth), for the static obstacles eq 8's static term, a constant as printed, does not
+  weigh; zero in free space, so it adds no constant cost per step. Off by default (w = 0).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -185,6 +190,14 @@ def progress_reward(prev_goal_dist, goal_dist, weight: float = 0.0) -> np.ndarra
     return weight * (_f(prev_goal_dist) - _f(goal_dist))
 
 
+def clearance_penalty(clearance, margin: float = 0.1, weight: float = 0.0) -> np.ndarray:
+    """Optional dense cost, **not in the paper**: ``weight · max(0, 1 − clearance / margin)``
+    for the robot disc's ``clearance`` (m) to the nearest wall or static obstacle: ``weight``
+    per step in contact, falling linearly to 0 at ``margin`` and beyond (a robot in free
+    space pays nothing). Off by default (``weight = 0``); subtracted from the reward."""
+    return weight * np.maximum(0.0, 1.0 - _f(clearance) / float(margin))
+
+
 @dataclass
 class RewardParams:
     """Coefficients of eqs 7, 8 and 3 (defaults: the paper's values)."""
@@ -200,6 +213,9 @@ class RewardParams:
     d_s_fusion: float = 0.5
     k_path: float = 1.0
     progress_weight: float = 0.0
+    #: ``clearance_penalty``'s weight (0: off) and margin (m); not in the paper.
+    clearance_weight: float = 0.0
+    clearance_margin: float = 0.1
     #: How eq 8 enters the two-layer reward: "additive" (``r_base + λ_r r_rel``, the paper)
     #: or "potential" (``r_base + λ_r (γ r_rel' - r_rel)``, ``potential_shaping``; not in the paper).
     relation_shaping: str = "additive"
@@ -210,6 +226,10 @@ class RewardParams:
         if self.relation_shaping not in RELATION_SHAPINGS:
             raise ValueError(f"RewardParams: relation_shaping must be one of {', '.join(RELATION_SHAPINGS)}, "
                              f"got {self.relation_shaping!r}")
+        if not (np.isfinite(self.clearance_weight) and self.clearance_weight >= 0
+                and np.isfinite(self.clearance_margin) and self.clearance_margin > 0):
+            raise ValueError(f"RewardParams: clearance_weight must be >= 0 and clearance_margin > 0, got "
+                             f"{self.clearance_weight!r} and {self.clearance_margin!r}")
 
 
 def graph_relation_inputs(graph: RelationGraphState) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -233,6 +253,9 @@ class Reward(LeafSystem):
 
     Ground truth: the robot pose and the dynamic obstacles come from the plants (a reward
     may read ground truth, docs/design.md); R_ri and eq 3's node distances come from the graph.
+    With ``params.clearance_weight`` > 0, ``static_clearance`` (points ``(N, 2)`` to their
+    distance from the walls and furniture, ``Layout.static_clearance``) and ``robot_radius``
+    give the robot disc's clearance for ``clearance_penalty``.
 
     Indicators: I(g) / I(c) are 1 while ``status[0]`` is SUCCESS / COLLISION. The monitor's
     outcome is final, so a consumer that keeps stepping after the end keeps receiving it;
@@ -260,6 +283,8 @@ class Reward(LeafSystem):
         params: RewardParams | None = None,
         initial_position: np.ndarray | None = None,
         dt: float = 0.05,
+        static_clearance: Callable[[np.ndarray], np.ndarray] | None = None,
+        robot_radius: float = 0.0,
     ) -> None:
         super().__init__()
         if kind not in REWARD_KINDS:
@@ -270,6 +295,9 @@ class Reward(LeafSystem):
         self._l_max = float(l_max)
         self._kind = kind
         self._p = params or RewardParams()
+        if self._p.clearance_weight and static_clearance is None:
+            raise ValueError("Reward: clearance_weight > 0 needs static_clearance")
+        self._static_clearance, self._radius = static_clearance, float(robot_radius)
         p0 = self._goal if initial_position is None else np.asarray(initial_position, dtype=float)[:2]
         self._state = self.DeclareDiscreteState(
             BasicVector([float(np.linalg.norm(p0 - self._goal)), 0.0, 0.0]))  # goal dist, r_rel, have r_rel
@@ -315,6 +343,9 @@ class Reward(LeafSystem):
         if p.progress_weight:
             prev = context.get_discrete_state(self._state).get_value()[0]
             r = r + progress_reward(prev, dist, p.progress_weight)
+        if p.clearance_weight:
+            clear = float(self._static_clearance(pose[:2].reshape(1, 2))[0]) - self._radius
+            r = r - clearance_penalty(clear, p.clearance_margin, p.clearance_weight)
         output.SetFromVector([float(r)])
 
     def _relation(self, context: Context, pose: np.ndarray) -> float:

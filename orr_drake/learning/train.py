@@ -917,6 +917,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     ap.add_argument("--progress-weight", type=float, default=None,
                     help="weight of the dense goal-progress reward term (not in the paper; default off)")
+    ap.add_argument("--clearance-weight", type=float, default=None,
+                    help="cost per step of a robot touching a wall or furniture, falling to 0 at "
+                         "--clearance-margin (learning.rewards.clearance_penalty; not in the paper; "
+                         "default off)")
+    ap.add_argument("--clearance-margin", type=float, default=None,
+                    help="clearance (m) beyond which --clearance-weight costs nothing (default 0.1)")
     ap.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds from the classical planner before PPO (learning.imitation; 0: none)")
     ap.add_argument("--dagger-episodes", type=int, default=16, help="episodes collected per DAgger round")
@@ -992,6 +998,16 @@ def main(argv: list[str] | None = None) -> int:
         env_kwargs["progress_weight"] = args.progress_weight
     if args.relation_shaping is not None:
         env_kwargs["relation_shaping"] = args.relation_shaping
+    if args.clearance_weight is not None:
+        if not (np.isfinite(args.clearance_weight) and args.clearance_weight >= 0):
+            ap.error(f"--clearance-weight must be a finite number >= 0, got {args.clearance_weight}")
+        env_kwargs["clearance_weight"] = args.clearance_weight
+    if args.clearance_margin is not None:
+        if not (np.isfinite(args.clearance_margin) and args.clearance_margin > 0):
+            ap.error(f"--clearance-margin must be a finite number > 0, got {args.clearance_margin}")
+        if args.clearance_weight is None:
+            ap.error("--clearance-margin needs --clearance-weight")
+        env_kwargs["clearance_margin"] = args.clearance_margin
     if args.lambda_r is not None:
         if args.method != "orr":
             ap.error(f"--lambda-r weighs eq 8's relation reward, which only 'orr' has "
