@@ -7,15 +7,22 @@ by replaying those episodes: for files written before the ``collided_with`` colu
 Each collision episode of LABEL is rerun as METHOD (``--as``, default LABEL) with ``--policy``
 on its scenario and seed; the replay counts only if its trajectory hash equals the recorded
 one (same code and machine numerics), and the script says how many did. Prints one line per
-scenario. Exit status 2 with one line when the file, the method or the policy is not there.
+scenario; with ``--detail`` first one line per collision: where on the robot's disc the
+contact lies (bearing from its heading, degrees, + to the left; walls and furniture only,
+from the map), its forward speed and turn rate over the last five ticks, and how many of the
+last 60 ticks (3 s) its disc was within 0.15 m of the map. Exit status 2 with one line when
+the file, the method or the policy is not there.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import math
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from orr_drake.config import load_scenario
 from orr_drake.diagram import build_navigation_diagram, release_diagram
@@ -23,12 +30,31 @@ from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import read_episodes
 from orr_drake.runner import simulate
 
+#: Bearings (rad from the heading) at which the contact is looked for on the disc's rim.
+RIM = np.linspace(-math.pi, math.pi, 144, endpoint=False)
+
+
+def contact_geometry(layout, trajectory: np.ndarray, radius: float, dt: float) -> dict:
+    """Where the disc at the trajectory's last pose is nearest the map (``bearing_deg``, from
+    the heading, + left), the forward speed ``v`` and turn rate ``w`` over the last five
+    ticks, and ``near_ticks``: of the last 60 poses, those within 0.15 m of the map."""
+    x, y, th = trajectory[-1]
+    rim = np.stack([x + (radius + 0.02) * np.cos(th + RIM), y + (radius + 0.02) * np.sin(th + RIM)], axis=1)
+    bearing = math.degrees(RIM[int(np.argmin(layout.static_clearance(rim)))])
+    last = trajectory[-6:]
+    heading = np.array([math.cos(th), math.sin(th)])
+    v = float((np.diff(last[:, :2], axis=0) @ heading).mean() / dt) if len(last) > 1 else 0.0
+    w = float(np.diff(np.unwrap(last[:, 2])).mean() / dt) if len(last) > 1 else 0.0
+    clear = layout.static_clearance(trajectory[-60:, :2]) - radius
+    return {"bearing_deg": bearing, "v": v, "w": w, "near_ticks": int(np.sum(clear < 0.15))}
+
 
 def collision_kinds(rows: list[dict], label: str, method: str, policy: str | None,
-                    scenario: str | None = None) -> dict[str, dict]:
+                    scenario: str | None = None, detail: bool = False) -> dict[str, dict]:
     """Per scenario: ``{"episodes": n, "kinds": Counter, "replayed_exactly": k}`` over the
     collision episodes of ``label``; ``scenario`` names the scenario to load (a YAML path)
-    where the rows hold only its name."""
+    where the rows hold only its name. With ``detail``, also ``"contacts"``: per episode its
+    seed, kind and, for walls and furniture, ``contact_geometry``."""
     mine = [r for r in rows if r["method"] == label and r["collision"]]
     if not any(r["method"] == label for r in rows):
         raise OrrError(f"no episodes of method '{label}'")
@@ -40,6 +66,12 @@ def collision_kinds(rows: list[dict], label: str, method: str, policy: str | Non
         nav = build_navigation_diagram(load_scenario(scenario or r["scenario"]), method, seed=int(r["seed"]),
                                        method_kwargs=kwargs)
         res = simulate(nav)
+        if detail:
+            cfg = nav.layout.scenario
+            geometry = (contact_geometry(nav.layout, res.trajectory, cfg.robot.radius, cfg.control_period_s)
+                        if res.collided_with in ("wall", "static") else {})
+            entry.setdefault("contacts", []).append({"seed": int(r["seed"]), "kind": res.collided_with,
+                                                      **geometry})
         release_diagram(nav.diagram)
         entry["episodes"] += 1
         entry["kinds"][res.collided_with or "none"] += 1
@@ -54,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--as", dest="method", help="the registered method to run (default: the label)")
     ap.add_argument("--policy", help="the policy checkpoint the label ran")
     ap.add_argument("--scenario", help="the scenario to load, where the file names a YAML scene")
+    ap.add_argument("--detail", action="store_true", help="one line per collision: where and how it hit")
     args = ap.parse_args(argv)
     try:
         if not Path(args.file).is_file():
@@ -61,13 +94,18 @@ def main(argv: list[str] | None = None) -> int:
         if args.policy and not Path(args.policy).is_file():
             raise OrrError(f"--policy: no such file '{args.policy}'")
         rows = read_episodes(args.file)
-        result = collision_kinds(rows, args.label, args.method or args.label, args.policy, args.scenario)
+        result = collision_kinds(rows, args.label, args.method or args.label, args.policy, args.scenario,
+                                 args.detail)
     except OrrError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if not result:
         print(f"{args.label}: no collision episodes")
     for scene, e in result.items():
+        for c in e.get("contacts", []):
+            where = (f" at {c['bearing_deg']:+.1f} deg, v {c['v']:+.2f} m/s, w {c['w']:+.2f} rad/s, "
+                     f"{c['near_ticks']} of the last 60 ticks within 0.15 m" if "bearing_deg" in c else "")
+            print(f"{scene} {args.label} seed {c['seed']}: {c['kind']}{where}")
         kinds = ", ".join(f"{k} {n}" for k, n in sorted(e["kinds"].items()))
         print(f"{scene} {args.label}: {e['episodes']} collisions: {kinds} "
               f"({e['replayed_exactly']} of {e['episodes']} replayed bit for bit)")

@@ -200,6 +200,10 @@ def test_collision_kinds_replays_the_collisions_of_one_method(tmp_path, capsys):
     assert bench.main([str(tmp_path / "e" / "episodes.csv"), "goal_seeker"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("campus goal_seeker: 1 collisions: ") and "(1 of 1 replayed bit for bit)" in out
+    assert bench.main([str(tmp_path / "e" / "episodes.csv"), "goal_seeker", "--detail"]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    # The goal seeker drives straight at 0.8 m/s into what stands in its way, ahead of it.
+    assert first.startswith("campus goal_seeker seed 1: static at +") and "deg, v +0.80 m/s" in first
     assert bench.main([str(tmp_path / "e" / "episodes.csv"), "nobody"]) == 2
     assert "no episodes of method 'nobody'" in capsys.readouterr().err
 
