@@ -184,6 +184,19 @@ def test_clearance_penalty_is_zero_in_free_space_and_opt_in():
     assert reward(RewardParams(), wall) == pytest.approx(base)
     with pytest.raises(ValueError, match="static_clearance"):
         Reward([3.0, 4.0], 50.0, "base", params)
+    # As a potential: nothing on the first tick, then γ Φ' - Φ (here Φ' = Φ: (γ - 1) Φ).
+    potential = RewardParams(clearance_weight=0.5, clearance_shaping="potential")
+    shaped = Reward([3.0, 4.0], 50.0, "base", potential, static_clearance=wall, robot_radius=0.25)
+    ctx = shaped.CreateDefaultContext()
+    for name, value in (("pose", [1.0, 0.0, 0.0]), ("objects", objects), ("graph", graph),
+                        ("status", np.zeros(6))):
+        shaped.GetInputPort(name).FixValue(ctx, value)
+    assert shaped.GetOutputPort("reward").Eval(ctx)[0] == pytest.approx(base)
+    ctx.SetDiscreteState(shaped.EvalUniquePeriodicDiscreteUpdate(ctx))
+    phi = -0.5 * (1 - 0.03 / 0.1)
+    assert shaped.GetOutputPort("reward").Eval(ctx)[0] == pytest.approx(base + (0.99 - 1.0) * phi)
+    with pytest.raises(ValueError, match="clearance_shaping"):
+        RewardParams(clearance_shaping="nope")
     with pytest.raises(ValueError, match="clearance_margin"):
         RewardParams(clearance_weight=0.1, clearance_margin=0.0)
 

@@ -409,6 +409,7 @@ def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
         (["--clearance-weight", "-1"], "--clearance-weight must be"),
         (["--clearance-weight", "0.1", "--clearance-margin", "0"], "--clearance-margin must be"),
         (["--clearance-margin", "0.2"], "--clearance-margin needs --clearance-weight"),
+        (["--clearance-shaping", "potential"], "--clearance-shaping needs --clearance-weight"),
         (["--batch-size", "100"], "must divide --n-steps x --n-envs"),
     ]
     for argv, message in bad:

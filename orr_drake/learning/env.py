@@ -79,8 +79,9 @@ class OrrNavEnv(gym.Env):
             ``{"task.time_limit_s": 5}``.
         l_max: eq 7's L_max (default ``time_limit · v_max``).
         progress_weight: weight of the optional dense progress term (not in the paper; 0 = off).
-        clearance_weight, clearance_margin: the optional clearance cost near walls and
-            furniture (``rewards.clearance_penalty``; not in the paper; weight 0 = off).
+        clearance_weight, clearance_margin, clearance_shaping: the optional clearance cost
+            near walls and furniture (``rewards.clearance_penalty``; not in the paper; weight
+            0 = off), added or as a potential (``"potential"``).
         relation_shaping: how eq 8 enters the two-layer reward: ``"additive"`` (the paper's
             ``r_base + λ_r r_rel``) or ``"potential"`` (``λ_r (γ r_rel' - r_rel)``, not in the
             paper: no constant cost per step, see ``rewards.potential_shaping``).
@@ -119,6 +120,7 @@ class OrrNavEnv(gym.Env):
         shaping_gamma: float = 0.99,
         clearance_weight: float = 0.0,
         clearance_margin: float = 0.1,
+        clearance_shaping: str = "additive",
     ) -> None:
         super().__init__()
         if guide not in ("planner", "global"):
@@ -154,7 +156,8 @@ class OrrNavEnv(gym.Env):
         self.reward_params = RewardParams(lambda_r=lambda_r, progress_weight=progress_weight,
                                           relation_shaping=relation_shaping, gamma=float(shaping_gamma),
                                           clearance_weight=float(clearance_weight),
-                                          clearance_margin=float(clearance_margin))
+                                          clearance_margin=float(clearance_margin),
+                                          clearance_shaping=clearance_shaping)
         self._beam_index = (np.arange(self.scan_beams) * beams) // self.scan_beams
         self._range_max = self.cfg.sensors.lidar.range_max
         self._beam_angles = beam_angles(self.cfg.sensors.lidar)

@@ -216,6 +216,9 @@ class RewardParams:
     #: ``clearance_penalty``'s weight (0: off) and margin (m); not in the paper.
     clearance_weight: float = 0.0
     clearance_margin: float = 0.1
+    #: How it enters: "additive" (``r - penalty``) or "potential" (``r + γ Φ' - Φ`` with
+    #: ``Φ = -penalty``, ``potential_shaping``: the policies optimal without it stay optimal).
+    clearance_shaping: str = "additive"
     #: How eq 8 enters the two-layer reward: "additive" (``r_base + λ_r r_rel``, the paper)
     #: or "potential" (``r_base + λ_r (γ r_rel' - r_rel)``, ``potential_shaping``; not in the paper).
     relation_shaping: str = "additive"
@@ -226,6 +229,9 @@ class RewardParams:
         if self.relation_shaping not in RELATION_SHAPINGS:
             raise ValueError(f"RewardParams: relation_shaping must be one of {', '.join(RELATION_SHAPINGS)}, "
                              f"got {self.relation_shaping!r}")
+        if self.clearance_shaping not in RELATION_SHAPINGS:
+            raise ValueError(f"RewardParams: clearance_shaping must be one of "
+                             f"{', '.join(RELATION_SHAPINGS)}, got {self.clearance_shaping!r}")
         if not (np.isfinite(self.clearance_weight) and self.clearance_weight >= 0
                 and np.isfinite(self.clearance_margin) and self.clearance_margin > 0):
             raise ValueError(f"RewardParams: clearance_weight must be >= 0 and clearance_margin > 0, got "
@@ -300,7 +306,8 @@ class Reward(LeafSystem):
         self._static_clearance, self._radius = static_clearance, float(robot_radius)
         p0 = self._goal if initial_position is None else np.asarray(initial_position, dtype=float)[:2]
         self._state = self.DeclareDiscreteState(
-            BasicVector([float(np.linalg.norm(p0 - self._goal)), 0.0, 0.0]))  # goal dist, r_rel, have r_rel
+            # goal dist, r_rel, have r_rel, clearance potential, have it
+            BasicVector([float(np.linalg.norm(p0 - self._goal)), 0.0, 0.0, 0.0, 0.0]))
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._objects = self.DeclareAbstractInputPort("objects", AbstractValue.Make(ObjectSet.empty()))
         self._graph = self.DeclareAbstractInputPort("graph", AbstractValue.Make(empty_graph()))
@@ -335,7 +342,7 @@ class Reward(LeafSystem):
             if self._kind == "two_layer":
                 rel = self._relation(context, pose)
                 if p.relation_shaping == "potential":
-                    _, phi_prev, have = context.get_discrete_state(self._state).get_value()
+                    _, phi_prev, have, _, _ = context.get_discrete_state(self._state).get_value()
                     if have:  # the first tick has no previous potential: no shaping yet
                         r = r + p.lambda_r * potential_shaping(phi_prev, rel, p.gamma, g + c)
                 else:
@@ -344,9 +351,21 @@ class Reward(LeafSystem):
             prev = context.get_discrete_state(self._state).get_value()[0]
             r = r + progress_reward(prev, dist, p.progress_weight)
         if p.clearance_weight:
-            clear = float(self._static_clearance(pose[:2].reshape(1, 2))[0]) - self._radius
-            r = r - clearance_penalty(clear, p.clearance_margin, p.clearance_weight)
+            phi = self._clearance_potential(pose)
+            if p.clearance_shaping == "potential":
+                _, _, _, phi_prev, have = context.get_discrete_state(self._state).get_value()
+                if have:
+                    r = r + potential_shaping(phi_prev, phi, p.gamma, g + c)
+            else:
+                r = r + phi
         output.SetFromVector([float(r)])
+
+    def _clearance_potential(self, pose: np.ndarray) -> float:
+        """``-clearance_penalty`` of the robot disc at ``pose`` (0 in free space)."""
+        p = self._p
+        point = np.asarray(pose[:2], dtype=float).reshape(1, 2)
+        clear = float(self._static_clearance(point)[0]) - self._radius
+        return -float(clearance_penalty(clear, p.clearance_margin, p.clearance_weight))
 
     def _relation(self, context: Context, pose: np.ndarray) -> float:
         """Eq 8's r_rel at this tick."""
@@ -360,5 +379,8 @@ class Reward(LeafSystem):
         phi, have = 0.0, 0.0
         if self._kind == "two_layer" and self._p.relation_shaping == "potential":
             phi, have = self._relation(context, np.asarray(self._pose.Eval(context), dtype=float)), 1.0
-        discrete_state.set_value(self._state, [self._goal_dist(context), phi, have])
+        phi_c, have_c = 0.0, 0.0
+        if self._p.clearance_weight and self._p.clearance_shaping == "potential":
+            phi_c, have_c = self._clearance_potential(np.asarray(self._pose.Eval(context), dtype=float)), 1.0
+        discrete_state.set_value(self._state, [self._goal_dist(context), phi, have, phi_c, have_c])
 

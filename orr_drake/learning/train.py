@@ -923,6 +923,9 @@ def main(argv: list[str] | None = None) -> int:
                          "default off)")
     ap.add_argument("--clearance-margin", type=float, default=None,
                     help="clearance (m) beyond which --clearance-weight costs nothing (default 0.1)")
+    ap.add_argument("--clearance-shaping", choices=("additive", "potential"), default=None,
+                    help="how --clearance-weight enters the reward: added (default) or as a potential "
+                         "(learning.rewards.potential_shaping)")
     ap.add_argument("--dagger-rounds", type=int, default=0,
                     help="DAgger rounds from the classical planner before PPO (learning.imitation; 0: none)")
     ap.add_argument("--dagger-episodes", type=int, default=16, help="episodes collected per DAgger round")
@@ -1008,6 +1011,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.clearance_weight is None:
             ap.error("--clearance-margin needs --clearance-weight")
         env_kwargs["clearance_margin"] = args.clearance_margin
+    if args.clearance_shaping is not None:
+        if args.clearance_weight is None:
+            ap.error("--clearance-shaping needs --clearance-weight")
+        env_kwargs["clearance_shaping"] = args.clearance_shaping
     if args.lambda_r is not None:
         if args.method != "orr":
             ap.error(f"--lambda-r weighs eq 8's relation reward, which only 'orr' has "
