@@ -10,8 +10,15 @@ one (same code and machine numerics), and the script says how many did. Prints o
 scenario; with ``--detail`` first one line per collision: where on the robot's disc the
 contact lies (bearing from its heading, degrees, + to the left; walls and furniture only,
 from the map), its forward speed and turn rate over the last five ticks, and how many of the
-last 60 ticks (3 s) its disc was within 0.15 m of the map. Exit status 2 with one line when
-the file, the method or the policy is not there.
+last 60 ticks (3 s) its disc was within 0.15 m of the map. With ``--views PNG`` it draws
+instead close-ups of the collisions of ``--seeds`` (default: the first four): the last 4 s
+of the path among the walls and furniture, the disc every half second and at the contact:
+
+    python benchmarks/collision_kinds.py docs/results/table1_orr_floor/episodes.csv orr_floor_raw \
+        --as orr_raw --policy models/runs/orr_indoor_dynamic_kick_floor/policy.pt --seeds 15,18,45,84 \
+        --views docs/results/raw_collisions/views_gat.png
+
+Exit status 2 with one line when the file, the method, a seed or the policy is not there.
 """
 
 from __future__ import annotations
@@ -79,6 +86,50 @@ def collision_kinds(rows: list[dict], label: str, method: str, policy: str | Non
     return out
 
 
+#: Seconds of path drawn before the contact, and the half-width of each close-up (m).
+TAIL_S, HALF = 4.0, 1.6
+
+
+def draw_views(rows: list[dict], label: str, method: str, policy: str | None, seeds: list[int],
+               out: str) -> None:
+    """``--views``: one close-up per seed of ``label``'s episodes (rerun, titled "differs"
+    where the replay's hash is not the recorded one)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    mine = {int(r["seed"]): r for r in rows if r["method"] == label}
+    fig, axes = plt.subplots(1, len(seeds), figsize=(4 * len(seeds), 4.3), squeeze=False)
+    for ax, seed in zip(axes[0], seeds, strict=True):
+        r = mine[seed]
+        nav = build_navigation_diagram(load_scenario(r["scenario"]), method, seed=seed,
+                                       method_kwargs={"policy": policy} if policy else None)
+        res = simulate(nav)
+        lay, cfg = nav.layout, nav.layout.scenario
+        release_diagram(nav.diagram)
+        for b in lay.boxes:
+            ax.add_patch(plt.Rectangle((b[0], b[1]), b[2] - b[0], b[3] - b[1], color="0.6"))
+        for c in lay.circles:
+            ax.add_patch(plt.Circle((c[0], c[1]), c[2], color="0.6"))
+        tail = res.trajectory[-int(round(TAIL_S / cfg.control_period_s)):]
+        ax.plot(tail[:, 0], tail[:, 1], "b-", lw=1.2)
+        for p in tail[::-int(round(0.5 / cfg.control_period_s))][1:]:
+            ax.add_patch(plt.Circle(p[:2], cfg.robot.radius, fill=False, color="b", lw=0.5, alpha=0.5))
+        x, y = tail[-1, :2]
+        ax.add_patch(plt.Circle((x, y), cfg.robot.radius, fill=False, color="r", lw=1.5))
+        ax.set_xlim(x - HALF, x + HALF)
+        ax.set_ylim(y - HALF, y + HALF)
+        ax.set_aspect("equal")
+        same = "" if res.trajectory_hash == r["trajectory_hash"] else " (differs)"
+        ax.set_title(f"seed {seed}: {res.outcome} at {res.nav_time:.1f} s{same}", fontsize=9)
+    fig.suptitle(f"{label}: the last {TAIL_S:g} s before the contact (disc every 0.5 s, red at contact)",
+                 fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("file", help="an episodes.csv")
@@ -87,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policy", help="the policy checkpoint the label ran")
     ap.add_argument("--scenario", help="the scenario to load, where the file names a YAML scene")
     ap.add_argument("--detail", action="store_true", help="one line per collision: where and how it hit")
+    ap.add_argument("--views", metavar="PNG", help="draw close-ups of the collisions instead")
+    ap.add_argument("--seeds", help="with --views: comma-separated seeds (default: the first four collided)")
     args = ap.parse_args(argv)
     try:
         if not Path(args.file).is_file():
@@ -94,6 +147,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.policy and not Path(args.policy).is_file():
             raise OrrError(f"--policy: no such file '{args.policy}'")
         rows = read_episodes(args.file)
+        if args.views:
+            seeds = _view_seeds(rows, args.label, args.seeds)
+            draw_views(rows, args.label, args.method or args.label, args.policy, seeds, args.views)
+            print(f"wrote {args.views}")
+            return 0
         result = collision_kinds(rows, args.label, args.method or args.label, args.policy, args.scenario,
                                  args.detail)
     except OrrError as e:
@@ -110,6 +168,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{scene} {args.label}: {e['episodes']} collisions: {kinds} "
               f"({e['replayed_exactly']} of {e['episodes']} replayed bit for bit)")
     return 0
+
+
+def _view_seeds(rows: list[dict], label: str, text: str | None) -> list[int]:
+    """The seeds ``--views`` draws: ``text``'s, each an episode of ``label``, or its first
+    four collisions."""
+    mine = {int(r["seed"]) for r in rows if r["method"] == label}
+    if not mine:
+        raise OrrError(f"no episodes of method '{label}'")
+    if text is None:
+        seeds = [int(r["seed"]) for r in rows if r["method"] == label and r["collision"]][:4]
+        if not seeds:
+            raise OrrError(f"--views: '{label}' has no collision episodes")
+        return seeds
+    try:
+        seeds = [int(s) for s in text.split(",")]
+    except ValueError:
+        raise OrrError(f"--seeds: expected comma-separated integers, got '{text}'") from None
+    missing = [s for s in seeds if s not in mine]
+    if missing:
+        raise OrrError(f"--seeds: no episode of '{label}' with seed {missing[0]}")
+    return seeds
 
 
 if __name__ == "__main__":

@@ -208,18 +208,18 @@ def test_collision_kinds_replays_the_collisions_of_one_method(tmp_path, capsys):
     assert "no episodes of method 'nobody'" in capsys.readouterr().err
 
 
-def test_collision_views_draws_the_recorded_episodes(tmp_path, capsys):
+def test_collision_kinds_views_draw_the_recorded_episodes(tmp_path, capsys):
     from orr_drake.evaluation.harness import MethodSpec, evaluate
 
-    bench = _benchmark("collision_views")
+    bench = _benchmark("collision_kinds")
     evaluate(["campus"], [MethodSpec.parse("goal_seeker")], 1, 1, tmp_path / "e", workers=1, progress=False,
              log=lambda *_: None)
     file, png = str(tmp_path / "e" / "episodes.csv"), tmp_path / "v.png"
-    assert bench.main([file, "goal_seeker", "--seeds", "1", "--out", str(png)]) == 0
+    assert bench.main([file, "goal_seeker", "--views", str(png)]) == 0  # its one collision, seed 1
     assert png.stat().st_size > 0 and capsys.readouterr().out == f"wrote {png}\n"
-    assert bench.main([file, "goal_seeker", "--seeds", "7", "--out", str(png)]) == 2
+    assert bench.main([file, "goal_seeker", "--seeds", "7", "--views", str(png)]) == 2
     assert "no episode of 'goal_seeker' with seed 7" in capsys.readouterr().err
-    assert bench.main([file, "goal_seeker", "--seeds", "x", "--out", str(png)]) == 2
+    assert bench.main([file, "goal_seeker", "--seeds", "x", "--views", str(png)]) == 2
     assert "--seeds: expected comma-separated integers" in capsys.readouterr().err
 
 
