@@ -8,7 +8,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pydrake.systems.analysis import Simulator
 
@@ -396,8 +396,13 @@ def random_tracks(rng: np.random.Generator, n: int, ids: np.ndarray | None = Non
 
 def assert_graphs_close(fast, ref, p: RelationParams, atol: float = 2e-5) -> None:
     np.testing.assert_array_equal(fast.node_ids, ref.node_ids)
-    for name in ("raw_strength", "weights", "adjacency"):
+    for name in ("raw_strength", "weights"):
         np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), atol=atol, err_msg=name)
+    # Eq 2 keeps a pair at R >= τ: one whose strength sits right at τ in float32 may be kept
+    # by one and dropped by the other (seed 495, n 170: 0.3 against 0.29999999).
+    at_tau = np.abs(ref.strength - p.tau) < atol
+    close = np.isclose(fast.adjacency, ref.adjacency, rtol=1e-7, atol=atol)
+    assert np.all(close | at_tau), "adjacency"
     # Edges agree except for a pair sitting right at τr in float32.
     near = np.abs(ref.raw_strength - p.tau_r) < atol
     assert np.all((fast.edges == ref.edges) | near)
@@ -407,6 +412,7 @@ def assert_graphs_close(fast, ref, p: RelationParams, atol: float = 2e-5) -> Non
 
 @settings(max_examples=25, deadline=None)
 @given(st.integers(0, 2**31), st.sampled_from([0, 3, 40, 170, 300]), st.booleans())
+@example(seed=495, n=170, vary_params=False)  # a kept pair's strength at τ in float32
 def test_fast_tick_matches_reference(seed, n, vary_params):
     """Births, deaths and reordering between ticks; blocks, symmetry and rectangles."""
     rng = np.random.default_rng(seed)
