@@ -56,6 +56,16 @@ def contact_geometry(layout, trajectory: np.ndarray, radius: float, dt: float) -
     return {"bearing_deg": bearing, "v": v, "w": w, "near_ticks": int(np.sum(clear < 0.15))}
 
 
+def _replay(row: dict, method: str, policy: str | None, scenario: str | None):
+    """Rerun ``row``'s episode as ``method`` (with ``policy``) on its scenario, or on
+    ``scenario`` where the row holds only a YAML scene's name: ``(EpisodeResult, Layout)``."""
+    nav = build_navigation_diagram(load_scenario(scenario or row["scenario"]), method, seed=int(row["seed"]),
+                                   method_kwargs={"policy": policy} if policy else None)
+    res = simulate(nav)
+    release_diagram(nav.diagram)
+    return res, nav.layout
+
+
 def collision_kinds(rows: list[dict], label: str, method: str, policy: str | None,
                     scenario: str | None = None, detail: bool = False) -> dict[str, dict]:
     """Per scenario: ``{"episodes": n, "kinds": Counter, "replayed_exactly": k}`` over the
@@ -66,20 +76,16 @@ def collision_kinds(rows: list[dict], label: str, method: str, policy: str | Non
     if not any(r["method"] == label for r in rows):
         raise OrrError(f"no episodes of method '{label}'")
     out: dict[str, dict] = {}
-    kwargs = {"policy": policy} if policy else None
     for r in mine:
         entry = out.setdefault(r["scenario"], {"episodes": 0, "kinds": collections.Counter(),
                                                "replayed_exactly": 0})
-        nav = build_navigation_diagram(load_scenario(scenario or r["scenario"]), method, seed=int(r["seed"]),
-                                       method_kwargs=kwargs)
-        res = simulate(nav)
+        res, layout = _replay(r, method, policy, scenario)
         if detail:
-            cfg = nav.layout.scenario
-            geometry = (contact_geometry(nav.layout, res.trajectory, cfg.robot.radius, cfg.control_period_s)
+            cfg = layout.scenario
+            geometry = (contact_geometry(layout, res.trajectory, cfg.robot.radius, cfg.control_period_s)
                         if res.collided_with in ("wall", "static") else {})
             entry.setdefault("contacts", []).append({"seed": int(r["seed"]), "kind": res.collided_with,
                                                       **geometry})
-        release_diagram(nav.diagram)
         entry["episodes"] += 1
         entry["kinds"][res.collided_with or "none"] += 1
         entry["replayed_exactly"] += res.trajectory_hash == r["trajectory_hash"]
@@ -91,7 +97,7 @@ TAIL_S, HALF = 4.0, 1.6
 
 
 def draw_views(rows: list[dict], label: str, method: str, policy: str | None, seeds: list[int],
-               out: str) -> None:
+               out: str, scenario: str | None = None) -> None:
     """``--views``: one close-up per seed of ``label``'s episodes (rerun, titled "differs"
     where the replay's hash is not the recorded one)."""
     import matplotlib
@@ -103,11 +109,8 @@ def draw_views(rows: list[dict], label: str, method: str, policy: str | None, se
     fig, axes = plt.subplots(1, len(seeds), figsize=(4 * len(seeds), 4.3), squeeze=False)
     for ax, seed in zip(axes[0], seeds, strict=True):
         r = mine[seed]
-        nav = build_navigation_diagram(load_scenario(r["scenario"]), method, seed=seed,
-                                       method_kwargs={"policy": policy} if policy else None)
-        res = simulate(nav)
-        lay, cfg = nav.layout, nav.layout.scenario
-        release_diagram(nav.diagram)
+        res, lay = _replay(r, method, policy, scenario)
+        cfg = lay.scenario
         for b in lay.boxes:
             ax.add_patch(plt.Rectangle((b[0], b[1]), b[2] - b[0], b[3] - b[1], color="0.6"))
         for c in lay.circles:
@@ -149,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
         rows = read_episodes(args.file)
         if args.views:
             seeds = _view_seeds(rows, args.label, args.seeds)
-            draw_views(rows, args.label, args.method or args.label, args.policy, seeds, args.views)
+            draw_views(rows, args.label, args.method or args.label, args.policy, seeds, args.views,
+                       args.scenario)
             print(f"wrote {args.views}")
             return 0
         result = collision_kinds(rows, args.label, args.method or args.label, args.policy, args.scenario,

@@ -202,9 +202,24 @@ def test_clearance_penalty_is_zero_in_free_space_and_opt_in():
 
 
 def test_env_clearance_weight_reaches_the_reward():
-    env = OrrNavEnv("indoor_dynamic", reward="base", clearance_weight=0.3, clearance_margin=0.2, seed=3)
-    assert (env.reward_params.clearance_weight, env.reward_params.clearance_margin) == (0.3, 0.2)
-    env.close()
+    # The same straight drive into a wall or an obstacle with and without the cost: the
+    # rewards agree in free space and the costed one falls below the other only near the end.
+    kwargs = {"scenario_overrides": {"task.time_limit_s": 30}, "reward": "base"}
+    plain, costed = OrrNavEnv(**kwargs), OrrNavEnv(**kwargs, clearance_weight=0.3, clearance_margin=0.2)
+    assert (costed.reward_params.clearance_weight, costed.reward_params.clearance_margin) == (0.3, 0.2)
+    plain.reset(seed=0)
+    costed.reset(seed=0)
+    diffs = []
+    for _ in range(600):
+        _, r0, term, trunc, _ = plain.step(np.array([1.0, 0.0]))
+        _, r1, *_ = costed.step(np.array([1.0, 0.0]))
+        diffs.append(r1 - r0)
+        if term or trunc:
+            break
+    assert term and diffs[0] == 0.0
+    assert all(d <= 0.0 for d in diffs) and min(diffs) < -0.1  # 0.3 at contact, linear to 0 at 0.2 m
+    plain.close()
+    costed.close()
 
 
 # ---------------------------------------------------------------------------- helpers
