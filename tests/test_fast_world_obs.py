@@ -777,7 +777,7 @@ def _params(rng, goal, relation=True, beam_angles_=None):
         goal=goal, time_limit=60.0, beam_index=(np.arange(90) * 360) // 90, range_max=10.0,
         max_nodes=int(rng.choice([32, 4])), robot_radius=0.25, goal_tolerance=0.3,
         relation_features=relation, waypoint_ahead=float(rng.choice([1.5, 0.0, 50.0])),
-        beam_angles=beam_angles_)
+        beam_angles=beam_angles_, scan_near_scale=float(rng.choice([0.0, 1.0, 0.3])))
 
 
 def _random_path(rng, pose, goal):

@@ -411,6 +411,7 @@ def test_train_cli_rejects_bad_lambda_r_and_init_policy(tmp_path, capsys):
         (["--clearance-margin", "0.2"], "--clearance-margin needs --clearance-weight"),
         (["--clearance-shaping", "potential"], "--clearance-shaping needs --clearance-weight"),
         (["--batch-size", "100"], "must divide --n-steps x --n-envs"),
+        (["--scan-near-scale", "-1"], "--scan-near-scale must be"),
     ]
     for argv, message in bad:
         with pytest.raises(SystemExit) as exc:

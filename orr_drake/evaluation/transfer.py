@@ -67,7 +67,12 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
     apart (``points_<evaluate_as>/``, ``summary_<evaluate_as>.md``, ...), the arms shared."""
     from orr_drake.learning.env import OrrNavEnv
     from orr_drake.learning.imitation import DaggerConfig, run_dagger
-    from orr_drake.learning.train import METHOD_ENV_KWARGS, policy_config_for, space_sizes
+    from orr_drake.learning.train import (
+        METHOD_ENV_KWARGS,
+        observation_contract,
+        policy_config_for,
+        space_sizes,
+    )
     from orr_drake.methods.registry import learned_method_names
     from orr_drake.policy.checkpoint import load_policy
 
@@ -87,9 +92,11 @@ def transfer_experiment(source: str | Path, scenario: str, method: str, out_dir:
     tag = file_tag(method, evaluated)
     source = Path(source)
     _, source_config = load_policy(source)  # one line if it is not a policy
-    env_kwargs = {**METHOD_ENV_KWARGS[method], "scenario": scenario}
+    # The source's observation options (its scan encoding) carry over to both arms.
+    env_kwargs = {**METHOD_ENV_KWARGS[method], "scenario": scenario, **source_config.get("observation", {})}
     config = policy_config_for(method, space_sizes(OrrNavEnv(**env_kwargs).observation_space),
-                               source_config.get("features_kwargs", {}).get("graph", "gat"))
+                               source_config.get("features_kwargs", {}).get("graph", "gat"),
+                               observation=observation_contract(env_kwargs))
     if source_config != config:
         raise OrrError(f"{source}: field 'config': a {source_config.get('method')!r} network of sizes "
                        f"{source_config.get('sizes')}, not the {method!r} network of {scenario} "

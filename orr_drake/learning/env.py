@@ -88,6 +88,9 @@ class OrrNavEnv(gym.Env):
         shaping_gamma: γ of the potential shaping; must be the discount PPO trains with
             (``orr-nav train --gamma`` passes it).
         waypoint_ahead: how far along the global path the observed waypoint lies (m).
+        scan_near_scale: the scan entry's encoding (``policy.observation.scan_encoding``):
+            0 ranges / the LiDAR's range (every shipped policy), s > 0 ``1 − exp(−d / s)``,
+            finer near the robot (not in the paper).
         expert: report the ``classical`` planner's governed command as a normalised
             action in ``info["expert_action"]`` (the label for imitation learning,
             ``learning.imitation``). The planner only watches: the robot follows
@@ -121,8 +124,13 @@ class OrrNavEnv(gym.Env):
         clearance_weight: float = 0.0,
         clearance_margin: float = 0.1,
         clearance_shaping: str = "additive",
+        scan_near_scale: float = 0.0,
     ) -> None:
         super().__init__()
+        if not (math.isfinite(scan_near_scale) and scan_near_scale >= 0.0):
+            raise ValueError(f"OrrNavEnv: scan_near_scale must be a finite number >= 0 (m), "
+                             f"got {scan_near_scale}")
+        self.scan_near_scale = float(scan_near_scale)
         if guide not in ("planner", "global"):
             raise ValueError(f"OrrNavEnv: guide must be 'planner' or 'global', got {guide!r}")
         self.expert = bool(expert)
@@ -332,6 +340,7 @@ class OrrNavEnv(gym.Env):
             range_max=self._range_max, max_nodes=self.max_nodes, robot_radius=self.cfg.robot.radius,
             goal_tolerance=self.cfg.task.goal_tolerance, relation_features=self.relation_features,
             waypoint_ahead=self.waypoint_ahead, beam_angles=self._beam_angles,
+            scan_near_scale=self.scan_near_scale,
         )
 
     def _info(self, status: np.ndarray) -> dict[str, Any]:

@@ -628,13 +628,27 @@ def load_training_checkpoint(path: Path, model: PPO, config: dict[str, Any],
     return [float(x) for x in adaptive] if isinstance(adaptive, list) and len(adaptive) == 2 else None
 
 
-def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """Plain-typed description of the policy network, stored in ``policy.pt``."""
+def observation_contract(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """What of the env's options changes the numbers a policy observes beyond its sizes, for
+    its ``policy.pt`` config (``"observation"``; the diagram's ``ObservationBuilder`` builds
+    the same from it): the scan encoding when it is not the default linear one. Empty for
+    every run without such an option, so their configs (and resumes) stay as they were."""
+    scale = float(env_kwargs.get("scan_near_scale", 0.0))
+    return {"scan_near_scale": scale} if scale > 0.0 else {}
+
+
+def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any],
+                  observation: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Plain-typed description of the policy network, stored in ``policy.pt``
+    (``observation``: ``observation_contract``, stored where not empty)."""
     net_arch = model.policy.net_arch
-    return {"policy": "mlp" if method == "ppo" else "orr", "method": method,
-            "sizes": space_sizes(model.observation_space),
-            "net_arch": dict(net_arch) if isinstance(net_arch, dict) else list(net_arch),
-            "features_kwargs": dict(features_kwargs)}
+    config = {"policy": "mlp" if method == "ppo" else "orr", "method": method,
+              "sizes": space_sizes(model.observation_space),
+              "net_arch": dict(net_arch) if isinstance(net_arch, dict) else list(net_arch),
+              "features_kwargs": dict(features_kwargs)}
+    if observation:
+        config["observation"] = dict(observation)
+    return config
 
 
 def method_policy_kwargs(method: str, graph: str = "gat", net_arch: Any = None,
@@ -647,17 +661,22 @@ def method_policy_kwargs(method: str, graph: str = "gat", net_arch: Any = None,
 
 
 def policy_config_for(method: str, sizes: dict[str, int], graph: str = "gat", net_arch: Any = None,
-                      features_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+                      features_kwargs: dict[str, Any] | None = None,
+                      observation: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ``policy.pt`` config of ``method``'s network without building a PPO model."""
     fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
-    return {"policy": "mlp" if method == "ppo" else "orr", "method": method, "sizes": dict(sizes),
-            "net_arch": dict(arch) if isinstance(arch, dict) else list(arch), "features_kwargs": fkw}
+    config = {"policy": "mlp" if method == "ppo" else "orr", "method": method, "sizes": dict(sizes),
+              "net_arch": dict(arch) if isinstance(arch, dict) else list(arch), "features_kwargs": fkw}
+    if observation:
+        config["observation"] = dict(observation)
+    return config
 
 
-def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict[str, Any]) -> None:
+def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict[str, Any],
+                observation: dict[str, Any] | None = None) -> None:
     """Write ``{"format", "config", "state_dict"}`` atomically; readable with ``weights_only=True``."""
     path = Path(path)
-    payload = {"format": POLICY_FORMAT, "config": policy_config(model, method, features_kwargs),
+    payload = {"format": POLICY_FORMAT, "config": policy_config(model, method, features_kwargs, observation),
                "state_dict": {k: v.detach().cpu().clone() for k, v in model.policy.state_dict().items()}}
     atomic_torch_save(payload, path)
 
@@ -674,9 +693,15 @@ def export_checkpoint_policy(checkpoint: str | Path, out: str | Path) -> dict[st
             "wall_time_s": float(payload.get("wall_time_s", 0.0))}
 
 
-def _load_init_policy(model: PPO, path: str | Path) -> None:
-    """Copy a ``policy.pt``'s weights into ``model.policy`` (one-line OrrError on a mismatch)."""
-    state = load_policy(path)[0].state_dict()
+def _load_init_policy(model: PPO, path: str | Path, observation: dict[str, Any] | None = None) -> None:
+    """Copy a ``policy.pt``'s weights into ``model.policy`` (one-line OrrError on a mismatch,
+    of the weights or of what the policy observed: ``observation_contract``)."""
+    policy, config = load_policy(path)
+    if config.get("observation", {}) != (observation or {}):
+        raise OrrError(f"{path}: field 'config.observation': the policy observed "
+                       f"{config.get('observation', {}) or 'the default scan encoding'}, this run "
+                       f"{observation or 'the default scan encoding'} (--scan-near-scale)")
+    state = policy.state_dict()
     check_state_dict(path, model.policy, state, {"policy": type(model.policy).__name__})
     model.policy.load_state_dict(state, strict=True)
 
@@ -800,7 +825,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     model = OrrPPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
-    net_config = policy_config(model, method, fkw)
+    observation = observation_contract(kwargs)
+    net_config = policy_config(model, method, fkw, observation)
     adaptive_start = None
     if ckpt is not None:
         adaptive_start = load_training_checkpoint(ckpt, model, net_config, settings)
@@ -810,7 +836,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         model.set_random_seed(env_seed)
         print(f"resuming from {ckpt} at {model.num_timesteps} steps")
     elif init_policy is not None:
-        _load_init_policy(model, init_policy)
+        _load_init_policy(model, init_policy, observation)
         print(f"starting from the weights of {init_policy}")
     start_steps = model.num_timesteps
 
@@ -848,7 +874,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
 
     model_path, policy_path, meta_path = out / "model.zip", out / "policy.pt", out / "metadata.json"
     _save_model_atomic(model, model_path)
-    save_policy(policy_path, model, method, fkw)
+    save_policy(policy_path, model, method, fkw, observation)
     if command is None:
         env_arg = env_id_or_factory if isinstance(env_id_or_factory, str) else "<factory>"
         argv = [sys.executable, "-m", "orr_drake.learning.train", "--env", env_arg, "--method", method,
@@ -971,6 +997,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="env steps over which --imitation-coef falls linearly to 0")
     ap.add_argument("--imitation-floor", type=float, default=0.0,
                     help="the imitation weight never falls below this (0: it falls to 0)")
+    ap.add_argument("--scan-near-scale", type=float, default=None,
+                    help="encode the scan as 1 - exp(-d / S) (S in m) instead of d / the LiDAR's range: "
+                         "finer near the robot (not in the paper; default linear)")
     ap.add_argument("--demo-episodes", type=int, default=40,
                     help="dqn_slam: classical demonstrations put in the replay buffer first")
     args = ap.parse_args(argv)
@@ -1015,6 +1044,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.clearance_weight is None:
             ap.error("--clearance-shaping needs --clearance-weight")
         env_kwargs["clearance_shaping"] = args.clearance_shaping
+    if args.scan_near_scale is not None:
+        if not (np.isfinite(args.scan_near_scale) and args.scan_near_scale >= 0):
+            ap.error(f"--scan-near-scale must be a finite number >= 0 (m), got {args.scan_near_scale}")
+        env_kwargs["scan_near_scale"] = args.scan_near_scale
     if args.lambda_r is not None:
         if args.method != "orr":
             ap.error(f"--lambda-r weighs eq 8's relation reward, which only 'orr' has "
@@ -1091,7 +1124,7 @@ def _dagger_stage(args: argparse.Namespace, env_kwargs: dict[str, Any]) -> tuple
             print(f"reusing the DAgger warm start in {out}")
             return out / "policy.pt", {"imitation": record}
     sizes = space_sizes(OrrNavEnv(**kwargs).observation_space)
-    config = policy_config_for(args.method, sizes, args.graph)
+    config = policy_config_for(args.method, sizes, args.graph, observation=observation_contract(kwargs))
     record = run_dagger(config, kwargs, out, args.seed, cfg, workers=args.n_envs)
     write_json_atomic(record_path, record)
     return out / "policy.pt", {"imitation": record}

@@ -47,7 +47,8 @@ def _add_planner_and_policy(b: DiagramBuilder, layout: Layout, policy: str | Pat
     # The graph entries as the policy trained on them (the stock MLP of ppo reads them with
     # the relation features off: only the robot and goal rows).
     obs = b.AddNamedSystem("observation", ObservationBuilder(
-        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.relation_features))
+        layout, int(sizes["scan_beams"]), int(sizes["max_nodes"]), relation_features=pol.relation_features,
+        scan_near_scale=pol.scan_near_scale))
     # The learned methods use the planner's path and governed command, never its PID.
     # orr's own evasion and recovery (after the arbiter) cover the planner's command too.
     planner = b.AddNamedSystem("planner", make_classical(layout, with_pid=False, local_behaviours=False))

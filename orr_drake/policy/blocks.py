@@ -26,11 +26,12 @@ class ObservationBuilder(LeafSystem):
     Input ports: ``pose_estimate`` (3), ``velocity_estimate`` (2), ``scan`` (beams),
     ``graph`` (RelationGraphState), ``tracks`` (Tracks), ``global_path`` ((K, 2) array).
     Output ports: ``robot`` (8), ``scan_obs`` (scan_beams), ``graph_obs`` (dict of nodes,
-    adjacency, mask).
+    adjacency, mask). ``scan_near_scale``: the scan's encoding the policy trained with
+    (``policy.observation.scan_encoding``; ``PolicySystem.scan_near_scale``).
     """
 
     def __init__(self, layout: Layout, scan_beams: int, max_nodes: int,
-                 relation_features: bool = True) -> None:
+                 relation_features: bool = True, scan_near_scale: float = 0.0) -> None:
         super().__init__()
         cfg = layout.scenario
         beams = cfg.sensors.lidar.beams
@@ -39,6 +40,7 @@ class ObservationBuilder(LeafSystem):
             beam_index=(np.arange(scan_beams) * beams) // scan_beams, range_max=cfg.sensors.lidar.range_max,
             max_nodes=max_nodes, robot_radius=cfg.robot.radius, goal_tolerance=cfg.task.goal_tolerance,
             relation_features=relation_features, beam_angles=beam_angles(cfg.sensors.lidar),
+            scan_near_scale=float(scan_near_scale),
         )
         self._pose = self.DeclareVectorInputPort("pose_estimate", 3)
         self._vel = self.DeclareVectorInputPort("velocity_estimate", 2)

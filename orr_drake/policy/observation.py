@@ -6,7 +6,8 @@ padded relation graph) and its space (``observation_space``), and for the action
 diagram's ``ObservationBuilder`` / ``PolicySystem`` both call these, so a policy sees the
 same numbers in training and in ``orr-nav run``. Plain numpy; no torch.
 
-Scales: distances / 10 m, node velocities / 2 m/s, sizes (max half extent) / 10 m.
+Scales: distances / 10 m, node velocities / 2 m/s, sizes (max half extent) / 10 m; the
+scan's ranges / the LiDAR's range, or near-weighted (``scan_encoding``).
 """
 
 from __future__ import annotations
@@ -162,6 +163,23 @@ class ObservationParams:
     waypoint_ahead: float = 1.5
     #: The LiDAR's beam angles (for filling invalid beams; None: a full circle).
     beam_angles: np.ndarray | None = None
+    #: How the scan's ranges are encoded (``scan_encoding``): 0 linear, else the scale (m)
+    #: of the near-weighted encoding.
+    scan_near_scale: float = 0.0
+
+
+def scan_encoding(ranges: np.ndarray, range_max: float, near_scale: float = 0.0) -> np.ndarray:
+    """The scan entry of the observation from ranges (m), before clipping to [0, 1].
+
+    ``near_scale`` 0 (the default, every shipped policy): ``d / range_max``, so that 5 cm
+    near an obstacle is 0.005 of the input's range at a 10 m LiDAR. ``near_scale`` s > 0:
+    ``1 − exp(−d / s)``, which spends the input's range near the robot (with s = 1 m, 5 cm
+    at the footprint's edge is ~0.04) and still reads 0 at the sensor and ~1 far off (not in
+    the paper; the raw policy's collisions are side grazes, docs/results/raw_collisions/)."""
+    ranges = np.asarray(ranges, dtype=float)
+    if near_scale > 0.0:
+        return -np.expm1(-ranges / near_scale)
+    return ranges / range_max
 
 
 def build_observation(
@@ -198,7 +216,8 @@ def build_observation(
              float(velocity[0]), float(velocity[1]), time_s / params.time_limit]
     scan = np.asarray(scan, dtype=float)
     scan_obs = np.empty(len(beam_index), dtype=np.float32)
-    if scan.ndim != 1 or not _scan_obs_nb(scan, beam_index, float(params.range_max), scan_obs):
+    near = float(params.scan_near_scale)
+    if scan.ndim != 1 or not _scan_obs_nb(scan, beam_index, float(params.range_max), near, scan_obs):
         scan_obs = _scan_obs_reference(params, scan)  # NaN beams, or an index numpy rejects
     nodes, adj, mask = graph_observation(
         graph, tracks, pose, params.max_nodes, params.robot_radius, params.goal_tolerance,
@@ -231,7 +250,7 @@ def _scan_obs_reference(params: ObservationParams, scan: np.ndarray) -> np.ndarr
     if np.isnan(scan).any():  # the governor's rule: strays from a neighbour, sectors blocked
         scan = fill_invalid_beams(scan, np.linspace(0.0, 2 * np.pi, len(scan), endpoint=False)
                                   if params.beam_angles is None else params.beam_angles)
-    scan_obs = scan[params.beam_index] / params.range_max
+    scan_obs = scan_encoding(scan[params.beam_index], params.range_max, params.scan_near_scale)
     # A beam of an invalid sector (NaN: dropout, blackout) reads 0, an obstacle at the
     # robot, never free space; a stray one its neighbour's range; +inf reads 1.
     return np.clip(finite(scan_obs, nan=0.0, posinf=np.finfo(float).max, neginf=-np.finfo(float).max),
@@ -438,9 +457,10 @@ def _lookahead_nb(path, px, py, ahead):  # pragma: no cover
 
 
 @njit(cache=True, error_model="numpy")
-def _scan_obs_nb(scan, beam_index, range_max, out):  # pragma: no cover
-    """The observation's scan entry into ``out`` (float32); False when the scan has a NaN
-    beam or an index is out of range (``_scan_obs_reference`` then handles it)."""
+def _scan_obs_nb(scan, beam_index, range_max, near_scale, out):  # pragma: no cover
+    """The observation's scan entry into ``out`` (float32, ``scan_encoding``); False when
+    the scan has a NaN beam or an index is out of range (``_scan_obs_reference`` then
+    handles it)."""
     n = scan.shape[0]
     for i in range(n):
         if scan[i] != scan[i]:
@@ -451,7 +471,7 @@ def _scan_obs_nb(scan, beam_index, range_max, out):  # pragma: no cover
             b += n
         if b < 0 or b >= n:
             return False
-        v = scan[b] / range_max
+        v = -math.expm1(-scan[b] / near_scale) if near_scale > 0.0 else scan[b] / range_max
         # finite(nan=0, posinf=max, neginf=-max), then clip to [0, 1].
         if v != v:
             v = 0.0

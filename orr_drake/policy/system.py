@@ -50,6 +50,13 @@ def trained_relation_features(config: dict[str, Any]) -> bool:
     return bool(config.get("features_kwargs", {}).get("relation", True))
 
 
+def trained_scan_near_scale(config: dict[str, Any]) -> float:
+    """The scan encoding a policy trained with (``policy.observation.scan_encoding``), from
+    its ``policy.pt`` config: ``config["observation"]["scan_near_scale"]`` where the file
+    says, else 0 (ranges / the LiDAR's range, every policy written before the option)."""
+    return float(config.get("observation", {}).get("scan_near_scale", 0.0))
+
+
 class _ActorMean(torch.nn.Module):
     """μ_a(S) of an SB3 actor-critic policy from the observation tensors in ``OBS_KEYS``
     order (what ``policy.get_distribution(obs).mode()`` gives, without SB3's dispatch)."""
@@ -141,6 +148,8 @@ class PolicySystem(LeafSystem):
         #: What the graph entries held when the policy trained (``trained_relation_features``):
         #: the observation builder in front of this system must make the same.
         self.relation_features = trained_relation_features(self.config)
+        #: The scan encoding it trained with (``trained_scan_near_scale``), likewise.
+        self.scan_near_scale = trained_scan_near_scale(self.config)
         # The shared action map (policy.observation), so the diagram and training scale actions alike.
         self._scale = action_to_velocity
         self._limits = (float(v_min), float(v_max), float(w_max))
