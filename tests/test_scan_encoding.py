@@ -26,7 +26,7 @@ def test_scan_encoding_values():
     np.testing.assert_allclose(near[:5], 1.0 - np.exp(-d[:5]))
     assert near[0] == 0.0 and near[-1] == 1.0  # 0 at the sensor, 1 far off, as the linear one
     assert np.all(np.diff(near) > 0)
-    # 5 cm at the footprint's edge (radius 0.25 m) spans ~7.8x more of the input than linear.
+    # 5 cm at the footprint's edge (radius 0.25 m) spans ~7.6x more of the input than linear.
     assert (near[2] - near[1]) / ((d[2] - d[1]) / 10.0) == pytest.approx(10 * np.exp(-0.275), rel=0.01)
 
 
