@@ -36,7 +36,8 @@ def probe(policy_path: str, scenario: str, episodes: int, seed: int, sampled: bo
     if method not in METHOD_ENV_KWARGS:
         raise OrrError(f"{policy_path}: field 'config.method': expected one of "
                        f"{', '.join(METHOD_ENV_KWARGS)}, got {method!r}")
-    env = OrrNavEnv(scenario, **METHOD_ENV_KWARGS[method])
+    # The observation the policy trained on (its scan encoding, where it records one).
+    env = OrrNavEnv(scenario, **METHOD_ENV_KWARGS[method], **config.get("observation", {}))
     counts = {"success": 0, "collision": 0, "timeout": 0, "other": 0}
     for i in range(episodes):
         obs, info = env.reset(seed=0, options={"episode_seed": seed + i})
