@@ -637,18 +637,23 @@ def observation_contract(env_kwargs: dict[str, Any]) -> dict[str, Any]:
     return {"scan_near_scale": scale} if scale > 0.0 else {}
 
 
-def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any],
-                  observation: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Plain-typed description of the policy network, stored in ``policy.pt``
-    (``observation``: ``observation_contract``, stored where not empty)."""
-    net_arch = model.policy.net_arch
-    config = {"policy": "mlp" if method == "ppo" else "orr", "method": method,
-              "sizes": space_sizes(model.observation_space),
+def _config(method: str, sizes: dict[str, int], net_arch: Any, features_kwargs: dict[str, Any],
+            observation: dict[str, Any] | None) -> dict[str, Any]:
+    """The ``policy.pt`` config's plain-typed dict (``observation`` stored where not empty)."""
+    config = {"policy": "mlp" if method == "ppo" else "orr", "method": method, "sizes": dict(sizes),
               "net_arch": dict(net_arch) if isinstance(net_arch, dict) else list(net_arch),
               "features_kwargs": dict(features_kwargs)}
     if observation:
         config["observation"] = dict(observation)
     return config
+
+
+def policy_config(model: PPO, method: str, features_kwargs: dict[str, Any],
+                  observation: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Plain-typed description of the policy network, stored in ``policy.pt``
+    (``observation``: ``observation_contract``)."""
+    return _config(method, space_sizes(model.observation_space), model.policy.net_arch, features_kwargs,
+                   observation)
 
 
 def method_policy_kwargs(method: str, graph: str = "gat", net_arch: Any = None,
@@ -665,11 +670,7 @@ def policy_config_for(method: str, sizes: dict[str, int], graph: str = "gat", ne
                       observation: dict[str, Any] | None = None) -> dict[str, Any]:
     """The ``policy.pt`` config of ``method``'s network without building a PPO model."""
     fkw, arch = method_policy_kwargs(method, graph, net_arch, features_kwargs)
-    config = {"policy": "mlp" if method == "ppo" else "orr", "method": method, "sizes": dict(sizes),
-              "net_arch": dict(arch) if isinstance(arch, dict) else list(arch), "features_kwargs": fkw}
-    if observation:
-        config["observation"] = dict(observation)
-    return config
+    return _config(method, sizes, arch, fkw, observation)
 
 
 def save_policy(path: str | Path, model: PPO, method: str, features_kwargs: dict[str, Any],
