@@ -4,19 +4,25 @@ warm start observed another."""
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from orr_drake.config import load_scenario
-from orr_drake.errors import OrrError
-from orr_drake.learning.env import OrrNavEnv
-from orr_drake.learning.train import observation_contract, train
-from orr_drake.methods.orr import make_orr
-from orr_drake.plants.layout import generate_layout
-from orr_drake.policy.checkpoint import load_policy
-from orr_drake.policy.observation import scan_encoding
-from orr_drake.policy.system import PolicySystem, trained_scan_near_scale
-from tests.test_policy import StubNavEnv
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from test_policy import StubNavEnv  # noqa: E402
+
+from orr_drake.config import load_scenario  # noqa: E402
+from orr_drake.errors import OrrError  # noqa: E402
+from orr_drake.learning.env import OrrNavEnv  # noqa: E402
+from orr_drake.learning.train import observation_contract, train  # noqa: E402
+from orr_drake.methods.orr import make_orr  # noqa: E402
+from orr_drake.plants.layout import generate_layout  # noqa: E402
+from orr_drake.policy.checkpoint import load_policy  # noqa: E402
+from orr_drake.policy.observation import scan_encoding  # noqa: E402
+from orr_drake.policy.system import PolicySystem, trained_scan_near_scale  # noqa: E402
 
 
 def test_scan_encoding_values():
