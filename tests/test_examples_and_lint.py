@@ -28,6 +28,21 @@ def test_ruff_clean():
     assert proc.returncode == 0, proc.stdout
 
 
+def test_tests_import_shared_helpers_as_top_level_modules():
+    """CI runs bare ``pytest``, which puts ``tests/`` on ``sys.path`` but not the repository
+    root, so ``from tests.x import ...`` fails there while ``python -m pytest`` passes."""
+    import ast
+
+    offenders = []
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([node.module or ""] if isinstance(node, ast.ImportFrom)
+                     else [a.name for a in node.names] if isinstance(node, ast.Import) else [])
+            offenders += [f"{path.name}:{node.lineno}" for n in names
+                          if n == "tests" or n.startswith("tests.")]
+    assert not offenders, offenders
+
+
 def test_readme_python_snippet_runs():
     import re
 
