@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import sys
 from pathlib import Path
 
@@ -15,7 +16,7 @@ from test_policy import StubNavEnv  # noqa: E402
 
 from orr_drake.cli import main  # noqa: E402
 from orr_drake.errors import OrrError  # noqa: E402
-from orr_drake.evaluation.curve import learning_curve, pick_checkpoints  # noqa: E402
+from orr_drake.evaluation.curve import SELECTION_RULE, learning_curve, pick_checkpoints, select_point  # noqa: E402
 from orr_drake.learning.train import export_checkpoint_policy, train  # noqa: E402
 from orr_drake.policy.checkpoint import load_policy  # noqa: E402
 
@@ -50,6 +51,12 @@ def test_curve_of_a_tiny_run(tmp_path):
     assert all(0.0 <= float(r["success_pct"]) <= 100.0 for r in rows)
     for name in ("curve.png", "summary.md", "summary.json"):
         assert (out / name).is_file()
+    chosen = json.loads((out / "selected.json").read_text())
+    assert chosen["steps"] in (128, 256) and chosen["rule"] == SELECTION_RULE
+    assert chosen["steps"] == select_point(curve_rows(rows))["steps"]
+    load_policy(out / "selected_policy.pt")  # weights only
+    picked = out / "policies" / f"{chosen['steps']}.pt"
+    assert (out / "selected_policy.pt").read_bytes() == picked.read_bytes()
     assert list((out / "tb").iterdir())
     # A rerun reuses every point already evaluated (nothing logged as run again).
     said = []
@@ -57,6 +64,23 @@ def test_curve_of_a_tiny_run(tmp_path):
                            init=tmp_path / "p.pt",
                    workers=1, progress=False, log=said.append)
     assert not any("steps" in str(s) for s in said)
+
+
+def curve_rows(csv_rows):
+    return [{"steps": int(r["steps"]), "success_pct": {"mean": float(r["success_pct"])},
+             "collision_pct": {"mean": float(r["collision_pct"])}} for r in csv_rows]
+
+
+def test_select_point_takes_the_best_validation_success_then_fewest_collisions_then_longest():
+    def row(steps, success, collision):
+        return {"steps": steps, "success_pct": {"mean": success}, "collision_pct": {"mean": collision}}
+
+    rows = [row(0, 100.0, 0.0), row(100, 90.0, 10.0), row(200, 96.0, 4.0), row(300, 96.0, 2.0),
+            row(400, 96.0, 2.0), row(500, 80.0, 20.0), row(600, float("nan"), float("nan"))]
+    # never the warm start; 96 / 2 twice: the longer-trained
+    assert select_point(rows) == {"steps": 400, "success_pct": 96.0, "collision_pct": 2.0}
+    assert select_point(rows[:4])["steps"] == 300
+    assert select_point([row(0, 100.0, 0.0)]) is None
 
 
 def test_pick_checkpoints_over_checkpoints_and_snapshots(tmp_path):

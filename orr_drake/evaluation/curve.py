@@ -11,6 +11,13 @@ reuses the points already done and adds the checkpoints written since (a curve g
 its run). Writes ``curve.csv`` (steps, wall time, success and collision with 95% intervals),
 ``summary.md``, ``curve.png`` (the sweep plot, with PPO or DQN steps on the x axis) and TensorBoard
 scalars under ``OUT/tb`` (``validation/success_pct``, ``validation/collision_pct``).
+
+It also names the point the validation selects (``select_point``: the highest validation
+success after the warm start, ties to the fewest collisions, then to the longer training) in
+``selected.json`` and copies that point's policy to ``selected_policy.pt``: early stopping on
+the validation seeds, the same rule for every run, so that a run which passes through a
+better policy than the one it ends with can ship that one — judged afterwards on the
+evaluation seeds like any other.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import csv
 import io
 import json
 import re
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -106,12 +114,40 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
             "param": "DQN steps" if prefix == "dqn" else "PPO steps"}
     curve = {"meta": meta, "scenario": scenario, "values": [r["steps"] for r in rows],
              "methods": {method: {key: [r[key] for r in rows] for key, _ in SWEEP_METRICS}}}
+    chosen = select_point(rows)
+    if chosen is not None:
+        src = out / "policies" / f"{chosen['steps']}.pt"
+        tmp = out / ".selected_policy.pt.tmp"
+        shutil.copyfile(src, tmp)
+        tmp.replace(out / "selected_policy.pt")
+        curve["selected"] = chosen
+        write_json_atomic(out / "selected.json", json_safe({**chosen, "rule": SELECTION_RULE,
+                                                            "policy": "selected_policy.pt", **meta}))
     write_json_atomic(out / "summary.json", json_safe(curve))
     atomic_write_text(out / "curve.csv", _csv(rows))
     atomic_write_text(out / "summary.md", _markdown(curve, rows))
     plot_lines(curve, out / "curve.png")
     _tensorboard(out / "tb", rows)
     return curve
+
+
+#: What ``select_point`` picks, in words (written into ``selected.json``).
+SELECTION_RULE = ("the trained point (steps > 0) with the highest validation success %, ties to the "
+                  "lowest collision %, then to the most steps")
+
+
+def select_point(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
+    """The curve point a run ships when selected on its validation seeds (``SELECTION_RULE``):
+    among the points after the warm start, the highest success %, ties broken by the lowest
+    collision %, then by the most training steps (the longer-trained of equals). ``rows`` as
+    ``learning_curve`` builds them (``success_pct`` / ``collision_pct`` as ``{"mean": ...}``).
+    Returns ``{"steps", "success_pct", "collision_pct"}``, or None without a trained point."""
+    trained = [r for r in rows if r["steps"] > 0 and r["success_pct"]["mean"] == r["success_pct"]["mean"]]
+    if not trained:
+        return None
+    best = max(trained, key=lambda r: (r["success_pct"]["mean"], -r["collision_pct"]["mean"], r["steps"]))
+    return {"steps": int(best["steps"]), "success_pct": float(best["success_pct"]["mean"]),
+            "collision_pct": float(best["collision_pct"]["mean"])}
 
 
 def training_success(tb_dir: Path) -> list[tuple[int, float]]:
@@ -179,6 +215,11 @@ def _markdown(curve: dict[str, Any], rows: list[dict[str, Any]]) -> str:
         train = "–" if r["train_success_pct"] != r["train_success_pct"] else f"{r['train_success_pct']:.0f}"
         lines.append(f"| {r['steps']} | {wall} | {train} | "
                      + " | ".join(ci_cell(r[key]) for key, _ in SWEEP_METRICS) + " |")
+    chosen = curve.get("selected")
+    if chosen is not None:
+        lines += ["", f"Selected on the validation seeds ({SELECTION_RULE}): **{chosen['steps']} steps**, "
+                      f"{chosen['success_pct']:.0f}% success / {chosen['collision_pct']:.0f}% collisions "
+                      "(`selected_policy.pt`, `selected.json`)."]
     return "\n".join(lines) + "\n"
 
 
@@ -195,4 +236,5 @@ def _tensorboard(where: Path, rows: list[dict[str, Any]]) -> None:
         writer.close()
 
 
-__all__ = ["VALIDATION_SEED", "evaluation_done", "learning_curve", "pick_checkpoints", "training_success"]
+__all__ = ["SELECTION_RULE", "VALIDATION_SEED", "evaluation_done", "learning_curve", "pick_checkpoints",
+           "select_point", "training_success"]
