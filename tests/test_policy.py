@@ -749,3 +749,33 @@ def test_ppo_critic_learning_rate_scale_applies_to_the_stock_network(tmp_path):
     with pytest.raises(ValueError, match="critic_lr_scale must be a finite number > 0"):
         StockActorCriticPolicy(StubNavEnv().observation_space, StubNavEnv().action_space,
                                lambda _: 1e-3, critic_lr_scale=0.0)
+
+
+def test_lr_anneal_factor_falls_linearly_to_zero():
+    from orr_drake.learning.train import lr_anneal_factor
+
+    assert lr_anneal_factor(0, 1000) == 1.0
+    assert lr_anneal_factor(250, 1000) == pytest.approx(0.75)
+    assert lr_anneal_factor(1000, 1000) == 0.0
+    assert lr_anneal_factor(1024, 1000) == 0.0  # a last rollout past --steps: never negative
+
+
+def test_lr_anneal_scales_eq10_eta_and_is_part_of_the_run(tmp_path):
+    from orr_drake.learning.train import lr_anneal_factor
+
+    res = train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+                n_epochs=1, checkpoint_every=128, progress=False, lr_anneal_steps=512)
+    meta = json.loads(res.metadata_path.read_text())
+    assert meta["lr_anneal_steps"] == 512
+    eq10 = ETA0 * math.exp(-K_ETA * COMPLEXITY)
+    assert [h[0] for h in meta["adaptive_history"]] == [128, 256]
+    for steps, _, eta, _ in meta["adaptive_history"]:
+        assert eta == pytest.approx(eq10 * lr_anneal_factor(steps, 512))  # 0.75, then 0.5 of eq 10's
+    saved = torch.load(latest_checkpoint(tmp_path / "checkpoints"), map_location="cpu", weights_only=True)
+    assert saved["settings"]["lr_anneal_steps"] == 512
+    with pytest.raises(OrrError, match="lr_anneal_steps"):  # a resume continues the same schedule
+        train(StubNavEnv, "orr", steps=384, seed=0, out_dir=tmp_path, n_envs=1, n_steps=128, batch_size=64,
+              n_epochs=1, checkpoint_every=128, progress=False)
+    with pytest.raises(ValueError, match="lr_anneal_steps"):
+        train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path / "neg", n_envs=1, n_steps=128,
+              batch_size=64, n_epochs=1, progress=False, lr_anneal_steps=-1)

@@ -235,6 +235,14 @@ class MakeRegisteredEnv:
         return gym.make(self.env_id, **kwargs)
 
 
+def lr_anneal_factor(steps: int, anneal_steps: int) -> float:
+    """The learning-rate annealing of ``--lr-anneal`` (not in the paper): ``max(0, 1 − t / T)``
+    at ``t`` env steps of ``T``, the linear schedule of PPO's original Atari and MuJoCo
+    settings, multiplied onto eq 10's η(t) so that the last updates of a run move the policy
+    less and less (a run that keeps eq 10's constant step drifts: docs/results/scan_encoding/)."""
+    return max(0.0, 1.0 - float(steps) / float(anneal_steps))
+
+
 class AdaptiveCallback(BaseCallback):
     """Eq 10: η(t) = η0 exp(-k_η C), ε(t) = ε0 exp(k_ε C) from the rollout's mean C(t).
 
@@ -243,14 +251,17 @@ class AdaptiveCallback(BaseCallback):
         exploration: "std_floor" (σ_a ≥ ε; needs ``OrrActorCriticPolicy``) or "ent_coef"
             (ent_coef = ent_k · ε).
         adaptive: False keeps η0 and ε0 fixed (the baselines) while still logging C.
+        anneal_steps: > 0 scales η by ``lr_anneal_factor(t, anneal_steps)``, falling linearly
+            to 0 at that many env steps (not in the paper; 0: off, η as eq 10 gives it).
     """
 
     def __init__(self, lr0: float = ETA0, eps0: float = EPS0, k_eta: float = K_ETA, k_eps: float = K_EPS,
                  exploration: str = "std_floor", ent_k: float = 0.1, adaptive: bool = True,
-                 start: tuple[float, float] | None = None) -> None:
+                 start: tuple[float, float] | None = None, anneal_steps: int = 0) -> None:
         super().__init__()
         if exploration not in ("std_floor", "ent_coef"):
             raise ValueError(f"exploration must be 'std_floor' or 'ent_coef', got {exploration!r}")
+        self.anneal_steps = int(anneal_steps)
         self.lr0, self.eps0, self.k_eta, self.k_eps = lr0, eps0, k_eta, k_eps
         self.exploration, self.ent_k, self.adaptive = exploration, ent_k, adaptive
         self._sum = 0.0
@@ -298,6 +309,8 @@ class AdaptiveCallback(BaseCallback):
             eps = self.eps0 * math.exp(self.k_eps * c)
         else:
             eta, eps = self.lr0, self.eps0
+        if self.anneal_steps > 0:
+            eta *= lr_anneal_factor(self.num_timesteps, self.anneal_steps)
         self._apply_lr(eta)
         self.pending_eps = eps
         if self.exploration == "ent_coef":
@@ -736,7 +749,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
           command: str | None = None, callbacks: list[BaseCallback] | None = None,
           init_policy: str | Path | None = None, extra_metadata: dict[str, Any] | None = None,
           critic: str = "shared", critic_warmup: int = 0, critic_lr_scale: float = 1.0,
-          update_threads: int | None = None, imitation: ImitationRegularizer | None = None) -> TrainResult:
+          update_threads: int | None = None, imitation: ImitationRegularizer | None = None,
+          lr_anneal_steps: int = 0) -> TrainResult:
     """Train one method with SB3 PPO; resumable, with TensorBoard logs and checkpoints.
 
     Args:
@@ -777,6 +791,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
         critic_warmup: env steps during which only the critic is trained (``CriticWarmup``).
         critic_lr_scale: the critic's learning rate as a multiple of η(t) (not in the paper;
             for "ppo" through ``StockActorCriticPolicy``, SB3's stock network).
+        lr_anneal_steps: > 0 anneals η linearly to 0 at that many env steps
+            (``lr_anneal_factor``; the critic's and the imitation phase's rates with it).
 
     Returns:
         A ``TrainResult`` with the output paths and the printed summary.
@@ -823,6 +839,10 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                 "critic": critic, "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale}
     if imitation is not None:  # only then: runs without it resume from their checkpoints as before
         settings["imitation"] = imitation.settings()
+    if lr_anneal_steps < 0:
+        raise ValueError(f"lr_anneal_steps must be >= 0, got {lr_anneal_steps}")
+    if lr_anneal_steps > 0:  # likewise
+        settings["lr_anneal_steps"] = int(lr_anneal_steps)
     model = OrrPPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
                 n_epochs=n_epochs, gamma=gamma, seed=seed, device="cpu", verbose=verbose,
                 tensorboard_log=str(out / "tb"), policy_kwargs=policy_kwargs, **(ppo_kwargs or {}))
@@ -842,7 +862,7 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     start_steps = model.num_timesteps
 
     adaptive_cb = AdaptiveCallback(lr0, eps0, exploration=exploration, ent_k=ent_k, adaptive=adaptive,
-                                   start=adaptive_start)
+                                   start=adaptive_start, anneal_steps=lr_anneal_steps)
     stats_cb = EpisodeStatsCallback()
     ckpt_cb = WeightsCheckpoint(checkpoint_every, out / "checkpoints", net_config, settings=settings,
                                 adaptive=adaptive_cb, snapshot_every=snapshot_every,
@@ -898,7 +918,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
             "env": _env_name(env_id_or_factory), "env_kwargs": kwargs, "seed": seed,
             "n_envs": n_envs, "graph": graph if method != "ppo" else None, "adaptive": adaptive,
             "exploration": exploration, "lr0": lr0, "eps0": eps0, "gamma": gamma, "critic": critic,
-            "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale, "git_commit": commit,
+            "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale,
+            "lr_anneal_steps": int(lr_anneal_steps), "git_commit": commit,
             "command": command, "torch": torch.__version__,
             "adaptive_history": [list(h) for h in adaptive_cb.history[-50:]], **(extra_metadata or {})}
     if stopper.signum is not None:
@@ -973,6 +994,9 @@ def main(argv: list[str] | None = None) -> int:
                     help=f"eq 10's base exploration floor ε0 on the policy's σ (default {EPS0:g})")
     ap.add_argument("--target-kl", type=float, default=None,
                     help="stop a PPO update's epochs once the approximate KL exceeds this (SB3's target_kl)")
+    ap.add_argument("--lr-anneal", action="store_true",
+                    help="scale eq 10's η by 1 - t / --steps, to 0 at the end of the run (PPO's usual "
+                         "linear schedule; not in the paper)")
     ap.add_argument("--checkpoint-every", type=int, default=10_000,
                     help="env steps between training checkpoints (OUT/checkpoints/ppo_<steps>_steps.pt)")
     ap.add_argument("--snapshot-every", type=int, default=100_000,
@@ -1102,6 +1126,7 @@ def main(argv: list[str] | None = None) -> int:
           eps0=args.eps0, gamma=args.gamma,
           critic=args.critic, critic_warmup=args.critic_warmup, critic_lr_scale=args.critic_lr_scale,
           update_threads=args.update_threads, imitation=imitation,
+          lr_anneal_steps=args.steps if args.lr_anneal else 0,
           ppo_kwargs={"target_kl": args.target_kl} if args.target_kl is not None else None,
           env_kwargs=env_kwargs, resume=not args.no_resume, progress=not args.no_progress,
           command=command, init_policy=init_policy, extra_metadata={**(extra or {}), "git_commit": commit})
