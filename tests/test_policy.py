@@ -779,3 +779,4 @@ def test_lr_anneal_scales_eq10_eta_and_is_part_of_the_run(tmp_path):
     with pytest.raises(ValueError, match="lr_anneal_steps"):
         train(StubNavEnv, "orr", steps=256, seed=0, out_dir=tmp_path / "neg", n_envs=1, n_steps=128,
               batch_size=64, n_epochs=1, progress=False, lr_anneal_steps=-1)
+    assert not (tmp_path / "neg").exists()  # refused before any work

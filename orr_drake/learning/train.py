@@ -800,6 +800,8 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
     commit = git_commit()  # the code the run starts from (the tree may move on while it runs)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if lr_anneal_steps < 0:
+        raise ValueError(f"lr_anneal_steps must be >= 0, got {lr_anneal_steps}")
     out = Path(out_dir)
     (out / "checkpoints").mkdir(parents=True, exist_ok=True)
     (out / "monitor").mkdir(exist_ok=True)
@@ -839,8 +841,6 @@ def train(env_id_or_factory: str | Callable[..., gym.Env], method: str = "orr", 
                 "critic": critic, "critic_warmup": int(critic_warmup), "critic_lr_scale": critic_lr_scale}
     if imitation is not None:  # only then: runs without it resume from their checkpoints as before
         settings["imitation"] = imitation.settings()
-    if lr_anneal_steps < 0:
-        raise ValueError(f"lr_anneal_steps must be >= 0, got {lr_anneal_steps}")
     if lr_anneal_steps > 0:  # likewise
         settings["lr_anneal_steps"] = int(lr_anneal_steps)
     model = OrrPPO(policy, venv, learning_rate=lr0, n_steps=n_steps, batch_size=batch_size,
