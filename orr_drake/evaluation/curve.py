@@ -26,7 +26,6 @@ import csv
 import io
 import json
 import re
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,7 @@ from orr_drake.errors import OrrError
 from orr_drake.evaluation.harness import MethodSpec, check_episodes_and_seed, evaluate, read_episodes
 from orr_drake.evaluation.report import ci_cell, json_safe, summarize
 from orr_drake.evaluation.sweep import SWEEP_METRICS, plot_lines
-from orr_drake.fileio import atomic_write_text, write_json_atomic
+from orr_drake.fileio import atomic_write_bytes, atomic_write_text, write_json_atomic
 
 #: First validation seed: beyond every seed Table 1 (0–99), DAgger and PPO training (their
 #: episode seeds stay below ~2e8, resumed runs included) can reach.
@@ -116,10 +115,8 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
              "methods": {method: {key: [r[key] for r in rows] for key, _ in SWEEP_METRICS}}}
     chosen = select_point(rows)
     if chosen is not None:
-        src = out / "policies" / f"{chosen['steps']}.pt"
-        tmp = out / ".selected_policy.pt.tmp"
-        shutil.copyfile(src, tmp)
-        tmp.replace(out / "selected_policy.pt")
+        picked = out / "policies" / f"{chosen['steps']}.pt"
+        atomic_write_bytes(out / "selected_policy.pt", picked.read_bytes())
         curve["selected"] = chosen
         write_json_atomic(out / "selected.json", json_safe({**chosen, "rule": SELECTION_RULE,
                                                             "policy": "selected_policy.pt", **meta}))
