@@ -42,3 +42,11 @@ def test_writes_the_png_and_refuses_bad_input_with_status_2(tmp_path, capsys):
         msg = capsys.readouterr().err
         assert msg.startswith("curve_vs_eval: ") and msg.count("\n") == 1
     assert not (tmp_path / "q.png").exists()
+
+
+def test_tb_stretches_means_per_stretch_and_bad_run_is_status_2(tmp_path, capsys):
+    mod = runpy.run_path(str(SCRIPT.parent / "tb_stretches.py"))
+    series = [(0, 1.0), (99, 3.0), (100, 5.0), (250, 7.0)]
+    assert mod["stretch_means"](series, 100) == {0: 2.0, 1: 5.0, 2: 7.0}
+    assert mod["main"]([str(tmp_path / "none")]) == 2
+    assert capsys.readouterr().err.startswith("tb_stretches: RUN: ")

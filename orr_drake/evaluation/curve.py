@@ -147,10 +147,10 @@ def select_point(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
             "collision_pct": float(best["collision_pct"]["mean"])}
 
 
-def training_success(tb_dir: Path) -> list[tuple[int, float]]:
-    """``(steps, %)`` of the run's own training rollouts (SB3's ``rollout/success_rate``:
-    the last 100 training episodes, stochastic actions, training seeds) from its
-    TensorBoard logs, sorted; empty when there are none."""
+def tb_scalars(tb_dir: Path, tag: str) -> list[tuple[int, float]]:
+    """``(steps, value)`` of one TensorBoard scalar over every event file of a run's
+    ``tb/`` (each resumed part writes its own; a later file's value wins at equal steps),
+    sorted; empty when there are none."""
     files = sorted(tb_dir.glob("*/events.out.tfevents.*")) if tb_dir.is_dir() else []
     if not files:
         return []
@@ -160,9 +160,16 @@ def training_success(tb_dir: Path) -> list[tuple[int, float]]:
     for f in files:
         acc = EventAccumulator(str(f), size_guidance={"scalars": 0})
         acc.Reload()
-        if "rollout/success_rate" in acc.Tags().get("scalars", []):
-            points.update({int(e.step): 100.0 * float(e.value) for e in acc.Scalars("rollout/success_rate")})
+        if tag in acc.Tags().get("scalars", []):
+            points.update({int(e.step): float(e.value) for e in acc.Scalars(tag)})
     return sorted(points.items())
+
+
+def training_success(tb_dir: Path) -> list[tuple[int, float]]:
+    """``(steps, %)`` of the run's own training rollouts (SB3's ``rollout/success_rate``:
+    the last 100 training episodes, stochastic actions, training seeds) from its
+    TensorBoard logs, sorted; empty when there are none."""
+    return [(steps, 100.0 * value) for steps, value in tb_scalars(tb_dir, "rollout/success_rate")]
 
 
 def _at(series: list[tuple[int, float]], steps: int) -> float:
@@ -234,4 +241,4 @@ def _tensorboard(where: Path, rows: list[dict[str, Any]]) -> None:
 
 
 __all__ = ["SELECTION_RULE", "VALIDATION_SEED", "evaluation_done", "learning_curve", "pick_checkpoints",
-           "select_point", "training_success"]
+           "select_point", "tb_scalars", "training_success"]
