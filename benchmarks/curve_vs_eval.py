@@ -46,13 +46,11 @@ def read_eval(path: Path, only: str | None = None, steps: int = 0) -> list[tuple
     counts: dict[int, list[int]] = {}
     with path.open() as f:
         for r in csv.DictReader(f):
-            m = re.fullmatch(r"s(\d+)", r["method"]) if only is None else None
-            if only is not None and r["method"] == only:
-                c = counts.setdefault(steps, [0, 0])
-                c[0] += int(r["collision"])
-                c[1] += 1
-            elif m:
-                c = counts.setdefault(int(m.group(1)), [0, 0])
+            m = re.fullmatch(r"s(\d+)", r["method"])
+            key = (steps if r["method"] == only else None) if only is not None else (
+                int(m.group(1)) if m else None)
+            if key is not None:
+                c = counts.setdefault(key, [0, 0])
                 c[0] += int(r["collision"])
                 c[1] += 1
     return [(s, k, n) for s, (k, n) in sorted(counts.items())]
