@@ -246,8 +246,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if bad or not sections:
         raise OrrError(f"--sections: unknown section(s) {', '.join(bad) or '(none)'}; "
                        f"expected a comma-separated subset of {','.join(SECTIONS)}")
+    if args.policy:
+        if not {"decision", "loop"} & set(sections):
+            raise OrrError("--policy: only the decision and loop sections load a policy; "
+                           f"got --sections {','.join(sections)}")
+        from orr_drake.policy.checkpoint import load_policy
+
+        if not Path(args.policy).is_file():
+            raise OrrError(f"--policy: no policy checkpoint at '{args.policy}'")
+        _, meta = load_policy(args.policy, init_weights=False)  # one line for a bad file, before any work
+        if meta.get("method", "orr") != "orr":
+            raise OrrError(f"--policy: {args.policy} is a '{meta.get('method')}' policy; "
+                           "expected one of the orr network")
     _check_writable("--json", args.json)
-    results = run_benchmarks(ticks=args.ticks, sections=sections, training_steps=args.training_steps)
+    results = run_benchmarks(ticks=args.ticks, sections=sections, training_steps=args.training_steps,
+                             policy=args.policy)
     if args.json:
         write_json_atomic(args.json, results)
     return 0
@@ -571,6 +584,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="comma-separated subset of world,perception,planning,decision,loop,startup,training")
     be.add_argument("--training-steps", type=int, default=1024,
                     help="PPO steps of the training-throughput figure (uses 2 processes)")
+    be.add_argument("--policy", metavar="FILE",
+                    help="the orr policy.pt that the decision and loop figures load "
+                         "(default: the shipped indoor_dynamic one)")
     be.set_defaults(func=cmd_bench)
     return parser
 

@@ -35,6 +35,37 @@ def test_bench_cli_rejects_unknown_sections(capsys):
     assert "\n" not in err and "nope" in err
 
 
+def test_bench_policy_reaches_the_decision_and_loop_figures(monkeypatch, tmp_path):
+    """``orr-nav bench --policy FILE`` times that checkpoint: the decision figures and the
+    loop's ``orr`` episode load it (not the shipped one), and the JSON names it."""
+    import json as _json
+
+    import orr_drake.bench.decision as decision
+    import orr_drake.bench.loop as loop
+    from orr_drake.cli import main
+
+    chosen = Path(__file__).resolve().parents[1] / "models" / "orr_indoor_dynamic" / "policy.pt"
+    seen: list = []
+    def fake_decision(n, ticks, policy, **kw):
+        seen.append(("decision", policy))
+        return {"total": {"median_ms": 1.0, "p99_ms": 1.0}, "tracks": n, "graph_nodes": n + 2,
+                **{s: {"median_ms": 0.1, "p99_ms": 0.1} for s in decision.STAGES}}
+
+    monkeypatch.setattr(decision, "bench_decision", fake_decision)
+    monkeypatch.setattr(loop, "bench_episode", lambda method, policy=None: seen.append((method, policy))
+                        or {"steps": 1, "tick_ms": 1.0, "first_tick_ms": 1.0, "build_s": 0.1})
+    monkeypatch.setattr(loop, "bench_env", lambda: {"reset_median_ms": 3.0, "reset_layout_median_ms": 1.0,
+                                                    "reset_plan_median_ms": 1.0, "step_ms": 1.0,
+                                                    "steps_per_s": 1000.0})
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--sections", "decision,loop", "--ticks", "10", "--policy", str(chosen),
+                 "--json", str(out)]) == 0
+    assert {p for k, p in seen if k == "decision"} == {chosen}
+    assert ("orr", str(chosen)) in seen and ("classical", None) in seen
+    data = _json.loads(out.read_text())
+    assert data["decision"]["policy"] == str(chosen) and data["loop"]["policy"] == str(chosen)
+
+
 def test_bench_episode_reports_a_whole_episode():
     from orr_drake.bench.loop import bench_episode
 

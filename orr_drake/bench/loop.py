@@ -5,6 +5,7 @@ reset and step times (the targets of the fast-loop issue: ≤ 4 ms a tick for a 
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -19,17 +20,21 @@ from orr_drake.plants.layout import generate_layout
 from orr_drake.systems.monitor import RUNNING
 
 
-def bench_episode(method: str, scenario: str = "indoor_dynamic", seed: int = 92) -> dict[str, Any]:
+def bench_episode(method: str, scenario: str = "indoor_dynamic", seed: int = 92,
+                  policy: str | Path | None = None) -> dict[str, Any]:
     """One whole episode of ``method``: build time, the first tick (which traces a policy
     network), and the mean wall per simulated tick over the rest (world, sensors,
     perception, method, monitor: everything ``simulate`` steps).
+
+    ``policy``: a learned method's checkpoint (default: its shipped one).
 
     ``indoor_dynamic`` seed 92 is the shortest ``orr`` success of the published Table 1
     (343 ticks), so every method drives a real route there.
     """
     cfg = load_scenario(scenario)
     t0 = time.perf_counter()
-    nav = build_navigation_diagram(cfg, method=method, seed=seed)
+    nav = build_navigation_diagram(cfg, method=method, seed=seed,
+                                   method_kwargs={"policy": str(policy)} if policy else None)
     sim = Simulator(nav.diagram)
     status = nav.diagram.GetOutputPort("status")
 

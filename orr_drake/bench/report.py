@@ -47,8 +47,14 @@ SECTIONS = ("world", "perception", "planning", "decision", "loop", "startup", "t
 
 
 def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
-                   sections: tuple[str, ...] = SECTIONS, training_steps: int = 1024) -> dict:
-    """Run the benchmarks of ``sections``, print a report and return the figures."""
+                   sections: tuple[str, ...] = SECTIONS, training_steps: int = 1024,
+                   policy: str | Path | None = None) -> dict:
+    """Run the benchmarks of ``sections``, print a report and return the figures.
+
+    ``policy``: the ``orr`` checkpoint that the decision figures and the loop's ``orr``
+    episode load (default: the shipped ``indoor_dynamic`` one), to time a policy before it
+    ships; the figures name its file.
+    """
     unknown = [s for s in sections if s not in SECTIONS]
     if unknown:
         raise ValueError(f"unknown benchmark sections {unknown}; expected some of {', '.join(SECTIONS)}")
@@ -58,9 +64,9 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
     if any(s in sections for s in ("world", "perception", "planning")):
         out.update(_run_core_benchmarks(ticks, printer, pin, sections))
     if "decision" in sections:
-        out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer)
+        out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer, policy)
     if "loop" in sections:
-        out["loop"] = _run_loop_benchmark(printer, out.get("reference_tick"))
+        out["loop"] = _run_loop_benchmark(printer, out.get("reference_tick"), policy)
     if "startup" in sections:
         out["startup"] = _run_startup_benchmark(printer)
     if "training" in sections and training_steps > 0:
@@ -70,14 +76,16 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
     return out
 
 
-def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
+def _run_decision_benchmark(ticks: int, printer: Callable[[str], None],
+                            chosen: str | Path | None = None) -> dict:
     from orr_drake.bench.decision import STAGES, bench_decision  # torch: only for this section
 
     shipped = shipped_policy("orr", "indoor_dynamic")
-    policy = shipped if shipped.is_file() else None
-    printer(f"decision response (issue 5): sensors' outputs -> wheel command, one tick, "
-            f"{'shipped orr policy' if policy else 'orr network with random weights'}")
-    figures = {}
+    policy = Path(chosen) if chosen else (shipped if shipped.is_file() else None)
+    which = (f"orr policy {policy}" if chosen else "shipped orr policy" if policy
+             else "orr network with random weights")
+    printer(f"decision response (issue 5): sensors' outputs -> wheel command, one tick, {which}")
+    figures: dict = {"policy": str(policy) if policy else None}
     for n in (10, 60, 200):
         f = bench_decision(n, ticks, policy)
         figures[str(n)] = f
@@ -103,15 +111,16 @@ def _run_decision_benchmark(ticks: int, printer: Callable[[str], None]) -> dict:
 TRACK_WINDOW_M = 3.0
 
 
-def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None) -> dict:
+def _run_loop_benchmark(printer: Callable[[str], None], ref: dict | None,
+                        policy: str | Path | None = None) -> dict:
     from orr_drake.bench.loop import bench_env, bench_episode  # torch: only for this section
 
     ref = ref or bench_reference_tick(200)
     r = ref["median_ms"]
     printer(f"fast loop: whole episodes on indoor_dynamic seed 92 (reference tick {r:.4f} ms)")
-    figures: dict = {"reference_tick": ref, "episodes": {}}
+    figures: dict = {"reference_tick": ref, "episodes": {}, "policy": str(policy) if policy else None}
     for method in ("classical", "orr"):
-        f = bench_episode(method)
+        f = bench_episode(method, policy=policy if method == "orr" else None)
         figures["episodes"][method] = f
         met = "met" if f["tick_ms"] <= 4.0 else "NOT met"
         goal = "" if method != "orr" else f" | target <= 4 ms: {met}"
