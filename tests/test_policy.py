@@ -273,6 +273,19 @@ def test_a_resumed_run_meets_new_episodes(tmp_path):
     assert [s for s in SeedRecordingEnv.seeds if s is not None] == [5 + RESUME_SEED_OFFSET + 64]
 
 
+def test_same_seed_trains_bit_identical_weights(tmp_path):
+    # On one machine a run is reproducible to the bit (rollouts, minibatch order, Adam);
+    # across CPUs the float kernels may differ (docs/results/long_runs/README.md).
+    kw = dict(seed=7, n_envs=1, n_steps=64, batch_size=32, n_epochs=2, checkpoint_every=64, progress=False)
+    runs = [train(StubNavEnv, "orr", steps=128, out_dir=tmp_path / name, **kw) for name in ("a", "b")]
+    a, b = (torch.load(r.policy_path, weights_only=True)["state_dict"] for r in runs)
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    other = train(StubNavEnv, "orr", steps=128, out_dir=tmp_path / "c", **{**kw, "seed": 8})
+    c = torch.load(other.policy_path, weights_only=True)["state_dict"]
+    assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
 def test_resume_refuses_a_checkpoint_of_another_network(tmp_path):
     train(StubNavEnv, "orr", steps=128, seed=0, out_dir=tmp_path, n_envs=1, n_steps=64, batch_size=32,
           n_epochs=1, checkpoint_every=64, progress=False)
