@@ -136,7 +136,7 @@ def test_loop_report_prints_the_reset_split(monkeypatch):
     from orr_drake.bench import loop, report
 
     episode = {"steps": 10, "tick_ms": 5.0, "first_tick_ms": 300.0, "build_s": 0.1}
-    monkeypatch.setattr(loop, "bench_episode", lambda method: dict(episode))
+    monkeypatch.setattr(loop, "bench_episode", lambda method, policy=None: dict(episode))
     monkeypatch.setattr(loop, "bench_env", lambda: {"reset_median_ms": 70.0, "reset_layout_median_ms": 12.0,
                                                     "reset_plan_median_ms": 8.0, "step_ms": 6.0,
                                                     "steps_per_s": 166.7})
