@@ -58,20 +58,14 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    """``torch.save`` to a temp file next to ``path``, then rename (readable like any other
-    result file); a failure leaves an existing checkpoint untouched."""
+    """``torch.save`` written through ``atomic_write_bytes`` (readable like any other result
+    file); a failure leaves an existing checkpoint untouched. Serialised in memory first:
+    ``torch.save`` names its archive after the file it writes, so saving straight to a
+    random temp file gave the same weights different bytes (and SHA-256) at every save."""
+    import io
+
     import torch
 
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -19,6 +20,7 @@ from orr_drake.errors import OrrError  # noqa: E402
 from orr_drake.evaluation.curve import SELECTION_RULE, learning_curve, pick_checkpoints, select_point  # noqa: E402
 from orr_drake.learning.train import export_checkpoint_policy, train  # noqa: E402
 from orr_drake.policy.checkpoint import load_policy  # noqa: E402
+from orr_drake.provenance import file_digest  # noqa: E402
 
 
 def test_pick_checkpoints_takes_the_first_at_or_after_each_multiple(tmp_path):
@@ -54,6 +56,15 @@ def test_curve_of_a_tiny_run(tmp_path):
     chosen = json.loads((out / "selected.json").read_text())
     assert chosen["steps"] in (128, 256) and chosen["rule"] == SELECTION_RULE
     assert chosen["steps"] == select_point(curve_rows(rows))["steps"]
+    # selected.json is the selected policy's metadata: the run's seed, command and commit,
+    # the checkpoint's training wall and the file's digest.
+    run_meta = json.loads((run / "metadata.json").read_text())
+    assert chosen["training"]["seed"] == run_meta["seed"] == 0
+    assert chosen["training"]["command"] == run_meta["command"]
+    assert chosen["training"]["git_commit"] == run_meta["git_commit"]
+    assert chosen["training_wall_time_s"] == pytest.approx(
+        float(next(r["wall_time_s"] for r in rows if int(r["steps"]) == chosen["steps"])), abs=0.06)
+    assert chosen["sha256"] == file_digest(out / "selected_policy.pt")
     load_policy(out / "selected_policy.pt")  # weights only
     picked = out / "policies" / f"{chosen['steps']}.pt"
     assert (out / "selected_policy.pt").read_bytes() == picked.read_bytes()
@@ -156,3 +167,37 @@ def test_training_success_is_read_from_the_runs_tensorboard(tmp_path):
     assert series == [(1024, 25.0), (2048, 50.0), (3072, 75.0)]
     assert _at(series, 2500) == 50.0 and _at(series, 0) != _at(series, 0)  # NaN for the warm start
     assert training_success(tmp_path / "nowhere") == []
+
+
+def test_a_rerun_keeps_an_evaluated_selected_policy_with_the_same_weights(tmp_path):
+    # The evaluation that judged selected_policy.pt recorded its SHA-256; a rerun of the
+    # curve (new points, provenance backfilled) must not rewrite the same weights as new bytes.
+    from orr_drake.policy.checkpoint import same_checkpoint
+
+    run = tmp_path / "run"
+    train(StubNavEnv, "orr", steps=256, seed=0, out_dir=run, n_envs=1, n_steps=128, batch_size=64,
+          n_epochs=1, checkpoint_every=128, progress=False)
+    scen = str(_short_corridor(tmp_path))
+    out = tmp_path / "curve"
+    quiet = dict(every=128, episodes=1, seed=10**9, workers=1, progress=False, log=lambda *_: None)
+    learning_curve(run, scen, "orr", out, **quiet)
+    selected = out / "selected_policy.pt"
+    # the same payload in other bytes, as files saved before stable archive names
+    payload = torch.load(selected, weights_only=True)
+    torch.save(payload, tmp_path / "other_name.pt")
+    old = (tmp_path / "other_name.pt").read_bytes()
+    assert old != selected.read_bytes() and same_checkpoint(tmp_path / "other_name.pt", selected)
+    selected.write_bytes(old)
+    learning_curve(run, scen, "orr", out, **quiet)
+    assert selected.read_bytes() == old
+    assert json.loads((out / "selected.json").read_text())["sha256"] == file_digest(selected)
+    # different weights are replaced
+    state = payload["state_dict"]
+    payload["state_dict"] = {k: v + 1 if v.is_floating_point() else v for k, v in state.items()}
+    torch.save(payload, selected)
+    picked = out / "policies" / f"{json.loads((out / 'selected.json').read_text())['steps']}.pt"
+    assert not same_checkpoint(selected, picked)
+    learning_curve(run, scen, "orr", out, **quiet)
+    chosen = json.loads((out / "selected.json").read_text())
+    assert selected.read_bytes() == (out / "policies" / f"{chosen['steps']}.pt").read_bytes()
+    assert not same_checkpoint(selected, tmp_path / "missing.pt")

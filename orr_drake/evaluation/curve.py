@@ -17,7 +17,9 @@ success after the warm start, ties to the fewest collisions, then to the longer 
 ``selected.json`` and copies that point's policy to ``selected_policy.pt``: early stopping on
 the validation seeds, the same rule for every run, so that a run which passes through a
 better policy than the one it ends with can ship that one — judged afterwards on the
-evaluation seeds like any other.
+evaluation seeds like any other. ``selected.json`` is that policy's metadata, as a run's
+``metadata.json`` is its endpoint's (``selection_provenance``): the steps and training wall
+at that checkpoint, the file's SHA-256 prefix, and the run's seed, command and commit.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from orr_drake.evaluation.harness import MethodSpec, check_episodes_and_seed, ev
 from orr_drake.evaluation.report import ci_cell, json_safe, summarize
 from orr_drake.evaluation.sweep import SWEEP_METRICS, plot_lines
 from orr_drake.fileio import atomic_write_bytes, atomic_write_text, write_json_atomic
+from orr_drake.provenance import file_digest
 
 #: First validation seed: beyond every seed Table 1 (0–99), DAgger and PPO training (their
 #: episode seeds stay below ~2e8, resumed runs included) can reach.
@@ -71,6 +74,7 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
     network config of the run's ``policy.pt`` (or ``init``)."""
     from orr_drake.learning.dqn import export_dqn_checkpoint_policy
     from orr_drake.learning.train import export_checkpoint_policy
+    from orr_drake.policy.checkpoint import same_checkpoint
 
     check_episodes_and_seed(episodes, seed)
     if isinstance(every, bool) or not isinstance(every, int) or every < 1:
@@ -116,10 +120,13 @@ def learning_curve(run_dir: str | Path, scenario: str, method: str, out_dir: str
     chosen = select_point(rows)
     if chosen is not None:
         picked = out / "policies" / f"{chosen['steps']}.pt"
-        atomic_write_bytes(out / "selected_policy.pt", picked.read_bytes())
+        if not same_checkpoint(out / "selected_policy.pt", picked):  # an evaluated file stays as it is
+            atomic_write_bytes(out / "selected_policy.pt", picked.read_bytes())
         curve["selected"] = chosen
-        write_json_atomic(out / "selected.json", json_safe({**chosen, "rule": SELECTION_RULE,
-                                                            "policy": "selected_policy.pt", **meta}))
+        wall = next(r["wall_time_s"] for r in rows if r["steps"] == chosen["steps"])
+        write_json_atomic(out / "selected.json", json_safe({
+            **chosen, "rule": SELECTION_RULE, "policy": "selected_policy.pt", **meta,
+            **selection_provenance(run, out / "selected_policy.pt", wall)}))
     write_json_atomic(out / "summary.json", json_safe(curve))
     atomic_write_text(out / "curve.csv", _csv(rows))
     atomic_write_text(out / "summary.md", _markdown(curve, rows))
@@ -145,6 +152,23 @@ def select_point(rows: Sequence[dict[str, Any]]) -> dict[str, Any] | None:
     best = max(trained, key=lambda r: (r["success_pct"]["mean"], -r["collision_pct"]["mean"], r["steps"]))
     return {"steps": int(best["steps"]), "success_pct": float(best["success_pct"]["mean"]),
             "collision_pct": float(best["collision_pct"]["mean"])}
+
+
+#: The keys of a run's ``metadata.json`` that say how its checkpoints were trained (the same
+#: for every checkpoint of the run; its end-of-run figures are not copied).
+TRAINING_KEYS = ("seed", "command", "git_commit", "init_policy", "env_kwargs", "graph", "n_envs", "torch")
+
+
+def selection_provenance(run: Path, policy: Path, wall_time_s: float) -> dict[str, Any]:
+    """What ``selected.json`` records of the selected policy beyond the curve: its training
+    wall at that checkpoint (s; as the checkpoint stored it), its file's SHA-256 prefix
+    (``provenance.file_digest``) and, where the run has a ``metadata.json``, the run's
+    ``TRAINING_KEYS`` under ``training`` (a resumed run's ``command`` resumes the same run;
+    its ``git_commit`` is the last part's)."""
+    found = run / "metadata.json"
+    run_meta = json.loads(found.read_text(encoding="utf-8")) if found.is_file() else {}
+    return {"training_wall_time_s": wall_time_s, "sha256": file_digest(policy),
+            "training": {k: run_meta[k] for k in TRAINING_KEYS if k in run_meta} or None}
 
 
 def tb_scalars(tb_dir: Path, tag: str) -> list[tuple[int, float]]:
@@ -240,5 +264,5 @@ def _tensorboard(where: Path, rows: list[dict[str, Any]]) -> None:
         writer.close()
 
 
-__all__ = ["SELECTION_RULE", "VALIDATION_SEED", "evaluation_done", "learning_curve", "pick_checkpoints",
-           "select_point", "tb_scalars", "training_success"]
+__all__ = ["SELECTION_RULE", "TRAINING_KEYS", "VALIDATION_SEED", "evaluation_done", "learning_curve",
+           "pick_checkpoints", "select_point", "selection_provenance", "tb_scalars", "training_success"]

@@ -135,3 +135,27 @@ def check_state_dict(path: str | Path, module: nn.Module, state: dict[str, Any],
         what.append(f"{len(shapes)} shape mismatches (e.g. {shapes[0]})")
     net = f"policy={config.get('policy')!r}, features={config.get('features_kwargs', {})}"
     raise OrrError(f"{path}: field 'state_dict' does not fit the network ({net}): " + "; ".join(what))
+
+
+def same_checkpoint(a: str | Path, b: str | Path) -> bool:
+    """Whether two checkpoint files hold the same payload: equal keys, equal non-tensor
+    values (format, config) and bit-equal tensors, whatever their bytes (files saved before
+    ``fileio.atomic_torch_save`` wrote stable bytes name their archive after a random temp
+    file). False where either is missing or unreadable."""
+    def load(path: str | Path) -> Any:
+        try:
+            return torch.load(path, map_location="cpu", weights_only=True)
+        except (OSError, RuntimeError, ValueError, EOFError):
+            return None
+
+    def equal(x: Any, y: Any) -> bool:
+        if isinstance(x, torch.Tensor) or isinstance(y, torch.Tensor):
+            return (isinstance(x, torch.Tensor) and isinstance(y, torch.Tensor) and x.dtype == y.dtype
+                    and x.shape == y.shape and torch.equal(x, y))
+        if isinstance(x, dict) and isinstance(y, dict):
+            return x.keys() == y.keys() and all(equal(x[k], y[k]) for k in x)
+        return type(x) is type(y) and x == y
+
+    first, second = load(a), load(b)
+    return first is not None and second is not None and equal(first, second)
+
