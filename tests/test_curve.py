@@ -201,3 +201,19 @@ def test_a_rerun_keeps_an_evaluated_selected_policy_with_the_same_weights(tmp_pa
     chosen = json.loads((out / "selected.json").read_text())
     assert selected.read_bytes() == (out / "policies" / f"{chosen['steps']}.pt").read_bytes()
     assert not same_checkpoint(selected, tmp_path / "missing.pt")
+
+
+def test_same_checkpoint_compares_payloads_not_bytes(tmp_path):
+    from orr_drake.policy.checkpoint import same_checkpoint
+
+    base = {"format": "f", "config": {"sizes": [8, 90]}, "state_dict": {"w": torch.ones(2)},
+            "extra": [torch.zeros(1), 3]}
+    torch.save(base, tmp_path / "a.pt")
+    torch.save(base, tmp_path / "b_other_name.pt")
+    assert same_checkpoint(tmp_path / "a.pt", tmp_path / "b_other_name.pt")
+    for change in ({"extra": [torch.ones(1), 3]}, {"config": {"sizes": [8, 91]}},
+                   {"state_dict": {"w": torch.ones(2, dtype=torch.float64)}}):
+        torch.save({**base, **change}, tmp_path / "c.pt")
+        assert not same_checkpoint(tmp_path / "a.pt", tmp_path / "c.pt"), change
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    assert not same_checkpoint(tmp_path / "a.pt", tmp_path / "bad.pt")

@@ -145,7 +145,7 @@ def same_checkpoint(a: str | Path, b: str | Path) -> bool:
     def load(path: str | Path) -> Any:
         try:
             return torch.load(path, map_location="cpu", weights_only=True)
-        except (OSError, RuntimeError, ValueError, EOFError):
+        except Exception:  # as in load_policy: any unreadable file is unreadable, whatever torch raises
             return None
 
     def equal(x: Any, y: Any) -> bool:
@@ -154,8 +154,9 @@ def same_checkpoint(a: str | Path, b: str | Path) -> bool:
                     and x.shape == y.shape and torch.equal(x, y))
         if isinstance(x, dict) and isinstance(y, dict):
             return x.keys() == y.keys() and all(equal(x[k], y[k]) for k in x)
+        if isinstance(x, (list, tuple)) and isinstance(y, (list, tuple)):  # may hold tensors
+            return type(x) is type(y) and len(x) == len(y) and all(map(equal, x, y))
         return type(x) is type(y) and x == y
 
     first, second = load(a), load(b)
     return first is not None and second is not None and equal(first, second)
-
