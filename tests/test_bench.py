@@ -177,6 +177,42 @@ def test_shipped_training_names_each_kind_of_step(tmp_path):
     assert shipped["orr/indoor_dynamic"]["steps"] == 1000448
 
 
+def test_shipped_selected_checkpoint_counts_its_own_steps_and_wall(tmp_path):
+    """A curve's selected point ships with the steps and training wall its checkpoint stored
+    (selected.json), not the run's endpoint figures, on top of a warm start under runs/."""
+    import json
+
+    from orr_drake.bench.report import checkpoint_training, shipped_training
+
+    def folder(name, meta, policy="policy.pt"):
+        (tmp_path / name).mkdir(parents=True, exist_ok=True)
+        (tmp_path / name / policy).write_bytes(b"")
+        (tmp_path / name / "metadata.json").write_text(json.dumps(meta))
+
+    folder("runs/warm", {"method": "orr", "steps": 0,
+                         "imitation": {"env_steps": 42989, "wall_time_s": 600.0}})
+    folder("runs/long", {"method": "orr", "steps": 1000448, "wall_time_total_s": 9000.0,
+                         "init_policy": "models/runs/warm/policy.pt"})
+    (tmp_path / "runs/long/curve").mkdir()
+    (tmp_path / "runs/long/curve/selected_policy.pt").write_bytes(b"")
+    (tmp_path / "runs/long/curve/selected.json").write_text(json.dumps(
+        {"policy": "selected_policy.pt", "steps": 204800, "training_wall_time_s": 1200.0}))
+    (tmp_path / "shipped.yaml").write_text(
+        "orr:\n  outdoor_semistructured: runs/long/curve/selected_policy.pt\n"
+        "no_orr:\n  outdoor_semistructured: runs/long/policy.pt\n")
+    picked = checkpoint_training(tmp_path / "runs/long/curve/selected_policy.pt")
+    assert picked["steps"] == 204800 and picked["wall_time_s"] == 1200.0
+    assert picked["init_policy"] == "models/runs/warm/policy.pt"  # the run's metadata underneath
+    shipped, lines = shipped_training(tmp_path)
+    assert shipped["orr/outdoor_semistructured"] == {
+        "wall_time_s": 1800.0, "steps": 204800, "imitation_steps": 42989,
+        "path": "runs/long/curve/selected_policy.pt"}
+    # The endpoint of the same run: the run's whole wall, the same warm start.
+    assert shipped["no_orr/outdoor_semistructured"]["wall_time_s"] == 9600.0
+    line = next(x for x in lines if x.startswith("  shipped orr on outdoor_semistructured"))
+    assert "30.0 min" in line and "42989 DAgger env steps + 204800 PPO steps" in line
+
+
 def _benchmark(name: str):
     import importlib.util
 

@@ -159,12 +159,51 @@ def _training_steps(meta: dict, dagger_steps: int | None) -> str:
     return f"{dagger_steps or 0} DAgger env steps + {meta.get('steps')} PPO steps"
 
 
+def checkpoint_training(path: Path) -> dict:
+    """How the checkpoint at ``path`` was trained: its run's ``metadata.json`` with ``steps``
+    and ``wall_time_s`` taken at that checkpoint. A run's endpoint (``metadata.json`` beside
+    it) counts the run's whole training wall over its restarts; a curve's selected point
+    (``selected.json`` beside it, naming it: ``evaluation.curve``) its steps and the training
+    wall its checkpoint stored, on top of the run's ``metadata.json`` one folder up."""
+    selected = path.parent / "selected.json"
+    if selected.is_file():
+        pick = json.loads(selected.read_text())
+        if pick.get("policy") == path.name:
+            run_meta = path.parent.parent / "metadata.json"
+            meta = (json.loads(run_meta.read_text()) if run_meta.is_file()
+                    else dict(pick.get("training") or {}))
+            return {**meta, "steps": pick.get("steps"), "selected_from": str(selected),
+                    "wall_time_s": float(pick.get("training_wall_time_s") or 0.0)}
+    meta = json.loads((path.parent / "metadata.json").read_text())
+    return {**meta, "wall_time_s": float(meta.get("wall_time_total_s") or meta.get("wall_time_s") or 0.0)}
+
+
+def _warm_start(meta: dict, models_dir: Path) -> dict:
+    """The DAgger steps and whole wall time (s, its own steps' included) of the warm start
+    ``meta["init_policy"]`` names (a path relative to the repository root, as the train
+    command took it), from its folder's ``metadata.json``; empty where there is none."""
+    init = meta.get("init_policy")
+    if not init:
+        return {}
+    rel = Path(init)
+    # A path under models/ is read under ``models_dir``, so that a copy of models/ elsewhere works.
+    found = (Path(models_dir) / rel.relative_to("models") if rel.parts[:1] == ("models",)
+             else Path(models_dir).parent / rel).parent / "metadata.json"
+    if not found.is_file():
+        return {}
+    meta = json.loads(found.read_text())
+    imitation = meta.get("imitation") or {}
+    return {"imitation_steps": imitation.get("env_steps"),
+            "wall_time_s": float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)}
+
+
 def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
     """What each policy under ``models_dir`` cost to train, from its ``metadata.json``:
     figures and the report's lines. The folders ``<method>_<scenario>/`` (DAgger + PPO
     steps, or demonstrations + DQN steps for ``dqn_slam``), then the default checkpoints of
-    ``shipped.yaml`` (keyed ``method/scenario``: their PPO or DQN steps on top of the warm
-    start their run began from, the warm start's DAgger steps and wall time included)."""
+    ``shipped.yaml`` (keyed ``method/scenario``: their PPO or DQN steps at that checkpoint
+    (``checkpoint_training``) on top of the warm start their run began from, the warm
+    start's DAgger steps and wall time included)."""
     shipped, lines = {}, []
     for meta_path in sorted(Path(models_dir).glob("*/metadata.json")):
         meta = json.loads(meta_path.read_text())
@@ -175,10 +214,9 @@ def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
         how = _training_steps(meta, imitation.get("env_steps"))
         lines.append(f"  folder {meta_path.parent.name}: trained in {total / 60:.1f} min ({how})")
     for (method, scenario), path in sorted(shipped_entries(Path(models_dir)).items()):
-        meta = json.loads((path.parent / "metadata.json").read_text())
-        own = float(meta.get("wall_time_total_s") or meta.get("wall_time_s") or 0.0)
-        warm = shipped.get(Path(meta["init_policy"]).parent.name, {}) if meta.get("init_policy") else {}
-        total = own + float(warm.get("wall_time_s") or 0.0)
+        meta = checkpoint_training(path)
+        warm = _warm_start(meta, Path(models_dir))
+        total = meta["wall_time_s"] + float(warm.get("wall_time_s") or 0.0)
         rel = path.relative_to(Path(models_dir))
         how = _training_steps(meta, warm.get("imitation_steps"))
         shipped[f"{method}/{scenario}"] = {"wall_time_s": total, "steps": meta.get("steps"),
