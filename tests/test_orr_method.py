@@ -108,3 +108,31 @@ def test_every_entry_of_the_repositorys_shipped_yaml_exists():
 
     for (method, scenario), path in shipped_entries(MODELS_DIR).items():
         assert path.is_file() and path.is_relative_to(MODELS_DIR), (method, scenario, path)
+
+
+def test_every_shipped_checkpoint_loads_as_a_drake_system_weights_only():
+    """Each default policy of ``models/shipped.yaml`` builds its Drake system (both loaders
+    read with ``weights_only=True``) and answers a fixed input with a finite command; the
+    near-encoding runs carry their scan encoding into the system."""
+    import numpy as np
+
+    from orr_drake.paths import MODELS_DIR, shipped_entries
+    from orr_drake.policy.dqn import DqnPolicySystem
+    from orr_drake.policy.system import PolicySystem
+
+    entries = shipped_entries(MODELS_DIR)
+    assert entries
+    for (method, scenario), path in entries.items():
+        system = (DqnPolicySystem(path, -0.3, 1.0, 1.5) if method == "dqn_slam"
+                  else PolicySystem(path, trace=False))
+        context = system.CreateDefaultContext()
+        for i in range(system.num_input_ports()):
+            port = system.get_input_port(i)
+            if port.get_data_type().name == "kVectorValued":
+                port.FixValue(context, np.zeros(port.size()))
+            else:
+                port.FixValue(context, system.empty_graph_obs())
+        command = system.get_output_port(0).Eval(context)
+        assert command.shape == (2,) and np.all(np.isfinite(command)), (method, scenario)
+        if method != "dqn_slam" and "near1" in str(path):
+            assert system.scan_near_scale == 1.0, (method, scenario)
