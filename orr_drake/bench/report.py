@@ -189,9 +189,11 @@ def _warm_start(meta: dict, models_dir: Path) -> dict:
     # A path under models/ is read under ``models_dir``, so that a copy of models/ elsewhere works.
     found = (Path(models_dir) / rel.relative_to("models") if rel.parts[:1] == ("models",)
              else Path(models_dir).parent / rel).parent / "metadata.json"
-    if not found.is_file():
-        return {}
-    meta = json.loads(found.read_text())
+    return _own_training(json.loads(found.read_text())) if found.is_file() else {}
+
+
+def _own_training(meta: dict) -> dict:
+    """A run's DAgger env steps and its whole wall (s): its own steps' wall plus its DAgger's."""
     imitation = meta.get("imitation") or {}
     return {"imitation_steps": imitation.get("env_steps"),
             "wall_time_s": float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)}
@@ -207,11 +209,11 @@ def shipped_training(models_dir: Path) -> tuple[dict, list[str]]:
     shipped, lines = {}, []
     for meta_path in sorted(Path(models_dir).glob("*/metadata.json")):
         meta = json.loads(meta_path.read_text())
-        imitation = meta.get("imitation") or {}
-        total = float(meta.get("wall_time_s") or 0.0) + float(imitation.get("wall_time_s") or 0.0)
+        own = _own_training(meta)
+        total = own["wall_time_s"]
         shipped[meta_path.parent.name] = {"wall_time_s": total, "ppo_steps": meta.get("steps"),
-                                          "imitation_steps": imitation.get("env_steps")}
-        how = _training_steps(meta, imitation.get("env_steps"))
+                                          "imitation_steps": own["imitation_steps"]}
+        how = _training_steps(meta, own["imitation_steps"])
         lines.append(f"  folder {meta_path.parent.name}: trained in {total / 60:.1f} min ({how})")
     for (method, scenario), path in sorted(shipped_entries(Path(models_dir)).items()):
         meta = checkpoint_training(path)
