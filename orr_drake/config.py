@@ -351,7 +351,11 @@ class NavigationConfig:
       (the default) is the constant-velocity prediction alone. ``evasion_turn_within``: only
       the objects whose disc is within this many metres of the robot's are predicted turned
       (a turn from further off leaves time to react; ``controllers.evasion.near_objects``);
-      0 (the default) turns every one.
+      0 (the default) turns every one. ``evasion_interaction``: the moving objects are
+      predicted walking on as ORCA agents among each other and the static map
+      (``controllers.evasion.CrowdPredictor``: two people about to meet step round each
+      other, the way the simulated crowd walks), not straight through; excludes
+      ``evasion_turn_deg``. Off by default.
     * ``blocked_memory_s``: where the speed governor has held the robot for a second, the
       spot just ahead of it stays blocked in D* Lite's grid this long, so that the detour
       goes another way instead of back into a gap the governor will not pass
@@ -404,6 +408,7 @@ class NavigationConfig:
     evasion_restart: float = 0.0
     evasion_turn_deg: float = 0.0
     evasion_turn_within: float = 0.0
+    evasion_interaction: bool = False
     route_commitment_s: float = 2.0
     route_switch_margin: float = 1.0
     blocked_memory_s: float = 0.0
@@ -679,6 +684,10 @@ def _check_semantics(cfg: ScenarioConfig, source: str) -> None:
     for i, route in enumerate(cfg.vehicles.routes):
         if len(route) < 2:
             raise ScenarioError(source, f"vehicles.routes[{i}]", "expected at least 2 points")
+    if cfg.navigation.evasion_interaction and cfg.navigation.evasion_turn_deg > 0:
+        raise ScenarioError(source, "navigation.evasion_interaction", "expected evasion_turn_deg 0 with the "
+                            "interaction-aware prediction, got evasion_turn_deg "
+                            f"{cfg.navigation.evasion_turn_deg:g}")
     if not -cfg.robot.v_max <= cfg.robot.v_min <= 0:
         raise ScenarioError(source, "robot.v_min", f"expected a value in [-v_max, 0], got {cfg.robot.v_min}")
     for i, kind in enumerate(cfg.static.kinds):

@@ -278,3 +278,60 @@ def test_with_its_velocity_the_evasion_never_picks_a_path_into_the_scan():
         picks[name] = map_clearance(path[0]).min() - 0.25
     # Checked only as ideal arcs against the scan, it drives into the wall.
     assert picks["arcs"] < 0.0 <= picks["driven"]
+
+
+def _hall():
+    from orr_drake.plants.layout import generate_layout
+
+    return generate_layout(load_scenario("examples/scenarios/blind_crowd.yaml"), 0)
+
+
+def test_crowd_predictor_steps_two_walkers_round_each_other():
+    from orr_drake.controllers.evasion import CrowdPredictor
+
+    predict = CrowdPredictor(_hall())
+    # Two people walking head on along y = 5; a third standing 3 m off their line.
+    pos = np.array([[3.0, 5.0], [7.0, 5.0], [5.0, 2.0]])
+    vel = np.array([[1.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])
+    r = np.full(3, 0.25)
+    q = predict(pos, vel, r, TIMES)
+    assert q.shape == (len(TIMES), 3, 2)
+    np.testing.assert_array_equal(q[0], pos)
+    # The constant-velocity prediction has them pass through each other at t = 2 s; ORCA's
+    # keeps their discs apart and sends each to its own side of the line.
+    gaps = np.hypot(*(q[:, 0] - q[:, 1]).T) - 0.5
+    assert gaps.min() >= -0.02
+    assert q[-1, 0, 1] * q[-1, 1, 1] != 0 and np.sign(q[-1, 0, 1] - 5.0) != np.sign(q[-1, 1, 1] - 5.0)
+    np.testing.assert_allclose(q[:, 2], np.broadcast_to(pos[2], (len(TIMES), 2)), atol=1e-9)
+    # A prediction depends on its arguments alone (the simulator is a scratch pad).
+    predict(pos[:1], vel[:1], r[:1], TIMES)
+    np.testing.assert_array_equal(predict(pos, vel, r, TIMES), q)
+    with pytest.raises(ValueError, match="spaced"):
+        predict(pos, vel, r, np.array([0.0, 0.05]))
+
+
+def test_interaction_prediction_changes_the_threat_and_needs_no_turns():
+    from orr_drake.config import ScenarioError
+    from orr_drake.controllers.evasion import CrowdPredictor
+
+    lay = _hall()
+    predict = CrowdPredictor(lay)
+    # The robot stands at (5, 4.25), below the line two head-on walkers meet on: straight
+    # through each other they pass it at 0.25 m (no threat at margin 0.1); stepping round each
+    # other, the one going below brushes it.
+    pose = np.array([5.0, 4.25, 0.0])
+    pos = np.array([[3.0, 5.0], [7.0, 5.0]])
+    vel = np.array([[1.0, 0.0], [-1.0, 0.0]])
+    r = np.full(2, 0.25)
+    scan = simulate_scan(pose, CFG, None, np.zeros((0, 4)), np.zeros((0, 3)))
+    args = (0.0, 0.0, pose, pos, vel, r, 0.25, scan, ANGLES, 10.0, (-0.3, 1.0), 1.5)
+    straight = evasive_command(*args, margin=0.1)
+    interacting = evasive_command(*args, margin=0.1, predict=predict)
+    assert straight == (0.0, 0.0, False)
+    assert interacting[2]
+    cfg = load_scenario("examples/scenarios/blind_crowd.yaml")
+    with pytest.raises(ValueError, match="interaction"):
+        EvasionGuard(cfg, layout=lay, turn_deg=20.0, interaction=True)
+    with pytest.raises(ScenarioError, match="evasion_interaction"):
+        load_scenario("examples/scenarios/blind_crowd.yaml",
+                      overrides={"navigation.evasion_interaction": True, "navigation.evasion_turn_deg": 20.0})

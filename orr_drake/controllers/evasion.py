@@ -26,6 +26,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+import pyrvo
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiscreteValues, LeafSystem, ValueProducer
 
@@ -35,6 +36,7 @@ from orr_drake.controllers.separation import arc_positions
 from orr_drake.geometry import rotate_to_robot
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
+from orr_drake.plants.world import add_static_obstacles
 from orr_drake.seeding import tick_of
 from orr_drake.systems.lidar import beam_angles
 from orr_drake.timing import timed
@@ -108,15 +110,18 @@ HEADING_GAIN = 3.0
 
 
 def gaps_along(p: np.ndarray, positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray, radius: float,
-               times: np.ndarray, growth: np.ndarray | None = None) -> np.ndarray:
+               times: np.ndarray, growth: np.ndarray | None = None,
+               predicted: np.ndarray | None = None) -> np.ndarray:
     """Smallest disc-to-disc gap at each of ``times`` between the robot at positions ``p``
     (``(T, 2)``, or ``(C, T, 2)`` for C candidate motions) and objects at ``positions``
     moving at ``velocities`` (inf without any). ``growth`` (m/s per object, e.g. the σ of
     its tracked velocity) widens each object's disc by ``growth · t``: where it will be is
-    the less certain the further ahead."""
+    the less certain the further ahead. ``predicted`` ``(T, K, 2)``: the objects' predicted
+    positions at ``times`` (``CrowdPredictor``) in place of the constant-velocity ones."""
     if len(positions) == 0:
         return np.full(p.shape[:-1], math.inf)
-    q = positions[None, :, :] + times[:, None, None] * velocities[None, :, :]  # (T, K, 2)
+    q = (positions[None, :, :] + times[:, None, None] * velocities[None, :, :]) if predicted is None \
+        else predicted  # (T, K, 2)
     d = np.hypot(p[..., :, None, 0] - q[:, :, 0], p[..., :, None, 1] - q[:, :, 1]) - radii - radius
     if growth is not None:
         d = d - times[:, None] * growth[None, :]
@@ -125,16 +130,75 @@ def gaps_along(p: np.ndarray, positions: np.ndarray, velocities: np.ndarray, rad
 
 def gap_profile(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
                 radii: np.ndarray, radius: float, times: np.ndarray,
-                growth: np.ndarray | None = None) -> np.ndarray:
+                growth: np.ndarray | None = None, predicted: np.ndarray | None = None) -> np.ndarray:
     """``gaps_along`` the arc of the robot driving ``(v, w)`` from ``pose``."""
-    return gaps_along(arc_positions(pose, v, w, times), positions, velocities, radii, radius, times, growth)
+    return gaps_along(arc_positions(pose, v, w, times), positions, velocities, radii, radius, times, growth,
+                      predicted)
 
 
 def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, velocities: np.ndarray,
                   radii: np.ndarray, radius: float, times: np.ndarray,
-                  growth: np.ndarray | None = None) -> float:
+                  growth: np.ndarray | None = None, predicted: np.ndarray | None = None) -> float:
     """Smallest disc-to-disc gap over ``times`` (``gap_profile``'s minimum; inf without any)."""
-    return float(gap_profile(pose, v, w, positions, velocities, radii, radius, times, growth).min())
+    return float(gap_profile(pose, v, w, positions, velocities, radii, radius, times, growth,
+                             predicted).min())
+
+
+#: Positions, velocities, radii, times → predicted positions ``(T, K, 2)`` (``CrowdPredictor``).
+Predictor = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+#: ORCA parameters of ``CrowdPredictor``'s walkers: neighbour distance (m), most neighbours,
+#: time horizons toward other walkers and toward the static map (s). They are the ones the
+#: simulated crowd walks with (``plants.world.ObstacleWorld``): the prediction assumes people
+#: avoid each other the way this project's crowd does, as CrowdNav's policies learn it of
+#: CrowdNav's ORCA humans.
+PREDICT_ORCA = (4.0, 8, 2.5, 1.0)
+#: A predicted walker may speed up to this multiple of its tracked speed to get round others.
+PREDICT_SPEEDUP = 1.2
+
+
+class CrowdPredictor:
+    """Interaction-aware prediction (``navigation.evasion_interaction``): the moving tracks
+    walk on as ORCA agents (pyrvo) among each other and the static map, each preferring its
+    tracked velocity (the goal is unknown: straight on), so two people about to meet are
+    predicted stepping round each other instead of through each other. The robot is not one
+    of the agents: the people this is for do not see it. Tracks only, never ground truth.
+
+    The pyrvo simulator is a scratch pad: its agents are cleared and loaded from the
+    arguments on every call, so a prediction depends on its arguments alone."""
+
+    def __init__(self, layout: Layout, dt: float = CHECK_DT) -> None:
+        self._sim = pyrvo.RVOSimulator()
+        self._sim.set_time_step(float(dt))
+        self._sim.set_agent_defaults(*PREDICT_ORCA, 0.3, 1.0)
+        add_static_obstacles(self._sim, layout)
+        self._dt = float(dt)
+
+    def __call__(self, positions: np.ndarray, velocities: np.ndarray, radii: np.ndarray,
+                 times: np.ndarray) -> np.ndarray:
+        """Predicted positions ``(T, K, 2)`` at ``times`` (``times[0]`` = 0, spaced ``dt``)."""
+        if len(times) > 1 and not np.allclose(np.diff(times), self._dt):
+            raise ValueError(f"CrowdPredictor: times must be spaced {self._dt} s")
+        sim = self._sim
+        sim.clear_agents()
+        out = np.zeros((len(times), len(positions), 2))
+        out[0] = positions
+        speed = np.hypot(velocities[:, 0], velocities[:, 1]) if len(velocities) else np.zeros(0)
+        for k, (p, vel, r, s) in enumerate(zip(positions.tolist(), velocities.tolist(), radii.tolist(),
+                                                speed.tolist(), strict=True)):
+            a = sim.add_agent((p[0], p[1]))
+            assert a == k
+            sim.set_agent_radius(a, r)
+            sim.set_agent_max_speed(a, max(PREDICT_SPEEDUP * s, 1e-3))
+            sim.set_agent_velocity(a, (vel[0], vel[1]))
+            sim.set_agent_pref_velocity(a, (vel[0], vel[1]))
+        get = sim.get_agent_position
+        for t in range(1, len(times)):
+            sim.do_step()
+            for k in range(len(positions)):
+                q = get(k)
+                out[t, k, 0], out[t, k, 1] = q.x, q.y
+        return out
 
 
 #: Seconds ahead an evasive candidate's driven path is checked against the scan's returns,
@@ -192,7 +256,8 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
                     previous_turn: float = 0.0, velocity: tuple[float, float] | None = None,
                     motor_limits: tuple[float, float] = (2.0, 4.0),
                     map_clearance: Callable[[np.ndarray], np.ndarray] | None = None,
-                    previous_v: float = 0.0, keep_footprint: bool = False) -> tuple[float, float, bool]:
+                    previous_v: float = 0.0, keep_footprint: bool = False,
+                    predict: Predictor | None = None) -> tuple[float, float, bool]:
     """``(v', w', threat)``: the command, or the evasive one where the command is a threat.
 
     Candidates: arcs — the command's speed, half of it, stopped, backing at
@@ -217,7 +282,9 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
     ``STATIC_MARGIN`` of the map's walls and furniture over the first ``STATIC_HORIZON``
     seconds is dropped, unless it gets no closer than the robot is now. (The scan check of
     each first command stays; the map check covers what the robot does after it, which the
-    scan cannot tell apart from the people it is evading.)
+    scan cannot tell apart from the people it is evading.) With ``predict`` (positions,
+    velocities, radii, times → positions ``(T, K, 2)``, ``CrowdPredictor``) the objects
+    follow its prediction instead of their constant velocity.
     Non-finite inputs pass the command through (the arbiter and the governor handle them).
     """
     if not (math.isfinite(v) and math.isfinite(w) and np.all(np.isfinite(pose[:3]))):
@@ -227,7 +294,8 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
           & np.isfinite(growth))
     positions, velocities, radii, growth = positions[ok], velocities[ok], radii[ok], growth[ok]
     times = np.arange(0.0, horizon + 1e-9, CHECK_DT)
-    if predicted_gap(pose, v, w, positions, velocities, radii, radius, times, growth) >= margin:
+    predicted = predict(positions, velocities, radii, times) if predict and len(positions) else None
+    if predicted_gap(pose, v, w, positions, velocities, radii, radius, times, growth, predicted) >= margin:
         return v, w, False
     v_lo, v_hi = float(v_limits[0]), float(v_limits[1])
     commands, paths = [], []
@@ -261,7 +329,8 @@ def evasive_command(v: float, w: float, pose: np.ndarray, positions: np.ndarray,
         paths = [p for p, k in zip(paths, keep, strict=True) if k]
     if not commands:
         return v, w, True
-    profiles = gaps_along(np.stack(paths), positions, velocities, radii, radius, times, growth)  # (C, T)
+    profiles = gaps_along(np.stack(paths), positions, velocities, radii, radius, times, growth,
+                          predicted)  # (C, T)
     best, best_key = (v, w), (-math.inf, -math.inf)
     for (vs, ws), profile in zip(commands, profiles, strict=True):
         contact = np.flatnonzero(profile < 0.0)
@@ -320,7 +389,8 @@ class EvasionGuard(LeafSystem):
     widened by ``uncertainty`` σ of its tracked velocity per second ahead, and by
     ``restart_growth`` where it moves slower than a walking pace; with ``turn_deg`` each is
     also predicted turned by ± that angle (``turned_predictions``), with ``turn_within``
-    only those within that many metres (``near_objects``). Direct feedthrough.
+    only those within that many metres (``near_objects``); with ``interaction`` they walk as
+    ``CrowdPredictor`` predicts them instead. Direct feedthrough.
 
     Input ports:
         velocity_reference: ``[v, w]``.
@@ -339,8 +409,11 @@ class EvasionGuard(LeafSystem):
 
     def __init__(self, cfg: ScenarioConfig, horizon: float = 2.0, margin: float = 0.15,
                  uncertainty: float = 1.0, layout: Layout | None = None, restart: float = 0.0,
-                 turn_deg: float = 0.0, turn_within: float = 0.0) -> None:
+                 turn_deg: float = 0.0, turn_within: float = 0.0, interaction: bool = False) -> None:
         super().__init__()
+        if interaction and (layout is None or turn_deg):
+            raise ValueError("EvasionGuard: the interaction-aware prediction needs the layout and turn_deg 0")
+        self._predict = CrowdPredictor(layout) if interaction else None
         # The static map the driven paths must keep off (``evasive_command``'s map_clearance).
         self._map_clearance = layout.static_clearance if layout is not None else None
         if not (horizon >= CHECK_DT and margin >= 0 and uncertainty >= 0 and restart >= 0
@@ -405,7 +478,7 @@ class EvasionGuard(LeafSystem):
             np.asarray(self._scan.Eval(context), dtype=float), self._angles, self._range_max, self._v_limits,
             self._w_max, self._horizon, self._margin, growth, float(turn) if threat else 0.0,
             self._velocity_now(context, v_out, w_out), self._motor_limits, self._map_clearance,
-            float(v_out) if threat else 0.0, self._keep_footprint)
+            float(v_out) if threat else 0.0, self._keep_footprint, self._predict)
         value.set_value(np.array([v2, w2, float(now)]))
 
     def _velocity_now(self, context: Context, v_out: float, w_out: float) -> tuple[float, float]:
@@ -436,7 +509,7 @@ class EvasionGuard(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[2])
 
 
-__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP", "SWITCH_COST",
-           "WALK_SPEED", "EvasionGuard", "driven_paths", "evasive_command", "gap_profile", "gaps_along",
-           "moving_tracks", "near_objects",
-           "predicted_gap", "restart_growth", "scan_movers", "turned_predictions"]
+__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "PREDICT_ORCA", "REVERSAL_TIME", "SAME_OBJECT_GAP",
+           "SWITCH_COST", "WALK_SPEED", "CrowdPredictor", "EvasionGuard", "Predictor", "driven_paths",
+           "evasive_command", "gap_profile", "gaps_along", "moving_tracks", "near_objects", "predicted_gap",
+           "restart_growth", "scan_movers", "turned_predictions"]

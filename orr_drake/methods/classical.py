@@ -74,7 +74,8 @@ def add_local_behaviours(b: DiagramBuilder, layout: Layout, reference,
         added["evasion"] = evasion = b.AddNamedSystem("evasion", EvasionGuard(
             cfg, cfg.navigation.evasion_horizon_s, cfg.navigation.evasion_margin,
             cfg.navigation.evasion_uncertainty, layout, cfg.navigation.evasion_restart,
-            cfg.navigation.evasion_turn_deg, cfg.navigation.evasion_turn_within))
+            cfg.navigation.evasion_turn_deg, cfg.navigation.evasion_turn_within,
+            cfg.navigation.evasion_interaction))
         if cfg.navigation.evasion_scan:
             # LiDAR-only objects, tracked all round, for what the detector does not see.
             segmenter = b.AddNamedSystem("scan_segmenter", ScanSegmenter(layout, cfg.sensors.lidar))
