@@ -35,7 +35,7 @@ def test_bench_cli_rejects_unknown_sections(capsys):
     assert "\n" not in err and "nope" in err
 
 
-def test_bench_policy_reaches_the_decision_and_loop_figures(monkeypatch, tmp_path):
+def test_bench_policy_reaches_the_decision_and_loop_figures(monkeypatch, tmp_path, capsys):
     """``orr-nav bench --policy FILE`` times that checkpoint: the decision figures and the
     loop's ``orr`` episode load it (not the shipped one), and the JSON names it."""
     import json as _json
@@ -60,10 +60,15 @@ def test_bench_policy_reaches_the_decision_and_loop_figures(monkeypatch, tmp_pat
     out = tmp_path / "bench.json"
     assert main(["bench", "--sections", "decision,loop", "--ticks", "10", "--policy", str(chosen),
                  "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    # Without the core sections the decision figures still carry their ratio to a reference tick.
+    assert "reference tick" in printed.split("decision response")[1].splitlines()[0]
+    assert "1.000 ms (" in printed and "x reference)" in printed
     assert {p for k, p in seen if k == "decision"} == {chosen}
     assert ("orr", str(chosen)) in seen and ("classical", None) in seen
     data = _json.loads(out.read_text())
     assert data["decision"]["policy"] == str(chosen) and data["loop"]["policy"] == str(chosen)
+    assert data["decision"]["reference_tick"]["median_ms"] > 0
 
 
 def test_bench_episode_reports_a_whole_episode():

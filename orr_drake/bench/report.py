@@ -63,10 +63,13 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
     out: dict = {"pin": pin}
     if any(s in sections for s in ("world", "perception", "planning")):
         out.update(_run_core_benchmarks(ticks, printer, pin, sections))
+    if "reference_tick" not in out and ("decision" in sections or "loop" in sections):
+        # Without the core sections, the decision and loop figures still get a reference tick.
+        out["reference_tick"] = bench_reference_tick(200)
     if "decision" in sections:
-        out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer, policy)
+        out["decision"] = _run_decision_benchmark(max(ticks // 2, 50), printer, policy, out["reference_tick"])
     if "loop" in sections:
-        out["loop"] = _run_loop_benchmark(printer, out.get("reference_tick"), policy)
+        out["loop"] = _run_loop_benchmark(printer, out["reference_tick"], policy)
     if "startup" in sections:
         out["startup"] = _run_startup_benchmark(printer)
     if "training" in sections and training_steps > 0:
@@ -77,22 +80,25 @@ def run_benchmarks(ticks: int = 400, printer: Callable[[str], None] = print,
 
 
 def _run_decision_benchmark(ticks: int, printer: Callable[[str], None],
-                            chosen: str | Path | None = None) -> dict:
+                            chosen: str | Path | None = None, ref: dict | None = None) -> dict:
     from orr_drake.bench.decision import STAGES, bench_decision  # torch: only for this section
 
+    ref = ref or bench_reference_tick(200)
+    r = ref["median_ms"]
     shipped = shipped_policy("orr", "indoor_dynamic")
     policy = Path(chosen) if chosen else (shipped if shipped.is_file() else None)
     which = (f"orr policy {policy}" if chosen else "shipped orr policy" if policy
              else "orr network with random weights")
-    printer(f"decision response (issue 5): sensors' outputs -> wheel command, one tick, {which}")
-    figures: dict = {"policy": str(policy) if policy else None}
+    printer(f"decision response (issue 5): sensors' outputs -> wheel command, one tick, {which} "
+            f"(reference tick {r:.4f} ms)")
+    figures: dict = {"policy": str(policy) if policy else None, "reference_tick": ref}
     for n in (10, 60, 200):
         f = bench_decision(n, ticks, policy)
         figures[str(n)] = f
         tot = f["total"]
         goal = "" if n != 60 else (" | target <= 2 ms: " + ("met" if tot["median_ms"] <= 2.0 else "NOT met"))
-        printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms, "
-                f"p99 {tot['p99_ms']:.3f} ms{goal}")
+        printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms "
+                f"({tot['median_ms'] / r:.0f}x reference), p99 {tot['p99_ms']:.3f} ms{goal}")
         printer("      " + ", ".join(f"{s} {f[s]['median_ms']:.3f}" for s in STAGES) + " (stage medians, ms)")
     # The option that bounds the planner's work among many people (off by default).
     window = {"navigation.track_window_m": TRACK_WINDOW_M}
@@ -102,8 +108,9 @@ def _run_decision_benchmark(ticks: int, printer: Callable[[str], None],
         f = bench_decision(n, ticks, policy, overrides=window)
         figures[f"{n}_window"] = f
         tot = f["total"]
-        printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms, "
-                f"p99 {tot['p99_ms']:.3f} ms; planner {f['planner']['median_ms']:.3f} ms")
+        printer(f"  {n:3d} objects ({f['tracks']} tracks): median {tot['median_ms']:.3f} ms "
+                f"({tot['median_ms'] / r:.0f}x reference), p99 {tot['p99_ms']:.3f} ms; planner "
+                f"{f['planner']['median_ms']:.3f} ms")
     return figures
 
 
