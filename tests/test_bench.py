@@ -318,3 +318,35 @@ def test_paired_outcomes_pairs_two_recordings_by_seed(tmp_path, capsys):
     assert bench.main([str(tmp_path / "a.csv"), "new", "old"]) == 2  # B is not in A's file
     assert "no episodes of method 'old'" in capsys.readouterr().err
     assert bench.main([str(tmp_path / "a.csv"), "new", "new", "--b-file", str(tmp_path / "b.csv")]) == 2
+
+
+def test_join_episodes_relabels_and_refuses_a_seed_twice(tmp_path, capsys):
+    from orr_drake.evaluation.harness import COLUMNS, read_episodes
+
+    bench = _benchmark("join_episodes")
+
+    def write(path, method, n, scenario="s"):
+        lines = [",".join(COLUMNS)]
+        for seed in range(n):
+            row = dict.fromkeys(COLUMNS, "")
+            row.update(scenario=scenario, method=method, episode=seed, seed=seed, outcome="success",
+                       success=1, collision=0, timeout=0, nav_time=1.25 + seed, trajectory_hash="a" * 64)
+            lines.append(",".join(str(row[c]) for c in COLUMNS))
+        path.write_text("\n".join(lines) + "\n")
+
+    write(tmp_path / "new.csv", "l0.1", 3)
+    write(tmp_path / "old.csv", "orr", 3)
+    out = tmp_path / "j" / "episodes.csv"
+    assert bench.main([str(out), str(tmp_path / "new.csv"), f"{tmp_path / 'old.csv'}:s:orr=l0.4"]) == 0
+    rows = read_episodes(out)
+    assert [r["method"] for r in rows] == ["l0.1"] * 3 + ["l0.4"] * 3
+    assert [r["nav_time"] for r in rows[3:]] == [1.25, 2.25, 3.25]  # every other cell as recorded
+    assert "wrote 6 rows" in capsys.readouterr().out
+    before = out.read_text()
+    for bad, says in (([str(tmp_path / "new.csv"), str(tmp_path / "new.csv")], "also in"),
+                      ([f"{tmp_path / 'old.csv'}:s:nobody=x"], "no episodes of method 'nobody'"),
+                      ([f"{tmp_path / 'old.csv'}:s"], "expected FILE or FILE:SCENARIO:METHOD=LABEL"),
+                      ([str(tmp_path / "none.csv")], "no such episodes.csv")):
+        assert bench.main([str(out), *bad]) == 2
+        assert says in capsys.readouterr().err
+    assert out.read_text() == before  # nothing written on bad input
