@@ -301,7 +301,8 @@ def test_crowd_predictor_steps_two_walkers_round_each_other():
     # keeps their discs apart and sends each to its own side of the line.
     gaps = np.hypot(*(q[:, 0] - q[:, 1]).T) - 0.5
     assert gaps.min() >= -0.02
-    assert q[-1, 0, 1] * q[-1, 1, 1] != 0 and np.sign(q[-1, 0, 1] - 5.0) != np.sign(q[-1, 1, 1] - 5.0)
+    side = np.sign(q[-1, :2, 1] - 5.0)
+    assert side[0] != 0 and side[1] == -side[0]
     np.testing.assert_allclose(q[:, 2], np.broadcast_to(pos[2], (len(TIMES), 2)), atol=1e-9)
     # A prediction depends on its arguments alone (the simulator is a scratch pad).
     predict(pos[:1], vel[:1], r[:1], TIMES)

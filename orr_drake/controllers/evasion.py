@@ -36,7 +36,7 @@ from orr_drake.controllers.separation import arc_positions
 from orr_drake.geometry import rotate_to_robot
 from orr_drake.objects import DYNAMIC, Tracks
 from orr_drake.plants.layout import Layout
-from orr_drake.plants.world import add_static_obstacles
+from orr_drake.plants.world import ORCA_AGENT_DEFAULTS, ORCA_SPEEDUP, add_static_obstacles
 from orr_drake.seeding import tick_of
 from orr_drake.systems.lidar import beam_angles
 from orr_drake.timing import timed
@@ -147,22 +147,16 @@ def predicted_gap(pose: np.ndarray, v: float, w: float, positions: np.ndarray, v
 #: Positions, velocities, radii, times → predicted positions ``(T, K, 2)`` (``CrowdPredictor``).
 Predictor = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
-#: ORCA parameters of ``CrowdPredictor``'s walkers: neighbour distance (m), most neighbours,
-#: time horizons toward other walkers and toward the static map (s). They are the ones the
-#: simulated crowd walks with (``plants.world.ObstacleWorld``): the prediction assumes people
-#: avoid each other the way this project's crowd does, as CrowdNav's policies learn it of
-#: CrowdNav's ORCA humans.
-PREDICT_ORCA = (4.0, 8, 2.5, 1.0)
-#: A predicted walker may speed up to this multiple of its tracked speed to get round others.
-PREDICT_SPEEDUP = 1.2
-
-
 class CrowdPredictor:
     """Interaction-aware prediction (``navigation.evasion_interaction``): the moving tracks
     walk on as ORCA agents (pyrvo) among each other and the static map, each preferring its
     tracked velocity (the goal is unknown: straight on), so two people about to meet are
     predicted stepping round each other instead of through each other. The robot is not one
-    of the agents: the people this is for do not see it. Tracks only, never ground truth.
+    of the agents: the people this is for do not see it. Tracks only, never ground truth. The
+    walkers have the ORCA parameters the simulated crowd walks with
+    (``plants.world.ORCA_AGENT_DEFAULTS``, ``ORCA_SPEEDUP``): the prediction assumes people avoid
+    each other the way this project's crowd does, as CrowdNav's policies learn it of CrowdNav's
+    ORCA humans.
 
     The pyrvo simulator is a scratch pad: its agents are cleared and loaded from the
     arguments on every call, so a prediction depends on its arguments alone."""
@@ -170,7 +164,7 @@ class CrowdPredictor:
     def __init__(self, layout: Layout, dt: float = CHECK_DT) -> None:
         self._sim = pyrvo.RVOSimulator()
         self._sim.set_time_step(float(dt))
-        self._sim.set_agent_defaults(*PREDICT_ORCA, 0.3, 1.0)
+        self._sim.set_agent_defaults(*ORCA_AGENT_DEFAULTS)
         add_static_obstacles(self._sim, layout)
         self._dt = float(dt)
 
@@ -186,12 +180,11 @@ class CrowdPredictor:
         speed = np.hypot(velocities[:, 0], velocities[:, 1]) if len(velocities) else np.zeros(0)
         for k, (p, vel, r, s) in enumerate(zip(positions.tolist(), velocities.tolist(), radii.tolist(),
                                                 speed.tolist(), strict=True)):
-            a = sim.add_agent((p[0], p[1]))
-            assert a == k
-            sim.set_agent_radius(a, r)
-            sim.set_agent_max_speed(a, max(PREDICT_SPEEDUP * s, 1e-3))
-            sim.set_agent_velocity(a, (vel[0], vel[1]))
-            sim.set_agent_pref_velocity(a, (vel[0], vel[1]))
+            sim.add_agent((p[0], p[1]))  # agent k: the simulator was cleared
+            sim.set_agent_radius(k, r)
+            sim.set_agent_max_speed(k, max(ORCA_SPEEDUP * s, 1e-3))
+            sim.set_agent_velocity(k, (vel[0], vel[1]))
+            sim.set_agent_pref_velocity(k, (vel[0], vel[1]))
         get = sim.get_agent_position
         for t in range(1, len(times)):
             sim.do_step()
@@ -509,7 +502,7 @@ class EvasionGuard(LeafSystem):
         return int(context.get_discrete_state(self._state).get_value()[2])
 
 
-__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "PREDICT_ORCA", "REVERSAL_TIME", "SAME_OBJECT_GAP",
+__all__ = ["ESCAPE_HEADINGS", "MIN_SCAN_SPEED", "REVERSAL_TIME", "SAME_OBJECT_GAP",
            "SWITCH_COST", "WALK_SPEED", "CrowdPredictor", "EvasionGuard", "Predictor", "driven_paths",
            "evasive_command", "gap_profile", "gaps_along", "moving_tracks", "near_objects", "predicted_gap",
            "restart_growth", "scan_movers", "turned_predictions"]

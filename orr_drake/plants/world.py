@@ -33,6 +33,11 @@ GOAL_REACHED = 0.3  # m: an agent picks a new goal within this distance of its g
 GOAL_PATIENCE = 40.0  # s: an agent that has not reached its goal by then picks another
 FROZEN_SPEED = 0.05  # m/s: an agent slower than this ...
 FROZEN_PATIENCE = 2.0  # s: ... this long after picking its goal picks another
+#: ORCA's agent defaults for people and robots: neighbour distance (m), most neighbours, time
+#: horizons toward other agents and toward the static map (s), radius (m), top speed (m/s).
+ORCA_AGENT_DEFAULTS = (4.0, 8, 2.5, 1.0, 0.3, 1.0)
+#: An agent may walk this multiple of its preferred speed to get round others.
+ORCA_SPEEDUP = 1.2
 PREF_JITTER = 0.01  # m/s: breaks the symmetric deadlocks of ORCA (docs/design.md, measured facts)
 VEHICLE_ACCEL = 2.0  # m/s^2
 VEHICLE_BRAKE = 6.0  # m/s^2
@@ -205,13 +210,12 @@ class ObstacleWorld(LeafSystem):
         lay = self._layout
         sim = pyrvo.RVOSimulator()
         sim.set_time_step(self._dt)
-        # neighborDist, maxNeighbors, timeHorizon, timeHorizonObst, radius, maxSpeed
-        sim.set_agent_defaults(4.0, 8, 2.5, 1.0, 0.3, 1.0)
+        sim.set_agent_defaults(*ORCA_AGENT_DEFAULTS)
         add_static_obstacles(sim, lay)
         for i in range(self._na):
             k = sim.add_agent(tuple(lay.agent_positions[i]))
             sim.set_agent_radius(k, float(lay.agent_radii[i]))
-            sim.set_agent_max_speed(k, float(lay.agent_speeds[i]) * 1.2)
+            sim.set_agent_max_speed(k, float(lay.agent_speeds[i]) * ORCA_SPEEDUP)
         if self._robot_visible:
             for start in self._robot_starts:
                 k = sim.add_agent((float(start[0]), float(start[1])))
